@@ -1,0 +1,305 @@
+"""The spiking TD3 actor and policy, with the swappable MZI layer.
+
+Actor: ``obs -> [encoder] -> L1 -> LIF -> L2 -> LIF -> ... -> mean over T -> L_out -> tanh``.  The MZI
+layer is one hidden-to-hidden Linear of that chain; ``set_mzi_layer`` replaces it by any module that maps
+``(batch, in) -> (batch, out)`` (the chip, a frozen matrix, a phase-parametrized layer).  The actor calls it
+on all T spike vectors at once, so "batch" there is ``T * batch``.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.type_aliases import Schedule
+from stable_baselines3.td3.policies import TD3Policy
+from torch import nn
+
+from sb3_photonic_snn.snn import ENCODINGS, LIF, LIFConfig, PopulationEncoder
+
+MziWhich = Literal["both", "actor", "target"]
+AUTO = "auto"
+
+
+def resolve_mzi_layer(mzi_layer: int | str | None, n_hidden: int) -> int | None:
+    """Index of the Linear that the chip computes (0 = L1), or None when there is none.
+
+    ``"auto"`` means the first hidden-to-hidden layer if the network has one.  An explicit index must name
+    a hidden-to-hidden Linear, i.e. lie in ``1 .. n_hidden - 1``.
+    """
+    if mzi_layer is None:
+        return None
+    if mzi_layer == AUTO:
+        return 1 if n_hidden >= 2 else None
+    if isinstance(mzi_layer, bool) or not isinstance(mzi_layer, int):
+        raise ValueError(f"mzi_layer must be an int, 'auto' or None, got {mzi_layer!r}")
+    if not 1 <= mzi_layer <= n_hidden - 1:
+        valid = f"1..{n_hidden - 1}" if n_hidden >= 2 else "none (fewer than 2 hidden layers)"
+        raise ValueError(
+            f"mzi_layer={mzi_layer} is out of range: it must index a hidden-to-hidden Linear "
+            f"(L1 is 0); valid indices for net_arch with {n_hidden} hidden layers: {valid}"
+        )
+    return mzi_layer
+
+
+class SpikingActor(BasePolicy):
+    """Deterministic TD3 actor whose hidden layers are LIF populations simulated for ``time_steps`` steps."""
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: nn.Module,
+        features_dim: int,
+        time_steps: int = 1,
+        lif: LIFConfig | None = None,
+        encoding: str = "direct",
+        pop_size: int = 10,
+        pop_range: float = 3.0,
+        mzi_layer: int | str | None = AUTO,
+        normalize_images: bool = True,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor=features_extractor,
+            normalize_images=normalize_images,
+            squash_output=True,
+        )
+        self.net_arch = list(net_arch)
+        self.features_dim = features_dim
+        self.time_steps = int(time_steps)
+        self.lif_config = lif or LIFConfig()
+        self.encoding = encoding
+        self.pop_size = pop_size
+        self.pop_range = pop_range
+        self.mzi_index = resolve_mzi_layer(mzi_layer, len(self.net_arch))
+        self.mzi_layer_arg = mzi_layer
+
+        in_dim = features_dim
+        if encoding == "population":
+            self.encoder: nn.Module = PopulationEncoder(features_dim, pop_size, pop_range)
+            in_dim = self.encoder.out_dim
+        else:
+            self.encoder = nn.Identity()
+        sizes = [in_dim, *self.net_arch]
+        self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        self.neurons = nn.ModuleList(LIF(self.lif_config) for _ in self.net_arch)
+        self.head = nn.Linear(sizes[-1], get_action_dim(action_space))
+        self._software_mzi: nn.Linear | None = None
+        self._last_spikes: list[th.Tensor] = []
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            net_arch=self.net_arch,
+            features_dim=self.features_dim,
+            features_extractor=self.features_extractor,
+            time_steps=self.time_steps,
+            lif=self.lif_config,
+            encoding=self.encoding,
+            pop_size=self.pop_size,
+            pop_range=self.pop_range,
+            mzi_layer=self.mzi_layer_arg,
+        )
+        return data
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        x = self.encoder(self.extract_features(obs, self.features_extractor))
+        if not self.net_arch:
+            return th.tanh(self.head(x))
+        T = self.time_steps
+        batch = x.shape[0]
+        # Layer-major unroll: with a constant input current, L1 is computed once for all T steps.
+        spikes = self.neurons[0](self.linears[0](x), time_steps=T)
+        recorded = [spikes]
+        for linear, neuron in zip(self.linears[1:], self.neurons[1:], strict=True):
+            current = linear(spikes.reshape(T * batch, -1)).reshape(T, batch, -1)
+            spikes = neuron(current)
+            recorded.append(spikes)
+        self._last_spikes = [s.detach() for s in recorded]
+        return th.tanh(self.head(spikes.mean(0)))
+
+    def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
+        return self(observation)
+
+    # --- the MZI-layer hook -------------------------------------------------------------------------------
+
+    @property
+    def mzi_layer(self) -> nn.Module | None:
+        """The module in the MZI slot, or None when the network has no hidden-to-hidden layer."""
+        return None if self.mzi_index is None else self.linears[self.mzi_index]
+
+    def _require_mzi(self) -> int:
+        if self.mzi_index is None:
+            raise ValueError(
+                f"this actor has no MZI layer: net_arch={self.net_arch} has no hidden-to-hidden Linear "
+                "(or mzi_layer=None was chosen), so there is nothing to map onto the chip"
+            )
+        return self.mzi_index
+
+    def set_mzi_layer(self, module: nn.Module) -> None:
+        """Put ``module`` in the MZI slot; the first software Linear is kept for ``mzi_layer_weight``."""
+        idx = self._require_mzi()
+        current = self.linears[idx]
+        if self._software_mzi is None and isinstance(current, nn.Linear):
+            self._software_mzi = current
+        self.linears[idx] = module
+
+    def restore_software_mzi_layer(self) -> None:
+        """Undo ``set_mzi_layer``: put the software Linear back."""
+        idx = self._require_mzi()
+        if self._software_mzi is not None:
+            self.linears[idx] = self._software_mzi
+            self._software_mzi = None
+
+    def mzi_layer_weight(self) -> tuple[th.Tensor, th.Tensor]:
+        """The software weight ``(out, in)`` and bias ``(out,)`` of the MZI layer, detached copies."""
+        idx = self._require_mzi()
+        layer = self.linears[idx]
+        if not isinstance(layer, nn.Linear):
+            layer = self._software_mzi
+        assert isinstance(layer, nn.Linear)
+        return layer.weight.detach().clone(), layer.bias.detach().clone()
+
+    @property
+    def mzi_shape(self) -> tuple[int, int]:
+        """``(out, in)`` of the MZI layer."""
+        idx = self._require_mzi()
+        sizes = [self.linears[0].in_features, *self.net_arch]
+        return sizes[idx + 1], sizes[idx]
+
+    def firing_rates(self) -> list[float]:
+        """Mean firing rate of each spiking layer in the last forward (empty before the first one)."""
+        return [float(s.mean()) for s in self._last_spikes]
+
+
+class SpikingTD3Policy(TD3Policy):
+    """TD3 policy with a spiking actor and SB3's ``ContinuousCritic`` MLP critics.
+
+    Spiking kwargs (all through ``policy_kwargs``, all restored by save/load): ``time_steps`` (T >= 1),
+    ``tau_mem``, ``v_threshold``, ``v_reset`` (None = soft reset), ``surrogate`` ('atan' | 'sigmoid'),
+    ``surrogate_alpha``, ``encoding`` ('direct' | 'population'), ``pop_size``, ``pop_range`` and
+    ``mzi_layer`` ('auto' = L2 when there is one, an int index of a hidden-to-hidden Linear, or None).
+    """
+
+    actor: SpikingActor
+    actor_target: SpikingActor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 2,
+        share_features_extractor: bool = False,
+        time_steps: int = 1,
+        tau_mem: float = 2.0,
+        v_threshold: float = 1.0,
+        v_reset: float | None = 0.0,
+        surrogate: str = "atan",
+        surrogate_alpha: float | None = None,
+        encoding: str = "direct",
+        pop_size: int = 10,
+        pop_range: float = 3.0,
+        mzi_layer: int | str | None = AUTO,
+    ) -> None:
+        if not isinstance(action_space, spaces.Box):
+            raise ValueError(f"SpikingTD3Policy needs a Box action space, got {action_space}")
+        if not (isinstance(time_steps, int) and not isinstance(time_steps, bool)) or time_steps < 1:
+            raise ValueError(f"time_steps (T) must be an int >= 1, got {time_steps!r}")
+        if encoding not in ENCODINGS:
+            raise ValueError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
+        self.lif_config = LIFConfig(tau_mem, v_threshold, v_reset, surrogate, surrogate_alpha)
+        if net_arch is None:
+            net_arch = dict(pi=[16, 16], qf=[32, 32])
+        actor_arch = net_arch["pi"] if isinstance(net_arch, dict) else net_arch
+        resolve_mzi_layer(mzi_layer, len(actor_arch))  # fail at construction, before any module exists
+        self.spiking_kwargs = dict(
+            time_steps=time_steps,
+            tau_mem=tau_mem,
+            v_threshold=v_threshold,
+            v_reset=v_reset,
+            surrogate=surrogate,
+            surrogate_alpha=surrogate_alpha,
+            encoding=encoding,
+            pop_size=pop_size,
+            pop_range=pop_range,
+            mzi_layer=mzi_layer,
+        )
+        super().__init__(
+            observation_space,
+            action_space,
+            lr_schedule,
+            net_arch,
+            activation_fn,
+            features_extractor_class,
+            features_extractor_kwargs,
+            normalize_images,
+            optimizer_class,
+            optimizer_kwargs,
+            n_critics,
+            share_features_extractor,
+        )
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(self.spiking_kwargs)
+        return data
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SpikingActor:
+        kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        kwargs.pop("activation_fn", None)
+        sk = self.spiking_kwargs
+        return SpikingActor(
+            **kwargs,
+            time_steps=sk["time_steps"],
+            lif=self.lif_config,
+            encoding=sk["encoding"],
+            pop_size=sk["pop_size"],
+            pop_range=sk["pop_range"],
+            mzi_layer=sk["mzi_layer"],
+        ).to(self.device)
+
+    # --- the MZI-layer hook, for actor and target actor together ------------------------------------------
+
+    def _actors(self, which: MziWhich) -> list[SpikingActor]:
+        choices = {"both": [self.actor, self.actor_target], "actor": [self.actor], "target": [self.actor_target]}
+        if which not in choices:
+            raise ValueError(f"which must be one of {tuple(choices)}, got {which!r}")
+        return choices[which]
+
+    def set_mzi_layer(self, module: nn.Module, which: MziWhich = "both") -> None:
+        """Swap the MZI layer of the actor, the target actor or both (the same module object)."""
+        for actor in self._actors(which):
+            actor.set_mzi_layer(module)
+
+    def restore_software_mzi_layer(self, which: MziWhich = "both") -> None:
+        for actor in self._actors(which):
+            actor.restore_software_mzi_layer()
+
+    def mzi_layer_weight(self) -> tuple[th.Tensor, th.Tensor]:
+        """Software weight and bias of the (online) actor's MZI layer."""
+        return self.actor.mzi_layer_weight()
+
+    @property
+    def has_mzi_layer(self) -> bool:
+        return self.actor.mzi_index is not None
+
+    def firing_rates(self) -> list[float]:
+        return self.actor.firing_rates()
+
+
+SpikingMlpPolicy = SpikingTD3Policy

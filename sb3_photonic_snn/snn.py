@@ -1,0 +1,147 @@
+"""Leaky integrate-and-fire neurons with surrogate gradients, and input encoders.
+
+The LIF here is hand-written rather than taken from snntorch: the actor unrolls each spiking layer over all
+T steps in one tight loop (layer-major), which needs a neuron that works on a whole ``(T, batch, n)`` tensor
+at once.  ``benchmarks/lif_speed.py`` measures it against ``snntorch.Leaky``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch as th
+from torch import nn
+
+SURROGATES = ("atan", "sigmoid")
+DEFAULT_ALPHA = {"atan": 2.0, "sigmoid": 4.0}
+ENCODINGS = ("direct", "population")
+
+
+class _ATanSpike(th.autograd.Function):
+    """Heaviside forward; ``alpha/2 / (1 + (pi/2 alpha x)^2)`` backward."""
+
+    @staticmethod
+    def forward(ctx, x: th.Tensor, alpha: float) -> th.Tensor:  # type: ignore[override]
+        ctx.save_for_backward(x)
+        ctx.alpha = alpha
+        return (x >= 0).to(x.dtype)
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
+        (x,) = ctx.saved_tensors
+        a = ctx.alpha
+        return grad * (a / 2) / (1 + (math.pi / 2 * a * x) ** 2), None
+
+
+class _SigmoidSpike(th.autograd.Function):
+    """Heaviside forward; ``alpha * s * (1 - s)`` with ``s = sigmoid(alpha x)`` backward."""
+
+    @staticmethod
+    def forward(ctx, x: th.Tensor, alpha: float) -> th.Tensor:  # type: ignore[override]
+        ctx.save_for_backward(x)
+        ctx.alpha = alpha
+        return (x >= 0).to(x.dtype)
+
+    @staticmethod
+    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
+        (x,) = ctx.saved_tensors
+        s = th.sigmoid(ctx.alpha * x)
+        return grad * ctx.alpha * s * (1 - s), None
+
+
+_SPIKE_FNS = {"atan": _ATanSpike, "sigmoid": _SigmoidSpike}
+
+
+@dataclass(frozen=True)
+class LIFConfig:
+    """Parameters of one LIF population; ``v_reset=None`` selects a soft (subtractive) reset."""
+
+    tau_mem: float = 2.0
+    v_threshold: float = 1.0
+    v_reset: float | None = 0.0
+    surrogate: str = "atan"
+    alpha: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.surrogate not in SURROGATES:
+            raise ValueError(f"unknown surrogate {self.surrogate!r}; choose one of {SURROGATES}")
+        if not self.tau_mem >= 1.0:
+            raise ValueError(f"tau_mem must be >= 1 (decay 1 - 1/tau in [0, 1)), got {self.tau_mem}")
+        if not self.v_threshold > 0:
+            raise ValueError(f"v_threshold must be > 0, got {self.v_threshold}")
+        if self.alpha is not None and not self.alpha > 0:
+            raise ValueError(f"surrogate alpha must be > 0, got {self.alpha}")
+
+    @property
+    def beta(self) -> float:
+        return 1.0 - 1.0 / self.tau_mem
+
+    @property
+    def surrogate_alpha(self) -> float:
+        return DEFAULT_ALPHA[self.surrogate] if self.alpha is None else float(self.alpha)
+
+
+class LIF(nn.Module):
+    """LIF neurons unrolled over the leading time axis.
+
+    ``v <- beta v + I``; spike when ``v >= v_th``; then hard reset to ``v_reset`` or soft reset ``v -= v_th``.
+    The reset is detached from the graph (the usual choice; the surrogate carries the gradient).
+    State starts from rest on every call, so one call is one complete inference.
+    """
+
+    def __init__(self, config: LIFConfig | None = None) -> None:
+        super().__init__()
+        self.config = config or LIFConfig()
+        self._spike = _SPIKE_FNS[self.config.surrogate].apply
+        self._alpha = self.config.surrogate_alpha
+
+    def forward(self, current: th.Tensor, time_steps: int | None = None) -> th.Tensor:
+        """``current``: ``(T, batch, n)`` or, with ``time_steps`` given, a constant ``(batch, n)`` input."""
+        cfg = self.config
+        if time_steps is None:
+            steps = current.unbind(0)
+        else:
+            steps = (current,) * time_steps
+        beta, v_th, v_reset = cfg.beta, cfg.v_threshold, cfg.v_reset
+        rest = 0.0 if v_reset is None else v_reset
+        out = []
+        v: th.Tensor | None = None
+        for cur in steps:
+            if v is None:  # first step from rest: skip the multiply by zero
+                v = cur + beta * rest if rest else cur
+            else:
+                v = v * beta + cur
+            s = self._spike(v - v_th, self._alpha)
+            out.append(s)
+            sd = s.detach()
+            if v_reset is None:
+                v = v - sd * v_th
+            elif rest:
+                v = v + sd * (rest - v.detach())
+            else:
+                v = v * (1.0 - sd)
+        return th.stack(out, 0)
+
+
+class PopulationEncoder(nn.Module):
+    """Gaussian receptive fields: each observation dimension drives ``pop_size`` input currents.
+
+    Centres are spread evenly over ``[-value_range, value_range]``; this is the deterministic part of
+    PopSAN's encoder, injected as current at every time step.
+    """
+
+    def __init__(self, obs_dim: int, pop_size: int = 10, value_range: float = 3.0) -> None:
+        super().__init__()
+        if pop_size < 2:
+            raise ValueError(f"pop_size must be >= 2, got {pop_size}")
+        if not value_range > 0:
+            raise ValueError(f"pop_range must be > 0, got {value_range}")
+        centres = th.linspace(-value_range, value_range, pop_size)
+        self.register_buffer("centres", centres.repeat(obs_dim, 1))
+        self.sigma = float(2 * value_range / (pop_size - 1))
+        self.out_dim = obs_dim * pop_size
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        d = (obs.unsqueeze(-1) - self.centres) / self.sigma
+        return th.exp(-0.5 * d * d).flatten(-2)

@@ -1,0 +1,134 @@
+"""The spiking actor and SpikingTD3Policy: shapes, ranges, gradients, the MZI hook and bad input."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.utils import ConstantSchedule
+from torch import nn
+
+from sb3_photonic_snn import PhotonicSNNTD3, SpikingTD3Policy
+
+OBS = spaces.Box(-5.0, 5.0, (6,), np.float32)
+ACT = spaces.Box(np.array([-3.0, 0.5, -0.1], np.float32), np.array([1.0, 2.5, 0.1], np.float32))
+
+
+def make_policy(**kwargs) -> SpikingTD3Policy:
+    return SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), **kwargs)
+
+
+@pytest.mark.parametrize("T", [1, 2, 4])
+@pytest.mark.parametrize("batch", [1, 256])
+def test_actor_shape_and_range(T, batch):
+    policy = make_policy(time_steps=T, v_threshold=0.2)
+    obs = th.as_tensor(np.stack([OBS.sample() for _ in range(batch)]))
+    with th.no_grad():
+        squashed = policy.actor(obs)
+    assert squashed.shape == (batch, 3)
+    assert squashed.abs().max() <= 1.0
+    actions, _ = policy.predict(obs.numpy(), deterministic=True)
+    assert actions.shape == (batch, 3)
+    assert np.all(actions >= ACT.low - 1e-6) and np.all(actions <= ACT.high + 1e-6)
+    # SB3's rescaling maps tanh outputs onto the non-unit bounds
+    expected = ACT.low + 0.5 * (squashed.numpy() + 1.0) * (ACT.high - ACT.low)
+    np.testing.assert_allclose(actions, expected, atol=1e-5)
+
+
+@pytest.mark.parametrize("T", [1, 4])
+def test_surrogate_gradient_reaches_first_layer(T):
+    policy = make_policy(time_steps=T)
+    obs = th.randn(64, 6) * 3
+    policy.actor(obs).sum().backward()
+    grad = policy.actor.linears[0].weight.grad
+    assert grad is not None and grad.abs().sum() > 0
+
+
+@pytest.mark.parametrize("surrogate", ["atan", "sigmoid"])
+def test_surrogates_and_soft_reset_build(surrogate):
+    policy = make_policy(time_steps=3, surrogate=surrogate, surrogate_alpha=3.0, v_reset=None)
+    out = policy.actor(th.randn(8, 6))
+    out.sum().backward()
+    assert policy.actor.linears[0].weight.grad.abs().sum() > 0
+
+
+def test_population_encoding():
+    policy = make_policy(time_steps=2, encoding="population", pop_size=5)
+    assert policy.actor.linears[0].in_features == 6 * 5
+    assert policy.actor(th.randn(4, 6)).shape == (4, 3)
+
+
+def test_firing_rates_exposed():
+    policy = make_policy(time_steps=4)
+    assert policy.firing_rates() == []
+    policy.actor(th.randn(32, 6) * 4)
+    rates = policy.firing_rates()
+    assert len(rates) == 2 and all(0.0 <= r <= 1.0 for r in rates)
+    assert rates[0] > 0
+
+
+class FixedMatrix(nn.Module):
+    def __init__(self, weight: th.Tensor, bias: th.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("weight", weight.clone())
+        self.register_buffer("bias", bias.clone())
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return x @ self.weight.T + self.bias
+
+
+def test_set_mzi_layer_with_fixed_matrix():
+    policy = make_policy(time_steps=2, net_arch=dict(pi=[16, 16], qf=[8]))
+    obs = th.randn(32, 6) * 4
+    weight, bias = policy.mzi_layer_weight()
+    assert weight.shape == (16, 16) and bias.shape == (16,)
+    before = policy.actor(obs).detach()
+    # the same matrix as a fixed module gives the same actions
+    policy.set_mzi_layer(FixedMatrix(weight, bias))
+    np.testing.assert_allclose(policy.actor(obs).detach(), before, atol=1e-6)
+    np.testing.assert_allclose(policy.actor_target(obs).detach(), policy.actor_target(obs).detach())
+    # an L2 that drives every neuron above threshold: L2 spikes all the time, the action is tanh(head(1))
+    policy.set_mzi_layer(FixedMatrix(th.zeros(16, 16), th.full((16,), 5.0)), which="actor")
+    head = policy.actor.head
+    expected = th.tanh(head.weight.sum(1) + head.bias).expand(32, 3)
+    np.testing.assert_allclose(policy.actor(obs).detach(), expected.detach(), atol=1e-6)
+    assert policy.actor.firing_rates()[1] == 1.0
+    # the software weight is still what mzi_layer_weight reports, and the target was left alone
+    np.testing.assert_array_equal(policy.mzi_layer_weight()[0], weight)
+    assert isinstance(policy.actor_target.mzi_layer, FixedMatrix)
+    assert not th.allclose(policy.actor_target(obs), policy.actor(obs))
+    policy.restore_software_mzi_layer()
+    np.testing.assert_allclose(policy.actor(obs).detach(), before, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(time_steps=0), "time_steps"),
+        (dict(surrogate="relu"), "surrogate"),
+        (dict(mzi_layer=2), "mzi_layer"),
+        (dict(mzi_layer=0), "mzi_layer"),
+        (dict(encoding="morse"), "encoding"),
+        (dict(tau_mem=0.5), "tau_mem"),
+    ],
+)
+def test_bad_input_raises_value_error(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        make_policy(**kwargs)
+
+
+def test_non_box_action_space_raises_value_error():
+    with pytest.raises(ValueError, match="Box"):
+        SpikingTD3Policy(OBS, spaces.Discrete(3), ConstantSchedule(1e-3))
+    with pytest.raises(ValueError, match="action space"):
+        PhotonicSNNTD3("SpikingMlpPolicy", gym.make("CartPole-v1"))
+
+
+@pytest.mark.parametrize("arch", [[64], [400, 300], [], [8, 8, 8]])
+def test_any_net_arch_works(arch):
+    policy = make_policy(net_arch=dict(pi=arch, qf=[8]), time_steps=2)
+    assert policy.actor(th.randn(5, 6)).shape == (5, 3)
+    assert policy.has_mzi_layer == (len(arch) >= 2)
+    if len(arch) < 2:
+        with pytest.raises(ValueError, match="nothing to map"):
+            policy.mzi_layer_weight()
