@@ -21,9 +21,9 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.noise import NormalActionNoise
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import OUT_DIR, write_json  # noqa: E402
+from _common import OUT_DIR, write_json
 
-from sb3_photonic_snn import PhotonicSNNTD3  # noqa: E402
+from sb3_photonic_snn import PhotonicSNNTD3
 
 ZOO = {
     "Pendulum-v1": dict(gamma=0.98, buffer_size=200_000, learning_starts=10_000),
@@ -121,8 +121,10 @@ def main() -> None:
         mean = np.mean([[c[1] for c in r["curve"]] for r in runs], axis=0)
         summary[policy] = {str(s): round(float(m), 1) for s, m in zip(steps, mean, strict=True)}
     name = f"learn_{args.env}{args.tag}"
-    out = write_json(f"{name}.json", {"command": " ".join(sys.argv), "args": vars(args),
-                                       "mean_eval_reward": summary, "runs": results})
+    out = write_json(
+        f"{name}.json",
+        {"command": " ".join(sys.argv), "args": vars(args), "mean_eval_reward": summary, "runs": results},
+    )
     plot(results, args.env, OUT_DIR / f"{name}.png")
     print(f"wrote {out}")
     for policy, row in summary.items():

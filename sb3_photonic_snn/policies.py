@@ -8,6 +8,7 @@ on all T spike vectors at once, so "batch" there is ``T * batch``.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any, Literal
 
 import torch as th
@@ -88,7 +89,7 @@ class SpikingActor(BasePolicy):
         else:
             self.encoder = nn.Identity()
         sizes = [in_dim, *self.net_arch]
-        self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+        self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
         self.neurons = nn.ModuleList(LIF(self.lif_config) for _ in self.net_arch)
         self.head = nn.Linear(sizes[-1], get_action_dim(action_space))
         self._software_mzi: nn.Linear | None = None
@@ -276,7 +277,11 @@ class SpikingTD3Policy(TD3Policy):
     # --- the MZI-layer hook, for actor and target actor together ------------------------------------------
 
     def _actors(self, which: MziWhich) -> list[SpikingActor]:
-        choices = {"both": [self.actor, self.actor_target], "actor": [self.actor], "target": [self.actor_target]}
+        choices = {
+            "both": [self.actor, self.actor_target],
+            "actor": [self.actor],
+            "target": [self.actor_target],
+        }
         if which not in choices:
             raise ValueError(f"which must be one of {tuple(choices)}, got {which!r}")
         return choices[which]

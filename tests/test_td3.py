@@ -13,9 +13,7 @@ def params_finite(model) -> bool:
     return all(th.isfinite(p).all() for p in model.policy.parameters())
 
 
-@pytest.mark.parametrize(
-    ("env_id", "T"), [("Pendulum-v1", 1), ("HalfCheetah-v4", 4)]
-)
+@pytest.mark.parametrize(("env_id", "T"), [("Pendulum-v1", 1), ("HalfCheetah-v4", 4)])
 def test_learn_2000_steps_no_nan(env_id, T):
     model = PhotonicSNNTD3(
         "SpikingMlpPolicy", env_id, learning_starts=500, policy_kwargs=dict(time_steps=T), seed=0

@@ -1,0 +1,33 @@
+"""The photonic chip: MZI meshes, the backend protocol, a simulated chip and an energy model.
+
+Nothing in this package imports RL code; a lab driver replaces :class:`SimulatedChip` by implementing
+:class:`PhotonicBackend`.
+"""
+
+from sb3_photonic_snn.photonics.chip import PRESETS, ChipConfig, PhaseLaw, PhotonicBackend, SimulatedChip
+from sb3_photonic_snn.photonics.energy import EnergySpec, estimate
+from sb3_photonic_snn.photonics.mesh import TOPOLOGIES, MeshLayout, Topology, clements_decompose
+from sb3_photonic_snn.photonics.programming import (
+    cosine_similarity,
+    expressivity_ceiling,
+    fit_gain,
+    program,
+)
+
+__all__ = [
+    "PRESETS",
+    "TOPOLOGIES",
+    "ChipConfig",
+    "EnergySpec",
+    "MeshLayout",
+    "PhaseLaw",
+    "PhotonicBackend",
+    "SimulatedChip",
+    "Topology",
+    "clements_decompose",
+    "cosine_similarity",
+    "estimate",
+    "expressivity_ceiling",
+    "fit_gain",
+    "program",
+]

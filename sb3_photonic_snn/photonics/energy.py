@@ -1,0 +1,82 @@
+"""Throughput, power, efficiency and latency estimates of a weight-stationary MZI layer.
+
+Every figure here comes from a model with stated parameters, not from a measurement; reports label them
+"estimate".  The ``paper`` preset reproduces the paper's chip (about 2.5 TOPS, 1.8 W, 19.55 mm^2, 120 ps).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+C_M_PER_S = 299_792_458.0
+
+
+@dataclass(frozen=True)
+class EnergySpec:
+    """Parameters of the energy/latency model (SI units unless the name says otherwise)."""
+
+    n: int = 16
+    n_heaters: int = 152
+    modulation_rate_hz: float = 4.883e9
+    heater_power_mw: float = 4.0  # mean per heater; replaced by the programmed voltages when given
+    laser_optical_mw: float = 100.0
+    laser_wall_plug_efficiency: float = 0.2
+    modulator_mw_per_channel: float = 20.0
+    detector_tia_mw_per_channel: float = 10.0
+    dac_adc_mw_per_channel: float = 13.25  # one DAC and one ADC per channel
+    area_mm2: float = 2.37 * 8.25
+    optical_path_mm: float = 8.25
+    group_index: float = 4.36
+    electronics_latency_ps: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if not np.isfinite(value) or value < 0:
+                raise ValueError(f"EnergySpec.{f.name} must be finite and >= 0, got {value}")
+        if self.n < 1 or self.modulation_rate_hz <= 0 or self.area_mm2 <= 0:
+            raise ValueError("EnergySpec needs n >= 1, modulation_rate_hz > 0 and area_mm2 > 0")
+        if not 0 < self.laser_wall_plug_efficiency <= 1:
+            raise ValueError("laser_wall_plug_efficiency must lie in (0, 1]")
+
+    @staticmethod
+    def preset(name: str) -> EnergySpec:
+        if name == "paper":
+            return EnergySpec()
+        raise ValueError(f"unknown energy preset {name!r}; choose 'paper'")
+
+
+def estimate(spec: EnergySpec, heater_power_w: float | None = None) -> dict[str, Any]:
+    """Model estimates for one chip; ``heater_power_w`` (from the programmed voltages) overrides the
+    spec's mean heater power."""
+    ops = 2 * spec.n**2 * spec.modulation_rate_hz
+    heaters = (
+        spec.n_heaters * spec.heater_power_mw * 1e-3 if heater_power_w is None else float(heater_power_w)
+    )
+    power = {
+        "heaters_w": heaters,
+        "laser_w": spec.laser_optical_mw * 1e-3 / spec.laser_wall_plug_efficiency,
+        "modulators_w": spec.n * spec.modulator_mw_per_channel * 1e-3,
+        "detectors_tia_w": spec.n * spec.detector_tia_mw_per_channel * 1e-3,
+        "dac_adc_w": spec.n * spec.dac_adc_mw_per_channel * 1e-3,
+    }
+    total = sum(power.values())
+    optical_ps = spec.optical_path_mm * 1e-3 * spec.group_index / C_M_PER_S * 1e12
+    return {
+        "kind": "estimate",
+        "throughput_tops": ops / 1e12,
+        "power_w": {**power, "total_w": total},
+        "tops_per_w": ops / 1e12 / total,
+        "tops_per_mm2": ops / 1e12 / spec.area_mm2,
+        "energy_per_op_pj": total / ops * 1e12,
+        "latency_ps": {
+            "optical": optical_ps,
+            "electronics": spec.electronics_latency_ps,
+            "total": optical_ps + spec.electronics_latency_ps,
+        },
+        "spec": dataclasses.asdict(spec),
+    }

@@ -1,0 +1,248 @@
+"""MZI transfer matrices, mesh layouts and the ideal (differentiable) models of the two topologies.
+
+Conventions (see ``../shared/design.md``):
+
+* An MZI is coupler - push-pull phase ``theta`` - coupler, followed by a fixed output crossing and a fixed
+  ``-i`` phase, chosen so that the ideal device is exactly the real rotation ``R(theta/2)`` on its two
+  waveguides.  Its bar transmission ``cos(theta/2)`` lies in [-1, 1]; an attenuator is one such MZI with one
+  output dropped, so attenuators are signed.
+* ``paper``: an (N+1)-mode rectangular mesh of N(N+1)/2 MZIs; inputs enter modes 0..N-1, outputs 0..N-1
+  are read through N attenuators: ``W ~ g * D * O[:N, :N]``.  152 controls at N=16.
+* ``svd``: ``W = g * M_u * D * M_v`` with two N-mode rectangular meshes and N signed attenuators between
+  them.  The signs of the attenuators absorb the det = -1 cases, so no extra sign flip is needed.
+  N(N-1) + N controls (256 at N=16); exact for any real W.
+
+Controls are ordered: first mesh(es) in light-propagation order, then the attenuators.  Nothing here knows
+about RL.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+import torch as th
+
+TOPOLOGIES = ("paper", "svd")
+
+
+@dataclass(frozen=True)
+class MeshLayout:
+    """A rectangular mesh on ``modes`` waveguides: MZI ``k`` acts on modes ``(top[k], top[k] + 1)``.
+
+    MZIs are listed column by column; ``columns[c]`` is the slice of MZIs in column ``c``.
+    """
+
+    modes: int
+    top: np.ndarray
+    column_slices: tuple[tuple[int, int], ...]
+
+    @property
+    def n_mzis(self) -> int:
+        return len(self.top)
+
+    @staticmethod
+    def rectangular(modes: int) -> MeshLayout:
+        tops, slices, start = [], [], 0
+        for col in range(modes):
+            col_tops = list(range(col % 2, modes - 1, 2))
+            tops.extend(col_tops)
+            slices.append((start, start + len(col_tops)))
+            start += len(col_tops)
+        return MeshLayout(modes, np.asarray(tops, dtype=np.int64), tuple(s for s in slices if s[1] > s[0]))
+
+
+def rotation_blocks(theta: th.Tensor) -> th.Tensor:
+    """Ideal MZI blocks ``R(theta/2)`` as ``(..., 2, 2)`` real tensors."""
+    c, s = th.cos(theta / 2), th.sin(theta / 2)
+    return th.stack([th.stack([c, -s], -1), th.stack([s, c], -1)], -2)
+
+
+def mzi_blocks(
+    theta: th.Tensor, eps_in: th.Tensor | None = None, eps_out: th.Tensor | None = None
+) -> th.Tensor:
+    """Physical MZI blocks (complex) with coupler split-ratio errors ``eps`` (radians off pi/4).
+
+    With ``eps = 0`` this equals :func:`rotation_blocks` exactly (as complex numbers).
+    """
+    theta = theta.to(th.float64)
+    zero = th.zeros_like(theta)
+    eps_in = zero if eps_in is None else eps_in
+    eps_out = zero if eps_out is None else eps_out
+
+    def coupler(eps: th.Tensor) -> th.Tensor:
+        c = th.cos(math.pi / 4 + eps).to(th.complex128)
+        s = 1j * th.sin(math.pi / 4 + eps).to(th.complex128)
+        return th.stack([th.stack([c, s], -1), th.stack([s, c], -1)], -2)
+
+    ph = th.exp(1j * theta.to(th.complex128) / 2)
+    shifter = th.diag_embed(th.stack([ph, ph.conj()], -1))
+    crossing = th.tensor([[0, -1j], [-1j, 0]], dtype=th.complex128)  # -i times the output swap
+    return crossing @ coupler(eps_out) @ shifter @ coupler(eps_in)
+
+
+def apply_mesh(layout: MeshLayout, blocks: th.Tensor, state: th.Tensor) -> th.Tensor:
+    """Send ``state`` (modes, k) through the mesh column by column; ``blocks`` is (n_mzis, 2, 2).
+
+    The MZIs of one column sit on contiguous mode pairs, so each column is one batched 2x2 matmul on a
+    reshaped slice: no index ops.
+    """
+    if blocks.dtype != state.dtype:
+        state = state.to(blocks.dtype)
+    k = state.shape[1]
+    for start, stop in layout.column_slices:
+        first = int(layout.top[start])
+        m = stop - start
+        hi = first + 2 * m
+        pairs = state[first:hi].reshape(m, 2, k)
+        b = blocks[start:stop, :, :, None]
+        upper, lower = pairs[:, 0], pairs[:, 1]
+        mixed = th.stack(
+            [b[:, 0, 0] * upper + b[:, 0, 1] * lower, b[:, 1, 0] * upper + b[:, 1, 1] * lower], 1
+        )
+        mixed = mixed.reshape(2 * m, k)
+        state = th.cat([state[:first], mixed, state[hi:]]) if (first or hi < layout.modes) else mixed
+    return state
+
+
+def mesh_matrix(layout: MeshLayout, blocks: th.Tensor) -> th.Tensor:
+    """Transfer matrix (modes, modes) of a mesh with the given MZI blocks."""
+    eye = th.eye(layout.modes, dtype=blocks.dtype, device=blocks.device)
+    return apply_mesh(layout, blocks, eye)
+
+
+@dataclass(frozen=True)
+class Topology:
+    """Which MZIs and attenuators a chip of a given topology and size has, and how they combine."""
+
+    name: str
+    n: int
+    meshes: tuple[MeshLayout, ...] = field(repr=False)
+
+    @staticmethod
+    def build(name: str, n: int) -> Topology:
+        if name not in TOPOLOGIES:
+            raise ValueError(f"unknown topology {name!r}; choose one of {TOPOLOGIES}")
+        if not isinstance(n, int) or n < 2:
+            raise ValueError(f"mesh size n must be an int >= 2, got {n!r}")
+        if name == "paper":
+            return Topology(name, n, (MeshLayout.rectangular(n + 1),))
+        layout = MeshLayout.rectangular(n)
+        return Topology(name, n, (layout, layout))
+
+    @cached_property
+    def n_mesh_controls(self) -> int:
+        return sum(m.n_mzis for m in self.meshes)
+
+    @property
+    def n_controls(self) -> int:
+        return self.n_mesh_controls + self.n
+
+    def split(self, values: th.Tensor) -> tuple[list[th.Tensor], th.Tensor]:
+        """Split a per-control vector into per-mesh parts and the attenuator part."""
+        parts, start = [], 0
+        for mesh in self.meshes:
+            parts.append(values[..., start : start + mesh.n_mzis])
+            start += mesh.n_mzis
+        return parts, values[..., start:]
+
+    def compose(self, mesh_blocks: list[th.Tensor], atten: th.Tensor) -> th.Tensor:
+        """The chip's N x N field transfer from per-mesh MZI blocks and attenuator transmissions."""
+        n = self.n
+        if self.name == "paper":
+            full = mesh_matrix(self.meshes[0], mesh_blocks[0])
+            return atten[:, None] * full[:n, :n]
+        m_v = mesh_matrix(self.meshes[0], mesh_blocks[0])
+        m_u = mesh_matrix(self.meshes[1], mesh_blocks[1])
+        return m_u @ (atten[:, None] * m_v)
+
+    def ideal_matrix(self, phases: th.Tensor) -> th.Tensor:
+        """Differentiable ideal model: phases (n_controls,) in, real N x N transfer out."""
+        if phases.shape != (self.n_controls,):
+            raise ValueError(f"expected {self.n_controls} phases for {self}, got shape {tuple(phases.shape)}")
+        mesh_phases, atten_phases = self.split(phases)
+        blocks = [rotation_blocks(p) for p in mesh_phases]
+        return self.compose(blocks, th.cos(atten_phases / 2))
+
+    @cached_property
+    def control_positions(self) -> np.ndarray:
+        """(x, y) layout position of each heater, used for thermal crosstalk between neighbours."""
+        pos, x0 = [], 0
+        for mesh in self.meshes:
+            for col, (start, stop) in enumerate(mesh.column_slices):
+                pos.extend((x0 + col, 2 * int(t) + 1) for t in mesh.top[start:stop])
+            x0 += len(mesh.column_slices) + 1
+        x_att = x0 if self.name == "paper" else len(self.meshes[0].column_slices)
+        pos.extend((x_att + 0.5, 2 * i + 1) for i in range(self.n))
+        return np.asarray(pos, dtype=np.float64)
+
+    def neighbour_matrix(self) -> np.ndarray:
+        """0/1 matrix marking heaters side by side in the same column (one MZI pitch apart)."""
+        p = self.control_positions
+        same_col = np.isclose(p[:, None, 0], p[None, :, 0])
+        adjacent = np.isclose(np.abs(p[:, None, 1] - p[None, :, 1]), 2.0)
+        return (same_col & adjacent).astype(np.float64)
+
+
+# --- exact programming: real Clements decomposition -----------------------------------------------------
+
+
+def _givens(theta: float) -> np.ndarray:
+    c, s = math.cos(theta / 2), math.sin(theta / 2)
+    return np.array([[c, -s], [s, c]])
+
+
+def clements_decompose(orth: np.ndarray, signs_at: str = "output") -> tuple[np.ndarray, np.ndarray]:
+    """Mesh phases and signs with ``orth == diag(signs) @ mesh(phases)`` (or ``mesh(phases) @ diag(signs)``
+    with ``signs_at="input"``), the mesh being :meth:`MeshLayout.rectangular` and phases in [0, 4 pi).
+
+    Real version of Clements et al. (2016): null the lower triangle by alternating column and row
+    rotations.  What is left is a +-1 diagonal ``D``; it passes through a rotation at the cost of negating
+    that rotation's angle where the two signs differ, so it can be moved to either end of the mesh, where
+    the chip's signed attenuators absorb it.
+    """
+    if signs_at not in ("output", "input"):
+        raise ValueError(f"signs_at must be 'output' or 'input', got {signs_at!r}")
+    u = np.array(orth, dtype=np.float64)
+    n = u.shape[0]
+    if u.ndim != 2 or u.shape != (n, n) or not np.allclose(u @ u.T, np.eye(n), atol=1e-8):
+        raise ValueError("clements_decompose needs a real orthogonal square matrix")
+    right: list[tuple[int, float]] = []  # u <- u @ G^T on columns (k, k+1)
+    left: list[tuple[int, float]] = []  # u <- G @ u on rows (k, k+1)
+    for i in range(n - 1):
+        for j in range(i + 1):
+            if i % 2 == 0:
+                r, k = n - 1 - j, i - j
+                theta = 2 * math.atan2(u[r, k], u[r, k + 1])
+                u[:, k : k + 2] = u[:, k : k + 2] @ _givens(theta).T
+                right.append((k, theta))
+            else:
+                r, col = n - 1 - i + j, j
+                theta = 2 * math.atan2(-u[r, col], u[r - 1, col])
+                u[r - 1 : r + 1, :] = _givens(theta) @ u[r - 1 : r + 1, :]
+                left.append((r - 1, theta))
+    signs = np.where(np.diag(u) < 0, -1.0, 1.0)
+    # orth = H_1^T..H_p^T D G_m..G_1: light meets G_1 first and H_1^T (= R(-theta)) last.
+    flip_out = signs_at == "output"
+    sequence = [(k, t if flip_out else t * signs[k] * signs[k + 1]) for k, t in right]
+    sequence += [(k, -t * signs[k] * signs[k + 1] if flip_out else -t) for k, t in reversed(left)]
+    return _place(MeshLayout.rectangular(n), sequence), signs
+
+
+def _place(layout: MeshLayout, sequence: list[tuple[int, float]]) -> np.ndarray:
+    """Put a propagation-ordered list of (top mode, phase) into layout slots by earliest free column."""
+    slot = {}
+    for col, (start, stop) in enumerate(layout.column_slices):
+        for idx in range(start, stop):
+            slot[(col, int(layout.top[idx]))] = idx
+    free = [0] * layout.modes
+    phases = np.zeros(layout.n_mzis)
+    for k, theta in sequence:
+        col = max(free[k], free[k + 1])
+        if (col, k) not in slot:  # keep the rectangular parity: wait one column
+            col += 1
+        phases[slot[(col, k)]] = theta
+        free[k] = free[k + 1] = col + 1
+    return np.mod(phases, 4 * math.pi)
