@@ -14,7 +14,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 import torch as th
 
-from sb3_photonic_snn.photonics.mesh import Topology, mzi_blocks, rotation_blocks
+from sb3_photonic_snn.photonics.mesh import CROSSING, Topology, couplers, mzi_from_couplers, rotation_blocks
 
 PRESETS = ("ideal", "typical", "paper")
 PHASE_LAWS = ("power", "linear")
@@ -186,8 +186,13 @@ class SimulatedChip:
         rng = np.random.default_rng(self.seed)
         self._offsets0 = rng.uniform(0, 2 * math.pi, nc) if cfg.phase_offsets else np.zeros(nc)
         self._eps = rng.normal(0.0, cfg.split_error_std, (2, nc)) if cfg.split_error_std else None
-        neighbours = self.topology.neighbour_matrix()
-        self._coupling = th.as_tensor(np.eye(nc) + cfg.crosstalk * neighbours) if cfg.crosstalk else None
+        self._couplers = None
+        if self._eps is not None:  # fixed at fabrication: build the coupler matrices once
+            eps_in, eps_out = (th.as_tensor(e) for e in self._eps)
+            self._couplers = (couplers(eps_in), CROSSING @ couplers(eps_out))
+        # crosstalk as a sparse list of (heater, neighbour) pairs: a dense matmul costs O(controls^2)
+        pairs = np.nonzero(self.topology.neighbour_matrix())
+        self._neighbours = tuple(th.as_tensor(p) for p in pairs) if cfg.crosstalk else None
         self._amp_loss = 10 ** (-cfg.loss_db_per_mzi / 20)
         self._noise = th.Generator().manual_seed(self.seed + 1)
         self._drift_rng = np.random.default_rng(self.seed + 2)
@@ -263,8 +268,9 @@ class SimulatedChip:
     def phases(self) -> th.Tensor:
         """Total phase of each shifter: offset + crosstalk-coupled drive phase."""
         drive = th.as_tensor(self.config.law.phase(self.applied_voltages()), dtype=th.float64)
-        if self._coupling is not None:
-            drive = self._coupling @ drive
+        if self._neighbours is not None:
+            heater, neighbour = self._neighbours
+            drive = drive.index_add(0, heater, drive[neighbour], alpha=self.config.crosstalk)
         return drive + th.as_tensor(self.offsets)
 
     def field_matrix(self) -> th.Tensor:
@@ -276,13 +282,14 @@ class SimulatedChip:
     def _build(self, phases: th.Tensor) -> th.Tensor:
         topo = self.topology
         mesh_phases, atten_phases = topo.split(phases)
-        if self._eps is None:
+        if self._couplers is None:
             blocks = [rotation_blocks(p) for p in mesh_phases]
             atten = th.cos(atten_phases / 2)
         else:
-            eps_in, eps_out = topo.split(th.as_tensor(self._eps[0])), topo.split(th.as_tensor(self._eps[1]))
-            blocks = [mzi_blocks(p, a, b) for p, a, b in zip(mesh_phases, eps_in[0], eps_out[0], strict=True)]
-            atten = mzi_blocks(atten_phases, eps_in[1], eps_out[1])[:, 0, 0]
+            every = mzi_from_couplers(phases, *self._couplers)
+            blocks, atten_blocks = topo.split(every.movedim(0, -1))
+            blocks = [b.movedim(-1, 0) for b in blocks]
+            atten = atten_blocks[0, 0]
         if self._amp_loss != 1.0:
             blocks = [b * self._amp_loss for b in blocks]
             atten = atten * self._amp_loss

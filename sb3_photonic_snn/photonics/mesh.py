@@ -43,6 +43,14 @@ class MeshLayout:
     def n_mzis(self) -> int:
         return len(self.top)
 
+    @cached_property
+    def scatter_index(self) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        """(column, row, col) indices that place every MZI's 4 entries into per-column matrices."""
+        cols = np.concatenate([np.full(b - a, c) for c, (a, b) in enumerate(self.column_slices)])
+        r = np.stack([self.top, self.top, self.top + 1, self.top + 1], 1)
+        k = np.stack([self.top, self.top + 1, self.top, self.top + 1], 1)
+        return th.as_tensor(np.repeat(cols, 4)), th.as_tensor(r.ravel()), th.as_tensor(k.ravel())
+
     @staticmethod
     def rectangular(modes: int) -> MeshLayout:
         tops, slices, start = [], [], 0
@@ -60,39 +68,56 @@ def rotation_blocks(theta: th.Tensor) -> th.Tensor:
     return th.stack([th.stack([c, -s], -1), th.stack([s, c], -1)], -2)
 
 
+def couplers(eps: th.Tensor) -> th.Tensor:
+    """Directional couplers ``[[cos, i sin], [i sin, cos]](pi/4 + eps)`` as ``(..., 2, 2)`` complex."""
+    c = th.cos(math.pi / 4 + eps.to(th.float64)).to(th.complex128)
+    s = 1j * th.sin(math.pi / 4 + eps.to(th.float64)).to(th.complex128)
+    return th.stack([th.stack([c, s], -1), th.stack([s, c], -1)], -2)
+
+
+CROSSING = th.tensor([[0, -1j], [-1j, 0]], dtype=th.complex128)  # -i times the output swap
+
+
+def mzi_from_couplers(theta: th.Tensor, c_in: th.Tensor, out_crossed: th.Tensor) -> th.Tensor:
+    """MZI blocks from precomputed couplers; ``out_crossed`` is the crossing times the output coupler."""
+    ph = th.exp(0.5j * theta.to(th.complex128))
+    # (crossing @ c_out) @ diag(ph, conj ph) @ c_in, with the diagonal applied as a column scaling
+    scaled = out_crossed * th.stack([ph, ph.conj()], -1)[..., None, :]
+    return scaled @ c_in
+
+
 def mzi_blocks(
     theta: th.Tensor, eps_in: th.Tensor | None = None, eps_out: th.Tensor | None = None
 ) -> th.Tensor:
-    """Physical MZI blocks (complex) with coupler split-ratio errors ``eps`` (radians off pi/4).
+    """Physical MZI blocks (complex): coupler, push-pull phase ``theta``, coupler, fixed crossing.
 
-    With ``eps = 0`` this equals :func:`rotation_blocks` exactly (as complex numbers).
+    ``eps`` are coupler angle errors (radians off pi/4).  With ``eps = 0`` this equals
+    :func:`rotation_blocks` to round-off.
     """
     theta = theta.to(th.float64)
-    zero = th.zeros_like(theta)
-    eps_in = zero if eps_in is None else eps_in
-    eps_out = zero if eps_out is None else eps_out
-
-    def coupler(eps: th.Tensor) -> th.Tensor:
-        c = th.cos(math.pi / 4 + eps).to(th.complex128)
-        s = 1j * th.sin(math.pi / 4 + eps).to(th.complex128)
-        return th.stack([th.stack([c, s], -1), th.stack([s, c], -1)], -2)
-
-    ph = th.exp(1j * theta.to(th.complex128) / 2)
-    shifter = th.diag_embed(th.stack([ph, ph.conj()], -1))
-    crossing = th.tensor([[0, -1j], [-1j, 0]], dtype=th.complex128)  # -i times the output swap
-    return crossing @ coupler(eps_out) @ shifter @ coupler(eps_in)
+    eps_in = th.zeros_like(theta) if eps_in is None else eps_in
+    eps_out = th.zeros_like(theta) if eps_out is None else eps_out
+    return mzi_from_couplers(theta, couplers(eps_in), CROSSING @ couplers(eps_out))
 
 
 def apply_mesh(layout: MeshLayout, blocks: th.Tensor, state: th.Tensor) -> th.Tensor:
     """Send ``state`` (modes, k) through the mesh column by column; ``blocks`` is (n_mzis, 2, 2).
 
-    The MZIs of one column sit on contiguous mode pairs, so each column is one batched 2x2 matmul on a
+    The MZIs of one column sit on contiguous mode pairs, so each column is one batched 2x2 product on a
     reshaped slice: no index ops.
     """
     if blocks.dtype != state.dtype:
         state = state.to(blocks.dtype)
     k = state.shape[1]
-    for start, stop in layout.column_slices:
+    if not (blocks.requires_grad or state.requires_grad):  # the simulator: update slices in place
+        state = state.clone()
+        for start, stop in layout.column_slices:
+            first = int(layout.top[start])
+            m = stop - start
+            pairs = state[first : first + 2 * m].view(m, 2, k)
+            pairs.copy_(blocks[start:stop] @ pairs)
+        return state
+    for start, stop in layout.column_slices:  # differentiable: out of place
         first = int(layout.top[start])
         m = stop - start
         hi = first + 2 * m
@@ -107,10 +132,27 @@ def apply_mesh(layout: MeshLayout, blocks: th.Tensor, state: th.Tensor) -> th.Te
     return state
 
 
+DENSE_MAX_MODES = 20
+
+
 def mesh_matrix(layout: MeshLayout, blocks: th.Tensor) -> th.Tensor:
-    """Transfer matrix (modes, modes) of a mesh with the given MZI blocks."""
-    eye = th.eye(layout.modes, dtype=blocks.dtype, device=blocks.device)
-    return apply_mesh(layout, blocks, eye)
+    """Transfer matrix (modes, modes) of a mesh with the given MZI blocks.
+
+    Small meshes are built as one dense matrix per column and multiplied as a balanced tree (a handful
+    of torch calls, since per-call overhead dominates there); large ones column by column (O(n^3)).
+    """
+    if layout.modes > DENSE_MAX_MODES:
+        eye = th.eye(layout.modes, dtype=blocks.dtype, device=blocks.device)
+        return apply_mesh(layout, blocks, eye)
+    n_cols, modes = len(layout.column_slices), layout.modes
+    mats = th.eye(modes, dtype=blocks.dtype, device=blocks.device).repeat(n_cols, 1, 1)
+    mats = mats.index_put(layout.scatter_index, blocks.reshape(-1))
+    while mats.shape[0] > 1:  # later columns multiply from the left
+        odd = mats[-1:] if mats.shape[0] % 2 else None
+        mats = mats[1::2][: mats.shape[0] // 2] @ mats[0::2][: mats.shape[0] // 2]
+        if odd is not None:
+            mats = th.cat([mats, odd])
+    return mats[0]
 
 
 @dataclass(frozen=True)
