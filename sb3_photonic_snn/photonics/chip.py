@@ -216,6 +216,11 @@ class SimulatedChip:
         return self.topology.n_controls
 
     @property
+    def phase_law(self) -> PhaseLaw:
+        """Nominal (datasheet) drive law; optional protocol extension that calibration uses if present."""
+        return self.config.law
+
+    @property
     def voltage_bounds(self) -> tuple[np.ndarray, np.ndarray]:
         nc = self.n_controls
         return np.zeros(nc), np.full(nc, self.config.v_max)

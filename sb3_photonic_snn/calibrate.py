@@ -1,0 +1,112 @@
+"""Command line: map a weight matrix onto a (simulated) chip.
+
+    python -m sb3_photonic_snn.calibrate --weights W.npy --topology paper --preset typical --out DIR \
+        [--iterations N] [--init model|random] [--seed S]
+
+Writes ``voltages.csv``, ``result.json``, ``equivalent.npy`` and ``similarity.png`` to DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from sb3_photonic_snn.calibration import INITS, OBJECTIVES, PROBES, CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_photonic_snn.calibrate", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--weights", required=True, help="target matrix, .npy (out x in), square")
+    p.add_argument("--topology", default="paper", choices=TOPOLOGIES)
+    p.add_argument("--preset", default="typical", choices=PRESETS, help="simulated chip preset")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations (default: 2000)")
+    p.add_argument("--init", default="model", choices=INITS)
+    p.add_argument("--sweeps", type=int, default=None, help="coordinate sweeps before SPGD")
+    p.add_argument("--probe", default="basis", choices=PROBES)
+    p.add_argument("--probe-inputs", help="for --probe data: .npy of real layer inputs (k x in)")
+    p.add_argument("--objective", default="cosine", choices=OBJECTIVES)
+    p.add_argument("--delta", type=float, default=0.1, help="perturbation (rad of drive phase)")
+    p.add_argument("--gain", type=float, default=0.05, help="SPGD step size (rad)")
+    p.add_argument("--tol", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0, help="seed of the calibration")
+    p.add_argument("--chip-seed", type=int, default=0, help="seed of the simulated chip")
+    return p.parse_args(argv)
+
+
+def _load_matrix(path: str, what: str) -> np.ndarray:
+    if not Path(path).is_file():
+        raise ValueError(f"{what} file not found: {path}")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as err:
+        raise ValueError(f"cannot read {what} file {path} as .npy: {err}") from err
+
+
+def run(args: argparse.Namespace) -> CalibrationResult:
+    from sb3_photonic_snn.plots import similarity_curve
+
+    w = _load_matrix(args.weights, "weights")
+    if w.ndim != 2 or w.shape[0] != w.shape[1]:
+        raise ValueError(f"weights must be a square matrix, got shape {w.shape}")
+    chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
+    inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
+    sweeps = args.sweeps if args.sweeps is not None else (2 if args.init == "model" else 0)
+    total = args.iterations + sweeps
+    with tqdm(total=total, desc="calibrating", unit="it", file=sys.stderr) as bar:
+
+        def progress(it: int, cos: float, n_meas: int) -> None:
+            bar.update(1)
+            bar.set_postfix(cos=f"{cos:.4f}", measurements=n_meas)
+
+        result = spgd_calibrate(
+            chip,
+            w,
+            iterations=args.iterations,
+            delta=args.delta,
+            gain=args.gain,
+            probe=args.probe,
+            probe_inputs=inputs,
+            init=args.init,
+            objective=args.objective,
+            sweeps=sweeps,
+            tol=args.tol,
+            seed=args.seed,
+            progress=progress,
+        )
+    out = result.save(args.out)
+    hist = result.cosine_history
+    similarity_curve(
+        {"cosine similarity": (result.measurements_history, hist)},
+        out / "similarity.png",
+        "measurements (input vectors sent through the chip)",
+        f"{args.topology} topology, {args.preset} chip, init={args.init}: final {result.cosine:.4f}",
+    )
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        result = run(args)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(
+        f"cosine similarity {result.cosine:.4f} after {result.n_measurements} measurements "
+        f"({result.wall_time_s:.1f} s); files in {args.out}"
+    )
+    if result.error:
+        print(f"warning: the backend failed mid-run ({result.error}); the best result so far was kept")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

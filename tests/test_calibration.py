@@ -1,0 +1,179 @@
+"""SPGD calibration: works through the protocol alone, converges, saves without pickle, fails clearly."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity
+
+
+class TinyBackend:
+    """A 3x3 'chip' written for this test: W(v) = diag(cos v[:3]) @ rot(v[3]) — not a SimulatedChip."""
+
+    n_inputs = n_outputs = 3
+    n_controls = 4
+
+    def __init__(self, fail_after: int | None = None) -> None:
+        self.v = np.zeros(4)
+        self.calls = 0
+        self.fail_after = fail_after
+
+    @property
+    def voltage_bounds(self):
+        return np.zeros(4), np.full(4, 6.0)
+
+    def set_voltages(self, v):
+        lo, hi = self.voltage_bounds
+        if np.any(v < lo) or np.any(v > hi):
+            raise ValueError("out of bounds")
+        self.v = np.array(v, dtype=float)
+
+    def get_voltages(self):
+        return self.v.copy()
+
+    def matrix(self, v):
+        c, s = np.cos(v[3]), np.sin(v[3])
+        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+        return np.diag(np.cos(v[:3])) @ rot
+
+    def measure(self, x):
+        self.calls += 1
+        if self.fail_after is not None and self.calls > self.fail_after:
+            raise RuntimeError("driver lost the chip")
+        return np.asarray(x) @ self.matrix(self.v).T
+
+
+def test_spgd_works_with_any_conforming_backend():
+    backend = TinyBackend()
+    target = backend.matrix(np.array([0.4, 1.0, 2.0, 0.7]))
+    result = spgd_calibrate(backend, target, iterations=400, init="random", seed=1)
+    assert result.cosine > 0.99  # the toy has near-equivalent local optima (sign flips)
+    assert result.cosine_history[-1] > result.cosine_history[0]
+    assert result.n_measurements == backend.calls * 3
+    start = np.array([0.4, 1.0, 2.0, 0.7]) + 0.4  # explicit voltages near the answer
+    near = spgd_calibrate(backend, target, iterations=400, init=start, seed=1)
+    assert near.cosine > 0.998 and near.settings["init"] == "explicit"
+    assert result.backend["backend"] == "TinyBackend"
+    np.testing.assert_allclose(
+        result.equivalent, result.gain * backend.matrix(result.voltages).T.T, atol=1e-12
+    )
+    assert cosine_similarity(result.equivalent, target) == pytest.approx(result.cosine)
+
+
+def test_backend_failure_keeps_best_result():
+    backend = TinyBackend(fail_after=60)
+    target = backend.matrix(np.array([0.4, 1.0, 2.0, 0.7]))
+    result = spgd_calibrate(backend, target, iterations=400, init="random", seed=1)
+    assert result.error is not None and "driver lost the chip" in result.error
+    assert len(result.cosine_history) < 400
+    assert np.isfinite(result.cosine) and result.cosine >= max(result.cosine_history[:1])
+    assert result.voltages.shape == (4,)
+
+
+def test_model_init_is_exact_on_an_ideal_chip_and_improves_paper_spgd():
+    w = np.random.default_rng(0).normal(size=(6, 6))
+    svd = spgd_calibrate(SimulatedChip("svd", 6, "ideal"), w, iterations=1, init="model", sweeps=0)
+    assert svd.cosine > 0.999999
+    np.testing.assert_allclose(svd.equivalent, w, atol=1e-8)
+    chip = SimulatedChip("paper", 6, ChipConfig(detector_noise=0.002, crosstalk=0.01))
+    rand = spgd_calibrate(chip, w, iterations=150, init="random", seed=0)
+    model = spgd_calibrate(chip, w, iterations=150, init="model", seed=0)
+    assert model.cosine > rand.cosine
+
+
+def test_sweeps_improve_a_typical_chip_and_offsets_table_helps():
+    chip = SimulatedChip("svd", 6, "typical", seed=3)
+    w = np.random.default_rng(1).normal(size=(6, 6))
+    blind = spgd_calibrate(chip, w, iterations=1, init="model", sweeps=0)
+    swept = spgd_calibrate(chip, w, iterations=1, init="model", sweeps=2)
+    assert swept.cosine > blind.cosine + 0.2
+    assert swept.n_measurements > 2 * chip.n_controls * 5 * 6  # every sweep probe is counted
+    known = spgd_calibrate(chip, w, iterations=1, init="model", sweeps=0, offsets=chip.offsets)
+    assert known.cosine > 0.95
+
+
+def test_data_probe_and_nmse_objective():
+    chip = SimulatedChip("svd", 4, "ideal")
+    w = np.random.default_rng(2).normal(size=(4, 4))
+    spikes = (np.random.default_rng(3).random((32, 4)) < 0.4).astype(float)
+    result = spgd_calibrate(
+        chip, w, iterations=50, probe="data", probe_inputs=spikes, objective="nmse", init="model"
+    )
+    assert result.cosine > 0.999
+    assert result.n_measurements % 32 == 0
+
+
+def test_save_load_round_trip_without_pickle(tmp_path):
+    backend = TinyBackend()
+    target = backend.matrix(np.array([0.4, 1.0, 2.0, 0.7]))
+    result = spgd_calibrate(backend, target, iterations=20, init="random")
+    d = result.save(tmp_path / "cal")
+    assert sorted(p.name for p in d.iterdir()) == ["equivalent.npy", "result.json", "voltages.csv"]
+    json.loads((d / "result.json").read_text())
+    loaded = CalibrationResult.load(d)
+    np.testing.assert_array_equal(loaded.voltages, result.voltages)
+    np.testing.assert_array_equal(loaded.equivalent, result.equivalent)
+    assert loaded.cosine_history == result.cosine_history and loaded.backend == result.backend
+    (d / "result.json").write_text("{}")
+    with pytest.raises(ValueError, match="corrupt"):
+        CalibrationResult.load(d)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(target=np.ones((3, 4))), "shape"),
+        (dict(target=np.full((3, 3), np.nan)), "non-finite"),
+        (dict(target=np.zeros((3, 3))), "all zeros"),
+        (dict(iterations=0), "iterations"),
+        (dict(probe="laser"), "probe"),
+        (dict(probe="data"), "probe_inputs"),
+        (dict(init="zeros"), "init"),
+        (dict(init="model"), "topology"),
+        (dict(objective="l1"), "objective"),
+        (dict(delta=-1.0), "delta"),
+    ],
+)
+def test_bad_input_raises_value_error(kwargs, match):
+    args = dict(target=np.eye(3), iterations=5)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        spgd_calibrate(TinyBackend(), **args)
+
+
+def test_calibrate_cli(tmp_path):
+    weights = tmp_path / "W.npy"
+    np.save(weights, np.random.default_rng(0).normal(size=(4, 4)))
+    out = tmp_path / "cal"
+    cmd = [
+        sys.executable,
+        "-m",
+        "sb3_photonic_snn.calibrate",
+        "--weights",
+        str(weights),
+        "--topology",
+        "svd",
+        "--preset",
+        "typical",
+        "--out",
+        str(out),
+        "--iterations",
+        "30",
+        "--init",
+        "model",
+        "--seed",
+        "1",
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "cosine similarity" in done.stdout
+    for name in ("voltages.csv", "result.json", "equivalent.npy", "similarity.png"):
+        assert (out / name).stat().st_size > 0
+    payload = json.loads((out / "result.json").read_text())
+    assert np.isfinite(payload["cosine"]) and payload["backend"]["preset"] == "typical"
+    bad = subprocess.run([*cmd[:4], str(tmp_path / "missing.npy"), *cmd[5:]], capture_output=True, text=True)
+    assert bad.returncode == 2 and "not found" in bad.stderr and "Traceback" not in bad.stderr
