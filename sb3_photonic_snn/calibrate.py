@@ -33,8 +33,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--probe", default="basis", choices=PROBES)
     p.add_argument("--probe-inputs", help="for --probe data: .npy of real layer inputs (k x in)")
     p.add_argument("--objective", default="cosine", choices=OBJECTIVES)
-    p.add_argument("--delta", type=float, default=0.1, help="perturbation (rad of drive phase)")
-    p.add_argument("--gain", type=float, default=0.05, help="SPGD step size (rad)")
+    p.add_argument(
+        "--delta", type=float, default=None, help="perturbation, rad of drive phase (default by init)"
+    )
+    p.add_argument("--gain", type=float, default=None, help="SPGD step size, rad (default by init)")
     p.add_argument("--tol", type=float, default=None)
     p.add_argument("--seed", type=int, default=0, help="seed of the calibration")
     p.add_argument("--chip-seed", type=int, default=0, help="seed of the simulated chip")
@@ -58,8 +60,7 @@ def run(args: argparse.Namespace) -> CalibrationResult:
         raise ValueError(f"weights must be a square matrix, got shape {w.shape}")
     chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
     inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
-    sweeps = args.sweeps if args.sweeps is not None else (2 if args.init == "model" else 0)
-    total = args.iterations + sweeps
+    total = args.iterations + (args.sweeps if args.sweeps is not None else (2 if args.init == "model" else 0))
     with tqdm(total=total, desc="calibrating", unit="it", file=sys.stderr) as bar:
 
         def progress(it: int, cos: float, n_meas: int) -> None:
@@ -76,7 +77,7 @@ def run(args: argparse.Namespace) -> CalibrationResult:
             probe_inputs=inputs,
             init=args.init,
             objective=args.objective,
-            sweeps=sweeps,
+            sweeps=args.sweeps,
             tol=args.tol,
             seed=args.seed,
             progress=progress,

@@ -213,8 +213,8 @@ def spgd_calibrate(
     backend: PhotonicBackend,
     target: np.ndarray,
     iterations: int = 1000,
-    delta: float = 0.1,
-    gain: float = 0.05,
+    delta: float | None = None,
+    gain: float | None = None,
     probe: str = "basis",
     probe_inputs: np.ndarray | None = None,
     init: str | np.ndarray = "random",
@@ -235,12 +235,15 @@ def spgd_calibrate(
     ``u + du`` and ``u - du`` and steps ``u`` against ``(J+ - J-) du`` with Adam moments and a step
     that anneals linearly to 10 % (``optimizer='adam'``), or a 1/sqrt(t) decaying gain (``'decay'``).
     ``delta`` and ``gain`` are in radians of drive
-    phase when a phase law is known, else in volts.
+    phase when a phase law is known, else in volts; by default 0.1 and 0.02 from a random start, and
+    0.03 and 0.01 from a model start (a refinement: large perturbations of all controls at once hide the
+    small gradient near the optimum).
 
     ``init='model'`` programs the ideal-model solution for the backend's topology, using ``offsets`` (a
     per-control phase-offset table from a characterization, radians) or zero offsets if none, then
     ``sweeps`` passes of coordinate-wise exact minimization correct it in situ
-    (default 2 for 'model', 0 otherwise; each control costs ``sweep_points`` probes).  ``init='random'``
+    (default 2 for 'model' without an offset table, else 0; each control costs ``sweep_points`` probes;
+    near the optimum read noise makes sweeps lose more than they gain).  ``init='random'``
     with ``sweeps=0`` is the paper's procedure.
 
     ``probe='basis'`` measures the N unit inputs; ``probe='data'`` sends ``probe_inputs`` (the layer's real
@@ -250,6 +253,9 @@ def spgd_calibrate(
     """
     t_start = time.perf_counter()
     target = np.asarray(target, dtype=np.float64)
+    from_model = isinstance(init, str) and init == "model"
+    delta = (0.03 if from_model else 0.1) if delta is None else delta
+    gain = (0.01 if from_model else 0.02) if gain is None else gain
     _validate(backend, target, iterations, delta, gain, probe, probe_inputs, init, objective, optimizer)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     coords = _Coordinates(backend, phase_law, delta)
@@ -257,7 +263,7 @@ def spgd_calibrate(
     meter = _Probe(backend, target, inputs)
     rng = np.random.default_rng(seed)
     if sweeps is None:
-        sweeps = 2 if (isinstance(init, str) and init == "model") else 0
+        sweeps = 2 if (from_model and offsets is None) else 0
     u = coords.keep_inside(_initial(init, backend, target, coords, rng, topology, offsets), delta)
 
     def loss(cos: float) -> float:

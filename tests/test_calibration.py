@@ -55,7 +55,7 @@ def test_spgd_works_with_any_conforming_backend():
     assert result.cosine_history[-1] > result.cosine_history[0]
     assert result.n_measurements == backend.calls * 3
     start = np.array([0.4, 1.0, 2.0, 0.7]) + 0.4  # explicit voltages near the answer
-    near = spgd_calibrate(backend, target, iterations=400, init=start, seed=1)
+    near = spgd_calibrate(backend, target, iterations=400, init=start, gain=0.05, seed=1)
     assert near.cosine > 0.998 and near.settings["init"] == "explicit"
     assert result.backend["backend"] == "TinyBackend"
     np.testing.assert_allclose(
