@@ -68,15 +68,9 @@ class CalibrationResult:
             "error": self.error,
         }
 
-    def save(self, directory: str | Path) -> Path:
-        d = Path(directory)
-        d.mkdir(parents=True, exist_ok=True)
-        with open(d / "voltages.csv", "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["control", "voltage_v"])
-            writer.writerows((i, repr(float(v))) for i, v in enumerate(self.voltages))
-        np.save(d / "equivalent.npy", np.asarray(self.equivalent, dtype=np.float64), allow_pickle=False)
-        payload = {
+    def to_json(self) -> dict[str, Any]:
+        """Everything but the two arrays, JSON-ready."""
+        return {
             "format": "sb3_photonic_snn.calibration/1",
             "gain": self.gain,
             "cosine": self.cosine,
@@ -90,7 +84,38 @@ class CalibrationResult:
             "settings": self.settings,
             "error": self.error,
         }
-        (d / "result.json").write_text(json.dumps(payload, indent=1))
+
+    @staticmethod
+    def from_json(payload: dict[str, Any], voltages: np.ndarray, equivalent: np.ndarray) -> CalibrationResult:
+        """Inverse of :meth:`to_json`; raises ValueError on missing or malformed fields."""
+        try:
+            return CalibrationResult(
+                voltages=np.asarray(voltages, dtype=np.float64),
+                equivalent=np.asarray(equivalent, dtype=np.float64),
+                gain=float(payload["gain"]),
+                cosine=float(payload["cosine"]),
+                cosine_history=[float(x) for x in payload["cosine_history"]],
+                nmse_history=[float(x) for x in payload["nmse_history"]],
+                measurements_history=[int(x) for x in payload["measurements_history"]],
+                n_measurements=int(payload["n_measurements"]),
+                wall_time_s=float(payload["wall_time_s"]),
+                seed=int(payload["seed"]),
+                backend=dict(payload["backend"]),
+                settings=dict(payload.get("settings", {})),
+                error=payload.get("error"),
+            )
+        except (KeyError, ValueError, TypeError) as err:
+            raise ValueError(f"malformed calibration record: {err!r}") from err
+
+    def save(self, directory: str | Path) -> Path:
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        with open(d / "voltages.csv", "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["control", "voltage_v"])
+            writer.writerows((i, repr(float(v))) for i, v in enumerate(self.voltages))
+        np.save(d / "equivalent.npy", np.asarray(self.equivalent, dtype=np.float64), allow_pickle=False)
+        (d / "result.json").write_text(json.dumps(self.to_json(), indent=1))
         return d
 
     @staticmethod
@@ -105,22 +130,8 @@ class CalibrationResult:
                 rows = list(csv.reader(f))[1:]
             voltages = np.array([float(r[1]) for r in rows])
             equivalent = np.load(d / "equivalent.npy", allow_pickle=False)
-            return CalibrationResult(
-                voltages=voltages,
-                equivalent=equivalent,
-                gain=float(payload["gain"]),
-                cosine=float(payload["cosine"]),
-                cosine_history=[float(x) for x in payload["cosine_history"]],
-                nmse_history=[float(x) for x in payload["nmse_history"]],
-                measurements_history=[int(x) for x in payload["measurements_history"]],
-                n_measurements=int(payload["n_measurements"]),
-                wall_time_s=float(payload["wall_time_s"]),
-                seed=int(payload["seed"]),
-                backend=dict(payload["backend"]),
-                settings=dict(payload.get("settings", {})),
-                error=payload.get("error"),
-            )
-        except (KeyError, ValueError, IndexError, TypeError) as err:
+            return CalibrationResult.from_json(payload, voltages, equivalent)
+        except (ValueError, IndexError) as err:
             raise ValueError(f"corrupt calibration files in {d}: {err}") from err
 
 
@@ -235,8 +246,8 @@ def spgd_calibrate(
     ``u + du`` and ``u - du`` and steps ``u`` against ``(J+ - J-) du`` with Adam moments and a step
     that anneals linearly to 10 % (``optimizer='adam'``), or a 1/sqrt(t) decaying gain (``'decay'``).
     ``delta`` and ``gain`` are in radians of drive
-    phase when a phase law is known, else in volts; by default 0.1 and 0.02 from a random start, and
-    0.03 and 0.01 from a model start (a refinement: large perturbations of all controls at once hide the
+    phase when a phase law is known, else in volts; by default 0.05 and 0.05 from a random start, and
+    0.02 and 0.005 from a model start (a refinement: large perturbations of all controls at once hide the
     small gradient near the optimum).
 
     ``init='model'`` programs the ideal-model solution for the backend's topology, using ``offsets`` (a
@@ -254,8 +265,8 @@ def spgd_calibrate(
     t_start = time.perf_counter()
     target = np.asarray(target, dtype=np.float64)
     from_model = isinstance(init, str) and init == "model"
-    delta = (0.03 if from_model else 0.1) if delta is None else delta
-    gain = (0.01 if from_model else 0.02) if gain is None else gain
+    delta = (0.02 if from_model else 0.05) if delta is None else delta
+    gain = (0.005 if from_model else 0.05) if gain is None else gain
     _validate(backend, target, iterations, delta, gain, probe, probe_inputs, init, objective, optimizer)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     coords = _Coordinates(backend, phase_law, delta)

@@ -1,13 +1,25 @@
-"""PhotonicSNNTD3: SB3's TD3 with a spiking-actor policy alias and firing-rate logging."""
+"""PhotonicSNNTD3: SB3's TD3 with a spiking-actor policy alias, the chip's hardware state, and
+firing-rate logging."""
 
 from __future__ import annotations
 
+import contextlib
+import pathlib
+from collections.abc import Iterator
 from typing import Any, ClassVar
 
+import numpy as np
+import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
+from torch import nn
 
+from sb3_photonic_snn import persistence
+from sb3_photonic_snn.calibration import CalibrationResult
+from sb3_photonic_snn.hardware import LiveMZILayer, PhaseMZILayer, StaticMZILayer
+from sb3_photonic_snn.photonics.chip import PhotonicBackend, SimulatedChip
+from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpikingTD3Policy
 
 
@@ -15,7 +27,11 @@ class PhotonicSNNTD3(TD3):
     """TD3 whose actor may be a spiking network with one layer computed on a photonic chip.
 
     ``"SpikingMlpPolicy"`` selects :class:`SpikingTD3Policy`; ``"MlpPolicy"`` is SB3's ANN ``TD3Policy``,
-    so ANN baselines run through the same class.  Everything else is SB3's TD3.
+    so ANN baselines run through the same class.  The training math is SB3's TD3.
+
+    Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
+    ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
+    the zip; ``load`` restores them (pass ``backend=`` for a chip that is not a ``SimulatedChip``).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -26,6 +42,10 @@ class PhotonicSNNTD3(TD3):
     }
 
     def __init__(self, policy: str | type[TD3Policy], env: Any, *args: Any, **kwargs: Any) -> None:
+        self.hardware_mode: str | None = None
+        self.calibration: CalibrationResult | None = None
+        self.backend: PhotonicBackend | None = None
+        self.mzi_optimizer: th.optim.Optimizer | None = None
         try:
             super().__init__(policy, env, *args, **kwargs)
         except AssertionError as err:  # SB3 asserts on the action space; users deserve a ValueError
@@ -33,11 +53,188 @@ class PhotonicSNNTD3(TD3):
                 raise ValueError(str(err)) from err
             raise
 
+    # --- training -----------------------------------------------------------------------------------------
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         super().train(gradient_steps, batch_size)
+        if self.mzi_optimizer is not None:  # phase-parametrized MZI layer: its own optimizer
+            self.mzi_optimizer.step()
+            self.mzi_optimizer.zero_grad(set_to_none=True)
         self._record_firing_rates()
 
     def _record_firing_rates(self) -> None:
         if isinstance(self.policy, SpikingTD3Policy):
             for i, rate in enumerate(self.policy.firing_rates()):
                 self.logger.record(f"snn/firing_rate_lif{i + 1}", rate)
+
+    # --- the hardware layer -------------------------------------------------------------------------------
+
+    @property
+    def spiking_policy(self) -> SpikingTD3Policy:
+        if not isinstance(self.policy, SpikingTD3Policy):
+            raise ValueError("hardware features need the spiking policy ('SpikingMlpPolicy')")
+        return self.policy
+
+    def install_hardware(self, module: nn.Module) -> None:
+        """Put a hardware module (static, live or phase) in the MZI slot of actor and target actor."""
+        policy = self.spiking_policy
+        policy.restore_software_mzi_layer()
+        policy.set_mzi_layer(module.to(self.device), which="both")
+        self.hardware_mode = getattr(module, "mode", "custom")
+        self.mzi_optimizer = None
+        if isinstance(module, PhaseMZILayer):
+            lr = self.lr_schedule(self._current_progress_remaining)
+            self.mzi_optimizer = th.optim.Adam(module.parameters(), lr=lr)
+
+    def remove_hardware(self) -> None:
+        """Back to the software MZI layer (the calibration and backend are kept)."""
+        self.spiking_policy.restore_software_mzi_layer()
+        self.hardware_mode = None
+        self.mzi_optimizer = None
+
+    @contextlib.contextmanager
+    def software_path(self) -> Iterator[None]:
+        """Within the block the MZI layer is the software Linear; the hardware module comes back after."""
+        policy = self.spiking_policy
+        layer = policy.actor.mzi_layer
+        swapped = layer is not None and not isinstance(layer, nn.Linear)
+        if swapped:
+            policy.restore_software_mzi_layer()
+        try:
+            yield
+        finally:
+            if swapped:
+                policy.set_mzi_layer(layer, which="both")
+
+    def hardware_layer(self, mode: str) -> nn.Module:
+        """A static or live module built from ``self.calibration`` (and ``self.backend`` for live)."""
+        if self.calibration is None:
+            raise ValueError("no calibration yet: map the MZI layer onto a chip first (MZIMappingCallback)")
+        bias = self.spiking_policy.mzi_layer_weight()[1].cpu().numpy()
+        cal = self.calibration
+        if mode == "static":
+            return StaticMZILayer(cal.equivalent, bias)
+        if mode == "live":
+            if self.backend is None:
+                raise ValueError("live mode needs a backend: set model.backend to the chip")
+            self.backend.set_voltages(cal.voltages)
+            return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias)
+        raise ValueError(f"unknown hardware mode {mode!r}; choose 'static' or 'live'")
+
+    def enable_hardware_aware(self, topology: Topology | str) -> PhaseMZILayer:
+        """Train the MZI layer in the topology's phase parametrization from now on (beyond the paper)."""
+        weight, bias = self.spiking_policy.mzi_layer_weight()
+        out_dim, in_dim = weight.shape
+        if out_dim != in_dim:
+            raise ValueError(f"the MZI layer must be square for an N x N chip, got {out_dim}x{in_dim}")
+        topo = Topology.build(topology, out_dim) if isinstance(topology, str) else topology
+        layer = PhaseMZILayer.from_weight(topo, weight.double().cpu().numpy(), bias.cpu().numpy())
+        self.install_hardware(layer)
+        return layer
+
+    def mzi_target_weight(self) -> np.ndarray:
+        """The matrix the chip should realize: the phase layer's weight, else the software weight."""
+        layer = self.spiking_policy.actor.mzi_layer
+        if isinstance(layer, PhaseMZILayer):
+            return layer.weight().detach().double().cpu().numpy()
+        return self.spiking_policy.mzi_layer_weight()[0].double().cpu().numpy()
+
+    # --- persistence --------------------------------------------------------------------------------------
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "calibration", "backend", "mzi_optimizer"]
+
+    def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
+        """SB3's save with the software network in ``policy.pth`` and the chip state beside it."""
+        if not isinstance(path, str | pathlib.Path):
+            raise ValueError("PhotonicSNNTD3.save needs a file path (the hardware entries are appended)")
+        if not isinstance(self.policy, SpikingTD3Policy):
+            super().save(path, *args, **kwargs)
+            return
+        layer = self.policy.actor.mzi_layer
+        with self.software_path():
+            super().save(path, *args, **kwargs)
+        installed = self.hardware_mode is not None and layer is not None and not isinstance(layer, nn.Linear)
+        state, arrays = self._hardware_state(layer if installed else None)
+        if state:
+            persistence.write(persistence.zip_path(path, for_reading=False), state, arrays)
+
+    def _hardware_state(self, layer: nn.Module | None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        state: dict[str, Any] = {}
+        arrays: dict[str, np.ndarray] = {}
+        if self.calibration is not None:
+            state["calibration"] = self.calibration.to_json()
+            arrays["voltages"] = self.calibration.voltages
+            arrays["equivalent"] = self.calibration.equivalent
+        if self.backend is not None:
+            describe = getattr(self.backend, "describe", None)
+            state["backend"] = describe() if callable(describe) else {"backend": type(self.backend).__name__}
+        if layer is not None:
+            state["mode"] = self.hardware_mode
+            if isinstance(layer, PhaseMZILayer):
+                state["phase_layer"] = {
+                    "topology": layer.topology.name,
+                    "n": layer.topology.n,
+                    "log_gain": layer.log_gain.item(),
+                }
+                arrays["phases"] = layer.phases.detach().cpu().numpy()
+                arrays["phase_bias"] = layer.bias.detach().cpu().numpy()
+        if state:
+            state["arrays"] = sorted(arrays)
+        return state, arrays
+
+    @classmethod
+    def load(
+        cls, path: str | pathlib.Path, *args: Any, backend: PhotonicBackend | None = None, **kwargs: Any
+    ):  # type: ignore[override]
+        """SB3's load, then the chip state: static and phase modes come back bit for bit; live mode
+        rebuilds a ``SimulatedChip`` from its description, or uses ``backend``."""
+        model = super().load(path, *args, **kwargs)
+        zpath = persistence.zip_path(path, for_reading=True) if isinstance(path, str | pathlib.Path) else None
+        found = persistence.read(zpath) if zpath is not None else None
+        mode = getattr(model, "hardware_mode", None)
+        model.hardware_mode = None
+        model.calibration, model.backend, model.mzi_optimizer = None, None, None
+        if found is None:
+            if mode is not None:
+                raise ValueError(
+                    f"{zpath}: hardware entry '{persistence.STATE}' is missing (mode was {mode!r})"
+                )
+            return model
+        state, arrays = found
+        try:
+            model._restore_hardware(state, arrays, backend)
+        except KeyError as err:
+            raise ValueError(f"{zpath}: hardware entry '{persistence.STATE}' lacks {err}") from err
+        return model
+
+    def _restore_hardware(
+        self, state: dict[str, Any], arrays: dict[str, np.ndarray], backend: PhotonicBackend | None
+    ) -> None:
+        if "calibration" in state:
+            for name in ("voltages", "equivalent"):
+                if name not in arrays:
+                    raise ValueError(f"hardware entry '{persistence.PREFIX}{name}.npy' is missing")
+            self.calibration = CalibrationResult.from_json(
+                state["calibration"], arrays["voltages"], arrays["equivalent"]
+            )
+        if backend is not None:
+            self.backend = backend
+        elif state.get("backend", {}).get("backend") == "SimulatedChip":
+            self.backend = SimulatedChip.from_description(state["backend"])
+        if self.backend is not None and self.calibration is not None:
+            self.backend.set_voltages(self.calibration.voltages)
+        mode = state.get("mode")
+        if mode is None:
+            return
+        if mode == "phase":
+            meta = state["phase_layer"]
+            topo = Topology.build(meta["topology"], int(meta["n"]))
+            layer = PhaseMZILayer(topo, arrays["phases"], 1.0, arrays["phase_bias"])
+            with th.no_grad():
+                layer.log_gain.fill_(float(meta["log_gain"]))
+            self.install_hardware(layer)
+        elif mode in ("static", "live"):
+            self.install_hardware(self.hardware_layer(mode))
+        else:
+            raise ValueError(f"hardware entry '{persistence.STATE}' has unknown mode {mode!r}")

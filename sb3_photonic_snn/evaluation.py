@@ -1,0 +1,120 @@
+"""Software-vs-hardware comparisons (metric definitions: ``../shared/design.md``).
+
+Each function compares the model's software MZI layer with the hardware module installed in its slot
+(static or live), on the same states.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.monitor import Monitor
+
+from sb3_photonic_snn.callbacks import layer_inputs
+from sb3_photonic_snn.td3 import PhotonicSNNTD3
+
+
+def collect_states(model: PhotonicSNNTD3, env: gym.Env | str, n: int = 1000, seed: int = 0) -> np.ndarray:
+    """``n`` observations visited by the model's deterministic (software) policy, from ``seed``."""
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    env = gym.make(env) if isinstance(env, str) else env
+    states = []
+    obs, _ = env.reset(seed=seed)
+    with model.software_path():
+        while len(states) < n:
+            states.append(np.asarray(obs, dtype=np.float32))
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, _ = env.step(action)
+            if terminated or truncated:
+                obs, _ = env.reset()
+    return np.stack(states)
+
+
+def _actions(model: PhotonicSNNTD3, states: np.ndarray) -> np.ndarray:
+    return model.predict(states, deterministic=True)[0]
+
+
+def action_deviation(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
+    """``|a_hw - a_sw| / (high - low)`` in percent over states and action dimensions: mean, p95, max."""
+    if model.hardware_mode is None:
+        raise ValueError("no hardware layer is installed: there is nothing to compare with software")
+    hw = _actions(model, states)
+    with model.software_path():
+        sw = _actions(model, states)
+    span = model.action_space.high - model.action_space.low
+    dev = 100.0 * np.abs(hw - sw) / span
+    return {
+        "mean_pct": float(dev.mean()),
+        "p95_pct": float(np.percentile(dev, 95)),
+        "max_pct": float(dev.max()),
+        "per_dimension_mean_pct": dev.mean(0).tolist(),
+        "n_states": len(states),
+    }
+
+
+def compare_actions(model_a: PhotonicSNNTD3, model_b: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
+    """Action deviation between two models' installed paths (e.g. static vs live hardware)."""
+    span = model_a.action_space.high - model_a.action_space.low
+    dev = 100.0 * np.abs(_actions(model_a, states) - _actions(model_b, states)) / span
+    return {
+        "mean_pct": float(dev.mean()),
+        "p95_pct": float(np.percentile(dev, 95)),
+        "max_pct": float(dev.max()),
+    }
+
+
+def layer_output_error(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
+    """Per-channel error of the MZI layer's output, normalized by that channel's software range, with a
+    normal fit (mean, std) of all errors.  The layer sees the same (software) input spikes both ways."""
+    if model.hardware_mode is None:
+        raise ValueError("no hardware layer is installed: there is nothing to compare with software")
+    actor = model.spiking_policy.actor
+    with model.software_path():
+        spikes = layer_inputs(model, states)
+        x = th.as_tensor(spikes, dtype=th.float32, device=model.device)
+        with th.no_grad():
+            y_sw = actor.mzi_layer(x).double().cpu().numpy()
+    with th.no_grad():
+        y_hw = actor.mzi_layer(x).double().cpu().numpy()
+    span = y_sw.max(0) - y_sw.min(0)
+    span = np.where(span > 0, span, 1.0)
+    err = (y_hw - y_sw) / span
+    return {
+        "mean": float(err.mean()),
+        "std": float(err.std()),
+        "per_channel_mean": err.mean(0).tolist(),
+        "per_channel_std": err.std(0).tolist(),
+        "errors": err,
+        "software": y_sw,
+        "hardware": y_hw,
+    }
+
+
+def compare_rewards(
+    model: PhotonicSNNTD3, env: gym.Env | str, n_episodes: int = 10, seed: int = 0
+) -> dict[str, Any]:
+    """Software vs hardware return, mean and std over ``n_episodes`` deterministic episodes each."""
+    out = {}
+    for name in ("software", "hardware"):
+        e = Monitor(gym.make(env)) if isinstance(env, str) else env
+        e.reset(seed=seed)
+        if name == "software" or model.hardware_mode is None:
+            with model.software_path():
+                rewards, _ = evaluate_policy(
+                    model, e, n_episodes, deterministic=True, return_episode_rewards=True
+                )
+        else:
+            rewards, _ = evaluate_policy(
+                model, e, n_episodes, deterministic=True, return_episode_rewards=True
+            )
+        out[name] = {
+            "mean": float(np.mean(rewards)),
+            "std": float(np.std(rewards)),
+            "episodes": list(map(float, rewards)),
+        }
+    return out

@@ -1,0 +1,86 @@
+"""Modules that put the MZI layer on the chip: frozen (static), through the chip (live), or
+parametrized by the chip's phases (hardware-aware training).
+
+Each maps ``(batch, in) -> (batch, out)`` as the MZI-layer hook requires.  This module bridges torch
+and the chip; it imports no SB3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_photonic_snn.photonics.chip import PhotonicBackend
+from sb3_photonic_snn.photonics.mesh import Topology
+from sb3_photonic_snn.photonics.programming import program
+
+HARDWARE_MODES = ("static", "live", "phase")
+
+
+class StaticMZILayer(nn.Module):
+    """The hardware-equivalent matrix measured once after calibration, frozen, plus the software bias."""
+
+    mode = "static"
+
+    def __init__(self, equivalent: np.ndarray | th.Tensor, bias: np.ndarray | th.Tensor) -> None:
+        super().__init__()
+        self.register_buffer("equivalent", th.as_tensor(np.asarray(equivalent), dtype=th.float32).clone())
+        self.register_buffer("bias", th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.addmm(self.bias, x, self.equivalent.T)
+
+
+class LiveMZILayer(nn.Module):
+    """Every forward goes through ``backend.measure``: read noise, drift and quantization included.
+
+    The chip is not differentiable, so the backward pass uses the static equivalent matrix
+    (a straight-through estimate): forward = chip reading, gradient = that of ``x @ W_eq^T``.
+    """
+
+    mode = "live"
+
+    def __init__(
+        self, backend: PhotonicBackend, gain: float, equivalent: np.ndarray, bias: np.ndarray
+    ) -> None:
+        super().__init__()
+        self.backend = backend
+        self.gain = float(gain)
+        self.register_buffer("equivalent", th.as_tensor(np.asarray(equivalent), dtype=th.float32).clone())
+        self.register_buffer("bias", th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+        self.calls = 0
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        reading = self.backend.measure(x.detach().cpu().double().numpy())
+        self.calls += 1
+        chip = th.as_tensor(np.asarray(reading) * self.gain, dtype=x.dtype, device=x.device)
+        linear = x @ self.equivalent.T
+        return linear + (chip - linear).detach() + self.bias
+
+
+class PhaseMZILayer(nn.Module):
+    """Weight = ``g * ideal_matrix(phases)``: training moves the chip's phases, so the layer always
+    stays representable on the topology and mapping it loses only what the real chip adds."""
+
+    mode = "phase"
+
+    def __init__(self, topology: Topology, phases: np.ndarray, gain: float, bias: np.ndarray) -> None:
+        super().__init__()
+        self.topology = topology
+        self.phases = nn.Parameter(th.as_tensor(np.asarray(phases), dtype=th.float64).clone())
+        self.log_gain = nn.Parameter(th.tensor(math.log(max(float(gain), 1e-12)), dtype=th.float64))
+        self.bias = nn.Parameter(th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+
+    @staticmethod
+    def from_weight(topology: Topology, weight: np.ndarray, bias: np.ndarray) -> PhaseMZILayer:
+        prog = program(np.asarray(weight, dtype=np.float64), topology)
+        return PhaseMZILayer(topology, prog.phases, prog.gain, bias)
+
+    def weight(self) -> th.Tensor:
+        return (self.log_gain.exp() * self.topology.ideal_matrix(self.phases)).to(th.float32)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.addmm(self.bias, x, self.weight().T)

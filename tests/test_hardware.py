@@ -1,0 +1,200 @@
+"""Hardware in the loop: callbacks, frozen chip layer, live mode, persistence, evaluation."""
+
+import zipfile
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.callbacks import (
+    HardwareSwapCallback,
+    HybridFineTuneCallback,
+    MZIMappingCallback,
+    RecalibrationCallback,
+)
+from sb3_photonic_snn.evaluation import (
+    action_deviation,
+    collect_states,
+    compare_actions,
+    compare_rewards,
+    layer_output_error,
+)
+from sb3_photonic_snn.hardware import LiveMZILayer, PhaseMZILayer, StaticMZILayer
+from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip
+
+KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
+FAST = dict(iterations=30)
+
+
+def model(**kw) -> PhotonicSNNTD3:
+    return PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", learning_starts=100, policy_kwargs=KW, seed=0, **kw
+    )
+
+
+class CountingChip(SimulatedChip):
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.measure_calls = 0
+
+    def measure(self, x):
+        self.measure_calls += 1
+        return super().measure(x)
+
+
+def test_callbacks_fire_at_the_right_step():
+    m = model()
+    mapping = MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), at_step=150, **FAST)
+    swap = HardwareSwapCallback("static", at_step=200)
+    m.learn(300, callback=[mapping, swap])
+    assert mapping.fired_at == 150 and swap.fired_at == 200
+    assert m.calibration is mapping.result and m.hardware_mode == "static"
+    start = MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), at_step=0, **FAST)
+    m.learn(10, callback=start, reset_num_timesteps=False)
+    assert start.fired_at == 300  # at training start of the second learn()
+    with pytest.raises(ValueError, match="at_step"):
+        MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), at_step=-1)
+
+
+def test_hybrid_fine_tune_freezes_the_chip_layer_and_the_rest_learns():
+    m = model()
+    m.learn(200)
+    sw_weight, _ = m.policy.mzi_layer_weight()
+    l1_before = m.policy.actor.linears[0].weight.detach().clone()
+    critic_before = [p.detach().clone() for p in m.critic.parameters()]
+    m.learn(
+        300,
+        callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "typical"), at_step=0, **FAST),
+        reset_num_timesteps=False,
+    )
+    layer = m.policy.actor.mzi_layer
+    assert isinstance(layer, StaticMZILayer) and m.policy.actor_target.mzi_layer is layer
+    assert not any(True for _ in layer.parameters())  # nothing to train: frozen by construction
+    np.testing.assert_array_equal(layer.equivalent.numpy(), m.calibration.equivalent.astype(np.float32))
+    assert not th.allclose(m.policy.actor.linears[0].weight, l1_before)
+    assert any(not th.allclose(p, q) for p, q in zip(m.critic.parameters(), critic_before, strict=True))
+    th.testing.assert_close(m.policy.mzi_layer_weight()[0], sw_weight)
+
+
+def test_live_mode_calls_the_backend():
+    m = model()
+    chip = CountingChip("paper", 8, "typical", seed=1)
+    m.learn(150, callback=MZIMappingCallback(chip, **FAST))
+    m.install_hardware(m.hardware_layer("live"))
+    assert isinstance(m.policy.actor.mzi_layer, LiveMZILayer)
+    before = chip.measure_calls
+    obs = np.stack([m.observation_space.sample() for _ in range(5)])
+    m.predict(obs, deterministic=True)
+    m.predict(obs, deterministic=True)
+    assert chip.measure_calls == before + 2
+    m.learn(110, reset_num_timesteps=False)  # training goes through the chip too (actor and target)
+    assert chip.measure_calls > before + 2 + 100
+
+
+def test_static_save_load_round_trip(tmp_path):
+    m = model()
+    m.learn(150, callback=HybridFineTuneCallback(SimulatedChip("svd", 8, "typical", seed=2), **FAST))
+    path = tmp_path / "hw"
+    m.save(path)
+    names = zipfile.ZipFile(tmp_path / "hw.zip").namelist()
+    assert {"hardware/state.json", "hardware/voltages.npy", "hardware/equivalent.npy"} <= set(names)
+    loaded = PhotonicSNNTD3.load(path)
+    assert loaded.hardware_mode == "static"
+    assert isinstance(loaded.policy.actor.mzi_layer, StaticMZILayer)
+    np.testing.assert_array_equal(loaded.calibration.voltages, m.calibration.voltages)
+    assert loaded.calibration.cosine_history == m.calibration.cosine_history
+    assert loaded.backend.describe() == m.backend.describe()
+    np.testing.assert_array_equal(loaded.backend.get_voltages(), m.calibration.voltages)
+    obs = np.stack([m.observation_space.sample() for _ in range(64)])
+    np.testing.assert_array_equal(
+        m.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
+    )
+    th.testing.assert_close(loaded.policy.mzi_layer_weight()[0], m.policy.mzi_layer_weight()[0])
+    # live mode comes back on a rebuilt SimulatedChip
+    m.install_hardware(m.hardware_layer("live"))
+    m.save(tmp_path / "live.zip")
+    live = PhotonicSNNTD3.load(tmp_path / "live.zip")
+    assert isinstance(live.policy.actor.mzi_layer, LiveMZILayer) and isinstance(live.backend, SimulatedChip)
+
+
+def test_phase_mode_trains_phases_and_round_trips(tmp_path):
+    m = model()
+    layer = m.enable_hardware_aware("paper")
+    assert isinstance(layer, PhaseMZILayer)
+    phases = layer.phases.detach().clone()
+    m.learn(400)
+    assert not th.allclose(layer.phases, phases)
+    m.save(tmp_path / "phase.zip")
+    loaded = PhotonicSNNTD3.load(tmp_path / "phase.zip", env=m.get_env())
+    assert loaded.hardware_mode == "phase"
+    obs = np.stack([m.observation_space.sample() for _ in range(32)])
+    np.testing.assert_array_equal(
+        m.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
+    )
+    loaded.learn(150, reset_num_timesteps=False)
+
+
+def _rewrite(src, dst, drop=(), replace=None):
+    replace = replace or {}
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.namelist():
+            if item in drop:
+                continue
+            zout.writestr(item, replace.get(item, zin.read(item)))
+
+
+def test_corrupt_or_missing_hardware_entry_names_it(tmp_path):
+    m = model()
+    m.learn(120, callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "ideal"), **FAST))
+    m.save(tmp_path / "ok.zip")
+    _rewrite(tmp_path / "ok.zip", tmp_path / "bad_npy.zip", replace={"hardware/equivalent.npy": b"garbage"})
+    with pytest.raises(ValueError, match=r"hardware/equivalent\.npy"):
+        PhotonicSNNTD3.load(tmp_path / "bad_npy.zip")
+    _rewrite(tmp_path / "ok.zip", tmp_path / "no_npy.zip", drop=("hardware/voltages.npy",))
+    with pytest.raises(ValueError, match=r"hardware/voltages\.npy"):
+        PhotonicSNNTD3.load(tmp_path / "no_npy.zip")
+    _rewrite(tmp_path / "ok.zip", tmp_path / "bad_json.zip", replace={"hardware/state.json": b"{not json"})
+    with pytest.raises(ValueError, match=r"hardware/state\.json"):
+        PhotonicSNNTD3.load(tmp_path / "bad_json.zip")
+    _rewrite(tmp_path / "ok.zip", tmp_path / "no_state.zip", drop=("hardware/state.json",))
+    with pytest.raises(ValueError, match=r"hardware/state\.json"):
+        PhotonicSNNTD3.load(tmp_path / "no_state.zip")
+
+
+def test_evaluation_metrics(tmp_path):
+    m = model()
+    m.learn(200, callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "typical"), **FAST))
+    states = collect_states(m, "Pendulum-v1", n=50)
+    assert states.shape == (50, 3)
+    dev = action_deviation(m, states)
+    assert all(np.isfinite(dev[k]) and dev[k] >= 0 for k in ("mean_pct", "p95_pct", "max_pct"))
+    assert dev["mean_pct"] <= dev["max_pct"] <= 100
+    err = layer_output_error(m, states)
+    assert err["errors"].shape == (50 * KW["time_steps"], 8) and np.isfinite(err["std"])
+    rewards = compare_rewards(m, "Pendulum-v1", n_episodes=2)
+    assert set(rewards) == {"software", "hardware"} and len(rewards["hardware"]["episodes"]) == 2
+    assert compare_actions(m, m, states)["max_pct"] == 0.0
+    m.remove_hardware()
+    with pytest.raises(ValueError, match="no hardware layer"):
+        action_deviation(m, states)
+
+
+def test_recalibration_on_drift():
+    chip = SimulatedChip("paper", 8, ChipConfig(drift_std=0.05), seed=0)
+    m = model()
+    recal = RecalibrationCallback(every=50, threshold=0.999, iterations=5)
+    m.learn(200, callback=[HybridFineTuneCallback(chip, **FAST), recal])
+    assert recal.recalibrations >= 1 and recal.last_cosine is not None
+
+
+def test_nothing_to_map_without_hidden_to_hidden_layer(capsys):
+    m = PhotonicSNNTD3(
+        "SpikingMlpPolicy",
+        "Pendulum-v1",
+        learning_starts=50,
+        policy_kwargs=dict(net_arch=dict(pi=[8], qf=[8])),
+    )
+    cb = MZIMappingCallback(SimulatedChip("paper", 8, "ideal"))
+    m.learn(60, callback=cb)
+    assert "nothing to map" in capsys.readouterr().out and m.calibration is None
