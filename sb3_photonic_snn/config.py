@@ -1,0 +1,142 @@
+"""Hyperparameter files in the rl-zoo style, read without ever evaluating strings.
+
+``policy_kwargs: "dict(net_arch=[400, 300])"`` is parsed by walking its syntax tree: only literals,
+lists, tuples, dicts, ``dict(...)`` calls and a few whitelisted names (``nn.ReLU`` ...) are accepted.
+"""
+
+from __future__ import annotations
+
+import ast
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+from torch import nn
+
+DEFAULT_YAML = Path(__file__).resolve().parent.parent / "hyperparams" / "photonic_snn_td3.yml"
+NAMES: dict[str, Any] = {
+    "True": True,
+    "False": False,
+    "None": None,
+    "nn.ReLU": nn.ReLU,
+    "nn.Tanh": nn.Tanh,
+    "nn.ELU": nn.ELU,
+    "nn.LeakyReLU": nn.LeakyReLU,
+}
+TD3_KEYS = {
+    "n_timesteps", "policy", "policy_kwargs", "learning_starts", "noise_type", "noise_std", "gamma",
+    "buffer_size", "batch_size", "learning_rate", "train_freq", "gradient_steps", "tau", "policy_delay",
+    "target_policy_noise", "target_noise_clip", "hardware",
+}  # fmt: skip
+HARDWARE_KEYS = {
+    "topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware", "calibration",
+}  # fmt: skip
+
+
+class ConfigError(ValueError):
+    """A problem with a hyperparameter file or override, phrased for the command line."""
+
+
+def _literal(node: ast.AST, text: str) -> Any:
+    if isinstance(node, ast.Constant) and isinstance(node.value, int | float | str | bool | type(None)):
+        return node.value
+    if isinstance(node, ast.List | ast.Tuple):
+        items = [_literal(e, text) for e in node.elts]
+        return items if isinstance(node, ast.List) else tuple(items)
+    if isinstance(node, ast.Dict):
+        return {_literal(k, text): _literal(v, text) for k, v in zip(node.keys, node.values, strict=True)}
+    if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
+        value = _literal(node.operand, text)
+        if isinstance(value, int | float):
+            return -value if isinstance(node.op, ast.USub) else value
+    if (
+        isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Name)
+        and node.func.id == "dict"
+        and not node.args
+    ):
+        return {kw.arg: _literal(kw.value, text) for kw in node.keywords if kw.arg is not None}
+    name = ast.unparse(node) if isinstance(node, ast.Name | ast.Attribute) else None
+    if name in NAMES:
+        return NAMES[name]
+    raise ConfigError(
+        f"unsupported expression {ast.unparse(node)!r} in {text!r} (only literals and dict(...))"
+    )
+
+
+def parse_value(text: str) -> Any:
+    """A Python-literal-like string to a value, without eval; a bare word is a string (``preset:ideal``)."""
+    if text.strip().isidentifier() and text.strip() not in NAMES:
+        return text.strip()
+    try:
+        tree = ast.parse(text.strip(), mode="eval")
+    except SyntaxError as err:
+        raise ConfigError(f"cannot parse {text!r}: {err.msg}") from err
+    return _literal(tree.body, text)
+
+
+def parse_policy_kwargs(value: Any) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if isinstance(value, str):
+        value = parse_value(value)
+    if not isinstance(value, dict):
+        raise ConfigError(f"policy_kwargs must be a mapping or a dict(...) string, got {value!r}")
+    return value
+
+
+def load_hyperparams(env_id: str, path: str | Path | None = None) -> tuple[dict[str, Any], str]:
+    """The entry for ``env_id`` (or the ``default`` entry) and a note saying which was used."""
+    path = Path(path) if path is not None else DEFAULT_YAML
+    if not path.is_file():
+        raise ConfigError(f"hyperparameter file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"malformed yaml in {path}: {str(err).splitlines()[0]}") from err
+    if not isinstance(data, dict):
+        raise ConfigError(f"malformed yaml in {path}: expected a mapping of env ids")
+    if env_id in data:
+        entry, note = data[env_id], f"hyperparameters: {path.name}[{env_id}]"
+    elif "default" in data:
+        entry, note = data["default"], f"{env_id} is not in {path.name}: using its 'default' entry"
+    else:
+        raise ConfigError(f"{env_id} is not in {path} and the file has no 'default' entry")
+    if not isinstance(entry, dict):
+        raise ConfigError(f"malformed yaml in {path}: the entry for {env_id} is not a mapping")
+    entry = copy.deepcopy(entry)
+    validate(entry, str(path))
+    entry["policy_kwargs"] = parse_policy_kwargs(entry.get("policy_kwargs"))
+    return entry, note
+
+
+def validate(entry: dict[str, Any], where: str) -> None:
+    unknown = set(entry) - TD3_KEYS
+    if unknown:
+        raise ConfigError(f"unknown hyperparameter(s) {sorted(unknown)} in {where}")
+    hw = entry.get("hardware", {}) or {}
+    if not isinstance(hw, dict):
+        raise ConfigError(f"'hardware' must be a mapping in {where}")
+    unknown = set(hw) - HARDWARE_KEYS
+    if unknown:
+        raise ConfigError(f"unknown hardware setting(s) {sorted(unknown)} in {where}")
+
+
+def apply_overrides(entry: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """``key:value`` overrides (``-params``); ``hardware.key:value`` reaches into the hardware block."""
+    entry = copy.deepcopy(entry)
+    for item in overrides:
+        key, sep, raw = item.partition(":")
+        if not sep or not key:
+            raise ConfigError(f"bad override {item!r}: expected key:value")
+        value = parse_value(raw) if raw.strip() else raw
+        if key == "policy_kwargs":
+            value = parse_policy_kwargs(value)
+        target, leaf = entry, key
+        if key.startswith("hardware."):
+            target = entry.setdefault("hardware", {})
+            leaf = key.split(".", 1)[1]
+        target[leaf] = value
+    validate(entry, "the overrides")
+    return entry
