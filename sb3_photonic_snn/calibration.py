@@ -246,9 +246,9 @@ def spgd_calibrate(
     ``u + du`` and ``u - du`` and steps ``u`` against ``(J+ - J-) du`` with Adam moments and a step
     that anneals linearly to 10 % (``optimizer='adam'``), or a 1/sqrt(t) decaying gain (``'decay'``).
     ``delta`` and ``gain`` are in radians of drive
-    phase when a phase law is known, else in volts; by default 0.05 and 0.05 from a random start, and
-    0.02 and 0.005 from a model start (a refinement: large perturbations of all controls at once hide the
-    small gradient near the optimum).
+    phase when a phase law is known, else in volts; by default 0.05 and 0.05, and 0.02 and 0.005 from a
+    model start with an offset table (a refinement: large perturbations of all controls at once hide
+    the small gradient near the optimum).
 
     ``init='model'`` programs the ideal-model solution for the backend's topology, using ``offsets`` (a
     per-control phase-offset table from a characterization, radians) or zero offsets if none, then
@@ -264,9 +264,10 @@ def spgd_calibrate(
     """
     t_start = time.perf_counter()
     target = np.asarray(target, dtype=np.float64)
-    from_model = isinstance(init, str) and init == "model"
-    delta = (0.02 if from_model else 0.05) if delta is None else delta
-    gain = (0.005 if from_model else 0.05) if gain is None else gain
+    # refinement steps only where the start is near the answer: a model start with an offset table
+    refine = isinstance(init, str) and init == "model" and offsets is not None
+    delta = (0.02 if refine else 0.05) if delta is None else delta
+    gain = (0.005 if refine else 0.05) if gain is None else gain
     _validate(backend, target, iterations, delta, gain, probe, probe_inputs, init, objective, optimizer)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     coords = _Coordinates(backend, phase_law, delta)
@@ -274,7 +275,7 @@ def spgd_calibrate(
     meter = _Probe(backend, target, inputs)
     rng = np.random.default_rng(seed)
     if sweeps is None:
-        sweeps = 2 if (from_model and offsets is None) else 0
+        sweeps = 2 if (isinstance(init, str) and init == "model" and offsets is None) else 0
     u = coords.keep_inside(_initial(init, backend, target, coords, rng, topology, offsets), delta)
 
     def loss(cos: float) -> float:

@@ -27,3 +27,91 @@ def similarity_curve(
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def reward_bars(rows: dict[str, tuple[float, float]], path: str | Path, title: str) -> Path:
+    """Mean +- std of episode returns, one bar per label."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    labels = list(rows)
+    means = [rows[k][0] for k in labels]
+    stds = [rows[k][1] for k in labels]
+    ax.bar(
+        labels,
+        means,
+        yerr=stds,
+        capsize=6,
+        color=["tab:blue", "tab:red", "tab:orange", "tab:green"][: len(labels)],
+    )
+    ax.set_ylabel("episode return (mean +- std)")
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def deviation_bars(rows: dict[str, dict[str, float]], path: str | Path) -> Path:
+    """Action deviation (mean, p95, max, percent of the action range) per comparison."""
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    keys = ("mean_pct", "p95_pct", "max_pct")
+    x = np.arange(len(keys))
+    width = 0.8 / max(len(rows), 1)
+    for i, (label, dev) in enumerate(rows.items()):
+        ax.bar(x + i * width, [dev[k] for k in keys], width, label=label)
+    ax.set_xticks(x + width * (len(rows) - 1) / 2, ["mean", "95th percentile", "max"])
+    ax.set_ylabel("action deviation (% of action range)")
+    ax.grid(axis="y", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def error_histogram(errors, mean: float, std: float, path: str | Path, title: str) -> Path:
+    """Histogram of normalized MZI-layer output errors with the fitted normal density."""
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    flat = np.asarray(errors).ravel()
+    ax.hist(flat, bins=60, density=True, alpha=0.6, color="tab:blue", label="measured")
+    if std > 0:
+        xs = np.linspace(flat.min(), flat.max(), 300)
+        ax.plot(
+            xs,
+            np.exp(-0.5 * ((xs - mean) / std) ** 2) / (std * np.sqrt(2 * np.pi)),
+            "r-",
+            label=f"normal fit: mean {mean:.3g}, std {std:.3g}",
+        )
+    ax.set_xlabel("(y_hw - y_sw) / software range of the channel")
+    ax.set_ylabel("density")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def channel_traces(software, hardware, path: str | Path, channels: int = 4, samples: int = 200) -> Path:
+    """Target (software) vs measured (hardware) output of the first channels over the states."""
+    import numpy as np
+
+    sw, hw = np.asarray(software)[:samples], np.asarray(hardware)[:samples]
+    channels = min(channels, sw.shape[1])
+    fig, axes = plt.subplots(channels, 1, figsize=(9, 1.9 * channels), sharex=True)
+    axes = np.atleast_1d(axes)
+    for c, ax in enumerate(axes):
+        ax.plot(sw[:, c], color="black", lw=1.0, label="software (target)")
+        ax.plot(hw[:, c], color="tab:red", lw=0.9, alpha=0.8, label="hardware (measured)")
+        ax.set_ylabel(f"ch {c}")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="upper right")
+    axes[-1].set_xlabel("input vector (state x time step)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

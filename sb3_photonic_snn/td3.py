@@ -23,6 +23,13 @@ from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpikingTD3Policy
 
 
+def _spec_id(env: Any) -> str | None:
+    """The gymnasium id of an env or a one-env VecEnv, if it has one (saved so evaluate can check it)."""
+    inner = env.envs[0] if hasattr(env, "envs") and len(env.envs) else env
+    spec = getattr(inner, "spec", None) or getattr(getattr(inner, "unwrapped", None), "spec", None)
+    return getattr(spec, "id", None)
+
+
 class PhotonicSNNTD3(TD3):
     """TD3 whose actor may be a spiking network with one layer computed on a photonic chip.
 
@@ -46,6 +53,7 @@ class PhotonicSNNTD3(TD3):
         self.calibration: CalibrationResult | None = None
         self.backend: PhotonicBackend | None = None
         self.mzi_optimizer: th.optim.Optimizer | None = None
+        self.env_id: str | None = env if isinstance(env, str) else _spec_id(env)
         try:
             super().__init__(policy, env, *args, **kwargs)
         except AssertionError as err:  # SB3 asserts on the action space; users deserve a ValueError

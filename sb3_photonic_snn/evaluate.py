@@ -1,0 +1,288 @@
+"""Command line: hardware-vs-software evaluation report of a trained model.
+
+    python -m sb3_photonic_snn.evaluate --model PATH [--env ENV] [--episodes 10] [--states 1000] \
+        [--hardware static|live|both] [--compare MODEL2] --out DIR
+
+Writes ``report.md``, ``report.json`` and PNGs to DIR.  A model without a calibration (a plain
+``PhotonicSNNTD3.save`` file) is mapped first onto a simulated chip (``--topology``, ``--preset``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_photonic_snn.calibration import spgd_calibrate
+from sb3_photonic_snn.config import ConfigError
+from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, EnergySpec, SimulatedChip, estimate
+from sb3_photonic_snn.td3 import PhotonicSNNTD3
+from sb3_photonic_snn.train import check_env_id
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_photonic_snn.evaluate", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--model", required=True, help="model zip")
+    p.add_argument("--env", default=None, help="env id (default: the one the model was trained on)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--states", type=int, default=1000)
+    p.add_argument("--hardware", default="both", choices=["static", "live", "both"])
+    p.add_argument("--compare", default=None, help="a second model zip to compare with")
+    p.add_argument("--out", required=True)
+    p.add_argument("--topology", default="paper", choices=TOPOLOGIES, help="for a model without calibration")
+    p.add_argument("--preset", default="typical", choices=PRESETS, help="for a model without calibration")
+    p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations when mapping here")
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def load_model(path: str) -> PhotonicSNNTD3:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"model file not found: {path}")
+    try:
+        return PhotonicSNNTD3.load(p)
+    except (zipfile.BadZipFile, KeyError, EOFError, RuntimeError, ValueError) as err:
+        raise ConfigError(f"cannot load model {path}: {err}") from err
+
+
+def resolve_env(model: PhotonicSNNTD3, env_arg: str | None) -> str:
+    env_id = env_arg or model.env_id
+    if env_id is None:
+        raise ConfigError("the model does not record its env id: pass --env")
+    check_env_id(env_id)
+    if model.env_id is not None and env_arg is not None and env_arg != model.env_id:
+        raise ConfigError(f"the model was trained on {model.env_id}, not {env_arg}")
+    env = gym.make(env_id)
+    if (
+        env.observation_space.shape != model.observation_space.shape
+        or env.action_space.shape != model.action_space.shape
+    ):
+        raise ConfigError(f"the model's spaces do not match {env_id}: it was trained for a different env")
+    return env_id
+
+
+def ensure_calibrated(model: PhotonicSNNTD3, args: argparse.Namespace) -> None:
+    if model.calibration is not None and model.backend is not None:
+        return
+    if not model.spiking_policy.has_mzi_layer:
+        raise ConfigError("the model has no hidden-to-hidden layer: nothing runs on the chip")
+    n = model.policy.actor.mzi_shape[0]
+    chip = SimulatedChip(args.topology, n, args.preset, seed=args.seed)
+    print(f"the model has no calibration: mapping it onto a {args.topology}/{args.preset} chip now")
+    model.calibration = spgd_calibrate(
+        chip, model.mzi_target_weight(), iterations=args.iterations, seed=args.seed
+    )
+    model.backend = chip
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    from sb3_photonic_snn import plots
+    from sb3_photonic_snn.evaluation import (
+        action_deviation,
+        collect_states,
+        compare_actions,
+        compare_rewards,
+        layer_output_error,
+    )
+
+    if args.episodes < 1 or args.states < 1:
+        raise ConfigError("--episodes and --states must be >= 1")
+    model = load_model(args.model)
+    env_id = resolve_env(model, args.env)
+    ensure_calibrated(model, args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    states = collect_states(model, env_id, args.states, seed=args.seed)
+    modes = ["static", "live"] if args.hardware == "both" else [args.hardware]
+    report: dict[str, Any] = {
+        "model": args.model,
+        "env": env_id,
+        "states": len(states),
+        "episodes": args.episodes,
+    }
+    report["calibration"] = {k: v for k, v in model.calibration.summary().items()}
+    software = None
+    per_mode: dict[str, Any] = {}
+    actions: dict[str, np.ndarray] = {}
+    for mode in modes:
+        model.install_hardware(model.hardware_layer(mode))
+        rewards = compare_rewards(model, env_id, args.episodes, seed=args.seed)
+        software = rewards["software"]
+        err = layer_output_error(model, states)
+        per_mode[mode] = {
+            "reward": rewards["hardware"],
+            "action_deviation": action_deviation(model, states),
+            "layer_error": {
+                "mean": err["mean"],
+                "std": err["std"],
+                "per_channel_std": err["per_channel_std"],
+            },
+        }
+        actions[mode] = model.predict(states, deterministic=True)[0]
+        if mode == modes[0]:
+            plots.error_histogram(
+                err["errors"],
+                err["mean"],
+                err["std"],
+                out / "layer_error.png",
+                f"MZI-layer output error ({mode})",
+            )
+            plots.channel_traces(err["software"], err["hardware"], out / "channels.png")
+    report["software_reward"] = software
+    report["hardware"] = per_mode
+    if len(actions) == 2:
+        span = model.action_space.high - model.action_space.low
+        dev = 100 * np.abs(actions["static"] - actions["live"]) / span
+        report["static_vs_live"] = {
+            "mean_pct": float(dev.mean()),
+            "p95_pct": float(np.percentile(dev, 95)),
+            "max_pct": float(dev.max()),
+        }
+    if args.compare:
+        other = load_model(args.compare)
+        resolve_env(other, env_id)
+        report["compare"] = {
+            "model": args.compare,
+            "reward": compare_rewards(other, env_id, args.episodes, seed=args.seed)[
+                "hardware" if other.hardware_mode else "software"
+            ],
+            "action_deviation_vs_this_model": compare_actions(model, other, states),
+        }
+    chip = model.backend
+    heater = chip.heater_power_w() if hasattr(chip, "heater_power_w") else None
+    spec = EnergySpec(n=model.policy.actor.mzi_shape[0], n_heaters=chip.n_controls)
+    report["energy_estimate"] = estimate(spec, heater)
+    bars = {"software": (software["mean"], software["std"])}
+    bars.update({f"hardware ({m})": (v["reward"]["mean"], v["reward"]["std"]) for m, v in per_mode.items()})
+    plots.reward_bars(bars, out / "rewards.png", f"{env_id}: {args.episodes} deterministic episodes")
+    devs = {f"hw ({m}) vs sw": v["action_deviation"] for m, v in per_mode.items()}
+    if "static_vs_live" in report:
+        devs["static vs live"] = report["static_vs_live"]
+    plots.deviation_bars(devs, out / "action_deviation.png")
+    cal = model.calibration
+    plots.similarity_curve(
+        {"cosine similarity": (cal.measurements_history, cal.cosine_history)},
+        out / "similarity.png",
+        "measurements",
+        f"SPGD mapping: final {cal.cosine:.4f}",
+    )
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
+    (out / "report.md").write_text(markdown(report))
+    return report
+
+
+def markdown(r: dict[str, Any]) -> str:
+    sw = r["software_reward"]
+    lines = [
+        f"# Hardware vs software: {r['env']}",
+        "",
+        f"Model `{r['model']}`; {r['episodes']} deterministic episodes; {r['states']} states.",
+        "",
+        "## Reward",
+        "",
+        "| path | mean | std |",
+        "|---|---|---|",
+        f"| software | {sw['mean']:.1f} | {sw['std']:.1f} |",
+    ]
+    lines += [
+        f"| hardware ({m}) | {v['reward']['mean']:.1f} | {v['reward']['std']:.1f} |"
+        for m, v in r["hardware"].items()
+    ]
+    lines += [
+        "",
+        "![rewards](rewards.png)",
+        "",
+        "## Action deviation (% of the action range)",
+        "",
+        "| comparison | mean | p95 | max |",
+        "|---|---|---|---|",
+    ]
+    for m, v in r["hardware"].items():
+        d = v["action_deviation"]
+        lines.append(
+            f"| hardware ({m}) vs software | {d['mean_pct']:.2f} | {d['p95_pct']:.2f} | {d['max_pct']:.2f} |"
+        )
+    if "static_vs_live" in r:
+        d = r["static_vs_live"]
+        lines.append(f"| static vs live | {d['mean_pct']:.2f} | {d['p95_pct']:.2f} | {d['max_pct']:.2f} |")
+    lines += ["", "![action deviation](action_deviation.png)", "", "## MZI-layer output error", ""]
+    for m, v in r["hardware"].items():
+        e = v["layer_error"]
+        lines.append(
+            f"- {m}: normal fit mean {e['mean']:.4f}, std {e['std']:.4f} "
+            "(per channel, normalized by its range)"
+        )
+    lines += [
+        "",
+        "![error histogram](layer_error.png)",
+        "",
+        "![channels](channels.png)",
+        "",
+        "## Mapping",
+        "",
+    ]
+    c = r["calibration"]
+    lines += [
+        f"Cosine similarity {c['cosine']:.4f} after {c['n_measurements']} measurements.",
+        "",
+        "![similarity](similarity.png)",
+        "",
+    ]
+    if "compare" in r:
+        cmp = r["compare"]
+        d = cmp["action_deviation_vs_this_model"]
+        lines += [
+            "## Compared model",
+            "",
+            f"`{cmp['model']}`: reward {cmp['reward']['mean']:.1f} +- "
+            f"{cmp['reward']['std']:.1f}; action deviation vs this model {d['mean_pct']:.2f}% mean.",
+            "",
+        ]
+    e = r["energy_estimate"]
+    p = e["power_w"]
+    lines += [
+        "## Energy and latency (model estimates, not measurements)",
+        "",
+        "| quantity | estimate |",
+        "|---|---|",
+        f"| throughput | {e['throughput_tops']:.2f} TOPS |",
+        f"| power | {p['total_w']:.2f} W (heaters {p['heaters_w']:.2f}, laser {p['laser_w']:.2f}, "
+        f"modulators {p['modulators_w']:.2f}, detectors {p['detectors_tia_w']:.2f}, "
+        f"DAC/ADC {p['dac_adc_w']:.2f}) |",
+        f"| efficiency | {e['tops_per_w']:.2f} TOPS/W |",
+        f"| density | {e['tops_per_mm2']:.3f} TOPS/mm^2 |",
+        f"| latency | {e['latency_ps']['total']:.0f} ps through the optical layer |",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    try:
+        report = evaluate(args)
+    except (ConfigError, FileNotFoundError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    sw = report["software_reward"]
+    print(f"software reward {sw['mean']:.1f} +- {sw['std']:.1f}")
+    for m, v in report["hardware"].items():
+        print(
+            f"hardware ({m}) reward {v['reward']['mean']:.1f} +- {v['reward']['std']:.1f}; "
+            f"action deviation {v['action_deviation']['mean_pct']:.2f}%"
+        )
+    print(f"report: {Path(args.out) / 'report.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,235 @@
+"""train and evaluate end to end in subprocesses with tiny budgets, and every error's exit code."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+TINY = [
+    "-n",
+    "600",
+    "-params",
+    "learning_starts:200",
+    "hardware.finetune_steps:200",
+    "hardware.calibration:dict(iterations=20)",
+    "--eval-freq",
+    "400",
+    "--eval-episodes",
+    "1",
+    "--verbose",
+    "0",
+]
+
+
+def run(module: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", f"sb3_photonic_snn.{module}", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+    )
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    logs = tmp_path_factory.mktemp("logs")
+    done = run(
+        "train",
+        "--env",
+        "Pendulum-v1",
+        "--pipeline",
+        "hybrid",
+        "-f",
+        str(logs),
+        "--seed",
+        "3",
+        "--save-freq",
+        "500",
+        "--tensorboard-log",
+        str(logs / "tb"),
+        *TINY,
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "hardware reward" in done.stdout and "calibration similarity" in done.stdout
+    return logs / "photonic_snn_td3" / "Pendulum-v1_1"
+
+
+def test_train_writes_the_zoo_layout(trained):
+    for name in (
+        "Pendulum-v1.zip",
+        "best_model.zip",
+        "evaluations.npz",
+        "config.yml",
+        "args.yml",
+        "command.txt",
+        "0.monitor.csv",
+        "calibration/voltages.csv",
+        "calibration/result.json",
+        "calibration/similarity.png",
+        "summary.json",
+    ):
+        assert (trained / name).stat().st_size > 0, name
+    evaluations = np.load(trained / "evaluations.npz")
+    assert set(evaluations.files) >= {"timesteps", "results", "ep_lengths"}
+    assert np.isfinite(evaluations["results"]).all()
+    summary = json.loads((trained / "summary.json").read_text())
+    assert summary["steps"] == 800 and np.isfinite(summary["hardware_reward"]["mean"])
+    config = yaml.safe_load((trained / "config.yml").read_text())
+    assert config["policy_kwargs"]["time_steps"] == 1 and config["hardware"]["finetune_steps"] == 200
+    assert list(trained.glob("rl_model_*_steps.zip")) and list(trained.glob("*replay_buffer*.pkl"))
+    tb = list((trained.parent.parent / "tb").rglob("events.out.tfevents*"))
+    assert tb, "no TensorBoard events"
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(tb[0].parent))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"hardware/calibration_cosine", "snn/firing_rate_lif1", "eval/mean_reward"} <= tags
+    assert "eval/hw_action_deviation_pct" in tags and "rollout/ep_rew_mean" in tags
+
+
+def test_continue_training_from_checkpoint(trained, tmp_path):
+    ckpt = sorted(trained.glob("rl_model_*_steps.zip"))[-1]
+    done = run(
+        "train",
+        "--env",
+        "Pendulum-v1",
+        "-i",
+        str(ckpt),
+        "-f",
+        str(tmp_path),
+        "-n",
+        "300",
+        "--eval-freq",
+        "-1",
+        "--verbose",
+        "0",
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "replay buffer" in done.stdout
+
+
+def test_evaluate_report(trained, tmp_path):
+    out = tmp_path / "report"
+    done = run(
+        "evaluate",
+        "--model",
+        str(trained / "Pendulum-v1.zip"),
+        "--episodes",
+        "2",
+        "--states",
+        "60",
+        "--hardware",
+        "both",
+        "--compare",
+        str(trained / "best_model.zip"),
+        "--out",
+        str(out),
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    for mode in ("static", "live"):
+        hw = report["hardware"][mode]
+        assert np.isfinite(hw["reward"]["mean"]) and np.isfinite(hw["action_deviation"]["mean_pct"])
+        assert np.isfinite(hw["layer_error"]["std"])
+    assert np.isfinite(report["static_vs_live"]["mean_pct"]) and "compare" in report
+    assert report["energy_estimate"]["kind"] == "estimate"
+    text = (out / "report.md").read_text()
+    assert "hardware (live)" in text and "estimates" in text
+    for png in ("rewards.png", "action_deviation.png", "layer_error.png", "channels.png", "similarity.png"):
+        assert (out / png).stat().st_size > 5000, png
+
+
+def test_evaluate_plain_saved_model(tmp_path):
+    from sb3_photonic_snn import PhotonicSNNTD3
+
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0)
+    model.save(tmp_path / "plain.zip")
+    done = run(
+        "evaluate",
+        "--model",
+        str(tmp_path / "plain.zip"),
+        "--episodes",
+        "1",
+        "--states",
+        "30",
+        "--hardware",
+        "static",
+        "--iterations",
+        "10",
+        "--out",
+        str(tmp_path / "r"),
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "mapping it onto" in done.stdout and (tmp_path / "r" / "report.md").is_file()
+
+
+def _error(module: str, *args: str) -> str:
+    done = run(module, *args, timeout=120)
+    assert done.returncode == 2, (done.stdout, done.stderr)
+    assert "Traceback" not in done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, done.stderr
+    return lines[0]
+
+
+def test_train_errors(tmp_path):
+    assert "unknown env id" in _error("train", "--env", "NoSuchEnv-v9", "-f", str(tmp_path))
+    bad_yaml = tmp_path / "bad.yml"
+    bad_yaml.write_text("Pendulum-v1: [unclosed\n")
+    assert "malformed yaml" in _error("train", "--env", "Pendulum-v1", "--yaml-file", str(bad_yaml))
+    no_default = tmp_path / "nodefault.yml"
+    no_default.write_text("CartPole-v1:\n  n_timesteps: 10\n")
+    assert "no 'default' entry" in _error("train", "--env", "Pendulum-v1", "--yaml-file", str(no_default))
+    assert "bad override" in _error(
+        "train", "--env", "Pendulum-v1", "-params", "learning_rate0.1", "-f", str(tmp_path)
+    )
+    assert "unsupported expression" in _error(
+        "train",
+        "--env",
+        "Pendulum-v1",
+        "-f",
+        str(tmp_path),
+        "-params",
+        "policy_kwargs:__import__('os').getcwd()",
+    )
+    assert "unknown hyperparameter" in _error(
+        "train", "--env", "Pendulum-v1", "-params", "lr:0.1", "-f", str(tmp_path)
+    )
+
+
+def test_env_missing_from_yaml_uses_default(tmp_path):
+    yml = tmp_path / "h.yml"
+    yml.write_text("default:\n  n_timesteps: 300\n  policy: SpikingMlpPolicy\n  learning_starts: 100\n")
+    done = run(
+        "train",
+        "--env",
+        "MountainCarContinuous-v0",
+        "--yaml-file",
+        str(yml),
+        "-f",
+        str(tmp_path),
+        "--eval-freq",
+        "-1",
+        "--verbose",
+        "0",
+    )
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "using its 'default' entry" in done.stdout
+
+
+def test_evaluate_errors(trained, tmp_path):
+    out = str(tmp_path / "o")
+    assert "not found" in _error("evaluate", "--model", str(tmp_path / "none.zip"), "--out", out)
+    corrupt = tmp_path / "corrupt.zip"
+    corrupt.write_bytes(b"not a zip at all")
+    assert "cannot load model" in _error("evaluate", "--model", str(corrupt), "--out", out)
+    model = str(trained / "Pendulum-v1.zip")
+    assert "trained on Pendulum-v1" in _error(
+        "evaluate", "--model", model, "--env", "HalfCheetah-v4", "--out", out
+    )
+    assert "unknown env id" in _error("evaluate", "--model", model, "--env", "Nope-v0", "--out", out)
