@@ -124,6 +124,7 @@ def main() -> None:
     p.add_argument("--states", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variants", nargs="+", default=["paper", "svd", "aware"])
+    p.add_argument("--tag", default="", help="suffix of the output file")
     args = p.parse_args()
     th.set_num_threads(1)
     pretrained = None

@@ -14,6 +14,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.hardware import PhaseMZILayer
 from sb3_photonic_snn.photonics.chip import PhotonicBackend
 from sb3_photonic_snn.photonics.programming import cosine_similarity
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
@@ -108,6 +109,12 @@ class MZIMappingCallback(_AtStep):
         if kwargs.get("probe") == "data" and kwargs.get("probe_inputs") is None:
             kwargs["probe_inputs"] = self._replay_spikes(model)
         target = model.mzi_target_weight()
+        layer = model.spiking_policy.actor.mzi_layer
+        law = getattr(self.backend, "phase_law", None)
+        if isinstance(layer, PhaseMZILayer) and "init" not in kwargs and law is not None:
+            # hardware-aware training: mapping is programming the trained phases, then refining in situ
+            phases = layer.phases.detach().cpu().numpy()
+            kwargs["init"] = law.voltage_for(phases, kwargs.pop("offsets", 0.0))
         self.result = spgd_calibrate(self.backend, target, **kwargs)
         model.calibration = self.result
         model.backend = self.backend

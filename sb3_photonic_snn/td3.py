@@ -86,13 +86,23 @@ class PhotonicSNNTD3(TD3):
     def install_hardware(self, module: nn.Module) -> None:
         """Put a hardware module (static, live or phase) in the MZI slot of actor and target actor."""
         policy = self.spiking_policy
+        current = policy.actor.mzi_layer
         policy.restore_software_mzi_layer()
+        if isinstance(current, PhaseMZILayer) and not isinstance(module, PhaseMZILayer):
+            self._sync_software_from_phases(current)
         policy.set_mzi_layer(module.to(self.device), which="both")
         self.hardware_mode = getattr(module, "mode", "custom")
         self.mzi_optimizer = None
         if isinstance(module, PhaseMZILayer):
             lr = self.lr_schedule(self._current_progress_remaining)
             self.mzi_optimizer = th.optim.Adam(module.parameters(), lr=lr)
+
+    def _sync_software_from_phases(self, layer: PhaseMZILayer) -> None:
+        """The phase layer was the trained network: its weight becomes the software reference."""
+        software = self.spiking_policy.actor.mzi_layer
+        with th.no_grad():
+            software.weight.copy_(layer.weight().to(software.weight.dtype))
+            software.bias.copy_(layer.bias.to(software.bias.dtype))
 
     def remove_hardware(self) -> None:
         """Back to the software MZI layer (the calibration and backend are kept)."""
@@ -101,11 +111,15 @@ class PhotonicSNNTD3(TD3):
         self.mzi_optimizer = None
 
     @contextlib.contextmanager
-    def software_path(self) -> Iterator[None]:
-        """Within the block the MZI layer is the software Linear; the hardware module comes back after."""
+    def software_path(self, keep_phase_layer: bool = True) -> Iterator[None]:
+        """Within the block the MZI layer is computed in software; the chip module comes back after.
+
+        A phase-parametrized layer (hardware-aware training) is itself software and stays, unless
+        ``keep_phase_layer=False`` (as ``save`` needs, to write the plain network)."""
         policy = self.spiking_policy
         layer = policy.actor.mzi_layer
-        swapped = layer is not None and not isinstance(layer, nn.Linear)
+        kept = (nn.Linear, PhaseMZILayer) if keep_phase_layer else (nn.Linear,)
+        swapped = layer is not None and not isinstance(layer, kept)
         if swapped:
             policy.restore_software_mzi_layer()
         try:
@@ -160,7 +174,7 @@ class PhotonicSNNTD3(TD3):
             super().save(path, *args, **kwargs)
             return
         layer = self.policy.actor.mzi_layer
-        with self.software_path():
+        with self.software_path(keep_phase_layer=False):
             super().save(path, *args, **kwargs)
         installed = self.hardware_mode is not None and layer is not None and not isinstance(layer, nn.Linear)
         state, arrays = self._hardware_state(layer if installed else None)

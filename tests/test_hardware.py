@@ -133,6 +133,16 @@ def test_phase_mode_trains_phases_and_round_trips(tmp_path):
         m.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
     )
     loaded.learn(150, reset_num_timesteps=False)
+    # mapping the phase-trained layer: its weight becomes the software reference, and the chip gets it
+    trained = loaded.policy.actor.mzi_layer.weight().detach()
+    loaded.learn(
+        10,
+        callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "ideal"), **FAST),
+        reset_num_timesteps=False,
+    )
+    assert loaded.hardware_mode == "static"
+    th.testing.assert_close(loaded.policy.mzi_layer_weight()[0], trained)
+    assert loaded.calibration.cosine > 0.99  # representable on the topology by construction
 
 
 def _rewrite(src, dst, drop=(), replace=None):
