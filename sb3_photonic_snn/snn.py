@@ -18,39 +18,29 @@ DEFAULT_ALPHA = {"atan": 2.0, "sigmoid": 4.0}
 ENCODINGS = ("direct", "population")
 
 
-class _ATanSpike(th.autograd.Function):
-    """Heaviside forward; ``alpha/2 / (1 + (pi/2 alpha x)^2)`` backward."""
-
-    @staticmethod
-    def forward(ctx, x: th.Tensor, alpha: float) -> th.Tensor:  # type: ignore[override]
-        ctx.save_for_backward(x)
-        ctx.alpha = alpha
-        return (x >= 0).to(x.dtype)
-
-    @staticmethod
-    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        (x,) = ctx.saved_tensors
-        a = ctx.alpha
-        return grad * (a / 2) / (1 + (math.pi / 2 * a * x) ** 2), None
+def _atan_primitive(x: th.Tensor, alpha: float) -> th.Tensor:
+    """``atan(pi/2 alpha x) / pi``, whose derivative is the ATan surrogate
+    ``alpha/2 / (1 + (pi/2 alpha x)^2)``."""
+    return th.atan(x * (math.pi / 2 * alpha)) * (1 / math.pi)
 
 
-class _SigmoidSpike(th.autograd.Function):
-    """Heaviside forward; ``alpha * s * (1 - s)`` with ``s = sigmoid(alpha x)`` backward."""
-
-    @staticmethod
-    def forward(ctx, x: th.Tensor, alpha: float) -> th.Tensor:  # type: ignore[override]
-        ctx.save_for_backward(x)
-        ctx.alpha = alpha
-        return (x >= 0).to(x.dtype)
-
-    @staticmethod
-    def backward(ctx, grad: th.Tensor):  # type: ignore[override]
-        (x,) = ctx.saved_tensors
-        s = th.sigmoid(ctx.alpha * x)
-        return grad * ctx.alpha * s * (1 - s), None
+def _sigmoid_primitive(x: th.Tensor, alpha: float) -> th.Tensor:
+    """``sigmoid(alpha x)``: its derivative is the sigmoid surrogate ``alpha s (1 - s)``."""
+    return th.sigmoid(x * alpha)
 
 
-_SPIKE_FNS = {"atan": _ATanSpike, "sigmoid": _SigmoidSpike}
+_PRIMITIVES = {"atan": _atan_primitive, "sigmoid": _sigmoid_primitive}
+
+
+def spike(x: th.Tensor, surrogate: str = "atan", alpha: float | None = None) -> th.Tensor:
+    """Heaviside ``x >= 0`` forward, surrogate derivative backward.
+
+    Written as ``H(x) + (g(x) - g(x).detach())`` with ``g`` a primitive of the surrogate: the value is
+    exactly the step, the gradient exactly the surrogate, and autograd stays in C++ (no Python
+    ``autograd.Function``), which is what costs time at these sizes.
+    """
+    g = _PRIMITIVES[surrogate](x, DEFAULT_ALPHA[surrogate] if alpha is None else alpha)
+    return (x >= 0).to(x.dtype) + (g - g.detach())
 
 
 @dataclass(frozen=True)
@@ -88,40 +78,36 @@ class LIF(nn.Module):
     ``v <- beta v + I``; spike when ``v >= v_th``; then hard reset to ``v_reset`` or soft reset ``v -= v_th``.
     The reset is detached from the graph (the usual choice; the surrogate carries the gradient).
     State starts from rest on every call, so one call is one complete inference.
+
+    The time loop carries only the membrane (3 ops a step); the spikes of all T steps, with their
+    surrogate gradient, are formed afterwards in one pass over the stacked pre-reset membranes.
     """
 
     def __init__(self, config: LIFConfig | None = None) -> None:
         super().__init__()
         self.config = config or LIFConfig()
-        self._spike = _SPIKE_FNS[self.config.surrogate].apply
         self._alpha = self.config.surrogate_alpha
 
     def forward(self, current: th.Tensor, time_steps: int | None = None) -> th.Tensor:
         """``current``: ``(T, batch, n)`` or, with ``time_steps`` given, a constant ``(batch, n)`` input."""
         cfg = self.config
-        if time_steps is None:
-            steps = current.unbind(0)
-        else:
-            steps = (current,) * time_steps
+        steps = current.unbind(0) if time_steps is None else (current,) * time_steps
         beta, v_th, v_reset = cfg.beta, cfg.v_threshold, cfg.v_reset
         rest = 0.0 if v_reset is None else v_reset
-        out = []
+        membranes = []
         v: th.Tensor | None = None
         for cur in steps:
-            if v is None:  # first step from rest: skip the multiply by zero
+            if v is None:  # first step from rest
                 v = cur + beta * rest if rest else cur
             else:
-                v = v * beta + cur
-            s = self._spike(v - v_th, self._alpha)
-            out.append(s)
-            sd = s.detach()
+                v = th.add(cur, v, alpha=beta)
+            membranes.append(v)
+            fired = v >= v_th  # no gradient: the reset is detached
             if v_reset is None:
-                v = v - sd * v_th
-            elif rest:
-                v = v + sd * (rest - v.detach())
+                v = v - fired.to(v.dtype) * v_th
             else:
-                v = v * (1.0 - sd)
-        return th.stack(out, 0)
+                v = v.masked_fill(fired, v_reset)
+        return spike(th.stack(membranes, 0) - v_th, cfg.surrogate, self._alpha)
 
 
 class PopulationEncoder(nn.Module):

@@ -10,12 +10,14 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3 import TD3
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
 from torch import nn
 
-from sb3_photonic_snn import persistence
+from sb3_photonic_snn import fast, persistence
 from sb3_photonic_snn.calibration import CalibrationResult
 from sb3_photonic_snn.hardware import LiveMZILayer, PhaseMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics.chip import PhotonicBackend, SimulatedChip
@@ -48,7 +50,13 @@ class PhotonicSNNTD3(TD3):
         "SpikingMlpPolicy": SpikingTD3Policy,
     }
 
-    def __init__(self, policy: str | type[TD3Policy], env: Any, *args: Any, **kwargs: Any) -> None:
+    def __init__(
+        self, policy: str | type[TD3Policy], env: Any, *args: Any, fast: bool = True, **kwargs: Any
+    ) -> None:
+        self.fast = fast
+        self._twin: Any = None
+        self._twin_target: Any = None
+        self._mode_free = False
         self.hardware_mode: str | None = None
         self.calibration: CalibrationResult | None = None
         self.backend: PhotonicBackend | None = None
@@ -63,12 +71,103 @@ class PhotonicSNNTD3(TD3):
 
     # --- training -----------------------------------------------------------------------------------------
 
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        if self.fast:
+            self.actor.optimizer = fast.fused_adam_like(self.actor.optimizer)
+            self.critic.optimizer = fast.fused_adam_like(self.critic.optimizer)
+        self._twin = fast.twin_layers(self.critic)
+        self._twin_target = fast.twin_layers(self.critic_target)
+        self._mode_free = fast.mode_free(self.policy)
+        if self.fast and self._mode_free:
+            # SB3 flips train/eval on every rollout step; without dropout or batch norm that changes
+            # nothing but costs a walk over all modules, so only a real change of mode goes through
+            fast.skip_repeated_mode_switches(self.policy)
+
+    def _fast_ok(self) -> bool:
+        return bool(
+            self.fast and self._mode_free and self._twin is not None and self._twin_target is not None
+        )
+
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        super().train(gradient_steps, batch_size)
+        if self._fast_ok():
+            self._fast_train(gradient_steps, batch_size)
+        else:
+            super().train(gradient_steps, batch_size)
         if self.mzi_optimizer is not None:  # phase-parametrized MZI layer: its own optimizer
             self.mzi_optimizer.step()
             self.mzi_optimizer.zero_grad(set_to_none=True)
         self._record_firing_rates()
+
+    def _fast_train(self, gradient_steps: int, batch_size: int) -> None:
+        """SB3's TD3 update with fewer ops (see :mod:`sb3_photonic_snn.fast`); same math, same logging."""
+        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
+        critic_losses, actor_losses = [], []
+        for _ in range(gradient_steps):
+            self._n_updates += 1
+            batch = self._sample_batch(batch_size)
+            critic_loss, actor_loss = self.gradient_step(batch, self._n_updates % self.policy_delay == 0)
+            critic_losses.append(critic_loss)
+            if actor_loss is not None:
+                actor_losses.append(actor_loss)
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        if actor_losses:
+            self.logger.record("train/actor_loss", th.stack(actor_losses).mean().item())
+        self.logger.record("train/critic_loss", th.stack(critic_losses).mean().item())
+
+    def _sample_batch(self, batch_size: int) -> fast.Batch:
+        batch = None if self._vec_normalize_env is not None else fast.sample(self.replay_buffer, batch_size)
+        if batch is None:
+            d = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            batch = fast.Batch(
+                d.observations.float(), d.actions.float(), d.next_observations.float(), d.dones, d.rewards
+            )
+        return batch
+
+    def gradient_step(self, batch: fast.Batch, update_actor: bool) -> tuple[th.Tensor, th.Tensor | None]:
+        """One TD3 update on ``batch``: clipped double-Q critic step; every ``policy_delay``-th call an
+        actor step on Q1 and Polyak averaging of both targets.  Returns the (detached) losses."""
+        with th.no_grad():
+            noise = th.empty_like(batch.actions).normal_(0, self.target_policy_noise)
+            noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
+            next_actions = (self.actor_target(batch.next_observations) + noise).clamp_(-1, 1)
+            next_q = fast.twin_q(self._twin_target, th.cat([batch.next_observations, next_actions], 1))
+            target_q = batch.rewards + (1 - batch.dones) * self.gamma * next_q.min(0).values
+        current_q = fast.twin_q(self._twin, th.cat([batch.observations, batch.actions], 1))
+        critic_loss = (current_q - target_q).square().mean((1, 2)).sum()
+        self.critic.optimizer.zero_grad()
+        critic_loss.backward()
+        self.critic.optimizer.step()
+        if not update_actor:
+            return critic_loss.detach(), None
+        actions = self.actor(batch.observations)
+        h = th.cat([batch.observations, actions], 1)
+        for linears, relu in self._twin:  # Q1 with detached weights: its gradient reaches only the actor
+            h = th.nn.functional.linear(h, linears[0].weight.detach(), linears[0].bias.detach())
+            if relu:
+                h = th.relu(h)
+        actor_loss = -h.mean()
+        self.actor.optimizer.zero_grad()
+        actor_loss.backward()
+        self.actor.optimizer.step()
+        fast.polyak(list(self.critic.parameters()), list(self.critic_target.parameters()), self.tau)
+        fast.polyak(list(self.actor.parameters()), list(self.actor_target.parameters()), self.tau)
+        return critic_loss.detach(), actor_loss.detach()
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """After warm-up, the actor's output under inference_mode instead of ``predict``: the same action
+        (squashed, plus clipped exploration noise), without the mode switches and conversions."""
+        simple = isinstance(self.observation_space, spaces.Box) and not is_image_space(self.observation_space)
+        if not (self.fast and self._mode_free and simple) or self.num_timesteps < learning_starts:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        with th.inference_mode():
+            obs = th.as_tensor(self._last_obs, device=self.device).float()
+            scaled = self.actor(obs).cpu().numpy()
+        if action_noise is not None:
+            scaled = np.clip(scaled + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled), scaled
 
     def _record_firing_rates(self) -> None:
         if isinstance(self.policy, SpikingTD3Policy):
@@ -164,7 +263,10 @@ class PhotonicSNNTD3(TD3):
     # --- persistence --------------------------------------------------------------------------------------
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "calibration", "backend", "mzi_optimizer"]
+        return [
+            *super()._excluded_save_params(),
+            *("calibration", "backend", "mzi_optimizer", "_twin", "_twin_target", "_mode_free"),
+        ]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
         """SB3's save with the software network in ``policy.pth`` and the chip state beside it."""

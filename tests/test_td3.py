@@ -70,3 +70,58 @@ def test_firing_rates_are_logged(tmp_path):
     model.learn(400, log_interval=1)
     header = (tmp_path / "progress.csv").read_text().splitlines()[0]
     assert "snn/firing_rate_lif1" in header and "snn/firing_rate_lif2" in header
+
+
+def _fixed_batch(model, n=64, seed=5):
+    from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+    g = th.Generator().manual_seed(seed)
+    obs_dim, act_dim = model.observation_space.shape[0], model.action_space.shape[0]
+    return ReplayBufferSamples(
+        th.randn(n, obs_dim, generator=g),
+        th.rand(n, act_dim, generator=g) * 2 - 1,
+        th.randn(n, obs_dim, generator=g),
+        (th.rand(n, 1, generator=g) < 0.1).float(),
+        th.randn(n, 1, generator=g),
+    )
+
+
+@pytest.mark.parametrize("policy", ["MlpPolicy", "SpikingMlpPolicy"])
+def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.logger import configure
+
+    from sb3_photonic_snn import fast
+
+    kwargs = dict(net_arch=dict(pi=[16, 16], qf=[32, 32]))
+    ours = PhotonicSNNTD3(policy, "HalfCheetah-v4", policy_kwargs=kwargs, seed=0, learning_starts=0)
+    ref_policy = SpikingTD3Policy if policy == "SpikingMlpPolicy" else "MlpPolicy"
+    ref = TD3(ref_policy, "HalfCheetah-v4", policy_kwargs=kwargs, seed=0, learning_starts=0)
+    ref.policy.load_state_dict(ours.policy.state_dict())
+    assert ours._fast_ok()
+    batch = _fixed_batch(ours)
+    monkeypatch.setattr(fast, "sample", lambda *a, **k: None)  # both read the same fixed batch
+    for model in (ours, ref):
+        model.replay_buffer.sample = lambda *a, **k: batch
+        model.set_logger(configure(str(tmp_path), []))
+        th.manual_seed(123)  # the target-policy noise
+        model.train(gradient_steps=4, batch_size=64)  # two critic-only steps, two with actor + Polyak
+    for (name, p), (_, q) in zip(
+        ours.policy.state_dict().items(), ref.policy.state_dict().items(), strict=True
+    ):
+        th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+    assert ours._n_updates == ref._n_updates == 4
+
+
+def test_fast_sampler_draws_what_sb3_draws():
+    from sb3_photonic_snn import fast
+
+    model = PhotonicSNNTD3("MlpPolicy", "Pendulum-v1", learning_starts=300, seed=0)
+    model.learn(300)
+    buffer = model.replay_buffer
+    np.random.seed(7)
+    ref = buffer.sample(32)
+    np.random.seed(7)
+    got = fast.sample(buffer, 32)
+    for field in ("observations", "actions", "next_observations", "dones", "rewards"):
+        th.testing.assert_close(getattr(got, field), getattr(ref, field).float(), rtol=0, atol=0)

@@ -1,0 +1,127 @@
+"""Training throughput: environment steps per second of ``learn()`` after ``learning_starts``, one
+gradient step per environment step, as a ratio to SB3's TD3 with the same network sizes in the same run.
+
+    python benchmarks/throughput.py [--envs HalfCheetah-v4 Pendulum-v1] [--steps 3000] [--sizes small large]
+
+Variants: (a) SB3 TD3 MlpPolicy; (b) PhotonicSNNTD3 MlpPolicy; (c) PhotonicSNNTD3 SpikingMlpPolicy,
+T=1 and T=4.  Sizes: ``small`` = actor 16x16, critics 32x32; ``large`` = 256x256 both.  Also reports the
+floor: one env step plus one forward/backward of the nets.  Writes ``benchmarks/out/throughput.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.callbacks import BaseCallback
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import write_json
+
+from sb3_photonic_snn import PhotonicSNNTD3
+
+SIZES = {"small": dict(pi=[16, 16], qf=[32, 32]), "large": dict(pi=[256, 256], qf=[256, 256])}
+WARMUP = 1000
+
+
+class Clock(BaseCallback):
+    """Wall time between the first training step and the end of learn()."""
+
+    def __init__(self, start_at: int) -> None:
+        super().__init__()
+        self.start_at, self.t0, self.t1 = start_at, None, None
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps == self.start_at:
+            self.t0 = time.perf_counter()
+        return True
+
+    def _on_training_end(self) -> None:
+        self.t1 = time.perf_counter()
+
+
+def steps_per_s(algo, policy: str, env_id: str, arch: dict, steps: int, **policy_kwargs) -> float:
+    model = algo(
+        policy, env_id, learning_starts=WARMUP, policy_kwargs=dict(net_arch=arch, **policy_kwargs), seed=0
+    )
+    clock = Clock(WARMUP)
+    model.learn(WARMUP + steps, callback=clock)
+    return (steps) / (clock.t1 - clock.t0)
+
+
+def floor_ms(env_id: str, arch: dict) -> float:
+    """One env step + one forward/backward of actor and twin critics (batch 256), plain torch."""
+    env = gym.make(env_id)
+    env.reset(seed=0)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+
+    def mlp(i, hidden, o):
+        layers, d = [], i
+        for h in hidden:
+            layers += [th.nn.Linear(d, h), th.nn.ReLU()]
+            d = h
+        return th.nn.Sequential(*layers, th.nn.Linear(d, o))
+
+    actor, q1, q2 = (
+        mlp(obs_dim, arch["pi"], act_dim),
+        mlp(obs_dim + act_dim, arch["qf"], 1),
+        mlp(obs_dim + act_dim, arch["qf"], 1),
+    )
+    x, xa = th.randn(256, obs_dim), th.randn(256, obs_dim + act_dim)
+    times = []
+    for i in range(300):
+        t0 = time.perf_counter()
+        env.step(env.action_space.sample())
+        (q1(xa).sum() + q2(xa).sum()).backward()
+        th.tanh(actor(x)).sum().backward()
+        if i >= 50:
+            times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--envs", nargs="+", default=["HalfCheetah-v4", "Pendulum-v1"])
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--sizes", nargs="+", default=["small", "large"], choices=sorted(SIZES))
+    args = p.parse_args()
+    th.set_num_threads(1)
+    rows = []
+    for env_id in args.envs:
+        for size in args.sizes:
+            arch = SIZES[size]
+            base = steps_per_s(TD3, "MlpPolicy", env_id, arch, args.steps)
+            row = {"env": env_id, "size": size, "a_sb3_td3": base}
+            row["b_ours_mlp"] = steps_per_s(PhotonicSNNTD3, "MlpPolicy", env_id, arch, args.steps)
+            for T in (1, 4):
+                row[f"c_ours_spiking_T{T}"] = steps_per_s(
+                    PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, time_steps=T
+                )
+            row["floor_ms_per_step"] = floor_ms(env_id, arch)
+            row["ratios_to_a"] = {k: v / base for k, v in row.items() if k[:2] in ("b_", "c_")}
+            rows.append(row)
+            print(row, flush=True)
+    out = write_json("throughput.json", {"command": " ".join(sys.argv), "args": vars(args), "rows": rows})
+    print(f"wrote {out}")
+    print("\n| env | sizes | (a) SB3 TD3 | (b) ours MLP | (c) spiking T=1 | (c) spiking T=4 | floor |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        q = r["ratios_to_a"]
+        cells = [
+            f"{r[k]:.0f}/s ({q[k]:.2f}x)" for k in ("b_ours_mlp", "c_ours_spiking_T1", "c_ours_spiking_T4")
+        ]
+        print(
+            f"| {r['env']} | {r['size']} | {r['a_sb3_td3']:.0f}/s | "
+            + " | ".join(cells)
+            + f" | {r['floor_ms_per_step']:.2f} ms |"
+        )
+
+
+if __name__ == "__main__":
+    main()
