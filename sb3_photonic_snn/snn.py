@@ -39,8 +39,11 @@ def spike(x: th.Tensor, surrogate: str = "atan", alpha: float | None = None) -> 
     exactly the step, the gradient exactly the surrogate, and autograd stays in C++ (no Python
     ``autograd.Function``), which is what costs time at these sizes.
     """
+    step = (x >= 0).to(x.dtype)
+    if not (x.requires_grad and th.is_grad_enabled()):  # inference: the surrogate would be dead weight
+        return step
     g = _PRIMITIVES[surrogate](x, DEFAULT_ALPHA[surrogate] if alpha is None else alpha)
-    return (x >= 0).to(x.dtype) + (g - g.detach())
+    return step + (g - g.detach())
 
 
 @dataclass(frozen=True)

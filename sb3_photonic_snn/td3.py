@@ -57,6 +57,7 @@ class PhotonicSNNTD3(TD3):
         self._twin: Any = None
         self._twin_target: Any = None
         self._mode_free = False
+        self._polyak_lists: list | None = None
         self.hardware_mode: str | None = None
         self.calibration: CalibrationResult | None = None
         self.backend: PhotonicBackend | None = None
@@ -76,6 +77,7 @@ class PhotonicSNNTD3(TD3):
         if self.fast:
             self.actor.optimizer = fast.fused_adam_like(self.actor.optimizer)
             self.critic.optimizer = fast.fused_adam_like(self.critic.optimizer)
+        self._polyak_lists = None
         self._twin = fast.twin_layers(self.critic)
         self._twin_target = fast.twin_layers(self.critic_target)
         self._mode_free = fast.mode_free(self.policy)
@@ -97,7 +99,10 @@ class PhotonicSNNTD3(TD3):
         if self.mzi_optimizer is not None:  # phase-parametrized MZI layer: its own optimizer
             self.mzi_optimizer.step()
             self.mzi_optimizer.zero_grad(set_to_none=True)
-        self._record_firing_rates()
+
+    def dump_logs(self) -> None:
+        self._record_firing_rates()  # at each log dump, not each step: reading them costs a sync
+        super().dump_logs()
 
     def _fast_train(self, gradient_steps: int, batch_size: int) -> None:
         """SB3's TD3 update with fewer ops (see :mod:`sb3_photonic_snn.fast`); same math, same logging."""
@@ -150,8 +155,13 @@ class PhotonicSNNTD3(TD3):
         self.actor.optimizer.zero_grad()
         actor_loss.backward()
         self.actor.optimizer.step()
-        fast.polyak(list(self.critic.parameters()), list(self.critic_target.parameters()), self.tau)
-        fast.polyak(list(self.actor.parameters()), list(self.actor_target.parameters()), self.tau)
+        if self._polyak_lists is None:  # parameter lists change only when the MZI layer is swapped
+            self._polyak_lists = [
+                (list(self.critic.parameters()), list(self.critic_target.parameters())),
+                (list(self.actor.parameters()), list(self.actor_target.parameters())),
+            ]
+        for source, target in self._polyak_lists:
+            fast.polyak(source, target, self.tau)
         return critic_loss.detach(), actor_loss.detach()
 
     def _sample_action(
@@ -190,6 +200,7 @@ class PhotonicSNNTD3(TD3):
         if isinstance(current, PhaseMZILayer) and not isinstance(module, PhaseMZILayer):
             self._sync_software_from_phases(current)
         policy.set_mzi_layer(module.to(self.device), which="both")
+        self._polyak_lists = None
         self.hardware_mode = getattr(module, "mode", "custom")
         self.mzi_optimizer = None
         if isinstance(module, PhaseMZILayer):
@@ -206,6 +217,7 @@ class PhotonicSNNTD3(TD3):
     def remove_hardware(self) -> None:
         """Back to the software MZI layer (the calibration and backend are kept)."""
         self.spiking_policy.restore_software_mzi_layer()
+        self._polyak_lists = None
         self.hardware_mode = None
         self.mzi_optimizer = None
 
@@ -265,7 +277,15 @@ class PhotonicSNNTD3(TD3):
     def _excluded_save_params(self) -> list[str]:
         return [
             *super()._excluded_save_params(),
-            *("calibration", "backend", "mzi_optimizer", "_twin", "_twin_target", "_mode_free"),
+            *(
+                "calibration",
+                "backend",
+                "mzi_optimizer",
+                "_twin",
+                "_twin_target",
+                "_mode_free",
+                "_polyak_lists",
+            ),
         ]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
