@@ -52,13 +52,19 @@ class EvalEvery(BaseCallback):
 
 
 def run(env_id: str, policy: str, steps: int, seed: int, every: int, time_steps: int) -> dict:
+    """``policy`` is a PhotonicSNNTD3 alias, or ``sb3:MlpPolicy`` for SB3's own TD3 (the baseline)."""
     hp = ZOO.get(env_id, ZOO["HalfCheetah-v4"])
     kwargs = dict(net_arch=dict(pi=[16, 16], qf=[32, 32]))
     if policy == "SpikingMlpPolicy":
         kwargs["time_steps"] = time_steps
     probe = PhotonicSNNTD3("MlpPolicy", env_id, _init_setup_model=False)
     n_act = probe.action_space.shape[0]
-    model = PhotonicSNNTD3(
+    algo = PhotonicSNNTD3
+    if policy.startswith("sb3:"):
+        from stable_baselines3 import TD3
+
+        algo, policy = TD3, policy.removeprefix("sb3:")
+    model = algo(
         policy,
         env_id,
         learning_rate=1e-3,
@@ -70,7 +76,8 @@ def run(env_id: str, policy: str, steps: int, seed: int, every: int, time_steps:
     cb = EvalEvery(env_id, every, 10, seed)
     t0 = time.perf_counter()
     model.learn(steps, callback=cb)
-    return {"policy": policy, "seed": seed, "curve": cb.curve, "wall_s": time.perf_counter() - t0}
+    name = policy if algo is PhotonicSNNTD3 else f"sb3:{policy}"
+    return {"policy": name, "seed": seed, "curve": cb.curve, "wall_s": time.perf_counter() - t0}
 
 
 def plot(results: list[dict], env_id: str, path: Path) -> None:
@@ -80,13 +87,15 @@ def plot(results: list[dict], env_id: str, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for policy, colour in (("SpikingMlpPolicy", "tab:red"), ("MlpPolicy", "tab:blue")):
+    colours = {"SpikingMlpPolicy": "tab:red", "MlpPolicy": "tab:blue", "sb3:MlpPolicy": "tab:gray"}
+    labels = {"SpikingMlpPolicy": "spiking actor", "MlpPolicy": "ANN actor", "sb3:MlpPolicy": "SB3 TD3 (ANN)"}
+    for policy, colour in colours.items():
         runs = [r for r in results if r["policy"] == policy]
         if not runs:
             continue
         steps = np.array([c[0] for c in runs[0]["curve"]])
         curves = np.array([[c[1] for c in r["curve"]] for r in runs])
-        label = "spiking actor" if policy == "SpikingMlpPolicy" else "ANN actor"
+        label = labels[policy]
         ax.plot(steps, curves.mean(0), color=colour, label=f"{label} (mean of {len(runs)} seeds)")
         ax.fill_between(steps, curves.min(0), curves.max(0), color=colour, alpha=0.2)
     ax.set_xlabel("environment steps")
@@ -105,7 +114,12 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--eval-every", type=int, default=5_000)
     p.add_argument("--time-steps", type=int, default=1, help="T of the spiking actor")
-    p.add_argument("--policies", nargs="+", default=["SpikingMlpPolicy", "MlpPolicy"])
+    p.add_argument(
+        "--policies",
+        nargs="+",
+        default=["SpikingMlpPolicy", "MlpPolicy"],
+        help="aliases; sb3:MlpPolicy = SB3's TD3",
+    )
     p.add_argument("--tag", default="", help="suffix for the output files")
     args = p.parse_args()
     th.set_num_threads(1)

@@ -10,16 +10,14 @@ beta = 0.5; the snntorch one steps time in the outer loop as its docs do.  Needs
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
-import time
 from pathlib import Path
 
 import torch as th
 from torch import nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_json
+from _common import median_seconds, write_json
 
 from sb3_photonic_snn.snn import LIF
 
@@ -66,17 +64,7 @@ def time_us(model: nn.Module, x: th.Tensor, repeats: int = 300) -> tuple[float, 
         with th.no_grad():
             model(x)
 
-    out = []
-    for fn in (fwd_bwd, fwd):
-        for _ in range(20):
-            fn()
-        times = []
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            fn()
-            times.append(time.perf_counter() - t0)
-        out.append(1e6 * statistics.median(times))
-    return out[0], out[1]
+    return 1e6 * median_seconds(fwd_bwd, repeats, 20), 1e6 * median_seconds(fwd, repeats, 20)
 
 
 def main() -> None:

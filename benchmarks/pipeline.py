@@ -151,7 +151,8 @@ def main() -> None:
             flush=True,
         )
     out = write_json(
-        f"pipeline_{args.env}.json", {"command": " ".join(sys.argv), "args": vars(args), "results": results}
+        f"pipeline_{args.env}{args.tag}.json",
+        {"command": " ".join(sys.argv), "args": vars(args), "results": results},
     )
     print(f"wrote {out}")
 

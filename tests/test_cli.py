@@ -25,6 +25,9 @@ TINY = [
 ]
 
 
+QUIET = ("--eval-freq", "-1", "--verbose", "0")
+
+
 def run(module: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", f"sb3_photonic_snn.{module}", *args],
@@ -104,10 +107,7 @@ def test_continue_training_from_checkpoint(trained, tmp_path):
         str(tmp_path),
         "-n",
         "300",
-        "--eval-freq",
-        "-1",
-        "--verbose",
-        "0",
+        *QUIET,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "replay buffer" in done.stdout
@@ -213,10 +213,7 @@ def test_env_missing_from_yaml_uses_default(tmp_path):
         str(yml),
         "-f",
         str(tmp_path),
-        "--eval-freq",
-        "-1",
-        "--verbose",
-        "0",
+        *QUIET,
     )
     assert done.returncode == 0, done.stderr[-3000:]
     assert "using its 'default' entry" in done.stdout

@@ -1,5 +1,6 @@
 """Hardware in the loop: callbacks, frozen chip layer, live mode, persistence, evaluation."""
 
+import re
 import zipfile
 
 import numpy as np
@@ -158,18 +159,17 @@ def test_corrupt_or_missing_hardware_entry_names_it(tmp_path):
     m = model()
     m.learn(120, callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "ideal"), **FAST))
     m.save(tmp_path / "ok.zip")
-    _rewrite(tmp_path / "ok.zip", tmp_path / "bad_npy.zip", replace={"hardware/equivalent.npy": b"garbage"})
-    with pytest.raises(ValueError, match=r"hardware/equivalent\.npy"):
-        PhotonicSNNTD3.load(tmp_path / "bad_npy.zip")
-    _rewrite(tmp_path / "ok.zip", tmp_path / "no_npy.zip", drop=("hardware/voltages.npy",))
-    with pytest.raises(ValueError, match=r"hardware/voltages\.npy"):
-        PhotonicSNNTD3.load(tmp_path / "no_npy.zip")
-    _rewrite(tmp_path / "ok.zip", tmp_path / "bad_json.zip", replace={"hardware/state.json": b"{not json"})
-    with pytest.raises(ValueError, match=r"hardware/state\.json"):
-        PhotonicSNNTD3.load(tmp_path / "bad_json.zip")
-    _rewrite(tmp_path / "ok.zip", tmp_path / "no_state.zip", drop=("hardware/state.json",))
-    with pytest.raises(ValueError, match=r"hardware/state\.json"):
-        PhotonicSNNTD3.load(tmp_path / "no_state.zip")
+    cases = [
+        ("hardware/equivalent.npy", {"replace": {"hardware/equivalent.npy": b"garbage"}}),
+        ("hardware/voltages.npy", {"drop": ("hardware/voltages.npy",)}),
+        ("hardware/state.json", {"replace": {"hardware/state.json": b"{not json"}}),
+        ("hardware/state.json", {"drop": ("hardware/state.json",)}),
+    ]
+    for i, (entry, damage) in enumerate(cases):
+        broken = tmp_path / f"broken{i}.zip"
+        _rewrite(tmp_path / "ok.zip", broken, **damage)
+        with pytest.raises(ValueError, match=re.escape(entry)):
+            PhotonicSNNTD3.load(broken)
 
 
 def test_evaluation_metrics(tmp_path):
