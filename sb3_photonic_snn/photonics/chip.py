@@ -194,7 +194,7 @@ class SimulatedChip:
         pairs = np.nonzero(self.topology.neighbour_matrix())
         self._neighbours = tuple(th.as_tensor(p) for p in pairs) if cfg.crosstalk else None
         self._amp_loss = 10 ** (-cfg.loss_db_per_mzi / 20)
-        self._noise = th.Generator().manual_seed(self.seed + 1)
+        self._noise = np.random.default_rng(self.seed + 1)
         self._drift_rng = np.random.default_rng(self.seed + 2)
         self.offsets = self._offsets0.copy()
         self.n_measurements = 0
@@ -253,7 +253,9 @@ class SimulatedChip:
         cfg = self.config
         full_scale = math.sqrt(self.n_inputs) * float(xb.abs().max().clamp_min(1e-12))
         if cfg.detector_noise:
-            y = y + cfg.detector_noise * full_scale * th.randn(y.shape, generator=self._noise, dtype=y.dtype)
+            y = y + th.from_numpy(self._noise.standard_normal(tuple(y.shape))) * (
+                cfg.detector_noise * full_scale
+            )
         if cfg.adc_bits:
             step = 2 * full_scale / (2**cfg.adc_bits - 1)
             y = (y / step).round().clamp(-(2 ** (cfg.adc_bits - 1)), 2 ** (cfg.adc_bits - 1)) * step

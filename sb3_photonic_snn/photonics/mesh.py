@@ -135,24 +135,28 @@ def apply_mesh(layout: MeshLayout, blocks: th.Tensor, state: th.Tensor) -> th.Te
 DENSE_MAX_MODES = 20
 
 
+def column_matrices(layout: MeshLayout, blocks: th.Tensor) -> list[th.Tensor]:
+    """One dense (modes, modes) matrix per column, in light-propagation order."""
+    n_cols, modes = len(layout.column_slices), layout.modes
+    mats = th.eye(modes, dtype=blocks.dtype, device=blocks.device).repeat(n_cols, 1, 1)
+    return list(mats.index_put(layout.scatter_index, blocks.reshape(-1)).unbind(0))
+
+
+def chain(matrices: list[th.Tensor]) -> th.Tensor:
+    """Product of matrices given in propagation order (the last one acts last, i.e. from the left)."""
+    return matrices[0] if len(matrices) == 1 else th.linalg.multi_dot(matrices[::-1])
+
+
 def mesh_matrix(layout: MeshLayout, blocks: th.Tensor) -> th.Tensor:
     """Transfer matrix (modes, modes) of a mesh with the given MZI blocks.
 
-    Small meshes are built as one dense matrix per column and multiplied as a balanced tree (a handful
-    of torch calls, since per-call overhead dominates there); large ones column by column (O(n^3)).
+    Small meshes are built as one dense matrix per column and multiplied in one ``multi_dot`` call
+    (per-call overhead dominates there); large ones column by column (O(n^3)).
     """
     if layout.modes > DENSE_MAX_MODES:
         eye = th.eye(layout.modes, dtype=blocks.dtype, device=blocks.device)
         return apply_mesh(layout, blocks, eye)
-    n_cols, modes = len(layout.column_slices), layout.modes
-    mats = th.eye(modes, dtype=blocks.dtype, device=blocks.device).repeat(n_cols, 1, 1)
-    mats = mats.index_put(layout.scatter_index, blocks.reshape(-1))
-    while mats.shape[0] > 1:  # later columns multiply from the left
-        odd = mats[-1:] if mats.shape[0] % 2 else None
-        mats = mats[1::2][: mats.shape[0] // 2] @ mats[0::2][: mats.shape[0] // 2]
-        if odd is not None:
-            mats = th.cat([mats, odd])
-    return mats[0]
+    return chain(column_matrices(layout, blocks))
 
 
 @dataclass(frozen=True)
@@ -196,6 +200,10 @@ class Topology:
         if self.name == "paper":
             full = mesh_matrix(self.meshes[0], mesh_blocks[0])
             return atten[:, None] * full[:n, :n]
+        if n <= DENSE_MAX_MODES:  # one product over both meshes and the attenuators
+            cols_v = column_matrices(self.meshes[0], mesh_blocks[0])
+            cols_u = column_matrices(self.meshes[1], mesh_blocks[1])
+            return chain([*cols_v, th.diag(atten).to(cols_v[0].dtype), *cols_u])
         m_v = mesh_matrix(self.meshes[0], mesh_blocks[0])
         m_u = mesh_matrix(self.meshes[1], mesh_blocks[1])
         return m_u @ (atten[:, None] * m_v)
