@@ -91,7 +91,7 @@ def run_variant(variant: str, args: argparse.Namespace, pretrained: Path | None)
     model.learn(args.finetune, reset_num_timesteps=False)
     after = hardware_figures(model, args.env, states, args.episodes)
     static_model = model
-    live = PhotonicSNNTD3.load(_save_tmp(model, variant, args))
+    live = PhotonicSNNTD3.load(_save_tmp(model, variant, args))  # also checks the round trip
     live.install_hardware(live.hardware_layer("live"))
     static_vs_live = compare_actions(static_model, live, states)
     return {

@@ -314,7 +314,7 @@ class SimulatedChip:
         return float(np.sum(self.applied_voltages() ** 2) / r_ohm)
 
     def describe(self) -> dict[str, Any]:
-        """JSON-ready description, enough to rebuild the same chip."""
+        """JSON-ready description, enough to rebuild the same chip in its present (drifted) state."""
         return {
             "backend": "SimulatedChip",
             "topology": self.topology.name,
@@ -322,6 +322,7 @@ class SimulatedChip:
             "preset": self.preset,
             "seed": self.seed,
             "config": self.config.to_dict(),
+            "offsets": self.offsets.tolist(),  # the present (drifted) fabrication offsets
         }
 
     @staticmethod
@@ -330,6 +331,11 @@ class SimulatedChip:
             desc["topology"], int(desc["n"]), ChipConfig.from_dict(desc["config"]), int(desc["seed"])
         )
         chip.preset = str(desc.get("preset", "custom"))
+        if "offsets" in desc:
+            offsets = np.asarray(desc["offsets"], dtype=np.float64)
+            if offsets.shape != chip.offsets.shape or not np.all(np.isfinite(offsets)):
+                raise ValueError(f"chip description has {offsets.size} offsets, expected {chip.n_controls}")
+            chip.offsets = offsets
         return chip
 
     def __repr__(self) -> str:
