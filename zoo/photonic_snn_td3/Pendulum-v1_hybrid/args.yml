@@ -1,0 +1,16 @@
+algo: photonic_snn_td3
+device: auto
+env: Pendulum-v1
+eval_episodes: 5
+eval_freq: 25000
+hyperparams: []
+log_folder: /tmp/zoo_logs
+n_timesteps: -1
+pipeline: hybrid
+progress: false
+save_freq: -1
+seed: 0
+tensorboard_log: ''
+trained_agent: ''
+verbose: 1
+yaml_file: null
