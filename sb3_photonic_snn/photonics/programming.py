@@ -161,7 +161,3 @@ def expressivity_ceiling(w: np.ndarray, topology: Topology | str, **fit_kwargs) 
     if topo.name == "svd":
         return 1.0
     return fit_paper(w, topo.n, **{"brightness": 0.0, **fit_kwargs})[2]
-
-
-def wrap_phase(phase: np.ndarray, period: float = 4 * math.pi) -> np.ndarray:
-    return np.mod(phase, period)
