@@ -84,12 +84,14 @@ def run_variant(variant: str, args: argparse.Namespace, pretrained: Path | None)
     states = collect_states(model, args.env, args.states, seed=args.seed)
     model.learning_starts = 0
     mapping = HybridFineTuneCallback(
-        chip, at_step=0, mode="static", iterations=args.iterations, init="random", seed=args.seed
+        chip, at_step=0, mode=args.mode, iterations=args.iterations, init="random", seed=args.seed
     )
     model.learn(0, callback=mapping, reset_num_timesteps=False)  # map + swap only: measure before fine-tuning
     before = hardware_figures(model, args.env, states, args.episodes)
     model.learn(args.finetune, reset_num_timesteps=False)
     after = hardware_figures(model, args.env, states, args.episodes)
+    if args.mode == "live":  # compare in static form too: the same model with the frozen equivalent
+        model.install_hardware(model.hardware_layer("static"))
     static_model = model
     live = PhotonicSNNTD3.load(_save_tmp(model, variant, args))  # also checks the round trip
     live.install_hardware(live.hardware_layer("live"))
@@ -125,6 +127,9 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variants", nargs="+", default=["paper", "svd", "aware"])
     p.add_argument("--tag", default="", help="suffix of the output file")
+    p.add_argument(
+        "--mode", default="static", choices=["static", "live"], help="the chip path during fine-tuning"
+    )
     args = p.parse_args()
     th.set_num_threads(1)
     pretrained = None
