@@ -96,6 +96,8 @@ def run_variant(variant: str, args: argparse.Namespace, pretrained: Path | None)
     live = PhotonicSNNTD3.load(_save_tmp(model, variant, args))  # also checks the round trip
     live.install_hardware(live.hardware_layer("live"))
     static_vs_live = compare_actions(static_model, live, states)
+    deployed_states = collect_states(static_model, args.env, args.states, seed=args.seed, deployed=True)
+    static_vs_live_deployed = compare_actions(static_model, live, deployed_states)
     return {
         "variant": variant,
         "topology": topology,
@@ -104,7 +106,8 @@ def run_variant(variant: str, args: argparse.Namespace, pretrained: Path | None)
         "pretrained_software_reward": software_only["software"],
         "mapped_before_finetune": before,
         "after_finetune": after,
-        "static_vs_live_action_deviation": static_vs_live,
+        "static_vs_live_action_deviation": static_vs_live,  # on the pretrained policy's states
+        "static_vs_live_on_deployed_states": static_vs_live_deployed,
         "wall_s": time.perf_counter() - t0,
     }
 
@@ -152,7 +155,8 @@ def main() -> None:
             f"{a['rewards']['hardware']['mean']:.1f} +- {a['rewards']['hardware']['std']:.1f}; action dev "
             f"before {r['mapped_before_finetune']['action_deviation']['mean_pct']:.2f}% after "
             f"{a['action_deviation']['mean_pct']:.2f}%; static vs live "
-            f"{r['static_vs_live_action_deviation']['mean_pct']:.2f}%",
+            f"{r['static_vs_live_action_deviation']['mean_pct']:.2f}% (on the hardware policy's own states "
+            f"{r['static_vs_live_on_deployed_states']['mean_pct']:.2f}%)",
             flush=True,
         )
     out = write_json(

@@ -6,6 +6,7 @@ Each function compares the model's software MZI layer with the hardware module i
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any
 
 import gymnasium as gym
@@ -18,14 +19,18 @@ from sb3_photonic_snn.callbacks import layer_inputs
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
-def collect_states(model: PhotonicSNNTD3, env: gym.Env | str, n: int = 1000, seed: int = 0) -> np.ndarray:
-    """``n`` observations visited by the model's deterministic (software) policy, from ``seed``."""
+def collect_states(
+    model: PhotonicSNNTD3, env: gym.Env | str, n: int = 1000, seed: int = 0, deployed: bool = False
+) -> np.ndarray:
+    """``n`` observations visited by the model's deterministic policy, from ``seed``: its software path,
+    or with ``deployed=True`` whatever is installed (after hybrid fine-tuning the software L2 is stale, so
+    the states the chip policy really visits can differ a lot)."""
     if n < 1:
         raise ValueError(f"n must be >= 1, got {n}")
     env = gym.make(env) if isinstance(env, str) else env
     states = []
     obs, _ = env.reset(seed=seed)
-    with model.software_path():
+    with contextlib.nullcontext() if deployed else model.software_path():
         while len(states) < n:
             states.append(np.asarray(obs, dtype=np.float32))
             action, _ = model.predict(obs, deterministic=True)

@@ -177,6 +177,8 @@ def test_evaluation_metrics(tmp_path):
     m.learn(200, callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "typical"), **FAST))
     states = collect_states(m, "Pendulum-v1", n=50)
     assert states.shape == (50, 3)
+    deployed = collect_states(m, "Pendulum-v1", n=50, deployed=True)
+    assert deployed.shape == (50, 3) and np.array_equal(deployed[0], states[0])  # same seed, same start
     dev = action_deviation(m, states)
     assert all(np.isfinite(dev[k]) and dev[k] >= 0 for k in ("mean_pct", "p95_pct", "max_pct"))
     assert dev["mean_pct"] <= dev["max_pct"] <= 100
