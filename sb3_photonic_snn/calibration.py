@@ -163,7 +163,6 @@ class _Coordinates:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
         self.law = law
         self.lo, self.hi = (lo, hi) if law is None else (law.phase(lo), law.phase(hi))
-        self.delta = delta
         if np.any(self.hi - self.lo <= 2 * delta):
             raise ValueError(f"perturbation delta={delta} does not fit inside the control range")
         self.periodic = law is not None and bool(np.all(self.hi - self.lo >= PERIOD))
@@ -187,6 +186,14 @@ class _Coordinates:
         return np.clip(u, lo, hi)
 
 
+def _harmonics(x: np.ndarray, order: int) -> np.ndarray:
+    """Columns 1, cos kx, sin kx for k = 1..order: the basis of a sinusoid up to that harmonic."""
+    cols = [np.ones_like(x)]
+    for k in range(1, order + 1):
+        cols += [np.cos(k * x), np.sin(k * x)]
+    return np.stack(cols, 1)
+
+
 def _sweep_control(
     probe: _Probe, coords: _Coordinates, u: np.ndarray, k: int, points: int
 ) -> tuple[np.ndarray, list]:
@@ -203,18 +210,14 @@ def _sweep_control(
         trial = u.copy()
         trial[k] = value
         trial = coords.keep_inside(trial, 0.0)
-        y = probe.readout(coords.voltages(trial))
+        cos, y = probe.cosine(coords.voltages(trial))
         ip.append(float(np.sum(y * probe.reference)))
         sq.append(float(np.sum(y * y)))
-        seen.append((cosine_similarity(y, probe.reference), trial, y))
-    basis1 = np.stack([np.ones_like(xs), np.cos(xs), np.sin(xs)], 1)
-    basis2 = np.concatenate([basis1, np.stack([np.cos(2 * xs), np.sin(2 * xs)], 1)], 1)
-    c_ip = np.linalg.lstsq(basis1, np.array(ip), rcond=None)[0]
-    c_sq = np.linalg.lstsq(basis2, np.array(sq), rcond=None)[0]
+        seen.append((cos, trial, y))
+    c_ip = np.linalg.lstsq(_harmonics(xs, 1), np.array(ip), rcond=None)[0]
+    c_sq = np.linalg.lstsq(_harmonics(xs, 2), np.array(sq), rcond=None)[0]
     grid = base / 2 + np.linspace(0, math.pi * 2, 720, endpoint=False)
-    g1 = np.stack([np.ones_like(grid), np.cos(grid), np.sin(grid)], 1)
-    g2 = np.concatenate([g1, np.stack([np.cos(2 * grid), np.sin(2 * grid)], 1)], 1)
-    score = (g1 @ c_ip) / np.sqrt(np.maximum(g2 @ c_sq, 1e-300))
+    score = (_harmonics(grid, 1) @ c_ip) / np.sqrt(np.maximum(_harmonics(grid, 2) @ c_sq, 1e-300))
     new = u.copy()
     new[k] = 2 * grid[int(np.argmax(score))]
     return coords.keep_inside(new, 0.0), seen
@@ -264,8 +267,9 @@ def spgd_calibrate(
     """
     t_start = time.perf_counter()
     target = np.asarray(target, dtype=np.float64)
+    from_model = isinstance(init, str) and init == "model"
     # refinement steps only where the start is near the answer: a model start with an offset table
-    refine = isinstance(init, str) and init == "model" and offsets is not None
+    refine = from_model and offsets is not None
     delta = (0.02 if refine else 0.05) if delta is None else delta
     gain = (0.005 if refine else 0.05) if gain is None else gain
     _validate(backend, target, iterations, delta, gain, probe, probe_inputs, init, objective, optimizer)
@@ -275,7 +279,7 @@ def spgd_calibrate(
     meter = _Probe(backend, target, inputs)
     rng = np.random.default_rng(seed)
     if sweeps is None:
-        sweeps = 2 if (isinstance(init, str) and init == "model" and offsets is None) else 0
+        sweeps = 2 if (from_model and offsets is None) else 0
     u = coords.keep_inside(_initial(init, backend, target, coords, rng, topology, offsets), delta)
 
     def loss(cos: float) -> float:
@@ -302,9 +306,8 @@ def spgd_calibrate(
         cos0, y0 = meter.cosine(coords.voltages(u))
         note(cos0, u, y0)
         record(cos0)
-        order = np.arange(len(u))
         for _ in range(sweeps):
-            for k in rng.permutation(order):
+            for k in rng.permutation(len(u)):
                 u, seen = _sweep_control(meter, coords, u, int(k), sweep_points)
                 for cos, point, y in seen:
                     note(cos, point, y)
@@ -357,7 +360,7 @@ def spgd_calibrate(
         n_measurements=meter.count,
         wall_time_s=time.perf_counter() - t_start,
         seed=seed,
-        backend=_describe(backend),
+        backend=describe_backend(backend),
         settings=dict(
             iterations=iterations,
             delta=delta,
@@ -382,7 +385,8 @@ def _as_matrix(meter: _Probe, y: np.ndarray) -> np.ndarray:
     return np.linalg.lstsq(meter.inputs, y, rcond=None)[0].T
 
 
-def _describe(backend: PhotonicBackend) -> dict[str, Any]:
+def describe_backend(backend: PhotonicBackend) -> dict[str, Any]:
+    """A JSON-ready description: the backend's own ``describe()`` if it has one, else its sizes."""
     describe = getattr(backend, "describe", None)
     if callable(describe):
         return dict(describe())

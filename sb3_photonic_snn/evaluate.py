@@ -91,6 +91,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         collect_states,
         compare_actions,
         compare_rewards,
+        deviation_stats,
         layer_output_error,
     )
 
@@ -109,7 +110,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         "states": len(states),
         "episodes": args.episodes,
     }
-    report["calibration"] = {k: v for k, v in model.calibration.summary().items()}
+    report["calibration"] = model.calibration.summary()
     software = None
     per_mode: dict[str, Any] = {}
     actions: dict[str, np.ndarray] = {}
@@ -140,13 +141,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     report["software_reward"] = software
     report["hardware"] = per_mode
     if len(actions) == 2:
-        span = model.action_space.high - model.action_space.low
-        dev = 100 * np.abs(actions["static"] - actions["live"]) / span
-        report["static_vs_live"] = {
-            "mean_pct": float(dev.mean()),
-            "p95_pct": float(np.percentile(dev, 95)),
-            "max_pct": float(dev.max()),
-        }
+        report["static_vs_live"] = deviation_stats(actions["static"], actions["live"], model.action_space)
     if args.compare:
         other = load_model(args.compare)
         resolve_env(other, env_id)

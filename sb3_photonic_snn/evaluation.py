@@ -44,6 +44,16 @@ def _actions(model: PhotonicSNNTD3, states: np.ndarray) -> np.ndarray:
     return model.predict(states, deterministic=True)[0]
 
 
+def deviation_stats(a: np.ndarray, b: np.ndarray, action_space: gym.spaces.Box) -> dict[str, float]:
+    """``|a - b| / (high - low)`` in percent over samples and action dimensions: mean, p95, max."""
+    dev = 100.0 * np.abs(a - b) / (action_space.high - action_space.low)
+    return {
+        "mean_pct": float(dev.mean()),
+        "p95_pct": float(np.percentile(dev, 95)),
+        "max_pct": float(dev.max()),
+    }
+
+
 def action_deviation(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
     """``|a_hw - a_sw| / (high - low)`` in percent over states and action dimensions: mean, p95, max."""
     if model.hardware_mode is None:
@@ -52,25 +62,16 @@ def action_deviation(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any
     with model.software_path():
         sw = _actions(model, states)
     span = model.action_space.high - model.action_space.low
-    dev = 100.0 * np.abs(hw - sw) / span
     return {
-        "mean_pct": float(dev.mean()),
-        "p95_pct": float(np.percentile(dev, 95)),
-        "max_pct": float(dev.max()),
-        "per_dimension_mean_pct": dev.mean(0).tolist(),
+        **deviation_stats(hw, sw, model.action_space),
+        "per_dimension_mean_pct": (100.0 * np.abs(hw - sw) / span).mean(0).tolist(),
         "n_states": len(states),
     }
 
 
 def compare_actions(model_a: PhotonicSNNTD3, model_b: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
     """Action deviation between two models' installed paths (e.g. static vs live hardware)."""
-    span = model_a.action_space.high - model_a.action_space.low
-    dev = 100.0 * np.abs(_actions(model_a, states) - _actions(model_b, states)) / span
-    return {
-        "mean_pct": float(dev.mean()),
-        "p95_pct": float(np.percentile(dev, 95)),
-        "max_pct": float(dev.max()),
-    }
+    return deviation_stats(_actions(model_a, states), _actions(model_b, states), model_a.action_space)
 
 
 def layer_output_error(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
@@ -108,12 +109,8 @@ def compare_rewards(
     for name in ("software", "hardware"):
         e = Monitor(gym.make(env)) if isinstance(env, str) else env
         e.reset(seed=seed)
-        if name == "software" or model.hardware_mode is None:
-            with model.software_path():
-                rewards, _ = evaluate_policy(
-                    model, e, n_episodes, deterministic=True, return_episode_rewards=True
-                )
-        else:
+        path = model.software_path() if name == "software" else contextlib.nullcontext()
+        with path:
             rewards, _ = evaluate_policy(
                 model, e, n_episodes, deterministic=True, return_episode_rewards=True
             )

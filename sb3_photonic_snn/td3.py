@@ -18,7 +18,7 @@ from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Polic
 from torch import nn
 
 from sb3_photonic_snn import fast, persistence
-from sb3_photonic_snn.calibration import CalibrationResult
+from sb3_photonic_snn.calibration import CalibrationResult, describe_backend
 from sb3_photonic_snn.hardware import LiveMZILayer, PhaseMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics.chip import PhotonicBackend, SimulatedChip
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -312,8 +312,7 @@ class PhotonicSNNTD3(TD3):
             arrays["voltages"] = self.calibration.voltages
             arrays["equivalent"] = self.calibration.equivalent
         if self.backend is not None:
-            describe = getattr(self.backend, "describe", None)
-            state["backend"] = describe() if callable(describe) else {"backend": type(self.backend).__name__}
+            state["backend"] = describe_backend(self.backend)
         if layer is not None:
             state["mode"] = self.hardware_mode
             if isinstance(layer, PhaseMZILayer):
