@@ -10,6 +10,7 @@ actions come from the actor under ``inference_mode`` instead of ``predict``.
 
 from __future__ import annotations
 
+import weakref
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,10 +86,27 @@ def twin_q(layers: list[tuple[list[nn.Linear], bool]], x: th.Tensor) -> th.Tenso
     return h
 
 
+# per buffer, kept beside it (not on it: pickling the buffer must not pickle the views)
+_VIEWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _flat(array: np.ndarray) -> th.Tensor:
+    """A zero-copy torch view of a replay array, rows = (position, env) pairs."""
+    return th.from_numpy(array.reshape(array.shape[0] * array.shape[1], -1))
+
+
 def sample(buffer: ReplayBuffer, batch_size: int) -> Batch | None:
-    """Same distribution as ``ReplayBuffer.sample`` (no VecNormalize); None for buffers it cannot read."""
-    if type(buffer) is not ReplayBuffer:
+    """Same draws as ``ReplayBuffer.sample`` (no VecNormalize), gathered by torch from zero-copy views of
+    the buffer's arrays; None for buffers it cannot read."""
+    if type(buffer) is not ReplayBuffer or buffer.device.type != "cpu":
         return None
+    views = _VIEWS.get(buffer)
+    if views is None or views[0] is not buffer.observations:
+        arrays = [buffer.observations, buffer.actions, buffer.rewards, buffer.dones, buffer.timeouts]
+        if not buffer.optimize_memory_usage:
+            arrays.append(buffer.next_observations)
+        views = _VIEWS[buffer] = (buffer.observations, [_flat(a) for a in arrays])
+    obs, actions, rewards, dones, timeouts, *rest = views[1]
     upper = buffer.buffer_size if buffer.full else buffer.pos
     if buffer.optimize_memory_usage:
         if buffer.full:
@@ -97,25 +115,21 @@ def sample(buffer: ReplayBuffer, batch_size: int) -> Batch | None:
             ) % buffer.buffer_size
         else:
             idx = np.random.randint(0, buffer.pos, size=batch_size)
-        next_idx = (idx + 1) % buffer.buffer_size
     else:
         idx = np.random.randint(0, upper, size=batch_size)
-        next_idx = None
     env_idx = np.random.randint(0, buffer.n_envs, size=batch_size)
-    obs = buffer.observations[idx, env_idx]
-    next_obs = (
-        buffer.observations[next_idx, env_idx]
-        if next_idx is not None
-        else buffer.next_observations[idx, env_idx]
-    )
-    dones = buffer.dones[idx, env_idx] * (1 - buffer.timeouts[idx, env_idx])
+    n = buffer.n_envs
+    rows = th.from_numpy(idx * n + env_idx)
+    next_rows = th.from_numpy(((idx + 1) % buffer.buffer_size) * n + env_idx) if not rest else rows
+    next_source = rest[0] if rest else obs
     f32 = th.float32
+    done = dones.index_select(0, rows)
     return Batch(
-        th.from_numpy(np.ascontiguousarray(obs)).to(buffer.device, f32),
-        th.from_numpy(buffer.actions[idx, env_idx]).to(buffer.device, f32),
-        th.from_numpy(np.ascontiguousarray(next_obs)).to(buffer.device, f32),
-        th.from_numpy(dones.reshape(-1, 1)).to(buffer.device, f32),
-        th.from_numpy(buffer.rewards[idx, env_idx].reshape(-1, 1)).to(buffer.device, f32),
+        obs.index_select(0, rows).to(f32),
+        actions.index_select(0, rows).to(f32),
+        next_source.index_select(0, next_rows).to(f32),
+        done.sub_(done * timeouts.index_select(0, rows)).to(f32),
+        rewards.index_select(0, rows).to(f32),
     )
 
 
@@ -134,3 +148,84 @@ def fused_adam_like(optimizer: th.optim.Optimizer) -> th.optim.Optimizer:
         return optimizer
     kwargs = {k: group[k] for k in ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize")}
     return th.optim.Adam(group["params"], fused=True, **kwargs)
+
+
+_STEPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def _shared_steps(optimizer: th.optim.Optimizer, params: list, steps: list[th.Tensor]) -> th.Tensor:
+    """One tensor whose elements are the optimizer's per-parameter ``step`` counters (as views), so that
+    advancing them all is one op; rebuilt when the state was replaced (e.g. by ``load_state_dict``)."""
+    known = _STEPS.get(optimizer)
+    if (
+        known is None
+        or len(known[1]) != len(steps)
+        or any(a is not b for a, b in zip(known[1], steps, strict=True))
+    ):
+        flat = th.stack([s.detach() for s in steps]).clone()
+        views = list(flat.unbind(0))
+        for p, view in zip(params, views, strict=True):
+            optimizer.state[p]["step"] = view
+        known = _STEPS[optimizer] = (flat, views)
+        steps[:] = views
+    return known[0]
+
+
+def adam_step(optimizer: th.optim.Optimizer) -> None:
+    """``optimizer.step()`` for a fused single-group Adam, as the two kernels it runs.
+
+    ``Optimizer.step`` spends ~0.1-0.2 ms per call in Python (hooks, grouping, checks) around kernels that
+    take ~0.02 ms at these sizes.  This reads the optimizer's own state and hyperparameters and calls the
+    same kernels, so the result, the state and ``state_dict`` are exactly those of ``step()``.  Anything
+    else (first step, other optimizers, amsgrad, decoupled weight decay) goes through ``step()``.
+    """
+    groups = optimizer.param_groups
+    group = groups[0]
+    if (
+        type(optimizer) is not th.optim.Adam
+        or len(groups) != 1
+        or not group.get("fused")
+        or group["amsgrad"]
+        or group.get("decoupled_weight_decay")
+        or group.get("capturable")
+    ):
+        optimizer.step()
+        return
+    params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+    state = optimizer.state
+    for p in group["params"]:
+        if p.grad is None:
+            continue
+        s = state.get(p)
+        if not s:  # first step: let Adam create its state
+            optimizer.step()
+            return
+        params.append(p)
+        grads.append(p.grad)
+        exp_avgs.append(s["exp_avg"])
+        exp_avg_sqs.append(s["exp_avg_sq"])
+        steps.append(s["step"])
+    if not params:
+        return
+    beta1, beta2 = group["betas"]
+    if len(params) == len(group["params"]):
+        _shared_steps(optimizer, params, steps).add_(1)  # every step counter in one op
+    else:
+        th._foreach_add_(steps, 1)
+    th._fused_adam_(
+        params,
+        grads,
+        exp_avgs,
+        exp_avg_sqs,
+        [],
+        steps,
+        amsgrad=False,
+        lr=group["lr"],
+        beta1=beta1,
+        beta2=beta2,
+        weight_decay=group["weight_decay"],
+        eps=group["eps"],
+        maximize=group["maximize"],
+        grad_scale=None,
+        found_inf=None,
+    )

@@ -32,6 +32,45 @@ def _sigmoid_primitive(x: th.Tensor, alpha: float) -> th.Tensor:
 _PRIMITIVES = {"atan": _atan_primitive, "sigmoid": _sigmoid_primitive}
 
 
+def heaviside(x: th.Tensor, threshold: float = 0.0, out: th.Tensor | None = None) -> th.Tensor:
+    """``x >= threshold`` as 0/1 floats, in one op: comparisons into bool tensors, and bool-to-float
+    casts, are several times slower than float ops on CPU at these sizes."""
+    return th.ge(x.detach(), threshold, out=th.empty_like(x) if out is None else out)
+
+
+def lif_unroll(current: th.Tensor, time_steps: int | None, config: LIFConfig) -> tuple[th.Tensor, th.Tensor]:
+    """Spikes and pre-reset membranes, both ``(T, batch, n)``, without autograd.
+
+    The loop writes straight into preallocated outputs (2 ops a step, plus the reset): ``v <- beta v + I``,
+    spike where ``v >= v_th``, then ``v -= v_th`` (soft) or ``v <- v_reset`` (hard).  The backward pass in
+    :mod:`sb3_photonic_snn.manual` reuses the membranes; :class:`LIF` gives the same values with autograd.
+    """
+    T = current.shape[0] if time_steps is None else time_steps
+    shape = (T, *current.shape[(1 if time_steps is None else 0) :])
+    membranes = current.new_empty(shape)
+    spikes = current.new_empty(shape)
+    beta, v_th, v_reset = config.beta, config.v_threshold, config.v_reset
+    rest = 0.0 if v_reset is None else v_reset
+    v: th.Tensor | None = None
+    for t in range(T):
+        cur = current[t] if time_steps is None else current
+        m = membranes[t]
+        if v is None:
+            th.add(cur, beta * rest, out=m)
+        else:
+            th.add(cur, v, alpha=beta, out=m)
+        th.ge(m, v_th, out=spikes[t])
+        if t + 1 == T:
+            break
+        if v_reset is None:
+            v = th.add(m, spikes[t], alpha=-v_th)
+        elif v_reset == 0:
+            v = th.addcmul(m, m, spikes[t], value=-1)  # m - m s: exactly 0 where it fired
+        else:
+            v = (m * (1 - spikes[t])).add_(spikes[t], alpha=v_reset)
+    return spikes, membranes
+
+
 def spike(x: th.Tensor, surrogate: str = "atan", alpha: float | None = None) -> th.Tensor:
     """Heaviside ``x >= 0`` forward, surrogate derivative backward.
 
@@ -39,7 +78,7 @@ def spike(x: th.Tensor, surrogate: str = "atan", alpha: float | None = None) -> 
     exactly the step, the gradient exactly the surrogate, and autograd stays in C++ (no Python
     ``autograd.Function``), which is what costs time at these sizes.
     """
-    step = (x >= 0).to(x.dtype)
+    step = heaviside(x)
     if not (x.requires_grad and th.is_grad_enabled()):  # inference: the surrogate would be dead weight
         return step
     g = _PRIMITIVES[surrogate](x, DEFAULT_ALPHA[surrogate] if alpha is None else alpha)
@@ -82,8 +121,9 @@ class LIF(nn.Module):
     The reset is detached from the graph (the usual choice; the surrogate carries the gradient).
     State starts from rest on every call, so one call is one complete inference.
 
-    The time loop carries only the membrane (3 ops a step); the spikes of all T steps, with their
-    surrogate gradient, are formed afterwards in one pass over the stacked pre-reset membranes.
+    The time loop carries only the membrane; the spikes of all T steps, with their surrogate gradient,
+    are formed afterwards in one pass over the stacked pre-reset membranes.  Without autograd the
+    forward is :func:`lif_unroll`, with the same values.
     """
 
     def __init__(self, config: LIFConfig | None = None) -> None:
@@ -94,22 +134,21 @@ class LIF(nn.Module):
     def forward(self, current: th.Tensor, time_steps: int | None = None) -> th.Tensor:
         """``current``: ``(T, batch, n)`` or, with ``time_steps`` given, a constant ``(batch, n)`` input."""
         cfg = self.config
+        if not (current.requires_grad and th.is_grad_enabled()):
+            return lif_unroll(current, time_steps, cfg)[0]
         steps = current.unbind(0) if time_steps is None else (current,) * time_steps
         beta, v_th, v_reset = cfg.beta, cfg.v_threshold, cfg.v_reset
         rest = 0.0 if v_reset is None else v_reset
         membranes = []
         v: th.Tensor | None = None
         for cur in steps:
-            if v is None:  # first step from rest
-                v = cur + beta * rest if rest else cur
-            else:
-                v = th.add(cur, v, alpha=beta)
+            v = cur + beta * rest if v is None else th.add(cur, v, alpha=beta)
             membranes.append(v)
-            fired = v >= v_th  # no gradient: the reset is detached
+            fired = heaviside(v, v_th)  # no gradient: the reset is detached
             if v_reset is None:
-                v = v - fired.to(v.dtype) * v_th
+                v = th.add(v, fired, alpha=-v_th)
             else:
-                v = v.masked_fill(fired, v_reset)
+                v = (v * (1 - fired)).add_(fired, alpha=v_reset)
         return spike(th.stack(membranes, 0) - v_th, cfg.surrogate, self._alpha)
 
 

@@ -17,7 +17,7 @@ from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
 from torch import nn
 
-from sb3_photonic_snn import fast, persistence
+from sb3_photonic_snn import fast, manual, persistence
 from sb3_photonic_snn.calibration import CalibrationResult, describe_backend
 from sb3_photonic_snn.hardware import LiveMZILayer, PhaseMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics.chip import PhotonicBackend, SimulatedChip
@@ -57,6 +57,8 @@ class PhotonicSNNTD3(TD3):
         self.fast = fast
         self._twin: Any = None
         self._twin_target: Any = None
+        self._manual_critic: manual.TwinCritic | None = None
+        self._manual_actors: tuple[Any, Any] | None = None
         self._mode_free = False
         self._polyak_lists: list | None = None
         self.hardware_mode: str | None = None
@@ -79,6 +81,7 @@ class PhotonicSNNTD3(TD3):
             self.actor.optimizer = fast.fused_adam_like(self.actor.optimizer)
             self.critic.optimizer = fast.fused_adam_like(self.critic.optimizer)
         self._polyak_lists = None
+        self._manual_critic, self._manual_actors = None, None
         self._twin = fast.twin_layers(self.critic)
         self._twin_target = fast.twin_layers(self.critic_target)
         self._mode_free = fast.mode_free(self.policy)
@@ -130,40 +133,67 @@ class PhotonicSNNTD3(TD3):
             )
         return batch
 
+    def _critic_pass(self) -> manual.TwinCritic | None:
+        """The hand-written twin critic, built on first use (it rebinds the critics' storage)."""
+        twin = self._manual_critic
+        if twin is None or not twin.bound(self._twin):
+            twin = self._manual_critic = manual.TwinCritic(self._twin, self._twin_target)
+        return twin
+
+    def _actor_passes(self) -> tuple[Any, Any]:
+        """Hand-written passes for actor and target actor, or None each where autograd has to run."""
+        passes = self._manual_actors
+        if passes is None or not all(p is None or p.valid() for p in passes):
+            passes = self._manual_actors = (
+                manual.actor_pass(self.actor),
+                manual.actor_pass(self.actor_target),
+            )
+            if passes[0] is not None:  # a parameter the pass does not write must not keep a stale gradient
+                written = {id(p) for p in passes[0].parameters_written()}
+                for p in self.actor.parameters():
+                    if id(p) not in written:
+                        p.grad = None
+        return passes
+
     def gradient_step(self, batch: fast.Batch, update_actor: bool) -> tuple[th.Tensor, th.Tensor | None]:
         """One TD3 update on ``batch``: clipped double-Q critic step; every ``policy_delay``-th call an
-        actor step on Q1 and Polyak averaging of both targets.  Returns the (detached) losses."""
+        actor step on Q1 and Polyak averaging of both targets.  Returns the (detached) losses.
+
+        Forward and backward are hand-written (:mod:`sb3_photonic_snn.manual`); an actor the hand-written
+        passes do not cover (a live or phase-parametrized chip layer) runs through autograd."""
+        twin = self._critic_pass()
+        actor_pass, target_pass = self._actor_passes()
+        obs, next_obs = batch.observations, batch.next_observations
         with th.no_grad():
             noise = th.empty_like(batch.actions).normal_(0, self.target_policy_noise)
             noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
-            next_actions = (self.actor_target(batch.next_observations) + noise).clamp_(-1, 1)
-            next_q = fast.twin_q(self._twin_target, th.cat([batch.next_observations, next_actions], 1))
-            target_q = batch.rewards + (1 - batch.dones) * self.gamma * next_q.min(0).values
-        current_q = fast.twin_q(self._twin, th.cat([batch.observations, batch.actions], 1))
-        critic_loss = (current_q - target_q).square().mean((1, 2)).sum()
-        self.critic.optimizer.zero_grad()
-        critic_loss.backward()
-        self.critic.optimizer.step()
+            next_actions = target_pass.forward(next_obs) if target_pass else self.actor_target(next_obs)
+            next_actions = next_actions.add_(noise).clamp_(-1, 1)
+            next_q = twin.target_q(th.cat([next_obs, next_actions], 1)).min(0).values
+            target_q = th.addcmul(batch.rewards, 1 - batch.dones, next_q, value=self.gamma)
+            critic_loss = twin.loss_and_grads(th.cat([obs, batch.actions], 1), target_q)
+        fast.adam_step(self.critic.optimizer)
         if not update_actor:
-            return critic_loss.detach(), None
-        actions = self.actor(batch.observations)
-        h = th.cat([batch.observations, actions], 1)
-        for linears, relu in self._twin:  # Q1 with detached weights: its gradient reaches only the actor
-            h = th.nn.functional.linear(h, linears[0].weight.detach(), linears[0].bias.detach())
-            if relu:
-                h = th.relu(h)
-        actor_loss = -h.mean()
-        self.actor.optimizer.zero_grad()
-        actor_loss.backward()
-        self.actor.optimizer.step()
+            return critic_loss, None
+        columns = slice(obs.shape[1], None)
+        if actor_pass is not None:
+            with th.no_grad():
+                keep: list = []
+                actions = actor_pass.forward(obs, keep)
+                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
+                actor_pass.backward(keep, actions, grad)
+        else:
+            actions = self.actor(obs)
+            with th.no_grad():
+                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
+            self.actor.optimizer.zero_grad()
+            actions.backward(grad)
+        fast.adam_step(self.actor.optimizer)
         if self._polyak_lists is None:  # parameter lists change only when the MZI layer is swapped
-            self._polyak_lists = [
-                (list(self.critic.parameters()), list(self.critic_target.parameters())),
-                (list(self.actor.parameters()), list(self.actor_target.parameters())),
-            ]
-        for source, target in self._polyak_lists:
-            fast.polyak(source, target, self.tau)
-        return critic_loss.detach(), actor_loss.detach()
+            self._polyak_lists = (list(self.actor.parameters()), list(self.actor_target.parameters()))
+        twin.polyak(self.tau)
+        fast.polyak(*self._polyak_lists, self.tau)
+        return critic_loss, -q1.mean()
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
@@ -175,7 +205,8 @@ class PhotonicSNNTD3(TD3):
             return super()._sample_action(learning_starts, action_noise, n_envs)
         with th.inference_mode():
             obs = th.as_tensor(self._last_obs, device=self.device).float()
-            scaled = self.actor(obs).cpu().numpy()
+            actor_pass = self._actor_passes()[0]
+            scaled = (actor_pass.forward(obs) if actor_pass else self.actor(obs)).cpu().numpy()
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled), scaled
@@ -286,6 +317,8 @@ class PhotonicSNNTD3(TD3):
                 "_twin_target",
                 "_mode_free",
                 "_polyak_lists",
+                "_manual_critic",
+                "_manual_actors",
             ),
         ]
 
