@@ -65,6 +65,7 @@ class TwinCritic:
         self.gw, self.gb = self._views(self.grad, layers)
         self._bind_grads(layers)
         self._layers = layers
+        self._q1: tuple | None = None
         # cached views: they follow every in-place update of the flat storage
         self.wt = [w.transpose(1, 2) for w in self.w]
         self.bu = [b.unsqueeze(1) for b in self.b]
@@ -97,9 +98,10 @@ class TwinCritic:
         return flat, ws, bs
 
     def _bind_grads(self, layers: list) -> None:
+        self._first_grad = self.gw[0][0]
         for (linears, _), gw, gb in zip(layers, self.gw, self.gb, strict=True):
             for k, lin in enumerate(linears):
-                lin.weight.grad = gw[k]
+                lin.weight.grad = self._first_grad if lin.weight is self.params[0] else gw[k]
                 lin.bias.grad = gb[k]
 
     def bound(self, layers: list) -> bool:
@@ -118,7 +120,7 @@ class TwinCritic:
     def loss_and_grads(self, x: Tensor, target: Tensor) -> Tensor:
         """Sum over the critics of ``mse(Q_k(x), target)``; its gradient is written into the critics'
         ``.grad`` (overwritten, so no zeroing is needed)."""
-        if self.params[0].grad is not self.gw[0][0]:  # someone reset the grads: bind them again
+        if self.params[0].grad is not self._first_grad:  # someone reset the grads: bind them again
             self._bind_grads(self._layers)
         inputs = [x.unsqueeze(0).expand(len(self.w[0]), -1, -1)]
         h = inputs[0]
@@ -142,19 +144,23 @@ class TwinCritic:
     def q1_and_input_grad(self, x: Tensor, scale: float, columns: slice) -> tuple[Tensor, Tensor]:
         """``Q_1(x)`` and the gradient of ``scale * sum(Q_1(x))`` with respect to ``x[:, columns]``
         (no weight gradients: this is what the actor's loss needs from the critic)."""
+        if self._q1 is None or self._q1[0] != columns:
+            w1 = [w[0] for w in self.w]
+            w1[0] = w1[0][:, columns]
+            self._q1 = (columns, [w[0].T for w in self.w], [b[0] for b in self.b], w1)
+        _, wt, b, w_back = self._q1
         inputs, h = [], x
-        for w, b, relu in zip(self.w, self.b, self.relu, strict=True):
+        for layer_wt, layer_b, relu in zip(wt, b, self.relu, strict=True):
             inputs.append(h)
-            h = th.addmm(b[0], h, w[0].T)
+            h = th.addmm(layer_b, h, layer_wt)
             if relu:
                 h = h.relu_()
         last = len(self.w) - 1
-        g = (scale * self.w[last][0]).expand(x.shape[0], -1)  # d(scale q)/d(input of the last layer)
+        g = (w_back[last] * scale).expand(x.shape[0], -1)  # d(scale q)/d(input of the last layer)
         for layer in range(last, 0, -1):
             g = _relu_backward(g, inputs[layer]) if self.relu[layer - 1] else g
-            w = self.w[layer - 1][0]
-            g = g @ (w[:, columns] if layer == 1 else w)
-        return h, (g if last else g[:, columns])
+            g = g @ w_back[layer - 1]
+        return h, g
 
     def polyak(self, tau: float) -> None:
         """``target <- (1 - tau) target + tau critic`` for every weight at once."""
@@ -203,8 +209,7 @@ class MlpActor:
 
     def __init__(self, actor: Actor) -> None:
         mods = list(actor.mu)
-        self.actor = actor
-        self.modules = tuple(mods)
+        self._container, self._modules = actor.mu._modules, mods
         self.steps = [_LinearStep(m) for m in mods[0:-1:2]]
 
     @staticmethod
@@ -220,7 +225,8 @@ class MlpActor:
         )
 
     def valid(self) -> bool:
-        return tuple(self.actor.mu) == self.modules
+        """Still the modules it was built from (the MZI slot may have been swapped since)."""
+        return list(self._container.values()) == self._modules
 
     def parameters_written(self) -> list[nn.Parameter]:
         return _written(self.steps)
@@ -272,7 +278,7 @@ class SpikingActorPass:
 
     def __init__(self, actor: SpikingActor) -> None:
         self.actor = actor
-        self.modules = tuple(actor.linears)
+        self._container, self._modules = actor.linears._modules, list(actor.linears)
         self.steps = [_LinearStep(m) for m in actor.linears]
         self.head = _LinearStep(actor.head)
         self.configs = [n.config for n in actor.neurons]
@@ -289,7 +295,8 @@ class SpikingActorPass:
         return all(_supported_linear(m) for m in actor.linears) and _supported_linear(actor.head)
 
     def valid(self) -> bool:
-        return tuple(self.actor.linears) == self.modules
+        """Still the modules it was built from (the MZI slot may have been swapped since)."""
+        return list(self._container.values()) == self._modules
 
     def parameters_written(self) -> list[nn.Parameter]:
         return _written([*self.steps, self.head])

@@ -59,6 +59,7 @@ class PhotonicSNNTD3(TD3):
         self._twin_target: Any = None
         self._manual_critic: manual.TwinCritic | None = None
         self._manual_actors: tuple[Any, Any] | None = None
+        self._action_scale: tuple[np.ndarray, np.ndarray] | None = None
         self._mode_free = False
         self._polyak_lists: list | None = None
         self.hardware_mode: str | None = None
@@ -209,7 +210,11 @@ class PhotonicSNNTD3(TD3):
             scaled = (actor_pass.forward(obs) if actor_pass else self.actor(obs)).cpu().numpy()
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
-        return self.policy.unscale_action(scaled), scaled
+        if self._action_scale is None:  # SB3's unscale_action, with its constants computed once
+            low, high = self.action_space.low, self.action_space.high
+            self._action_scale = (low + 0.5 * (high - low), 0.5 * (high - low))
+        mid, half = self._action_scale
+        return mid + scaled * half, scaled
 
     def _record_firing_rates(self) -> None:
         if isinstance(self.policy, SpikingTD3Policy):
@@ -319,6 +324,7 @@ class PhotonicSNNTD3(TD3):
                 "_polyak_lists",
                 "_manual_critic",
                 "_manual_actors",
+                "_action_scale",
             ),
         ]
 
