@@ -178,13 +178,16 @@ class _LinearStep:
             assert isinstance(module, StaticMZILayer)
             self.weight, self.bias, self.trainable = module.equivalent, module.bias, False
 
-    def forward(self, x: Tensor) -> Tensor:
-        return th.addmm(self.bias, x, self.weight.T)
+    def forward(self, x: Tensor, alpha: float = 1.0) -> Tensor:
+        return th.addmm(self.bias, x, self.weight.T, alpha=alpha)
 
-    def backward(self, g: Tensor, x: Tensor, need_input_grad: bool) -> Tensor | None:
-        """Write the parameter gradients for output gradient ``g`` at input ``x``; return ``dL/dx``."""
+    def backward(self, g: Tensor, x: Tensor, need_input_grad: bool, alpha: float = 1.0) -> Tensor | None:
+        """Write the parameter gradients for output gradient ``g`` at input ``x`` (the layer computes
+        ``b + alpha x W^T``); return ``dL/dx / alpha``, so that a caller can fold ``alpha`` in later."""
         if self.trainable:
-            th.mm(g.T, x, out=_grad_buffer(self.weight))
+            w_grad = th.mm(g.T, x, out=_grad_buffer(self.weight))
+            if alpha != 1.0:
+                w_grad.mul_(alpha)
             th.sum(g, 0, out=_grad_buffer(self.bias))
         return g @ self.weight if need_input_grad else None
 
@@ -249,22 +252,24 @@ class MlpActor:
                 g = _relu_backward(g, keep[i])
 
 
-def _surrogate_derivative(x: Tensor, config: LIFConfig) -> Tensor:
-    """The derivative that :func:`sb3_photonic_snn.snn.spike` gives the step at ``x = v - v_th``."""
+def _surrogate_derivative(x: Tensor, config: LIFConfig, scale: float = 1.0) -> Tensor:
+    """``scale`` times the derivative that :func:`sb3_photonic_snn.snn.spike` gives the step at
+    ``x = v - v_th``."""
     alpha = config.surrogate_alpha
     if config.surrogate == "atan":
         z = x * (math.pi / 2 * alpha)
-        return z.square_().add_(1).reciprocal_().mul_(alpha / 2)
+        return z.square_().add_(1).reciprocal_().mul_(alpha / 2 * scale)
     s = th.sigmoid(x * alpha)
-    return s.mul_(1 - s).mul_(alpha)
+    return s.mul_(1 - s).mul_(alpha * scale)
 
 
-def _lif_backward(grad_spikes: Tensor, spikes: Tensor, membranes: Tensor, config: LIFConfig) -> Tensor:
-    """``dL/dI_t`` from ``dL/ds_t``: the surrogate at each step plus the membrane carried to the next,
-    through the (detached) reset: soft reset passes it on, hard reset blocks it where the neuron fired."""
-    g = _surrogate_derivative(membranes - config.v_threshold, config).mul_(grad_spikes)
+def _lif_backward(grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale: float = 1.0) -> Tensor:
+    """``dL/dI_t`` from ``scale * dL/ds_t``: the surrogate at each step plus the membrane carried to the
+    next through the detached reset (soft: passed on; hard: blocked where the neuron fired)."""
+    _, membranes, gates = unrolled
+    g = _surrogate_derivative(membranes - config.v_threshold, config, scale).mul_(grad_spikes)
     beta, T = config.beta, g.shape[0]
-    carry = None if config.v_reset is None or T == 1 else (1 - spikes[:-1]).mul_(beta)
+    carry = None if config.v_reset is None or T == 1 else gates[:-1] * beta  # gates: 1 where quiet
     for t in range(T - 2, -1, -1):
         if carry is None:
             g[t].add_(g[t + 1], alpha=beta)
@@ -303,25 +308,23 @@ class SpikingActorPass:
 
     def forward(self, obs: Tensor, keep: list | None = None) -> Tensor:
         x = self.encoder(obs.flatten(1))
-        if not self.steps:
-            if keep is not None:
-                keep.append(x)
-            return self.head.forward(x).tanh_()
-        T, batch = self.actor.time_steps, x.shape[0]
         if keep is not None:
             keep.append(x)
-        spikes, membranes = lif_unroll(self.steps[0].forward(x), T, self.configs[0])
-        recorded = [(spikes, membranes)]
+        if not self.steps:
+            return self.head.forward(x).tanh_()
+        T, batch = self.actor.time_steps, x.shape[0]
+        unrolled = lif_unroll(self.steps[0].forward(x), T, self.configs[0])
+        recorded = [unrolled]
         for step, config in zip(self.steps[1:], self.configs[1:], strict=True):
-            current = step.forward(spikes.reshape(T * batch, -1)).reshape(T, batch, -1)
-            spikes, membranes = lif_unroll(current, None, config)
-            recorded.append((spikes, membranes))
-        self.actor._last_spikes = [s for s, _ in recorded]
-        rate = spikes.mean(0)
+            current = step.forward(unrolled[0].reshape(T * batch, -1)).reshape(T, batch, -1)
+            unrolled = lif_unroll(current, None, config)
+            recorded.append(unrolled)
+        self.actor._last_spikes = [u[0] for u in recorded]
+        count = unrolled[0].sum(0)  # the head sees the rate count / T: SpikingActor's own formula
         if keep is not None:
             keep.extend(recorded)
-            keep.append(rate)
-        return self.head.forward(rate).tanh_()
+            keep.append(count)
+        return self.head.forward(count, alpha=1 / T).tanh_()
 
     def backward(self, keep: list, action: Tensor, grad_action: Tensor) -> None:
         g = grad_action * (1 - action * action)
@@ -329,17 +332,17 @@ class SpikingActorPass:
         if not self.steps:
             self.head.backward(g, x, need_input_grad=False)
             return
-        recorded, rate = keep[1:-1], keep[-1]
+        recorded, count = keep[1:-1], keep[-1]
         T, batch = self.actor.time_steps, x.shape[0]
-        g = self.head.backward(g, rate, need_input_grad=True)
-        grad_spikes = (g * (1 / T)).unsqueeze(0).expand(T, -1, -1)
+        g = self.head.backward(g, count, need_input_grad=True, alpha=1 / T)
+        grad_spikes = g.unsqueeze(0).expand(T, -1, -1)
+        scale = 1 / T  # d count/T / d s_t, folded into the surrogate
         for i in range(len(self.steps) - 1, 0, -1):
-            spikes, membranes = recorded[i]
-            g_current = _lif_backward(grad_spikes, spikes, membranes, self.configs[i]).reshape(T * batch, -1)
+            g_current = _lif_backward(grad_spikes, recorded[i], self.configs[i], scale).reshape(T * batch, -1)
             below = recorded[i - 1][0].reshape(T * batch, -1)
             grad_spikes = self.steps[i].backward(g_current, below, need_input_grad=True).reshape(T, batch, -1)
-        spikes, membranes = recorded[0]
-        g_current = _lif_backward(grad_spikes, spikes, membranes, self.configs[0]).sum(0)
+            scale = 1.0
+        g_current = _lif_backward(grad_spikes, recorded[0], self.configs[0], scale).sum(0)
         self.steps[0].backward(g_current, x, need_input_grad=False)
 
 

@@ -124,7 +124,8 @@ class SpikingActor(BasePolicy):
             spikes = neuron(current)
             recorded.append(spikes)
         self._last_spikes = [s.detach() for s in recorded]
-        return th.tanh(self.head(spikes.mean(0)))
+        # the rate (mean over T) as count / T folded into the head: one op fewer than mean + linear
+        return th.tanh(th.addmm(self.head.bias, spikes.sum(0), self.head.weight.T, alpha=1 / T))
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
         return self(observation)

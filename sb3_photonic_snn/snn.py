@@ -38,37 +38,50 @@ def heaviside(x: th.Tensor, threshold: float = 0.0, out: th.Tensor | None = None
     return th.ge(x.detach(), threshold, out=th.empty_like(x) if out is None else out)
 
 
-def lif_unroll(current: th.Tensor, time_steps: int | None, config: LIFConfig) -> tuple[th.Tensor, th.Tensor]:
-    """Spikes and pre-reset membranes, both ``(T, batch, n)``, without autograd.
+def lif_unroll(
+    current: th.Tensor, time_steps: int | None, config: LIFConfig
+) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    """Spikes, pre-reset membranes and reset gates of a LIF population, each ``(T, batch, n)``.
 
-    The loop writes straight into preallocated outputs (2 ops a step, plus the reset): ``v <- beta v + I``,
-    spike where ``v >= v_th``, then ``v -= v_th`` (soft) or ``v <- v_reset`` (hard).  The backward pass in
-    :mod:`sb3_photonic_snn.manual` reuses the membranes; :class:`LIF` gives the same values with autograd.
+    ``v <- beta v + I``; spike where ``v >= v_th``; then hard reset to ``v_reset`` or soft reset
+    ``v -= v_th``, the reset detached from the graph.  The gate is what the next step needs: for a hard
+    reset the 0/1 "quiet" mask ``v < v_th`` (the next membrane is ``I + beta * quiet * v`` for
+    ``v_reset = 0``: 2 ops a step), for a soft reset the spikes.  Without autograd everything is written
+    into preallocated outputs; with it the membranes stay in the graph and the gates are constants.  The
+    hand-written backward in :mod:`sb3_photonic_snn.manual` reuses membranes and gates.
     """
-    T = current.shape[0] if time_steps is None else time_steps
-    shape = (T, *current.shape[(1 if time_steps is None else 0) :])
-    membranes = current.new_empty(shape)
-    spikes = current.new_empty(shape)
+    sequence = time_steps is None
+    T = current.shape[0] if sequence else time_steps
+    shape = (T, *current.shape[1:]) if sequence else (T, *current.shape)
+    graph = current.requires_grad and th.is_grad_enabled()
+    # with autograd, each step's gate is its own tensor: writing into a view of one stacked buffer
+    # would bump the version of the gates that the graph has saved
+    gates = None if graph else current.new_empty(shape)
+    membranes = None if graph else current.new_empty(shape)
+    outs = [None] * T if membranes is None else membranes.unbind(0)
+    gate_outs = [None] * T if gates is None else gates.unbind(0)
     beta, v_th, v_reset = config.beta, config.v_threshold, config.v_reset
-    rest = 0.0 if v_reset is None else v_reset
-    v: th.Tensor | None = None
+    hard, rest = v_reset is not None, v_reset or 0.0
+    kept, kept_gates = [], []
+    m = th.add(current[0] if sequence else current, beta * rest, out=outs[0])
     for t in range(T):
-        cur = current[t] if time_steps is None else current
-        m = membranes[t]
-        if v is None:
-            th.add(cur, beta * rest, out=m)
-        else:
-            th.add(cur, v, alpha=beta, out=m)
-        th.ge(m, v_th, out=spikes[t])
+        kept.append(m)
+        gate = gate_outs[t]
+        gate = (th.lt if hard else th.ge)(m.detach(), v_th, out=m.new_empty(m.shape) if gate is None else gate)
+        kept_gates.append(gate)
         if t + 1 == T:
             break
-        if v_reset is None:
-            v = th.add(m, spikes[t], alpha=-v_th)
-        elif v_reset == 0:
-            v = th.addcmul(m, m, spikes[t], value=-1)  # m - m s: exactly 0 where it fired
+        cur = current[t + 1] if sequence else current
+        if not hard:
+            m = th.add(cur, th.add(m, gate, alpha=-v_th), alpha=beta, out=outs[t + 1])
+        elif rest == 0:
+            m = th.addcmul(cur, m, gate, value=beta, out=outs[t + 1])
         else:
-            v = (m * (1 - spikes[t])).add_(spikes[t], alpha=v_reset)
-    return spikes, membranes
+            m = th.addcmul(cur + beta * rest, m - rest, gate, value=beta, out=outs[t + 1])
+    if membranes is None:
+        membranes, gates = th.stack(kept, 0), th.stack(kept_gates, 0)
+    spikes = th.rsub(gates, 1) if hard else gates
+    return spikes, membranes, gates
 
 
 def spike(x: th.Tensor, surrogate: str = "atan", alpha: float | None = None) -> th.Tensor:
@@ -121,9 +134,8 @@ class LIF(nn.Module):
     The reset is detached from the graph (the usual choice; the surrogate carries the gradient).
     State starts from rest on every call, so one call is one complete inference.
 
-    The time loop carries only the membrane; the spikes of all T steps, with their surrogate gradient,
-    are formed afterwards in one pass over the stacked pre-reset membranes.  Without autograd the
-    forward is :func:`lif_unroll`, with the same values.
+    The time loop (:func:`lif_unroll`) carries only the membrane; the spikes of all T steps, with their
+    surrogate gradient, are formed afterwards in one pass over the stacked pre-reset membranes.
     """
 
     def __init__(self, config: LIFConfig | None = None) -> None:
@@ -134,22 +146,10 @@ class LIF(nn.Module):
     def forward(self, current: th.Tensor, time_steps: int | None = None) -> th.Tensor:
         """``current``: ``(T, batch, n)`` or, with ``time_steps`` given, a constant ``(batch, n)`` input."""
         cfg = self.config
-        if not (current.requires_grad and th.is_grad_enabled()):
-            return lif_unroll(current, time_steps, cfg)[0]
-        steps = current.unbind(0) if time_steps is None else (current,) * time_steps
-        beta, v_th, v_reset = cfg.beta, cfg.v_threshold, cfg.v_reset
-        rest = 0.0 if v_reset is None else v_reset
-        membranes = []
-        v: th.Tensor | None = None
-        for cur in steps:
-            v = cur + beta * rest if v is None else th.add(cur, v, alpha=beta)
-            membranes.append(v)
-            fired = heaviside(v, v_th)  # no gradient: the reset is detached
-            if v_reset is None:
-                v = th.add(v, fired, alpha=-v_th)
-            else:
-                v = (v * (1 - fired)).add_(fired, alpha=v_reset)
-        return spike(th.stack(membranes, 0) - v_th, cfg.surrogate, self._alpha)
+        spikes, membranes, _ = lif_unroll(current, time_steps, cfg)
+        if not membranes.requires_grad:
+            return spikes
+        return spike(membranes - cfg.v_threshold, cfg.surrogate, self._alpha)
 
 
 class PopulationEncoder(nn.Module):

@@ -1,0 +1,132 @@
+"""The hand-written passes give what autograd gives on the same modules: values and every gradient."""
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.utils import ConstantSchedule
+from stable_baselines3.td3.policies import TD3Policy
+
+from sb3_photonic_snn import SpikingTD3Policy, fast, manual
+from sb3_photonic_snn.hardware import StaticMZILayer
+
+OBS = spaces.Box(-5.0, 5.0, (7,), np.float32)
+ACT = spaces.Box(-1.0, 1.0, (3,), np.float32)
+ARCH = dict(pi=[16, 16], qf=[32, 32])
+
+
+def _batch(n=64, seed=0):
+    g = th.Generator().manual_seed(seed)
+    return th.randn(n, 7, generator=g) * 2, th.rand(n, 3, generator=g) * 2 - 1
+
+
+def _compare_actor(actor):
+    obs, grad_action = _batch()
+    ours = manual.actor_pass(actor)
+    assert ours is not None
+    actions = actor(obs)
+    (actions * grad_action).sum().backward()
+    expected = {n: p.grad.clone() for n, p in actor.named_parameters() if p.grad is not None}
+    for p in actor.parameters():
+        p.grad = None
+    keep: list = []
+    with th.no_grad():
+        got = ours.forward(obs, keep)
+        ours.backward(keep, got, grad_action)
+    th.testing.assert_close(got, actions.detach(), rtol=0, atol=0)
+    written = {n: p.grad for n, p in actor.named_parameters() if p.grad is not None}
+    assert written.keys() == expected.keys()
+    for name, grad in expected.items():
+        th.testing.assert_close(written[name], grad, rtol=1e-5, atol=1e-6, msg=name)
+
+
+@pytest.mark.parametrize("T", [1, 4])
+@pytest.mark.parametrize(
+    "neuron",
+    [
+        dict(),
+        dict(v_reset=None),
+        dict(v_reset=0.2, tau_mem=4.0),
+        dict(surrogate="sigmoid", v_threshold=0.5),
+        dict(encoding="population", pop_size=4),
+    ],
+)
+def test_spiking_actor_pass_matches_autograd(T, neuron):
+    th.manual_seed(1)
+    policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=T, **neuron)
+    _compare_actor(policy.actor)
+
+
+def test_spiking_actor_pass_with_a_static_chip_layer_leaves_it_frozen():
+    th.manual_seed(2)
+    policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=4)
+    weight, bias = policy.actor.mzi_layer_weight()
+    policy.actor.set_mzi_layer(StaticMZILayer(weight.numpy() * 0.9, bias.numpy()))
+    _compare_actor(policy.actor)
+
+
+def test_mlp_actor_pass_matches_autograd():
+    th.manual_seed(3)
+    policy = TD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH)
+    _compare_actor(policy.actor)
+
+
+def test_unsupported_actors_fall_back_to_autograd():
+    policy = TD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, activation_fn=th.nn.Tanh)
+    assert manual.actor_pass(policy.actor) is None
+    spiking = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH)
+    spiking.actor.linears[0].weight.requires_grad_(False)
+    assert manual.actor_pass(spiking.actor) is None
+
+
+def test_twin_critic_matches_autograd_and_keeps_sb3_parameters():
+    th.manual_seed(4)
+    policy = TD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH)
+    critic, target = policy.critic, policy.critic_target
+    before = {k: v.clone() for k, v in critic.state_dict().items()}
+    params = list(critic.parameters())
+    twin = manual.TwinCritic(fast.twin_layers(critic), fast.twin_layers(target))
+    assert list(critic.parameters()) == params  # same Parameter objects, now views of one tensor
+    for k, v in critic.state_dict().items():
+        th.testing.assert_close(v, before[k], rtol=0, atol=0)
+    obs, actions = _batch(seed=5)
+    y = th.randn(len(obs), 1)
+    # the critic loss and its gradient
+    qs = critic(obs, actions)
+    loss = sum(th.nn.functional.mse_loss(q, y) for q in qs)
+    expected = th.autograd.grad(loss, params)
+    got_loss = twin.loss_and_grads(th.cat([obs, actions], 1), y)
+    th.testing.assert_close(got_loss, loss.detach(), rtol=1e-6, atol=1e-6)
+    for p, g in zip(params, expected, strict=True):
+        th.testing.assert_close(p.grad, g, rtol=1e-5, atol=1e-6)
+    # the actor's view of Q1: value and gradient with respect to the action
+    a = actions.clone().requires_grad_(True)
+    q1 = critic.q1_forward(obs, a)
+    (ga,) = th.autograd.grad(-q1.mean(), a)
+    got_q1, got_ga = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), slice(7, None))
+    th.testing.assert_close(got_q1, q1.detach(), rtol=1e-6, atol=1e-6)
+    th.testing.assert_close(got_ga, ga, rtol=1e-5, atol=1e-7)
+    # target Q values and Polyak averaging through the flat storage
+    th.testing.assert_close(twin.target_q(th.cat([obs, actions], 1)), th.stack(target(obs, actions)))
+    expected_target = [0.9 * t + 0.1 * s for s, t in zip(critic.parameters(), target.parameters(), strict=True)]
+    twin.polyak(0.1)
+    for t, e in zip(target.parameters(), expected_target, strict=True):
+        th.testing.assert_close(t, e)
+
+
+def test_adam_step_is_adam():
+    th.manual_seed(6)
+    ps = [th.nn.Parameter(th.randn(5, 3)) for _ in range(3)]
+    qs = [th.nn.Parameter(p.detach().clone()) for p in ps]
+    ref, ours = th.optim.Adam(ps, lr=1e-2, fused=True), th.optim.Adam(qs, lr=1e-2, fused=True)
+    for i in range(6):
+        grads = [th.randn(5, 3) for _ in ps]
+        for p, q, g in zip(ps, qs, grads, strict=True):
+            p.grad, q.grad = g.clone(), g.clone()
+        ref.step()
+        fast.adam_step(ours)
+        if i == 2:  # a state reloaded mid-run is picked up again
+            ours.load_state_dict(ours.state_dict())
+    for p, q in zip(ps, qs, strict=True):
+        th.testing.assert_close(p, q, rtol=0, atol=0)
+    assert all(float(ours.state[q]["step"]) == 6 for q in qs)
