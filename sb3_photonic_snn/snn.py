@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch as th
 from torch import nn
 
@@ -38,60 +39,86 @@ def heaviside(x: th.Tensor, threshold: float = 0.0, out: th.Tensor | None = None
     return th.ge(x.detach(), threshold, out=th.empty_like(x) if out is None else out)
 
 
+def _unroll_values(current: np.ndarray, T: int, sequence: bool, config: LIFConfig) -> tuple[np.ndarray, ...]:
+    """The LIF recursion on arrays (numpy: a small op costs ~1-3 us here against ~4-10 us in torch).
+
+    Hard reset: the gate is the 0/1 "quiet" mask ``v < v_th`` and the next membrane is
+    ``I + beta * (quiet * (v - r) + r)``; soft reset: the gate is the spike and the next membrane is
+    ``I + beta * (v - v_th * spike)``.
+    """
+    shape = (T, *current.shape[1:]) if sequence else (T, *current.shape)
+    membranes = np.empty(shape, current.dtype)
+    gates = np.empty(shape, current.dtype)
+    beta, v_th, v_reset = config.beta, config.v_threshold, config.v_reset
+    hard, rest = v_reset is not None, v_reset or 0.0
+    np.add(current[0] if sequence else current, beta * rest, out=membranes[0])
+    for t in range(T):
+        m, gate = membranes[t], gates[t]
+        (np.less if hard else np.greater_equal)(m, v_th, out=gate)
+        if t + 1 == T:
+            break
+        nxt = membranes[t + 1]
+        if not hard:
+            np.multiply(gate, -v_th, out=nxt)
+            nxt += m
+        elif rest == 0:
+            np.multiply(m, gate, out=nxt)
+        else:
+            np.subtract(m, rest, out=nxt)
+            nxt *= gate
+            nxt += rest
+        nxt *= beta
+        nxt += current[t + 1] if sequence else current
+    spikes = np.subtract(1, gates, dtype=gates.dtype) if hard else gates
+    return spikes, membranes, gates
+
+
 def lif_unroll(
     current: th.Tensor, time_steps: int | None, config: LIFConfig
 ) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
     """Spikes, pre-reset membranes and reset gates of a LIF population, each ``(T, batch, n)``.
 
     ``v <- beta v + I``; spike where ``v >= v_th``; then hard reset to ``v_reset`` or soft reset
-    ``v -= v_th``, the reset detached from the graph.  The gate is what the next step needs: for a hard
-    reset the 0/1 "quiet" mask ``v < v_th`` (the next membrane is ``I + beta * quiet * v`` for
-    ``v_reset = 0``: 2 ops a step), for a soft reset the spikes.  Without autograd everything is written
-    into preallocated outputs; with it the membranes stay in the graph and the gates are constants.  The
-    hand-written backward in :mod:`sb3_photonic_snn.manual` reuses membranes and gates.
+    ``v -= v_th``, the reset detached from the graph.  The values come from one array kernel whatever
+    the mode, so inference, autograd and the hand-written backward of :mod:`sb3_photonic_snn.manual`
+    see identical spikes.  With autograd the membranes are rebuilt in the graph from the currents and the
+    (constant) gates: the same recursion, differentiable in the currents.
     """
     sequence = time_steps is None
-    T = current.shape[0] if sequence else time_steps
-    shape = (T, *current.shape[1:]) if sequence else (T, *current.shape)
-    graph = current.requires_grad and th.is_grad_enabled()
-    # with autograd, each step's gate is its own tensor: writing into a view of one stacked buffer
-    # would bump the version of the gates that the graph has saved
-    gates = None if graph else current.new_empty(shape)
-    membranes = None if graph else current.new_empty(shape)
-    outs = [None] * T if membranes is None else membranes.unbind(0)
-    gate_outs = [None] * T if gates is None else gates.unbind(0)
+    T = current.shape[0] if sequence else int(time_steps)
+    values = _unroll_values(current.detach().cpu().numpy(), T, sequence, config)
+    spikes, membranes, gates = (th.from_numpy(v) for v in values)
+    if current.device.type != "cpu":
+        spikes, membranes, gates = (v.to(current.device) for v in (spikes, membranes, gates))
+    if not (current.requires_grad and th.is_grad_enabled()):
+        return spikes, membranes, gates
     beta, v_th, v_reset = config.beta, config.v_threshold, config.v_reset
-    hard, rest = v_reset is not None, v_reset or 0.0
-    kept, kept_gates = [], []
-    m = th.add(current[0] if sequence else current, beta * rest, out=outs[0])
-    for t in range(T):
-        kept.append(m)
-        gate = gate_outs[t]
-        gate = (th.lt if hard else th.ge)(m.detach(), v_th, out=m.new_empty(m.shape) if gate is None else gate)
-        kept_gates.append(gate)
-        if t + 1 == T:
-            break
+    rest = v_reset or 0.0
+    m = (current[0] if sequence else current) + beta * rest
+    kept = [m]
+    for t in range(T - 1):
         cur = current[t + 1] if sequence else current
-        if not hard:
-            m = th.add(cur, th.add(m, gate, alpha=-v_th), alpha=beta, out=outs[t + 1])
+        if v_reset is None:
+            m = th.add(cur, th.add(m, gates[t], alpha=-v_th), alpha=beta)
         elif rest == 0:
-            m = th.addcmul(cur, m, gate, value=beta, out=outs[t + 1])
+            m = th.addcmul(cur, gates[t], m, value=beta)
         else:
-            m = th.addcmul(cur + beta * rest, m - rest, gate, value=beta, out=outs[t + 1])
-    if membranes is None:
-        membranes, gates = th.stack(kept, 0), th.stack(kept_gates, 0)
-    spikes = th.rsub(gates, 1) if hard else gates
-    return spikes, membranes, gates
+            m = th.add(cur, gates[t] * (m - rest) + rest, alpha=beta)
+        kept.append(m)
+    return spikes, th.stack(kept, 0), gates
 
 
-def spike(x: th.Tensor, surrogate: str = "atan", alpha: float | None = None) -> th.Tensor:
+def spike(
+    x: th.Tensor, surrogate: str = "atan", alpha: float | None = None, step: th.Tensor | None = None
+) -> th.Tensor:
     """Heaviside ``x >= 0`` forward, surrogate derivative backward.
 
     Written as ``H(x) + (g(x) - g(x).detach())`` with ``g`` a primitive of the surrogate: the value is
     exactly the step, the gradient exactly the surrogate, and autograd stays in C++ (no Python
-    ``autograd.Function``), which is what costs time at these sizes.
+    ``autograd.Function``), which is what costs time at these sizes.  ``step``: ``H(x)`` when the caller
+    already has it.
     """
-    step = heaviside(x)
+    step = heaviside(x) if step is None else step
     if not (x.requires_grad and th.is_grad_enabled()):  # inference: the surrogate would be dead weight
         return step
     g = _PRIMITIVES[surrogate](x, DEFAULT_ALPHA[surrogate] if alpha is None else alpha)
@@ -149,7 +176,7 @@ class LIF(nn.Module):
         spikes, membranes, _ = lif_unroll(current, time_steps, cfg)
         if not membranes.requires_grad:
             return spikes
-        return spike(membranes - cfg.v_threshold, cfg.surrogate, self._alpha)
+        return spike(membranes - cfg.v_threshold, cfg.surrogate, self._alpha, step=spikes)
 
 
 class PopulationEncoder(nn.Module):

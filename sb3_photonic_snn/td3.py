@@ -122,8 +122,8 @@ class PhotonicSNNTD3(TD3):
                 actor_losses.append(actor_loss)
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         if actor_losses:
-            self.logger.record("train/actor_loss", th.stack(actor_losses).mean().item())
-        self.logger.record("train/critic_loss", th.stack(critic_losses).mean().item())
+            self.logger.record("train/actor_loss", sum(x.item() for x in actor_losses) / len(actor_losses))
+        self.logger.record("train/critic_loss", sum(x.item() for x in critic_losses) / len(critic_losses))
 
     def _sample_batch(self, batch_size: int) -> fast.Batch:
         batch = None if self._vec_normalize_env is not None else fast.sample(self.replay_buffer, batch_size)

@@ -108,7 +108,9 @@ def test_twin_critic_matches_autograd_and_keeps_sb3_parameters():
     th.testing.assert_close(got_ga, ga, rtol=1e-5, atol=1e-7)
     # target Q values and Polyak averaging through the flat storage
     th.testing.assert_close(twin.target_q(th.cat([obs, actions], 1)), th.stack(target(obs, actions)))
-    expected_target = [0.9 * t + 0.1 * s for s, t in zip(critic.parameters(), target.parameters(), strict=True)]
+    expected_target = [
+        0.9 * t + 0.1 * s for s, t in zip(critic.parameters(), target.parameters(), strict=True)
+    ]
     twin.polyak(0.1)
     for t, e in zip(target.parameters(), expected_target, strict=True):
         th.testing.assert_close(t, e)
