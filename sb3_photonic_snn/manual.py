@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.td3.policies import Actor
@@ -252,30 +253,39 @@ class MlpActor:
                 g = _relu_backward(g, keep[i])
 
 
-def _surrogate_derivative(x: Tensor, config: LIFConfig, scale: float = 1.0) -> Tensor:
+def _surrogate_derivative(x: np.ndarray, config: LIFConfig, scale: float = 1.0) -> np.ndarray:
     """``scale`` times the derivative that :func:`sb3_photonic_snn.snn.spike` gives the step at
-    ``x = v - v_th``."""
+    ``x = v - v_th``, in place on ``x``."""
     alpha = config.surrogate_alpha
     if config.surrogate == "atan":
-        z = x * (math.pi / 2 * alpha)
-        return z.square_().add_(1).reciprocal_().mul_(alpha / 2 * scale)
-    s = th.sigmoid(x * alpha)
-    return s.mul_(1 - s).mul_(alpha * scale)
+        x *= math.pi / 2 * alpha
+        np.square(x, out=x)
+        x += 1
+        return np.divide(alpha / 2 * scale, x, out=x)
+    x *= -alpha
+    np.exp(x, out=x)
+    x += 1
+    np.reciprocal(x, out=x)  # sigmoid(alpha v)
+    return np.multiply(x, np.subtract(1, x), out=x).__imul__(alpha * scale)
 
 
 def _lif_backward(grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale: float = 1.0) -> Tensor:
     """``dL/dI_t`` from ``scale * dL/ds_t``: the surrogate at each step plus the membrane carried to the
-    next through the detached reset (soft: passed on; hard: blocked where the neuron fired)."""
+    next through the detached reset (soft: passed on; hard: blocked where the neuron fired).
+
+    On arrays, like the forward kernel (:func:`sb3_photonic_snn.snn.lif_unroll`): these are a dozen
+    small elementwise ops, where numpy's per-call cost is a fraction of torch's."""
     _, membranes, gates = unrolled
-    g = _surrogate_derivative(membranes - config.v_threshold, config, scale).mul_(grad_spikes)
-    beta, T = config.beta, g.shape[0]
-    carry = None if config.v_reset is None or T == 1 else gates[:-1] * beta  # gates: 1 where quiet
-    for t in range(T - 2, -1, -1):
-        if carry is None:
-            g[t].add_(g[t + 1], alpha=beta)
-        else:
-            g[t].addcmul_(g[t + 1], carry[t])
-    return g
+    g = _surrogate_derivative(membranes.cpu().numpy() - config.v_threshold, config, scale)
+    g *= grad_spikes.cpu().numpy()
+    beta = config.beta
+    carry = None if config.v_reset is None else gates.cpu().numpy()  # hard reset: 1 where quiet
+    for t in range(g.shape[0] - 2, -1, -1):
+        nxt = g[t + 1] * beta
+        if carry is not None:
+            nxt *= carry[t]
+        g[t] += nxt
+    return th.from_numpy(g).to(grad_spikes.device)
 
 
 class SpikingActorPass:
