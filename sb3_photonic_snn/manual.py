@@ -29,7 +29,7 @@ from torch import nn
 
 from sb3_photonic_snn.hardware import StaticMZILayer
 from sb3_photonic_snn.policies import SpikingActor
-from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, lif_unroll
+from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, unroll_values, lif_unroll
 
 Tensor = th.Tensor
 
@@ -182,6 +182,15 @@ class _LinearStep:
     def forward(self, x: Tensor, alpha: float = 1.0) -> Tensor:
         return th.addmm(self.bias, x, self.weight.T, alpha=alpha)
 
+    def forward_numpy(self, x: np.ndarray, alpha: float = 1.0) -> np.ndarray:
+        """The same layer on arrays that share the parameters' memory (one env's action per step)."""
+        w, b = self.weight.detach().numpy(), self.bias.detach().numpy()
+        y = x @ w.T
+        if alpha != 1.0:
+            y *= alpha
+        y += b
+        return y
+
     def backward(self, g: Tensor, x: Tensor, need_input_grad: bool, alpha: float = 1.0) -> Tensor | None:
         """Write the parameter gradients for output gradient ``g`` at input ``x`` (the layer computes
         ``b + alpha x W^T``); return ``dL/dx / alpha``, so that a caller can fold ``alpha`` in later."""
@@ -191,6 +200,12 @@ class _LinearStep:
                 w_grad.mul_(alpha)
             th.sum(g, 0, out=_grad_buffer(self.bias))
         return g @ self.weight if need_input_grad else None
+
+
+def _as_input(obs: np.ndarray, first: _LinearStep) -> np.ndarray:
+    """Observations as a float array of the parameters' dtype, one row per env."""
+    obs = np.asarray(obs)
+    return obs.reshape(len(obs), -1).astype(first.weight.detach().numpy().dtype, copy=False)
 
 
 def _written(steps: list[_LinearStep]) -> list[nn.Parameter]:
@@ -245,6 +260,14 @@ class MlpActor:
             h = h.tanh_() if i == last else h.relu_()
         return h
 
+    def forward_numpy(self, obs: np.ndarray) -> np.ndarray:
+        h = _as_input(obs, self.steps[0])
+        last = len(self.steps) - 1
+        for i, step in enumerate(self.steps):
+            h = step.forward_numpy(h)
+            h = np.tanh(h, out=h) if i == last else np.maximum(h, 0, out=h)
+        return h
+
     def backward(self, keep: list[Tensor], action: Tensor, grad_action: Tensor) -> None:
         g = grad_action * (1 - action * action)
         for i in range(len(self.steps) - 1, -1, -1):
@@ -297,7 +320,7 @@ class SpikingActorPass:
         self.steps = [_LinearStep(m) for m in actor.linears]
         self.head = _LinearStep(actor.head)
         self.configs = [n.config for n in actor.neurons]
-        self.encoder = actor.encoder
+        self.encoder = None if isinstance(actor.encoder, nn.Identity) else actor.encoder
 
     @staticmethod
     def supports(actor: nn.Module) -> bool:
@@ -317,7 +340,7 @@ class SpikingActorPass:
         return _written([*self.steps, self.head])
 
     def forward(self, obs: Tensor, keep: list | None = None) -> Tensor:
-        x = self.encoder(obs.flatten(1))
+        x = obs.flatten(1) if self.encoder is None else self.encoder(obs.flatten(1))
         if keep is not None:
             keep.append(x)
         if not self.steps:
@@ -329,12 +352,28 @@ class SpikingActorPass:
             current = step.forward(unrolled[0].reshape(T * batch, -1)).reshape(T, batch, -1)
             unrolled = lif_unroll(current, None, config)
             recorded.append(unrolled)
-        self.actor._last_spikes = [u[0] for u in recorded]
+        self.actor.__dict__["_last_spikes"] = [
+            u[0] for u in recorded
+        ]  # a plain attribute: skip Module's setattr
         count = unrolled[0].sum(0)  # the head sees the rate count / T: SpikingActor's own formula
         if keep is not None:
             keep.extend(recorded)
             keep.append(count)
         return self.head.forward(count, alpha=1 / T).tanh_()
+
+    def forward_numpy(self, obs: np.ndarray) -> np.ndarray:
+        """The forward on arrays, for the rollout's one observation per step: at batch 1 every op is
+        overhead, and numpy's is a fraction of torch's.  Direct encoding only (else the torch pass runs)."""
+        x = _as_input(obs, self.steps[0] if self.steps else self.head)
+        if not self.steps:
+            return np.tanh(self.head.forward_numpy(x))
+        T, batch = self.actor.time_steps, x.shape[0]
+        spikes = unroll_values(self.steps[0].forward_numpy(x), T, False, self.configs[0])[0]
+        for step, config in zip(self.steps[1:], self.configs[1:], strict=True):
+            current = step.forward_numpy(spikes.reshape(T * batch, -1)).reshape(T, batch, -1)
+            spikes = unroll_values(current, T, True, config)[0]
+        z = self.head.forward_numpy(spikes.sum(0), alpha=1 / T)
+        return np.tanh(z, out=z)
 
     def backward(self, keep: list, action: Tensor, grad_action: Tensor) -> None:
         g = grad_action * (1 - action * action)

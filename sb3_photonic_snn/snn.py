@@ -39,7 +39,7 @@ def heaviside(x: th.Tensor, threshold: float = 0.0, out: th.Tensor | None = None
     return th.ge(x.detach(), threshold, out=th.empty_like(x) if out is None else out)
 
 
-def _unroll_values(current: np.ndarray, T: int, sequence: bool, config: LIFConfig) -> tuple[np.ndarray, ...]:
+def unroll_values(current: np.ndarray, T: int, sequence: bool, config: LIFConfig) -> tuple[np.ndarray, ...]:
     """The LIF recursion on arrays (numpy: a small op costs ~1-3 us here against ~4-10 us in torch).
 
     Hard reset: the gate is the 0/1 "quiet" mask ``v < v_th`` and the next membrane is
@@ -86,11 +86,14 @@ def lif_unroll(
     """
     sequence = time_steps is None
     T = current.shape[0] if sequence else int(time_steps)
-    values = _unroll_values(current.detach().cpu().numpy(), T, sequence, config)
-    spikes, membranes, gates = (th.from_numpy(v) for v in values)
-    if current.device.type != "cpu":
+    graph = current.requires_grad and th.is_grad_enabled()
+    cpu = current.device.type == "cpu"
+    source = current.detach() if current.requires_grad else current
+    s, m, g = unroll_values((source if cpu else source.cpu()).numpy(), T, sequence, config)
+    spikes, membranes, gates = th.from_numpy(s), th.from_numpy(m), th.from_numpy(g)
+    if not cpu:
         spikes, membranes, gates = (v.to(current.device) for v in (spikes, membranes, gates))
-    if not (current.requires_grad and th.is_grad_enabled()):
+    if not graph:
         return spikes, membranes, gates
     beta, v_th, v_reset = config.beta, config.v_threshold, config.v_reset
     rest = v_reset or 0.0

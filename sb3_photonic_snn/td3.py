@@ -204,10 +204,13 @@ class PhotonicSNNTD3(TD3):
         simple = isinstance(self.observation_space, spaces.Box) and not is_image_space(self.observation_space)
         if not (self.fast and self._mode_free and simple) or self.num_timesteps < learning_starts:
             return super()._sample_action(learning_starts, action_noise, n_envs)
-        with th.inference_mode():
-            obs = th.as_tensor(self._last_obs, device=self.device).float()
-            actor_pass = self._actor_passes()[0]
-            scaled = (actor_pass.forward(obs) if actor_pass else self.actor(obs)).cpu().numpy()
+        actor_pass = self._actor_passes()[0]
+        if actor_pass is not None and self._numpy_rollout(actor_pass):
+            scaled = actor_pass.forward_numpy(self._last_obs)
+        else:
+            with th.inference_mode():
+                obs = th.as_tensor(self._last_obs, device=self.device).float()
+                scaled = (actor_pass.forward(obs) if actor_pass else self.actor(obs)).cpu().numpy()
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
         if self._action_scale is None:  # SB3's unscale_action, with its constants computed once
@@ -215,6 +218,10 @@ class PhotonicSNNTD3(TD3):
             self._action_scale = (low + 0.5 * (high - low), 0.5 * (high - low))
         mid, half = self._action_scale
         return mid + scaled * half, scaled
+
+    def _numpy_rollout(self, actor_pass: Any) -> bool:
+        """Rollout actions on arrays: CPU parameters, few envs, and (spiking) direct encoding."""
+        return self.device.type == "cpu" and self.n_envs <= 8 and getattr(actor_pass, "encoder", None) is None
 
     def _record_firing_rates(self) -> None:
         if isinstance(self.policy, SpikingTD3Policy):

@@ -132,3 +132,16 @@ def test_adam_step_is_adam():
     for p, q in zip(ps, qs, strict=True):
         th.testing.assert_close(p, q, rtol=0, atol=0)
     assert all(float(ours.state[q]["step"]) == 6 for q in qs)
+
+
+@pytest.mark.parametrize("policy_class", [TD3Policy, SpikingTD3Policy])
+def test_rollout_forward_on_arrays_matches_the_torch_pass(policy_class):
+    th.manual_seed(7)
+    kwargs = dict(time_steps=4, v_threshold=0.5) if policy_class is SpikingTD3Policy else {}
+    policy = policy_class(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, **kwargs)
+    ours = manual.actor_pass(policy.actor)
+    obs, _ = _batch(n=20, seed=8)
+    with th.no_grad():
+        expected = ours.forward(obs)
+    got = np.concatenate([ours.forward_numpy(o[None].numpy().astype(np.float64)) for o in obs])
+    np.testing.assert_allclose(got, expected.numpy(), rtol=1e-5, atol=1e-6)
