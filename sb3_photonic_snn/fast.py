@@ -1,11 +1,11 @@
-"""A leaner TD3 gradient step and rollout action, with TD3's math unchanged.
+"""The plumbing of the fast TD3 step, with TD3's math unchanged (the networks' own passes are in
+:mod:`sb3_photonic_snn.manual`).
 
-What costs time at the paper's sizes is per-op overhead, not arithmetic, so every lever removes ops:
-the twin critics run as one batched network (``baddbmm`` on weights stacked per step, gradients flow
-back to SB3's two ``ContinuousCritic`` networks), the replay sample is one index per array and one
-tensor conversion, Polyak averaging is one ``_foreach_lerp_`` per network, losses stay tensors until the
-end, no train/eval mode switching (the nets have no dropout or batch norm; checked once), and rollout
-actions come from the actor under ``inference_mode`` instead of ``predict``.
+What costs time at the paper's sizes is per-op overhead, not arithmetic, so every lever removes ops or
+Python: the replay sample is one ``index_select`` per array on zero-copy views of SB3's buffer, Adam is
+its two fused kernels without ``Optimizer.step``'s wrapper, Polyak averaging is one ``_foreach_lerp_``,
+and train/eval mode switches that change nothing are skipped (the nets have no dropout or batch norm;
+checked once).
 """
 
 from __future__ import annotations
@@ -72,18 +72,6 @@ def twin_layers(critic: ContinuousCritic) -> list[tuple[list[nn.Linear], bool]] 
         layers.append((linears, relu))
         i += 2 if relu else 1
     return layers
-
-
-def twin_q(layers: list[tuple[list[nn.Linear], bool]], x: th.Tensor) -> th.Tensor:
-    """All Q values at once: (n_critics, batch, 1) for the flat input ``x`` = cat(obs, action)."""
-    h = x.unsqueeze(0).expand(len(layers[0][0]), -1, -1)
-    for linears, relu in layers:
-        w = th.stack([lin.weight for lin in linears]).transpose(1, 2)
-        b = th.stack([lin.bias for lin in linears]).unsqueeze(1)
-        h = th.baddbmm(b, h, w)
-        if relu:
-            h = th.relu(h)
-    return h
 
 
 # per buffer, kept beside it (not on it: pickling the buffer must not pickle the views)

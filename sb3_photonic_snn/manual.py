@@ -29,7 +29,7 @@ from torch import nn
 
 from sb3_photonic_snn.hardware import StaticMZILayer
 from sb3_photonic_snn.policies import SpikingActor
-from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, unroll_values, lif_unroll
+from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, lif_unroll, unroll_values
 
 Tensor = th.Tensor
 
