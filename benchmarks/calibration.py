@@ -7,8 +7,9 @@ For each of ``--targets`` random Gaussian targets (seeds 0..k-1) at size N, runs
 ``ideal`` and ``typical`` presets x the inits ``random`` (the paper's procedure: SPGD from random voltages,
 no sweeps) and ``model`` (ideal-model programming assuming zero offsets + 2 coordinate sweeps + SPGD).  On
 the typical chip it also runs ``model+offsets``: ideal-model programming with an offset table known to
-0.05 rad (no sweeps), i.e. what a one-time characterization of the chip would buy; the simulator's true
-offsets plus noise stand in for that table.  Step sizes: the defaults of ``spgd_calibrate``.
+0.05 rad (no sweeps), 8 model-Jacobian Gauss-Newton steps, then SPGD, i.e. what a one-time
+characterization of the chip would buy; the simulator's true offsets plus noise stand in for that table
+(no in-situ characterization exists yet, see the README).  Step sizes: the defaults of ``spgd_calibrate``.
 Writes ``benchmarks/out/calibration.json`` and
 ``calibration.png``.
 """

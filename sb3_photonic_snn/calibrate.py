@@ -30,6 +30,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations (default: 2000)")
     p.add_argument("--init", default="model", choices=INITS)
     p.add_argument("--sweeps", type=int, default=None, help="coordinate sweeps before SPGD")
+    p.add_argument(
+        "--offsets", help="phase-offset table from a characterization of the chip, .npy (rad per control)"
+    )
+    p.add_argument(
+        "--newton", type=int, default=None, help="model Gauss-Newton steps (default: 8 with --offsets, else 0)"
+    )
     p.add_argument("--probe", default="basis", choices=PROBES)
     p.add_argument("--probe-inputs", help="for --probe data: .npy of real layer inputs (k x in)")
     p.add_argument("--objective", default="cosine", choices=OBJECTIVES)
@@ -60,7 +66,11 @@ def run(args: argparse.Namespace) -> CalibrationResult:
         raise ValueError(f"weights must be a square matrix, got shape {w.shape}")
     chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
     inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
-    total = args.iterations + (args.sweeps if args.sweeps is not None else (2 if args.init == "model" else 0))
+    offsets = _load_matrix(args.offsets, "offsets") if args.offsets else None
+    model = args.init == "model"
+    sweeps = args.sweeps if args.sweeps is not None else (2 if model and offsets is None else 0)
+    newton = args.newton if args.newton is not None else (8 if model and offsets is not None else 0)
+    total = args.iterations + sweeps + newton
     with tqdm(total=total, desc="calibrating", unit="it", file=sys.stderr) as bar:
 
         def progress(it: int, cos: float, n_meas: int) -> None:
@@ -77,7 +87,9 @@ def run(args: argparse.Namespace) -> CalibrationResult:
             probe_inputs=inputs,
             init=args.init,
             objective=args.objective,
-            sweeps=args.sweeps,
+            sweeps=sweeps,
+            newton=newton,
+            offsets=offsets,
             tol=args.tol,
             seed=args.seed,
             progress=progress,

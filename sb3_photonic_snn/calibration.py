@@ -223,6 +223,30 @@ def _sweep_control(
     return coords.keep_inside(new, 0.0), seen
 
 
+def _model_jacobian(topology: Topology, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ideal model's matrix at ``phases`` and its Jacobian, (out*in, n_controls)."""
+    import torch as th  # the differentiable model lives in torch; imported here, used only here
+
+    p = th.as_tensor(phases, dtype=th.float64)
+    jac = th.autograd.functional.jacobian(topology.ideal_matrix, p, vectorize=True)
+    return topology.ideal_matrix(p).detach().numpy(), jac.reshape(-1, p.numel()).numpy()
+
+
+def _newton_step(
+    topology: Topology, phases: np.ndarray, measured: np.ndarray, target: np.ndarray, damping: float
+) -> np.ndarray:
+    """One damped Gauss-Newton step on ``|g M - W|^2``: the residual is measured, the Jacobian is the
+    ideal model's at the estimated phases (free: no measurements).  Near the answer the model's Jacobian
+    is close to the chip's (split errors, crosstalk and loss perturb it by a few percent), so each step
+    removes most of the remaining error for one matrix measurement."""
+    ideal, jac = _model_jacobian(topology, phases)
+    jac = jac * fit_gain(ideal, target)
+    residual = (fit_gain(measured, target) * measured - target).ravel()
+    normal = jac.T @ jac
+    normal[np.diag_indices_from(normal)] += damping * np.trace(normal) / len(phases)
+    return -np.linalg.solve(normal, jac.T @ residual)
+
+
 def spgd_calibrate(
     backend: PhotonicBackend,
     target: np.ndarray,
@@ -242,6 +266,7 @@ def spgd_calibrate(
     phase_law: PhaseLaw | None = None,
     topology: Topology | None = None,
     offsets: np.ndarray | None = None,
+    newton: int | None = None,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``.
 
@@ -259,6 +284,12 @@ def spgd_calibrate(
     (default 2 for 'model' without an offset table, else 0; each control costs ``sweep_points`` probes;
     near the optimum read noise makes sweeps lose more than they gain).  ``init='random'``
     with ``sweeps=0`` is the paper's procedure.
+
+    ``newton`` steps of model-based Gauss-Newton follow a model start (default 8 with an offset table,
+    else 0): the chip's matrix is measured, the ideal model at the estimated phases (drive + offsets)
+    supplies the Jacobian, and a damped step (tried at full and half length: 2 matrix measurements) is
+    kept when it improves the similarity.  It needs offsets good to a fraction of a radian; from a wrong
+    table the model's Jacobian points nowhere useful, which is why it is off without one.
 
     ``probe='basis'`` measures the N unit inputs; ``probe='data'`` sends ``probe_inputs`` (the layer's real
     input spikes) and compares outputs.  Stops early when the objective (1 - cos, or the gain-fitted
@@ -280,6 +311,12 @@ def spgd_calibrate(
     rng = np.random.default_rng(seed)
     if sweeps is None:
         sweeps = 2 if (from_model and offsets is None) else 0
+    if newton is None:
+        newton = 8 if refine else 0
+    if not (isinstance(newton, int | np.integer) and newton >= 0):
+        raise ValueError(f"newton must be an int >= 0, got {newton!r}")
+    if newton and not from_model:
+        raise ValueError("newton steps need init='model' (they use the chip's ideal model)")
     u = coords.keep_inside(_initial(init, backend, target, coords, rng, topology, offsets), delta)
 
     def loss(cos: float) -> float:
@@ -303,9 +340,9 @@ def spgd_calibrate(
     m = np.zeros_like(u)
     v2 = np.zeros_like(u)
     try:
-        cos0, y0 = meter.cosine(coords.voltages(u))
-        note(cos0, u, y0)
-        record(cos0)
+        cos_now, y_now = meter.cosine(coords.voltages(u))
+        note(cos_now, u, y_now)
+        record(cos_now)
         for _ in range(sweeps):
             for k in rng.permutation(len(u)):
                 u, seen = _sweep_control(meter, coords, u, int(k), sweep_points)
@@ -317,6 +354,24 @@ def spgd_calibrate(
             record(cos_now)
             if progress is not None:
                 progress(len(cos_hist) - 1, cos_now, meter.count)
+        if newton:
+            topo = topology if topology is not None else getattr(backend, "topology", None)
+            table = np.zeros_like(u) if offsets is None else np.asarray(offsets, dtype=np.float64)
+            for _ in range(newton):  # starts from the last measurement at u (no extra probe)
+                step = _newton_step(topo, u + table, _as_matrix(meter, y_now), target, damping=1e-3)
+                tried = []
+                for scale in (1.0, 0.5):
+                    point = coords.keep_inside(u + scale * step, delta)
+                    cos_try, y_try = meter.cosine(coords.voltages(point))
+                    note(cos_try, point, y_try)
+                    tried.append((cos_try, point, y_try))
+                cos_try, point, y_try = max(tried, key=lambda t: t[0])
+                if cos_try > cos_now:
+                    u, cos_now, y_now = point, cos_try, y_try
+                record(cos_now)
+                if progress is not None:
+                    progress(len(cos_hist) - 1, cos_now, meter.count)
+            u = best["u"].copy()
         for it in range(1, iterations + 1):
             s = rng.choice((-1.0, 1.0), size=u.shape)
             up, down = coords.keep_inside(u + delta * s, 0.0), coords.keep_inside(u - delta * s, 0.0)
@@ -370,6 +425,7 @@ def spgd_calibrate(
             objective=objective,
             sweeps=sweeps,
             sweep_points=sweep_points,
+            newton=newton,
             optimizer=optimizer,
             tol=tol,
             units="rad" if phase_law is not None else "V",

@@ -177,3 +177,17 @@ def test_calibrate_cli(tmp_path):
     assert np.isfinite(payload["cosine"]) and payload["backend"]["preset"] == "typical"
     bad = subprocess.run([*cmd[:4], str(tmp_path / "missing.npy"), *cmd[5:]], capture_output=True, text=True)
     assert bad.returncode == 2 and "not found" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_newton_steps_from_an_offset_table_beat_spgd_alone():
+    chip = SimulatedChip("svd", 6, "typical", seed=4)
+    w = np.random.default_rng(2).normal(size=(6, 6))
+    table = chip.offsets + np.random.default_rng(0).normal(0, 0.05, chip.n_controls)
+    plain = spgd_calibrate(chip, w, iterations=20, init="model", offsets=table, newton=0, seed=0)
+    newton = spgd_calibrate(chip, w, iterations=20, init="model", offsets=table, newton=6, seed=0)
+    assert newton.settings["newton"] == 6
+    assert newton.cosine > max(plain.cosine, 0.99)
+    # each step costs its two tried settings, and every one is counted
+    assert newton.n_measurements == plain.n_measurements + 6 * 2 * 6
+    with pytest.raises(ValueError, match="newton"):
+        spgd_calibrate(chip, w, iterations=5, init="random", newton=2)
