@@ -177,6 +177,14 @@ def test_calibrate_cli(tmp_path):
     assert np.isfinite(payload["cosine"]) and payload["backend"]["preset"] == "typical"
     bad = subprocess.run([*cmd[:4], str(tmp_path / "missing.npy"), *cmd[5:]], capture_output=True, text=True)
     assert bad.returncode == 2 and "not found" in bad.stderr and "Traceback" not in bad.stderr
+    # an offset table (here the simulated chip's own, as a lab's characterization would give) switches
+    # on the Newton steps
+    table = tmp_path / "offsets.npy"
+    np.save(table, SimulatedChip("svd", 4, "typical", seed=0).offsets)
+    known = subprocess.run([*cmd, "--offsets", str(table)], capture_output=True, text=True, timeout=120)
+    assert known.returncode == 0, known.stderr
+    payload = json.loads((out / "result.json").read_text())
+    assert payload["settings"]["newton"] == 8 and payload["cosine"] > 0.98
 
 
 def test_newton_steps_from_an_offset_table_beat_spgd_alone():
