@@ -113,7 +113,7 @@ def run_variant(variant: str, args: argparse.Namespace, pretrained: Path | None)
 
 
 def _save_tmp(model: PhotonicSNNTD3, variant: str, args: argparse.Namespace) -> Path:
-    path = Path("benchmarks/out/tmp") / f"pipeline_{args.env}_{variant}.zip"
+    path = Path("benchmarks/out/tmp") / f"pipeline_{args.env}_{variant}_{args.seed}{args.tag}.zip"
     path.parent.mkdir(parents=True, exist_ok=True)
     model.save(path)
     return path
@@ -139,7 +139,7 @@ def main() -> None:
     if any(v != "aware" for v in args.variants):
         model = make_model(args.env, args.seed)
         model.learn(args.pretrain)
-        pretrained = Path("benchmarks/out/tmp") / f"pretrained_{args.env}.zip"
+        pretrained = Path("benchmarks/out/tmp") / f"pretrained_{args.env}_{args.seed}{args.tag}.zip"
         pretrained.parent.mkdir(parents=True, exist_ok=True)
         model.save(pretrained)
         model.save_replay_buffer(pretrained.with_suffix(".buffer.pkl"))
