@@ -37,7 +37,8 @@ class PhotonicSNNTD3(TD3):
 
     ``"SpikingMlpPolicy"`` selects :class:`SpikingTD3Policy`; ``"MlpPolicy"`` is SB3's ANN ``TD3Policy``,
     so ANN baselines run through the same class.  The training math is SB3's TD3; ``fast=True`` (the
-    default) runs it with fewer torch ops (:mod:`sb3_photonic_snn.fast`), ``fast=False`` uses SB3's code.
+    default) runs it with hand-written passes and fewer torch ops (:mod:`sb3_photonic_snn.manual`,
+    :mod:`sb3_photonic_snn.fast`), ``fast=False`` uses SB3's code.
 
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
