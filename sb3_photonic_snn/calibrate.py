@@ -34,7 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         "--offsets", help="phase-offset table from a characterization of the chip, .npy (rad per control)"
     )
     p.add_argument(
-        "--newton", type=int, default=None, help="model Gauss-Newton steps (default: 8 with --offsets, else 0)"
+        "--newton", type=int, default=None, help="model Gauss-Newton steps (default 8 with --offsets, else 0)"
     )
     p.add_argument("--probe", default="basis", choices=PROBES)
     p.add_argument("--probe-inputs", help="for --probe data: .npy of real layer inputs (k x in)")

@@ -105,20 +105,24 @@ def sample(buffer: ReplayBuffer, batch_size: int) -> Batch | None:
             idx = np.random.randint(0, buffer.pos, size=batch_size)
     else:
         idx = np.random.randint(0, upper, size=batch_size)
-    env_idx = np.random.randint(0, buffer.n_envs, size=batch_size)
+    env_idx = np.random.randint(0, buffer.n_envs, size=batch_size)  # drawn even for one env, as SB3 does
     n = buffer.n_envs
-    rows = th.from_numpy(idx * n + env_idx)
+    rows_np = idx if n == 1 else idx * n + env_idx
+    rows = th.from_numpy(rows_np)
     next_rows = th.from_numpy(((idx + 1) % buffer.buffer_size) * n + env_idx) if not rest else rows
     next_source = rest[0] if rest else obs
-    f32 = th.float32
     done = dones.index_select(0, rows)
     return Batch(
-        obs.index_select(0, rows).to(f32),
-        actions.index_select(0, rows).to(f32),
-        next_source.index_select(0, next_rows).to(f32),
-        done.sub_(done * timeouts.index_select(0, rows)).to(f32),
-        rewards.index_select(0, rows).to(f32),
+        _float(obs.index_select(0, rows)),
+        _float(actions.index_select(0, rows)),
+        _float(next_source.index_select(0, next_rows)),
+        _float(done.sub_(done * timeouts.index_select(0, rows))),
+        _float(rewards.index_select(0, rows)),
     )
+
+
+def _float(t: th.Tensor) -> th.Tensor:
+    return t if t.dtype is th.float32 else t.float()
 
 
 def polyak(source: list[th.Tensor], target: list[th.Tensor], tau: float) -> None:
@@ -139,9 +143,12 @@ def fused_adam_like(optimizer: th.optim.Optimizer) -> th.optim.Optimizer:
 
 
 _STEPS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_ADAM: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
-def _shared_steps(optimizer: th.optim.Optimizer, params: list, steps: list[th.Tensor]) -> th.Tensor:
+def _shared_steps(
+    optimizer: th.optim.Optimizer, params: list, steps: list[th.Tensor]
+) -> tuple[th.Tensor, list[th.Tensor]]:
     """One tensor whose elements are the optimizer's per-parameter ``step`` counters (as views), so that
     advancing them all is one op; rebuilt when the state was replaced (e.g. by ``load_state_dict``)."""
     known = _STEPS.get(optimizer)
@@ -155,8 +162,7 @@ def _shared_steps(optimizer: th.optim.Optimizer, params: list, steps: list[th.Te
         for p, view in zip(params, views, strict=True):
             optimizer.state[p]["step"] = view
         known = _STEPS[optimizer] = (flat, views)
-        steps[:] = views
-    return known[0]
+    return known
 
 
 def adam_step(optimizer: th.optim.Optimizer) -> None:
@@ -179,6 +185,10 @@ def adam_step(optimizer: th.optim.Optimizer) -> None:
     ):
         optimizer.step()
         return
+    cached = _ADAM.get(optimizer)
+    if cached is not None and _still_valid(optimizer, cached):
+        _run_fused_adam(group, *cached)
+        return
     params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
     state = optimizer.state
     for p in group["params"]:
@@ -195,9 +205,30 @@ def adam_step(optimizer: th.optim.Optimizer) -> None:
         steps.append(s["step"])
     if not params:
         return
-    beta1, beta2 = group["betas"]
+    counter = None
     if len(params) == len(group["params"]):
-        _shared_steps(optimizer, params, steps).add_(1)  # every step counter in one op
+        # every parameter has a gradient: one counter tensor for all, and lists that hold until a
+        # gradient or the optimizer's state is replaced
+        counter, steps = _shared_steps(optimizer, params, steps)
+        _ADAM[optimizer] = (params, grads, exp_avgs, exp_avg_sqs, steps, counter)
+    _run_fused_adam(group, params, grads, exp_avgs, exp_avg_sqs, steps, counter)
+
+
+def _still_valid(optimizer: th.optim.Optimizer, cached: tuple) -> bool:
+    """The cached lists still name the live parameters, gradients and the optimizer's present state."""
+    params, grads, steps = cached[0], cached[1], cached[4]
+    group_params = optimizer.param_groups[0]["params"]
+    if len(group_params) != len(params) or group_params[0] is not params[0]:
+        return False
+    if any(p.grad is not g for p, g in zip(params, grads, strict=True)):
+        return False
+    return optimizer.state[params[0]]["step"] is steps[0]
+
+
+def _run_fused_adam(group, params, grads, exp_avgs, exp_avg_sqs, steps, counter) -> None:
+    beta1, beta2 = group["betas"]
+    if counter is not None:
+        counter.add_(1)  # every step counter in one op
     else:
         th._foreach_add_(steps, 1)
     th._fused_adam_(

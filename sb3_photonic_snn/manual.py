@@ -178,17 +178,22 @@ class _LinearStep:
         else:
             assert isinstance(module, StaticMZILayer)
             self.weight, self.bias, self.trainable = module.equivalent, module.bias, False
+        self._arrays: tuple | None = None
 
     def forward(self, x: Tensor, alpha: float = 1.0) -> Tensor:
         return th.addmm(self.bias, x, self.weight.T, alpha=alpha)
 
     def forward_numpy(self, x: np.ndarray, alpha: float = 1.0) -> np.ndarray:
         """The same layer on arrays that share the parameters' memory (one env's action per step)."""
-        w, b = self.weight.detach().numpy(), self.bias.detach().numpy()
-        y = x @ w.T
+        arrays = self._arrays
+        if arrays is None or arrays[0] != self.weight.data_ptr() or arrays[1] != self.bias.data_ptr():
+            # views of the parameters' memory: they follow every in-place update, until the storage moves
+            w, b = self.weight.detach().numpy(), self.bias.detach().numpy()
+            arrays = self._arrays = (self.weight.data_ptr(), self.bias.data_ptr(), w.T, b)
+        y = x @ arrays[2]
         if alpha != 1.0:
             y *= alpha
-        y += b
+        y += arrays[3]
         return y
 
     def backward(self, g: Tensor, x: Tensor, need_input_grad: bool, alpha: float = 1.0) -> Tensor | None:
