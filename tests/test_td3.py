@@ -113,11 +113,20 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
     assert ours._n_updates == ref._n_updates == 4
 
 
-def test_fast_sampler_draws_what_sb3_draws():
+@pytest.mark.parametrize(
+    "n_envs, memory", [(1, False), (2, False), (1, True)], ids=["one-env", "two-envs", "optimize-memory"]
+)
+def test_fast_sampler_draws_what_sb3_draws(n_envs, memory):
+    from stable_baselines3.common.env_util import make_vec_env
+
     from sb3_photonic_snn import fast
 
-    model = PhotonicSNNTD3("MlpPolicy", "Pendulum-v1", learning_starts=300, seed=0)
-    model.learn(300)
+    env = make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0)
+    extra = dict(optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False))
+    model = PhotonicSNNTD3(
+        "MlpPolicy", env, learning_starts=300, seed=0, buffer_size=500, **(extra if memory else {})
+    )
+    model.learn(400 * n_envs)  # a full (wrapped) buffer with optimize_memory_usage
     buffer = model.replay_buffer
     np.random.seed(7)
     ref = buffer.sample(32)
