@@ -8,9 +8,10 @@ For each of ``--targets`` random Gaussian targets (seeds 0..k-1) at size N, runs
 no sweeps) and ``model`` (ideal-model programming assuming zero offsets + 2 coordinate sweeps + SPGD).  On
 the typical chip it also runs ``model+offsets``: ideal-model programming with an offset table known to
 0.05 rad (no sweeps), 8 model-Jacobian Gauss-Newton steps, then SPGD, i.e. what a one-time
-characterization of the chip would buy; the simulator's true offsets plus noise stand in for that table
-(no in-situ characterization exists yet, see the README).  Step sizes: the defaults of ``spgd_calibrate``.
-Writes ``benchmarks/out/calibration.json`` and
+characterization of the chip would buy; the simulator's true offsets plus noise stand in for that table.
+On the typical svd chip ``model+characterize`` measures that table in situ first
+(``offsets='characterize'``, every measurement counted), then the same Newton steps and SPGD.
+Step sizes: the defaults of ``spgd_calibrate``.  Writes ``benchmarks/out/calibration.json`` and
 ``calibration.png``.
 """
 
@@ -36,6 +37,8 @@ def one_run(topology: str, preset: str, init: str, w: np.ndarray, chip_seed: int
     offsets = None
     if init == "model+offsets":
         offsets = chip.offsets + np.random.default_rng(chip_seed).normal(0, 0.05, chip.n_controls)
+    if init == "model+characterize":
+        offsets = "characterize"
     result = spgd_calibrate(
         chip,
         w,
@@ -64,7 +67,7 @@ def plot(runs: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 8), sharey=True)
-    styles = {"random": "-", "model": "--", "model+offsets": ":"}
+    styles = {"random": "-", "model": "--", "model+offsets": ":", "model+characterize": "-."}
     colours = {"ideal": "tab:blue", "typical": "tab:red"}
     for col, topology in enumerate(("paper", "svd")):
         for run in (r for r in runs if r["topology"] == topology and r["target"] == 0):
@@ -101,6 +104,8 @@ def main() -> None:
         for topology in ("paper", "svd"):
             for preset in ("ideal", "typical"):
                 inits = ["random", "model"] + (["model+offsets"] if preset == "typical" else [])
+                if preset == "typical" and topology == "svd":
+                    inits.append("model+characterize")  # in situ, through the protocol (svd only)
                 for init in inits:
                     iters = args.random_iterations if init == "random" else args.model_iterations
                     run = one_run(topology, preset, init, w, chip_seed=t, iterations=iters)

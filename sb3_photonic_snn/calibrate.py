@@ -31,7 +31,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--init", default="model", choices=INITS)
     p.add_argument("--sweeps", type=int, default=None, help="coordinate sweeps before SPGD")
     p.add_argument(
-        "--offsets", help="phase-offset table from a characterization of the chip, .npy (rad per control)"
+        "--offsets",
+        help="phase-offset table, .npy (rad per control), or 'characterize' to measure one first (svd only)",
     )
     p.add_argument(
         "--newton", type=int, default=None, help="model Gauss-Newton steps (default 8 with --offsets, else 0)"
@@ -66,7 +67,9 @@ def run(args: argparse.Namespace) -> CalibrationResult:
         raise ValueError(f"weights must be a square matrix, got shape {w.shape}")
     chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
     inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
-    offsets = _load_matrix(args.offsets, "offsets") if args.offsets else None
+    offsets = args.offsets if args.offsets == "characterize" else None
+    if args.offsets and offsets is None:
+        offsets = _load_matrix(args.offsets, "offsets")
     model = args.init == "model"
     sweeps = args.sweeps if args.sweeps is not None else (2 if model and offsets is None else 0)
     newton = args.newton if args.newton is not None else (8 if model and offsets is not None else 0)

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_photonic_snn.characterization import characterize_offsets
 from sb3_photonic_snn.photonics.chip import PhaseLaw, PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
@@ -265,7 +266,7 @@ def spgd_calibrate(
     progress: ProgressFn | None = None,
     phase_law: PhaseLaw | None = None,
     topology: Topology | None = None,
-    offsets: np.ndarray | None = None,
+    offsets: np.ndarray | str | None = None,
     newton: int | None = None,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``.
@@ -279,7 +280,9 @@ def spgd_calibrate(
     the small gradient near the optimum).
 
     ``init='model'`` programs the ideal-model solution for the backend's topology, using ``offsets`` (a
-    per-control phase-offset table from a characterization, radians) or zero offsets if none, then
+    per-control phase-offset table from a characterization, radians; ``'characterize'`` measures one
+    first through the protocol, :func:`~sb3_photonic_snn.characterization.characterize_offsets`, svd
+    topology only, its measurements counted in the result) or zero offsets if none, then
     ``sweeps`` passes of coordinate-wise exact minimization correct it in situ
     (default 2 for 'model' without an offset table, else 0; each control costs ``sweep_points`` probes;
     near the optimum read noise makes sweeps lose more than they gain).  ``init='random'``
@@ -299,6 +302,19 @@ def spgd_calibrate(
     t_start = time.perf_counter()
     target = np.asarray(target, dtype=np.float64)
     from_model = isinstance(init, str) and init == "model"
+    characterized = 0
+    if isinstance(offsets, str):
+        if offsets != "characterize":
+            raise ValueError(f"offsets must be an array or 'characterize', got {offsets!r}")
+        if not from_model:
+            raise ValueError("offsets='characterize' needs init='model'")
+        if target.shape != (backend.n_outputs, backend.n_inputs):
+            raise ValueError(
+                f"target has shape {target.shape}, but the backend computes "
+                f"{(backend.n_outputs, backend.n_inputs)} (out, in)"
+            )
+        found = characterize_offsets(backend, topology, phase_law, seed=seed)
+        offsets, characterized = found.offsets, found.n_measurements
     # refinement steps only where the start is near the answer: a model start with an offset table
     refine = from_model and offsets is not None
     delta = (0.02 if refine else 0.05) if delta is None else delta
@@ -308,6 +324,7 @@ def spgd_calibrate(
     coords = _Coordinates(backend, phase_law, delta)
     inputs = None if probe == "basis" else np.asarray(probe_inputs, dtype=np.float64)
     meter = _Probe(backend, target, inputs)
+    meter.count = characterized  # every measurement of the characterization counts
     rng = np.random.default_rng(seed)
     if sweeps is None:
         sweeps = 2 if (from_model and offsets is None) else 0
@@ -426,6 +443,7 @@ def spgd_calibrate(
             sweeps=sweeps,
             sweep_points=sweep_points,
             newton=newton,
+            characterization_measurements=characterized,
             optimizer=optimizer,
             tol=tol,
             units="rad" if phase_law is not None else "V",

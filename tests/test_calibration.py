@@ -199,3 +199,35 @@ def test_newton_steps_from_an_offset_table_beat_spgd_alone():
     assert newton.n_measurements == plain.n_measurements + 6 * 2 * 6
     with pytest.raises(ValueError, match="newton"):
         spgd_calibrate(chip, w, iterations=5, init="random", newton=2)
+
+
+def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
+    chip = SimulatedChip("svd", 6, "typical", seed=5)
+    w = np.random.default_rng(3).normal(size=(6, 6))
+    result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", seed=0)
+    spent = result.settings["characterization_measurements"]
+    assert spent == (6 * 3 + 1 + 2 * 15) * 6  # 3 settings per attenuator, the base, one sweep per MZI
+    assert result.n_measurements > spent and result.settings["newton"] == 8
+    assert result.cosine > 0.99
+    with pytest.raises(ValueError, match="svd"):
+        spgd_calibrate(SimulatedChip("paper", 4, "typical"), w[:4, :4], init="model", offsets="characterize")
+    with pytest.raises(ValueError, match="init='model'"):
+        spgd_calibrate(chip, w, init="random", offsets="characterize")
+
+
+def test_characterization_uses_only_the_protocol():
+    from sb3_photonic_snn.characterization import characterize_offsets
+
+    chip = SimulatedChip("svd", 4, "typical", seed=1)
+
+    class Driver:  # only the protocol, plus the two datasheet extras
+        n_inputs, n_outputs, n_controls = chip.n_inputs, chip.n_outputs, chip.n_controls
+        voltage_bounds, topology, phase_law = chip.voltage_bounds, chip.topology, chip.phase_law
+        set_voltages, get_voltages, measure = chip.set_voltages, chip.get_voltages, chip.measure
+
+    found = characterize_offsets(Driver())
+    assert found.n_measurements == (4 * 3 + 1 + 2 * 6) * 4 and found.residual < 0.01
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    known = spgd_calibrate(Driver(), w, iterations=1, init="model", offsets=found.offsets, newton=0)
+    blind = spgd_calibrate(Driver(), w, iterations=1, init="model", sweeps=0, newton=0)
+    assert known.cosine > 0.9 > blind.cosine
