@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_photonic_snn.characterization import characterize_offsets
+from sb3_photonic_snn.characterization import Characterization, characterize_offsets
 from sb3_photonic_snn.photonics.chip import PhaseLaw, PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
@@ -224,6 +224,20 @@ def _sweep_control(
     return coords.keep_inside(new, 0.0), seen
 
 
+def _pick_table(
+    tables: list[np.ndarray], meter: _Probe, coords: _Coordinates, target: np.ndarray, topology, delta: float
+) -> np.ndarray:
+    """The offset table whose model start measures best on this target (one probe set per table)."""
+    if len(tables) == 1:
+        return tables[0]
+    phases = program(target, topology).phases
+    scores = []
+    for table in tables:
+        start = coords.keep_inside(np.mod(phases - table - coords.lo, PERIOD) + coords.lo, delta)
+        scores.append(meter.cosine(coords.voltages(start))[0])
+    return tables[int(np.argmax(scores))]
+
+
 def _model_jacobian(topology: Topology, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The ideal model's matrix at ``phases`` and its Jacobian, (out*in, n_controls)."""
     import torch as th  # the differentiable model lives in torch; imported here, used only here
@@ -314,7 +328,7 @@ def spgd_calibrate(
                 f"{(backend.n_outputs, backend.n_inputs)} (out, in)"
             )
         found = characterize_offsets(backend, topology, phase_law, seed=seed)
-        offsets, characterized = found.offsets, found.n_measurements
+        offsets, characterized = found, found.n_measurements
     # refinement steps only where the start is near the answer: a model start with an offset table
     refine = from_model and offsets is not None
     delta = (0.02 if refine else 0.05) if delta is None else delta
@@ -325,6 +339,8 @@ def spgd_calibrate(
     inputs = None if probe == "basis" else np.asarray(probe_inputs, dtype=np.float64)
     meter = _Probe(backend, target, inputs)
     meter.count = characterized  # every measurement of the characterization counts
+    if isinstance(offsets, Characterization):  # each attempt's table, judged on this target
+        offsets = _pick_table(offsets.candidates, meter, coords, target, topology or backend.topology, delta)
     rng = np.random.default_rng(seed)
     if sweeps is None:
         sweeps = 2 if (from_model and offsets is None) else 0

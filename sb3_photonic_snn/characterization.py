@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch as th
@@ -42,6 +42,7 @@ class Characterization:
     offsets: np.ndarray
     n_measurements: int
     residual: float  # 1 - cos between the model with this table and the chip, at the base setting
+    candidates: list[np.ndarray] = field(default_factory=list)  # every attempt's table, best first
 
 
 class _Chip:
@@ -101,17 +102,22 @@ def characterize_offsets(
     sweeps_u, sweeps_v = fitter.sweeps(chip, drive, base_inv)
     if progress is not None:
         progress("sweeps", chip.count)
-    best: tuple[float, np.ndarray] | None = None
-    for _ in range(attempts):  # the fits restart at random: keep the table that explains the chip best
+    found = []
+    for _ in range(attempts):  # the fits restart at random: rank the tables by how well they explain M1
         phases = fitter.peel(sweeps_u, sweeps_v, base, float(np.mean(gains)))
         with th.no_grad():
             model = topology.ideal_matrix(th.as_tensor(phases)).numpy()
         residual = 1.0 - abs(float(np.sum(model * base) / (np.linalg.norm(model) * np.linalg.norm(base))))
-        if best is None or residual < best[0]:
-            best = (residual, phases)
+        found.append((residual, phases - drive))
+    found.sort(key=lambda f: f[0])
     if progress is not None:
         progress("fits", chip.count)
-    return Characterization(offsets=best[1] - drive, n_measurements=chip.count, residual=best[0])
+    return Characterization(
+        offsets=found[0][1],
+        n_measurements=chip.count,
+        residual=found[0][0],
+        candidates=[f[1] for f in found],
+    )
 
 
 class _Peeling:
