@@ -33,10 +33,10 @@ def _sigmoid_primitive(x: th.Tensor, alpha: float) -> th.Tensor:
 _PRIMITIVES = {"atan": _atan_primitive, "sigmoid": _sigmoid_primitive}
 
 
-def heaviside(x: th.Tensor, threshold: float = 0.0, out: th.Tensor | None = None) -> th.Tensor:
-    """``x >= threshold`` as 0/1 floats, in one op: comparisons into bool tensors, and bool-to-float
-    casts, are several times slower than float ops on CPU at these sizes."""
-    return th.ge(x.detach(), threshold, out=th.empty_like(x) if out is None else out)
+def heaviside(x: th.Tensor) -> th.Tensor:
+    """``x >= 0`` as 0/1 floats, in one op: comparisons into bool tensors, and bool-to-float casts, are
+    several times slower than float ops on CPU at these sizes."""
+    return th.ge(x.detach(), 0.0, out=th.empty_like(x))
 
 
 def unroll_values(current: np.ndarray, T: int, sequence: bool, config: LIFConfig) -> tuple[np.ndarray, ...]:
