@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_photonic_snn.characterization import Characterization, characterize_offsets
+from sb3_photonic_snn.characterization import characterize_offsets
 from sb3_photonic_snn.photonics.chip import PhaseLaw, PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
@@ -225,16 +225,22 @@ def _sweep_control(
 
 
 def _pick_table(
-    tables: list[np.ndarray], meter: _Probe, coords: _Coordinates, target: np.ndarray, topology, delta: float
+    tables: list[np.ndarray],
+    backend: PhotonicBackend,
+    meter: _Probe,
+    coords: _Coordinates,
+    rng: np.random.Generator,
+    target: np.ndarray,
+    topology: Topology | None,
+    delta: float,
 ) -> np.ndarray:
     """The offset table whose model start measures best on this target (one probe set per table)."""
     if len(tables) == 1:
         return tables[0]
-    phases = program(target, topology).phases
     scores = []
     for table in tables:
-        start = coords.keep_inside(np.mod(phases - table - coords.lo, PERIOD) + coords.lo, delta)
-        scores.append(meter.cosine(coords.voltages(start))[0])
+        start = _initial("model", backend, target, coords, rng, topology, table)
+        scores.append(meter.cosine(coords.voltages(coords.keep_inside(start, delta)))[0])
     return tables[int(np.argmax(scores))]
 
 
@@ -316,32 +322,26 @@ def spgd_calibrate(
     t_start = time.perf_counter()
     target = np.asarray(target, dtype=np.float64)
     from_model = isinstance(init, str) and init == "model"
-    characterized = 0
-    if isinstance(offsets, str):
-        if offsets != "characterize":
-            raise ValueError(f"offsets must be an array or 'characterize', got {offsets!r}")
-        if not from_model:
-            raise ValueError("offsets='characterize' needs init='model'")
-        if target.shape != (backend.n_outputs, backend.n_inputs):
-            raise ValueError(
-                f"target has shape {target.shape}, but the backend computes "
-                f"{(backend.n_outputs, backend.n_inputs)} (out, in)"
-            )
-        found = characterize_offsets(backend, topology, phase_law, seed=seed)
-        offsets, characterized = found, found.n_measurements
+    characterize = isinstance(offsets, str)
+    if characterize and offsets != "characterize":
+        raise ValueError(f"offsets must be an array or 'characterize', got {offsets!r}")
+    if characterize and not from_model:
+        raise ValueError("offsets='characterize' needs init='model'")
     # refinement steps only where the start is near the answer: a model start with an offset table
     refine = from_model and offsets is not None
     delta = (0.02 if refine else 0.05) if delta is None else delta
     gain = (0.005 if refine else 0.05) if gain is None else gain
     _validate(backend, target, iterations, delta, gain, probe, probe_inputs, init, objective, optimizer)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
+    topology = topology if topology is not None else getattr(backend, "topology", None)
+    found = characterize_offsets(backend, topology, phase_law, seed=seed) if characterize else None
     coords = _Coordinates(backend, phase_law, delta)
     inputs = None if probe == "basis" else np.asarray(probe_inputs, dtype=np.float64)
     meter = _Probe(backend, target, inputs)
-    meter.count = characterized  # every measurement of the characterization counts
-    if isinstance(offsets, Characterization):  # each attempt's table, judged on this target
-        offsets = _pick_table(offsets.candidates, meter, coords, target, topology or backend.topology, delta)
     rng = np.random.default_rng(seed)
+    if found is not None:  # every measurement of the characterization counts
+        meter.count = found.n_measurements
+        offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, delta)
     if sweeps is None:
         sweeps = 2 if (from_model and offsets is None) else 0
     if newton is None:
@@ -388,10 +388,9 @@ def spgd_calibrate(
             if progress is not None:
                 progress(len(cos_hist) - 1, cos_now, meter.count)
         if newton:
-            topo = topology if topology is not None else getattr(backend, "topology", None)
             table = np.zeros_like(u) if offsets is None else np.asarray(offsets, dtype=np.float64)
             for _ in range(newton):  # starts from the last measurement at u (no extra probe)
-                step = _newton_step(topo, u + table, _as_matrix(meter, y_now), target, damping=1e-3)
+                step = _newton_step(topology, u + table, _as_matrix(meter, y_now), target, damping=1e-3)
                 tried = []
                 for scale in (1.0, 0.5):
                     point = coords.keep_inside(u + scale * step, delta)
@@ -459,7 +458,7 @@ def spgd_calibrate(
             sweeps=sweeps,
             sweep_points=sweep_points,
             newton=newton,
-            characterization_measurements=characterized,
+            characterization_measurements=0 if found is None else found.n_measurements,
             optimizer=optimizer,
             tol=tol,
             units="rad" if phase_law is not None else "V",
