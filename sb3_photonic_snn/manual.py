@@ -19,8 +19,6 @@ not cover (other activations, live or phase-parametrized chip layers, frozen par
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -29,7 +27,14 @@ from torch import nn
 
 from sb3_photonic_snn.hardware import StaticMZILayer
 from sb3_photonic_snn.policies import SpikingActor
-from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, lif_unroll, unroll_values
+from sb3_photonic_snn.snn import (
+    LIF,
+    LIFConfig,
+    PopulationEncoder,
+    lif_unroll,
+    surrogate_derivative,
+    unroll_values,
+)
 
 Tensor = th.Tensor
 
@@ -172,7 +177,6 @@ class _LinearStep:
     """One affine layer of an actor: a software ``nn.Linear`` (trainable) or a frozen static chip layer."""
 
     def __init__(self, module: nn.Module) -> None:
-        self.module = module
         if isinstance(module, nn.Linear):
             self.weight, self.bias, self.trainable = module.weight, module.bias, True
         else:
@@ -281,22 +285,6 @@ class MlpActor:
                 g = _relu_backward(g, keep[i])
 
 
-def _surrogate_derivative(x: np.ndarray, config: LIFConfig, scale: float = 1.0) -> np.ndarray:
-    """``scale`` times the derivative that :func:`sb3_photonic_snn.snn.spike` gives the step at
-    ``x = v - v_th``, in place on ``x``."""
-    alpha = config.surrogate_alpha
-    if config.surrogate == "atan":
-        x *= math.pi / 2 * alpha
-        np.square(x, out=x)
-        x += 1
-        return np.divide(alpha / 2 * scale, x, out=x)
-    x *= -alpha
-    np.exp(x, out=x)
-    x += 1
-    np.reciprocal(x, out=x)  # sigmoid(alpha v)
-    return np.multiply(x, np.subtract(1, x), out=x).__imul__(alpha * scale)
-
-
 def _lif_backward(grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale: float = 1.0) -> Tensor:
     """``dL/dI_t`` from ``scale * dL/ds_t``: the surrogate at each step plus the membrane carried to the
     next through the detached reset (soft: passed on; hard: blocked where the neuron fired).
@@ -304,7 +292,7 @@ def _lif_backward(grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale
     On arrays, like the forward kernel (:func:`sb3_photonic_snn.snn.lif_unroll`): these are a dozen
     small elementwise ops, where numpy's per-call cost is a fraction of torch's."""
     _, membranes, gates = unrolled
-    g = _surrogate_derivative(membranes.cpu().numpy() - config.v_threshold, config, scale)
+    g = surrogate_derivative(membranes.cpu().numpy() - config.v_threshold, config, scale)
     g *= grad_spikes.cpu().numpy()
     beta = config.beta
     carry = None if config.v_reset is None else gates.cpu().numpy()  # hard reset: 1 where quiet

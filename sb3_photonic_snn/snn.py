@@ -33,6 +33,23 @@ def _sigmoid_primitive(x: th.Tensor, alpha: float) -> th.Tensor:
 _PRIMITIVES = {"atan": _atan_primitive, "sigmoid": _sigmoid_primitive}
 
 
+def surrogate_derivative(x: np.ndarray, config: LIFConfig, scale: float = 1.0) -> np.ndarray:
+    """``scale`` times the derivative of the primitive above (what :func:`spike` gives the step at
+    ``x = v - v_th``), on arrays and in place on ``x``: the hand-written backward of
+    :mod:`sb3_photonic_snn.manual` uses it, so the two definitions of each surrogate sit together."""
+    alpha = config.surrogate_alpha
+    if config.surrogate == "atan":
+        x *= math.pi / 2 * alpha
+        np.square(x, out=x)
+        x += 1
+        return np.divide(alpha / 2 * scale, x, out=x)
+    x *= -alpha
+    np.exp(x, out=x)
+    x += 1
+    np.reciprocal(x, out=x)  # sigmoid(alpha v)
+    return np.multiply(x, np.subtract(1, x), out=x).__imul__(alpha * scale)
+
+
 def heaviside(x: th.Tensor) -> th.Tensor:
     """``x >= 0`` as 0/1 floats, in one op: comparisons into bool tensors, and bool-to-float casts, are
     several times slower than float ops on CPU at these sizes."""
