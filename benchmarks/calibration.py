@@ -9,7 +9,7 @@ no sweeps) and ``model`` (ideal-model programming assuming zero offsets + 2 coor
 the typical chip it also runs ``model+offsets``: ideal-model programming with an offset table known to
 0.05 rad (no sweeps), 8 model-Jacobian Gauss-Newton steps, then SPGD, i.e. what a one-time
 characterization of the chip would buy; the simulator's true offsets plus noise stand in for that table.
-On the typical svd chip ``model+characterize`` measures that table in situ first
+On the typical chips ``model+characterize`` measures that table in situ first
 (``offsets='characterize'``, every measurement counted), then the same Newton steps and SPGD.
 Step sizes: the defaults of ``spgd_calibrate``.  Writes ``benchmarks/out/calibration.json`` and
 ``calibration.png``.
@@ -104,8 +104,8 @@ def main() -> None:
         for topology in ("paper", "svd"):
             for preset in ("ideal", "typical"):
                 inits = ["random", "model"] + (["model+offsets"] if preset == "typical" else [])
-                if preset == "typical" and topology == "svd":
-                    inits.append("model+characterize")  # in situ, through the protocol (svd only)
+                if preset == "typical":
+                    inits.append("model+characterize")  # in situ, through the protocol
                 for init in inits:
                     iters = args.random_iterations if init == "random" else args.model_iterations
                     run = one_run(topology, preset, init, w, chip_seed=t, iterations=iters)

@@ -3,7 +3,8 @@
     python -m sb3_photonic_snn.calibrate --weights W.npy --topology paper --preset typical --out DIR \
         [--iterations N] [--init model|random] [--seed S]
 
-Writes ``voltages.csv``, ``result.json``, ``equivalent.npy`` and ``similarity.png`` to DIR.
+Writes ``voltages.csv``, ``result.json``, ``equivalent.npy`` and ``similarity.png`` to DIR; with
+``--offsets characterize`` also ``offsets.npy``, the measured table, to pass as ``--offsets`` next time.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sb3_photonic_snn.calibration import INITS, OBJECTIVES, PROBES, CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.characterization import Characterization, characterize_offsets
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip
 
 
@@ -32,7 +34,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--sweeps", type=int, default=None, help="coordinate sweeps before SPGD")
     p.add_argument(
         "--offsets",
-        help="phase-offset table, .npy (rad per control), or 'characterize' to measure one first (svd only)",
+        help="phase-offset table, .npy (rad per control), or 'characterize' to measure one first",
     )
     p.add_argument(
         "--newton", type=int, default=None, help="model Gauss-Newton steps (default 8 with --offsets, else 0)"
@@ -59,6 +61,18 @@ def _load_matrix(path: str, what: str) -> np.ndarray:
         raise ValueError(f"cannot read {what} file {path} as .npy: {err}") from err
 
 
+def _characterize(chip: SimulatedChip, seed: int) -> Characterization:
+    """The in-situ offset table, with a bar over its stages (the fits take a minute or two at N=16)."""
+    attempts = 3
+    with tqdm(total=2 + attempts, desc="characterizing", unit="stage", file=sys.stderr) as bar:
+
+        def progress(stage: str, n_meas: int) -> None:
+            bar.update(1)
+            bar.set_postfix(done=stage, measurements=n_meas)
+
+        return characterize_offsets(chip, seed=seed, progress=progress, attempts=attempts)
+
+
 def run(args: argparse.Namespace) -> CalibrationResult:
     from sb3_photonic_snn.plots import similarity_curve
 
@@ -67,8 +81,12 @@ def run(args: argparse.Namespace) -> CalibrationResult:
         raise ValueError(f"weights must be a square matrix, got shape {w.shape}")
     chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
     inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
-    offsets = args.offsets if args.offsets == "characterize" else None
-    if args.offsets and offsets is None:
+    offsets: np.ndarray | Characterization | None = None
+    if args.offsets == "characterize":
+        if args.init != "model":
+            raise ValueError("--offsets characterize needs --init model")
+        offsets = _characterize(chip, args.seed)
+    elif args.offsets:
         offsets = _load_matrix(args.offsets, "offsets")
     model = args.init == "model"
     sweeps = args.sweeps if args.sweeps is not None else (2 if model and offsets is None else 0)
@@ -98,6 +116,8 @@ def run(args: argparse.Namespace) -> CalibrationResult:
             progress=progress,
         )
     out = result.save(args.out)
+    if isinstance(offsets, Characterization):
+        np.save(out / "offsets.npy", offsets.offsets, allow_pickle=False)
     hist = result.cosine_history
     similarity_curve(
         {"cosine similarity": (result.measurements_history, hist)},

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_photonic_snn.characterization import characterize_offsets
+from sb3_photonic_snn.characterization import Characterization, characterize_offsets
 from sb3_photonic_snn.photonics.chip import PhaseLaw, PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
@@ -286,7 +286,7 @@ def spgd_calibrate(
     progress: ProgressFn | None = None,
     phase_law: PhaseLaw | None = None,
     topology: Topology | None = None,
-    offsets: np.ndarray | str | None = None,
+    offsets: np.ndarray | str | Characterization | None = None,
     newton: int | None = None,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``.
@@ -301,8 +301,10 @@ def spgd_calibrate(
 
     ``init='model'`` programs the ideal-model solution for the backend's topology, using ``offsets`` (a
     per-control phase-offset table from a characterization, radians; ``'characterize'`` measures one
-    first through the protocol, :func:`~sb3_photonic_snn.characterization.characterize_offsets`, svd
-    topology only, its measurements counted in the result) or zero offsets if none, then
+    first through the protocol, :func:`~sb3_photonic_snn.characterization.characterize_offsets`, either
+    topology, its measurements counted in the result; or a :class:`Characterization` already measured on
+    this chip, counted the same way, which may also go with explicit ``init`` voltages that the caller
+    derived from it) or zero offsets if none, then
     ``sweeps`` passes of coordinate-wise exact minimization correct it in situ
     (default 2 for 'model' without an offset table, else 0; each control costs ``sweep_points`` probes;
     near the optimum read noise makes sweeps lose more than they gain).  ``init='random'``
@@ -327,6 +329,8 @@ def spgd_calibrate(
         raise ValueError(f"offsets must be an array or 'characterize', got {offsets!r}")
     if characterize and not from_model:
         raise ValueError("offsets='characterize' needs init='model'")
+    if isinstance(offsets, Characterization) and isinstance(init, str) and init == "random":
+        raise ValueError("a characterization is of no use to init='random'; use init='model'")
     # refinement steps only where the start is near the answer: a model start with an offset table
     refine = from_model and offsets is not None
     delta = (0.02 if refine else 0.05) if delta is None else delta
@@ -334,14 +338,19 @@ def spgd_calibrate(
     _validate(backend, target, iterations, delta, gain, probe, probe_inputs, init, objective, optimizer)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     topology = topology if topology is not None else getattr(backend, "topology", None)
-    found = characterize_offsets(backend, topology, phase_law, seed=seed) if characterize else None
+    found = offsets if isinstance(offsets, Characterization) else None
+    if characterize:
+        found = characterize_offsets(backend, topology, phase_law, seed=seed)
     coords = _Coordinates(backend, phase_law, delta)
     inputs = None if probe == "basis" else np.asarray(probe_inputs, dtype=np.float64)
     meter = _Probe(backend, target, inputs)
     rng = np.random.default_rng(seed)
     if found is not None:  # every measurement of the characterization counts
         meter.count = found.n_measurements
-        offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, delta)
+        if from_model:
+            offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, delta)
+        else:  # explicit voltages, e.g. trained phases programmed with this table by the caller
+            offsets = found.offsets
     if sweeps is None:
         sweeps = 2 if (from_model and offsets is None) else 0
     if newton is None:

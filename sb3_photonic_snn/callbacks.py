@@ -14,6 +14,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.characterization import characterize_offsets
 from sb3_photonic_snn.hardware import PhaseMZILayer
 from sb3_photonic_snn.photonics.chip import PhotonicBackend
 from sb3_photonic_snn.photonics.programming import cosine_similarity
@@ -114,7 +115,11 @@ class MZIMappingCallback(_AtStep):
         if isinstance(layer, PhaseMZILayer) and "init" not in kwargs and law is not None:
             # hardware-aware training: mapping is programming the trained phases, then refining in situ
             phases = layer.phases.detach().cpu().numpy()
-            kwargs["init"] = law.voltage_for(phases, kwargs.pop("offsets", 0.0))
+            table = kwargs.pop("offsets", 0.0)
+            if isinstance(table, str) and table == "characterize":  # measured here, counted in the result
+                kwargs["offsets"] = characterize_offsets(self.backend, seed=int(kwargs.get("seed", 0)))
+                table = kwargs["offsets"].offsets
+            kwargs["init"] = law.voltage_for(phases, table)
         self.result = spgd_calibrate(self.backend, target, **kwargs)
         model.calibration = self.result
         model.backend = self.backend

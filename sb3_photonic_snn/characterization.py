@@ -1,22 +1,34 @@
-"""In-situ characterization of an svd chip's phase offsets, through the backend protocol only.
+"""In-situ characterization of a chip's phase offsets, through the backend protocol only.
 
 A model start (``spgd_calibrate(init='model')``) needs each shifter's phase offset: with offsets uniform in
 [0, 2 pi) the ideal-model voltages land on a random-looking matrix.  This finds a table of offsets from
 measurements alone (``set_voltages`` + ``measure`` of the unit inputs), using the chip's design
-(topology) and datasheet phase law.  Steps, for the ``svd`` topology (U mesh, attenuators, V mesh):
+(topology) and datasheet phase law.  Both topologies start the same way:
 
-1. Attenuators, 3 settings each.  The response to attenuator j is rank one,
-   ``A + cos((theta + o_j) / 2) g u_j v_j^T``, which gives its offset and the chip's gain; then every
+1. Attenuators, 3 settings each.  The response to attenuator j is rank one (``svd``:
+   ``A + cos((theta + o_j) / 2) g u_j v_j^T``; ``paper``: row j alone), which gives its offset; then every
    attenuator is set to full transmission so that the base matrix ``M1`` is well conditioned.
-2. One sweep of every mesh MZI k by a quarter turn (pi/2 of drive phase).  For the U mesh
-   ``M_k M1^-1 = P B_k P^T``, P being the U columns after k; for the V mesh ``M1^-1 M_k = Q^T B_k Q``, Q the
-   V columns before k.  Peeling: the angles of column c+1 of U (c-1 of V) are fitted to the sweeps of
-   column c, given the columns already found; the two columns next to the attenuators and the
-   attenuators come from a last fit to ``M1``.  (A half-turn sweep is blind to an angle's sign there.)
+2. One sweep of every mesh MZI k by a quarter turn (pi/2 of drive phase).  Turning MZI k multiplies the
+   mesh by ``Q^T B_k Q`` on its input side, Q being the columns before k (``B_k``: the quarter turn on
+   its two modes), and by ``P B_k P^T`` on its output side, P the columns after k.
 
-The table is right up to the mesh's symmetries (e.g. a whole column shifted by 2 pi), which change no
-matrix.  Cost at N=16: 16 x 3 + 1 + 240 settings of 16 inputs = 4,640 measurements.  The fits are
-small L-BFGS problems with restarts (about a minute at N=16, three attempts).  No RL imports.
+Then the angles are peeled column by column, each column fitted (small L-BFGS problems, 12 restarts) to
+the sweeps of the next one given the columns already found:
+
+* ``svd`` (U mesh, attenuators, V mesh; all N modes seen): ``M_k M1^-1 = P B_k P^T`` for U,
+  ``M1^-1 M_k = Q^T B_k Q`` for V, each mesh peeled from its outer end; the two columns next to the
+  attenuators and the attenuators come from a last fit to ``M1``.
+* ``paper`` (one (N+1)-mode mesh, N modes seen): the unseen mode is recovered from orthogonality.
+  ``M1 / g`` is the top-left block of the mesh matrix O, with g the chip's gain (N - 1 of its singular
+  values equal g); the block's missing column c follows from ``c c^T = I - M1 M1^T / g^2``.  The seen
+  part of a sweep is then ``M_k / g = [M1 / g, c] Q^T B_k Q [:, :N]``: the columns are peeled from the
+  input side, the attenuators' unknown signs cancel, and the last column and the attenuators come from
+  a last fit to ``M1``.  (The sign of c is a symmetry of what can be seen: either fits as well.)
+
+A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
+(e.g. a whole column shifted by 2 pi), which change no matrix.  Cost at N=16: svd 16 x 3 + 1 + 240
+settings of 16 inputs = 4,640 measurements (about a minute of fitting, three attempts); paper
+16 x 3 + 1 + 136 = 2,960 (about 25 s per attempt).  No RL imports.
 """
 
 from __future__ import annotations
@@ -71,23 +83,17 @@ def characterize_offsets(
     progress: Callable[[str, int], object] | None = None,
     attempts: int = 3,
 ) -> Characterization:
-    """Measure a phase-offset table of an ``svd``-topology chip (see the module docstring).
+    """Measure a phase-offset table of a chip of either topology (see the module docstring).
 
     ``topology`` and ``phase_law`` default to the backend's own attributes; ``progress(stage, n_measured)``
-    is called as the stages finish.  The fits run ``attempts`` times on the same measurements (no extra
-    cost on the chip) and the table that best reproduces the base matrix is kept.  Raises ValueError for
-    other topologies (the paper topology reads only N of its N+1 modes, and these identities do not hold
-    there).
+    is called as each of the ``2 + attempts`` stages finishes ('attenuators', 'sweeps', 'fit 1', ...).
+    The fits run ``attempts`` times on the same measurements (no extra cost on the chip) and the table
+    that best reproduces the base matrix is kept.
     """
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     if not isinstance(topology, Topology) or phase_law is None:
         raise ValueError("characterization needs the chip's topology and phase law")
-    if topology.name != "svd":
-        raise ValueError(
-            f"in-situ characterization exists for the 'svd' topology only, not {topology.name!r}; "
-            "pass an offset table from a lab characterization instead"
-        )
     if topology.n_controls != backend.n_controls:
         raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
     chip = _Chip(backend, phase_law)
@@ -98,20 +104,22 @@ def characterize_offsets(
     if progress is not None:
         progress("attenuators", chip.count)
     base = chip.matrix(drive)
-    base_inv = np.linalg.pinv(base)
-    sweeps_u, sweeps_v = fitter.sweeps(chip, drive, base_inv)
+    sweeps = fitter.sweeps(chip, drive, base)
     if progress is not None:
         progress("sweeps", chip.count)
     found = []
-    for _ in range(attempts):  # the fits restart at random: rank the tables by how well they explain M1
-        phases = fitter.peel(sweeps_u, sweeps_v, base, float(np.mean(gains)))
+    for attempt in range(attempts):  # the fits restart at random: rank the tables by how well they explain M1
+        if topology.name == "svd":
+            phases = fitter.peel_svd(*sweeps, base, float(np.mean(gains)))
+        else:
+            phases = fitter.peel_paper(sweeps[0], base)
         with th.no_grad():
             model = topology.ideal_matrix(th.as_tensor(phases)).numpy()
         residual = 1.0 - abs(float(np.sum(model * base) / (np.linalg.norm(model) * np.linalg.norm(base))))
         found.append((residual, phases - drive))
+        if progress is not None:
+            progress(f"fit {attempt + 1}", chip.count)
     found.sort(key=lambda f: f[0])
-    if progress is not None:
-        progress("fits", chip.count)
     return Characterization(
         offsets=found[0][1],
         n_measurements=chip.count,
@@ -125,10 +133,10 @@ class _Peeling:
 
     def __init__(self, topology: Topology, rng: np.random.Generator) -> None:
         self.topo, self.rng = topology, rng
-        self.layout = topology.meshes[0]
-        self.n, self.nm = topology.n, self.layout.n_mzis
+        self.layout = topology.meshes[0]  # the svd topology's two meshes share one layout
+        self.n, self.nm, self.modes = topology.n, self.layout.n_mzis, self.layout.modes
         self.cols = self.layout.column_slices
-        self.att0 = 2 * self.nm
+        self.att0 = topology.n_mesh_controls
         self.quarter = rotation_blocks(th.tensor([SWEEP], dtype=th.float64))[0]
 
     def attenuators(self, chip: _Chip, drive: np.ndarray) -> list[float]:
@@ -153,19 +161,27 @@ class _Peeling:
             drive[k] = np.mod(-offset - drive[k], 4 * math.pi) + drive[k]  # drive + offset = 0 (mod 4 pi)
         return gains
 
-    def sweeps(self, chip: _Chip, drive: np.ndarray, base_inv: np.ndarray) -> tuple[dict, dict]:
-        out_u, out_v = {}, {}
-        for mesh, out in ((1, out_u), (0, out_v)):
+    def sweeps(self, chip: _Chip, drive: np.ndarray, base: np.ndarray) -> list[dict]:
+        """Per mesh, each MZI's quarter-turn response: svd ``[M_k M1^-1 (U), M1^-1 M_k (V)]``,
+        paper ``[M_k]``."""
+        base_inv = np.linalg.pinv(base) if self.topo.name == "svd" else None
+        order = (1, 0) if self.topo.name == "svd" else (0,)
+        out: list[dict] = []
+        for mesh in order:
+            found = {}
             for k in range(self.nm):
                 trial = drive.copy()
                 trial[mesh * self.nm + k] += SWEEP
                 m = chip.matrix(trial)
-                out[k] = th.as_tensor(m @ base_inv if mesh == 1 else base_inv @ m)
-        return out_u, out_v
+                if base_inv is not None:
+                    m = m @ base_inv if mesh == 1 else base_inv @ m
+                found[k] = th.as_tensor(m)
+            out.append(found)
+        return out
 
     def _column(self, c: int, angles: th.Tensor) -> th.Tensor:
         blocks = rotation_blocks(angles)
-        m = th.eye(self.n, dtype=th.float64)
+        m = th.eye(self.modes, dtype=th.float64)
         for i, k in enumerate(range(*self.cols[c])):
             top = int(self.layout.top[k])
             m = m.clone()
@@ -174,7 +190,7 @@ class _Peeling:
 
     def _turn(self, k: int) -> th.Tensor:
         top = int(self.layout.top[k])
-        m = th.eye(self.n, dtype=th.float64)
+        m = th.eye(self.modes, dtype=th.float64)
         m[top : top + 2, top : top + 2] = self.quarter
         return m
 
@@ -200,7 +216,7 @@ class _Peeling:
         assert best is not None
         return best[1]
 
-    def peel(self, sweeps_u: dict, sweeps_v: dict, base: np.ndarray, gain: float) -> np.ndarray:
+    def peel_svd(self, sweeps_u: dict, sweeps_v: dict, base: np.ndarray, gain: float) -> np.ndarray:
         cols, nm, n_cols = self.cols, self.nm, len(self.cols)
         size = [b - a for a, b in cols]
         phases = np.zeros(self.topo.n_controls)
@@ -233,5 +249,40 @@ class _Peeling:
         yu, yv, att = self._fit([size[0], size[-1], self.n], loss_mid, 2 * RESTARTS)
         phases[nm + cols[0][0] : nm + cols[0][1]] = yu.numpy()
         phases[cols[-1][0] : cols[-1][1]] = yv.numpy()
+        phases[self.att0 :] = att.numpy()
+        return phases
+
+    def peel_paper(self, sweeps: dict, base: np.ndarray) -> np.ndarray:
+        n, cols = self.n, self.cols
+        size = [b - a for a, b in cols]
+        gain = float(np.median(np.linalg.svd(base, compute_uv=False)[:-1]))
+        seen = base / gain  # the top-left N x N block of the mesh matrix (rows signed by the attenuators)
+        w, v = np.linalg.eigh(np.eye(n) - seen @ seen.T)
+        unseen = v[:, -1] * math.sqrt(max(float(w[-1]), 0.0))  # its missing column, up to sign
+        rows = th.as_tensor(np.concatenate([seen, unseen[:, None]], 1))  # the N seen rows of the mesh
+        turned = {k: m / gain for k, m in sweeps.items()}
+        phases = np.zeros(self.topo.n_controls)
+        before = th.eye(self.modes, dtype=th.float64)  # columns found so far, from the input side
+        for c in range(len(cols) - 1):
+
+            def loss(y: th.Tensor, c: int = c, before: th.Tensor = before) -> th.Tensor:
+                q = self._column(c, y) @ before
+                return sum(
+                    ((rows @ (q.T @ self._turn(k) @ q)[:, :n] - turned[k]) ** 2).sum()
+                    for k in range(*cols[c + 1])
+                )
+
+            (y,) = self._fit([size[c]], loss, RESTARTS)
+            phases[cols[c][0] : cols[c][1]] = y.numpy()
+            before = self._column(c, y) @ before
+        last = len(cols) - 1
+        target = th.as_tensor(seen)
+
+        def loss_last(y: th.Tensor, att: th.Tensor) -> th.Tensor:
+            m = th.cos(att / 2)[:, None] * (self._column(last, y) @ before)[:n, :n]
+            return ((m - target) ** 2).sum()
+
+        y, att = self._fit([size[last], n], loss_last, 2 * RESTARTS)
+        phases[cols[last][0] : cols[last][1]] = y.numpy()
         phases[self.att0 :] = att.numpy()
         return phases

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
-from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity
+from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity, expressivity_ceiling
 
 
 class TinyBackend:
@@ -187,6 +187,34 @@ def test_calibrate_cli(tmp_path):
     assert payload["settings"]["newton"] == 8 and payload["cosine"] > 0.98
 
 
+def test_cli_characterizes_and_saves_the_table_for_the_next_run(tmp_path):
+    weights = tmp_path / "w.npy"
+    w = np.random.default_rng(1).normal(size=(4, 4))
+    np.save(weights, w)
+    out = tmp_path / "cal"
+    cmd = [sys.executable, "-m", "sb3_photonic_snn.calibrate", "--weights", str(weights)]
+    cmd += ["--topology", "paper", "--out", str(out), "--iterations", "5", "--seed", "2"]
+    done = subprocess.run([*cmd, "--offsets", "characterize"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert "characterizing" in done.stderr  # its own progress bar, before the calibration's
+    payload = json.loads((out / "result.json").read_text())
+    assert payload["settings"]["characterization_measurements"] == (4 * 3 + 1 + 10) * 4
+    table = np.load(out / "offsets.npy")
+    assert table.shape == (SimulatedChip("paper", 4).n_controls,) and np.all(np.isfinite(table))
+    first = payload["cosine"]
+    again = subprocess.run([*cmd, "--offsets", str(out / "offsets.npy")], capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    payload = json.loads((out / "result.json").read_text())
+    assert payload["settings"]["characterization_measurements"] == 0
+    assert payload["cosine"] > 0.98 * expressivity_ceiling(
+        w, "paper"
+    ) and first > 0.98 * expressivity_ceiling(w, "paper")
+    bad = subprocess.run(
+        [*cmd, "--offsets", "characterize", "--init", "random"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and "--init model" in bad.stderr
+
+
 def test_newton_steps_from_an_offset_table_beat_spgd_alone():
     chip = SimulatedChip("svd", 6, "typical", seed=4)
     w = np.random.default_rng(2).normal(size=(6, 6))
@@ -209,16 +237,27 @@ def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
     assert spent == (6 * 3 + 1 + 2 * 15) * 6  # 3 settings per attenuator, the base, one sweep per MZI
     assert result.n_measurements > spent and result.settings["newton"] == 8
     assert result.cosine > 0.99
-    with pytest.raises(ValueError, match="svd"):
-        spgd_calibrate(SimulatedChip("paper", 4, "typical"), w[:4, :4], init="model", offsets="characterize")
     with pytest.raises(ValueError, match="init='model'"):
         spgd_calibrate(chip, w, init="random", offsets="characterize")
 
 
-def test_characterization_uses_only_the_protocol():
+def test_characterized_model_start_reaches_098_of_the_ceiling_on_a_typical_paper_chip():
+    chip = SimulatedChip("paper", 6, "typical", seed=5)
+    w = np.random.default_rng(3).normal(size=(6, 6))
+    result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", seed=0)
+    spent = result.settings["characterization_measurements"]
+    assert spent == (6 * 3 + 1 + 21) * 6  # 3 settings per attenuator, the base, one sweep per MZI
+    assert result.n_measurements > spent and result.settings["newton"] == 8
+    assert result.cosine > 0.98 * expressivity_ceiling(w, "paper")
+    blind = spgd_calibrate(chip, w, iterations=1, init="model", sweeps=0, seed=0)
+    assert blind.cosine < 0.9 * result.cosine  # without the table the model start is far off
+
+
+@pytest.mark.parametrize("topology", ["svd", "paper"])
+def test_characterization_uses_only_the_protocol(topology):
     from sb3_photonic_snn.characterization import characterize_offsets
 
-    chip = SimulatedChip("svd", 4, "typical", seed=1)
+    chip = SimulatedChip(topology, 4, "typical", seed=1)
 
     class Driver:  # only the protocol, plus the two datasheet extras
         n_inputs, n_outputs, n_controls = chip.n_inputs, chip.n_outputs, chip.n_controls
@@ -226,7 +265,8 @@ def test_characterization_uses_only_the_protocol():
         set_voltages, get_voltages, measure = chip.set_voltages, chip.get_voltages, chip.measure
 
     found = characterize_offsets(Driver())
-    assert found.n_measurements == (4 * 3 + 1 + 2 * 6) * 4 and found.residual < 0.01
+    n_mzis = 2 * 6 if topology == "svd" else 10
+    assert found.n_measurements == (4 * 3 + 1 + n_mzis) * 4 and found.residual < 0.01
     w = np.random.default_rng(0).normal(size=(4, 4))
     known = spgd_calibrate(Driver(), w, iterations=1, init="model", offsets=found.offsets, newton=0)
     blind = spgd_calibrate(Driver(), w, iterations=1, init="model", sweeps=0, newton=0)

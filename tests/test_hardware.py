@@ -155,6 +155,20 @@ def _rewrite(src, dst, drop=(), replace=None):
             zout.writestr(item, replace.get(item, zin.read(item)))
 
 
+def test_hardware_aware_mapping_programs_the_trained_phases_with_a_characterized_table():
+    m = model()
+    m.enable_hardware_aware("paper")
+    blind = MZIMappingCallback(SimulatedChip("paper", 8, "typical", seed=3), iterations=5, seed=0)
+    m.learn(0, callback=blind, reset_num_timesteps=False)
+    known = MZIMappingCallback(
+        SimulatedChip("paper", 8, "typical", seed=3), iterations=5, offsets="characterize", seed=0
+    )
+    m.learn(0, callback=known, reset_num_timesteps=False)
+    spent = known.result.settings["characterization_measurements"]
+    assert spent == (8 * 3 + 1 + 36) * 8 and known.result.n_measurements > spent
+    assert known.result.cosine > 0.85 and known.result.cosine > blind.result.cosine + 0.3
+
+
 def test_corrupt_or_missing_hardware_entry_names_it(tmp_path):
     m = model()
     m.learn(120, callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "ideal"), **FAST))
