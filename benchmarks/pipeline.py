@@ -3,11 +3,15 @@ fine-tune with it on the chip, then compare hardware with software.
 
     python benchmarks/pipeline.py [--env Pendulum-v1] [--pretrain 30000] [--finetune 10000] [--seed 0]
     python benchmarks/pipeline.py --env HalfCheetah-v4 --pretrain 20000 --finetune 5000 --variants paper
+    python benchmarks/pipeline.py --map characterize --tag _char   # model-based mapping, in situ table
 
 Variants (``--variants``): ``paper`` (paper topology, typical chip, SPGD from random voltages: the paper's
 procedure), ``svd`` (svd topology, same chip, same procedure) and ``aware`` (hardware-aware: the MZI
 layer trained in the paper topology's phase parametrization from the start, then mapped the same way).
-Writes ``benchmarks/out/pipeline_<env>.json``.
+``--map characterize`` maps instead with an offset table measured in situ
+(``offsets='characterize'``): the target programmed by the ideal model plus Gauss-Newton steps, or,
+for ``aware``, the trained phases programmed with the table; then SPGD refines.
+Writes ``benchmarks/out/pipeline_<env><tag>.json``.
 """
 
 from __future__ import annotations
@@ -83,8 +87,15 @@ def run_variant(variant: str, args: argparse.Namespace, pretrained: Path | None)
     software_only = compare_rewards(model, args.env, args.episodes)  # aware: the phase layer in software
     states = collect_states(model, args.env, args.states, seed=args.seed)
     model.learning_starts = 0
+    how = {"init": "random"}  # the paper's procedure
+    if args.map == "characterize":  # aware: no init, so the callback programs the trained phases
+        how = (
+            {"offsets": "characterize"}
+            if variant == "aware"
+            else {"init": "model", "offsets": "characterize"}
+        )
     mapping = HybridFineTuneCallback(
-        chip, at_step=0, mode=args.mode, iterations=args.iterations, init="random", seed=args.seed
+        chip, at_step=0, mode=args.mode, iterations=args.iterations, seed=args.seed, **how
     )
     model.learn(0, callback=mapping, reset_num_timesteps=False)  # map + swap only: measure before fine-tuning
     before = hardware_figures(model, args.env, states, args.episodes)
@@ -130,6 +141,12 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--variants", nargs="+", default=["paper", "svd", "aware"])
     p.add_argument("--tag", default="", help="suffix of the output file")
+    p.add_argument(
+        "--map",
+        default="random",
+        choices=["random", "characterize"],
+        help="mapping: SPGD from random voltages (the paper's) or from a characterized model start",
+    )
     p.add_argument(
         "--mode", default="static", choices=["static", "live"], help="the chip path during fine-tuning"
     )
