@@ -28,7 +28,7 @@ the sweeps of the next one given the columns already found:
 A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
 (e.g. a whole column shifted by 2 pi), which change no matrix.  Cost at N=16: svd 16 x 3 + 1 + 240
 settings of 16 inputs = 4,640 measurements (about a minute of fitting, three attempts); paper
-16 x 3 + 1 + 136 = 2,960 (about 25 s per attempt).  No RL imports.
+16 x 3 + 1 + 136 = 2,960 (about 20 s of fitting per attempt).  No RL imports.
 """
 
 from __future__ import annotations
