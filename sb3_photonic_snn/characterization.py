@@ -253,6 +253,8 @@ class _Peeling:
         return phases
 
     def peel_paper(self, sweeps: dict, base: np.ndarray) -> np.ndarray:
+        """Phases of a paper chip from its base matrix and sweeps: the unseen mode from orthogonality,
+        then the columns from the input side (see the module docstring)."""
         n, cols = self.n, self.cols
         size = [b - a for a, b in cols]
         gain = float(np.median(np.linalg.svd(base, compute_uv=False)[:-1]))
