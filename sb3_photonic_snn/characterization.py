@@ -256,16 +256,43 @@ class _Peeling:
         """Phases of a paper chip from its base matrix and sweeps: the unseen mode from orthogonality,
         then the columns from the input side (see the module docstring)."""
         n, cols = self.n, self.cols
-        size = [b - a for a, b in cols]
         gain = float(np.median(np.linalg.svd(base, compute_uv=False)[:-1]))
         seen = base / gain  # the top-left N x N block of the mesh matrix (rows signed by the attenuators)
         w, v = np.linalg.eigh(np.eye(n) - seen @ seen.T)
         unseen = v[:, -1] * math.sqrt(max(float(w[-1]), 0.0))  # its missing column, up to sign
-        rows = th.as_tensor(np.concatenate([seen, unseen[:, None]], 1))  # the N seen rows of the mesh
         turned = {k: m / gain for k, m in sweeps.items()}
+        eye = th.eye(self.modes, dtype=th.float64)
+        # The sign of the unseen column is a symmetry for even N, not for odd N; the first column fits
+        # either way, the second tells them apart.  Peel two columns with each, go on with the better.
+        first = min(2, len(cols) - 1)
+        tries = []
+        for sign in (1.0, -1.0):
+            rows = th.as_tensor(np.concatenate([seen, sign * unseen[:, None]], 1))  # the N seen rows
+            tries.append((*self._peel_inputs(rows, turned, range(first), eye, []), rows))
+        _, before, found, rows = min(tries, key=lambda t: t[0])
+        before, found = self._peel_inputs(rows, turned, range(first, len(cols) - 1), before, found)[1:]
         phases = np.zeros(self.topo.n_controls)
-        before = th.eye(self.modes, dtype=th.float64)  # columns found so far, from the input side
-        for c in range(len(cols) - 1):
+        for c, y in enumerate(found):
+            phases[cols[c][0] : cols[c][1]] = y.numpy()
+        last = len(cols) - 1
+        target = th.as_tensor(seen)
+
+        def loss_last(y: th.Tensor, att: th.Tensor) -> th.Tensor:
+            m = th.cos(att / 2)[:, None] * (self._column(last, y) @ before)[:n, :n]
+            return ((m - target) ** 2).sum()
+
+        y, att = self._fit([cols[last][1] - cols[last][0], n], loss_last, 2 * RESTARTS)
+        phases[cols[last][0] : cols[last][1]] = y.numpy()
+        phases[self.att0 :] = att.numpy()
+        return phases
+
+    def _peel_inputs(
+        self, rows: th.Tensor, turned: dict, stages: range, before: th.Tensor, found: list[th.Tensor]
+    ) -> tuple[float, th.Tensor, list[th.Tensor]]:
+        """Fit columns ``stages`` in turn to the next column's sweeps, given the columns ``before``;
+        returns the summed loss, the updated product and the list of fitted columns."""
+        n, cols, total, found = self.n, self.cols, 0.0, list(found)
+        for c in stages:
 
             def loss(y: th.Tensor, c: int = c, before: th.Tensor = before) -> th.Tensor:
                 q = self._column(c, y) @ before
@@ -274,17 +301,8 @@ class _Peeling:
                     for k in range(*cols[c + 1])
                 )
 
-            (y,) = self._fit([size[c]], loss, RESTARTS)
-            phases[cols[c][0] : cols[c][1]] = y.numpy()
+            (y,) = self._fit([cols[c][1] - cols[c][0]], loss, RESTARTS)
+            total += float(loss(y).detach())
+            found.append(y)
             before = self._column(c, y) @ before
-        last = len(cols) - 1
-        target = th.as_tensor(seen)
-
-        def loss_last(y: th.Tensor, att: th.Tensor) -> th.Tensor:
-            m = th.cos(att / 2)[:, None] * (self._column(last, y) @ before)[:n, :n]
-            return ((m - target) ** 2).sum()
-
-        y, att = self._fit([size[last], n], loss_last, 2 * RESTARTS)
-        phases[cols[last][0] : cols[last][1]] = y.numpy()
-        phases[self.att0 :] = att.numpy()
-        return phases
+        return total, before, found

@@ -241,12 +241,13 @@ def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
         spgd_calibrate(chip, w, init="random", offsets="characterize")
 
 
-def test_characterized_model_start_reaches_098_of_the_ceiling_on_a_typical_paper_chip():
-    chip = SimulatedChip("paper", 6, "typical", seed=5)
-    w = np.random.default_rng(3).normal(size=(6, 6))
-    result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", seed=0)
+@pytest.mark.parametrize("n", [5, 6])  # odd N: the sign of the unseen column matters (even N: it does not)
+def test_characterized_model_start_reaches_098_of_the_ceiling_on_a_typical_paper_chip(n):
+    chip = SimulatedChip("paper", n, "typical", seed=1 if n == 5 else 5)
+    w = np.random.default_rng(1 if n == 5 else 3).normal(size=(n, n))
+    result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", seed=1)
     spent = result.settings["characterization_measurements"]
-    assert spent == (6 * 3 + 1 + 21) * 6  # 3 settings per attenuator, the base, one sweep per MZI
+    assert spent == (n * 3 + 1 + n * (n + 1) // 2) * n  # 3 settings per attenuator, the base, each MZI
     assert result.n_measurements > spent and result.settings["newton"] == 8
     assert result.cosine > 0.98 * expressivity_ceiling(w, "paper")
     blind = spgd_calibrate(chip, w, iterations=1, init="model", sweeps=0, seed=0)
