@@ -23,7 +23,8 @@ the sweeps of the next one given the columns already found:
   values equal g); the block's missing column c follows from ``c c^T = I - M1 M1^T / g^2``.  The seen
   part of a sweep is then ``M_k / g = [M1 / g, c] Q^T B_k Q [:, :N]``: the columns are peeled from the
   input side, the attenuators' unknown signs cancel, and the last column and the attenuators come from
-  a last fit to ``M1``.  (The sign of c is a symmetry of what can be seen: either fits as well.)
+  a last fit to ``M1``.  The sign of c: for even N either fits (a symmetry of what is seen); for odd N
+  only one does, so the first two columns are peeled with both and the better is kept.
 
 A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
 (e.g. a whole column shifted by 2 pi), which change no matrix.  Cost at N=16: svd 16 x 3 + 1 + 240
