@@ -231,16 +231,10 @@ class _Peeling:
             (y,) = self._fit([size[c]], loss_u, RESTARTS)
             phases[nm + cols[c][0] : nm + cols[c][1]] = y.numpy()
             after = after @ self._column(c, y)
-        before = th.eye(self.n, dtype=th.float64)  # V columns found so far, from the input side
-        for c in range(n_cols - 1):
-
-            def loss_v(y: th.Tensor, c: int = c, before: th.Tensor = before) -> th.Tensor:
-                q = self._column(c, y) @ before
-                return sum(((q.T @ self._turn(k) @ q - sweeps_v[k]) ** 2).sum() for k in range(*cols[c + 1]))
-
-            (y,) = self._fit([size[c]], loss_v, RESTARTS)
+        eye = th.eye(self.n, dtype=th.float64)  # V is seen whole: its "seen rows" are all of them
+        before, found = self._peel_inputs(eye, sweeps_v, range(n_cols - 1), eye, [])[1:]
+        for c, y in enumerate(found):
             phases[cols[c][0] : cols[c][1]] = y.numpy()
-            before = self._column(c, y) @ before
         middle = th.as_tensor(after.T.numpy() @ base @ before.T.numpy() / gain)
 
         def loss_mid(yu: th.Tensor, yv: th.Tensor, att: th.Tensor) -> th.Tensor:
@@ -290,7 +284,8 @@ class _Peeling:
     def _peel_inputs(
         self, rows: th.Tensor, turned: dict, stages: range, before: th.Tensor, found: list[th.Tensor]
     ) -> tuple[float, th.Tensor, list[th.Tensor]]:
-        """Fit columns ``stages`` in turn to the next column's sweeps, given the columns ``before``;
+        """Fit columns ``stages`` in turn to the next column's sweeps (``rows @ (Q^T B_k Q)[:, :N]``, Q the
+        columns up to this one, ``rows`` the mesh rows the chip reads), given the columns ``before``;
         returns the summed loss, the updated product and the list of fitted columns."""
         n, cols, total, found = self.n, self.cols, 0.0, list(found)
         for c in stages:
