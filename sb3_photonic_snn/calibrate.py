@@ -17,7 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sb3_photonic_snn.calibration import INITS, OBJECTIVES, PROBES, CalibrationResult, spgd_calibrate
-from sb3_photonic_snn.characterization import Characterization, characterize_offsets
+from sb3_photonic_snn.characterization import ATTEMPTS, Characterization, characterize_offsets
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip
 
 
@@ -63,14 +63,13 @@ def _load_matrix(path: str, what: str) -> np.ndarray:
 
 def _characterize(chip: SimulatedChip, seed: int) -> Characterization:
     """The in-situ offset table, with a bar over its stages (the fits take a minute or two at N=16)."""
-    attempts = 3
-    with tqdm(total=2 + attempts, desc="characterizing", unit="stage", file=sys.stderr) as bar:
+    with tqdm(total=2 + ATTEMPTS, desc="characterizing", unit="stage", file=sys.stderr) as bar:
 
         def progress(stage: str, n_meas: int) -> None:
             bar.update(1)
             bar.set_postfix(done=stage, measurements=n_meas)
 
-        return characterize_offsets(chip, seed=seed, progress=progress, attempts=attempts)
+        return characterize_offsets(chip, seed=seed, progress=progress)
 
 
 def run(args: argparse.Namespace) -> CalibrationResult:

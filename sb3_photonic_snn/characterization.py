@@ -46,6 +46,7 @@ from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
 RESTARTS = 12
+ATTEMPTS = 3  # peelings of the same measurements, each from fresh random restarts
 
 
 @dataclass
@@ -82,7 +83,7 @@ def characterize_offsets(
     phase_law: PhaseLaw | None = None,
     seed: int = 0,
     progress: Callable[[str, int], object] | None = None,
-    attempts: int = 3,
+    attempts: int = ATTEMPTS,
 ) -> Characterization:
     """Measure a phase-offset table of a chip of either topology (see the module docstring).
 
