@@ -347,10 +347,8 @@ def spgd_calibrate(
     rng = np.random.default_rng(seed)
     if found is not None:  # every measurement of the characterization counts
         meter.count = found.n_measurements
-        if from_model:
+        if from_model:  # explicit voltages were programmed with the table by the caller: only counted here
             offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, delta)
-        else:  # explicit voltages, e.g. trained phases programmed with this table by the caller
-            offsets = found.offsets
     if sweeps is None:
         sweeps = 2 if (from_model and offsets is None) else 0
     if newton is None:
