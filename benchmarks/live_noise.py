@@ -23,7 +23,7 @@ from _common import write_json
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.evaluation import collect_states, compare_actions
-from sb3_photonic_snn.hardware import LiveMZILayer
+from sb3_photonic_snn.mzi_layers import LiveMZILayer
 from sb3_photonic_snn.photonics import SimulatedChip
 
 VARIANTS = {

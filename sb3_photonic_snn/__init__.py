@@ -1,8 +1,31 @@
-"""Stable-Baselines3 extension for photonic spiking reinforcement learning."""
+"""Stable-Baselines3 extension for photonic spiking reinforcement learning.
 
-from sb3_photonic_snn.policies import SpikingActor, SpikingMlpPolicy, SpikingTD3Policy
-from sb3_photonic_snn.snn import LIF, LIFConfig
-from sb3_photonic_snn.td3 import PhotonicSNNTD3
+The public names load on first use, so that ``import sb3_photonic_snn.photonics`` or
+``sb3_photonic_snn.calibration`` (what a lab driver needs) does not import any RL library.
+"""
 
-__all__ = ["LIF", "LIFConfig", "PhotonicSNNTD3", "SpikingActor", "SpikingMlpPolicy", "SpikingTD3Policy"]
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_PUBLIC = {
+    "LIF": "sb3_photonic_snn.snn",
+    "LIFConfig": "sb3_photonic_snn.snn",
+    "PhotonicSNNTD3": "sb3_photonic_snn.td3",
+    "SpikingActor": "sb3_photonic_snn.policies",
+    "SpikingMlpPolicy": "sb3_photonic_snn.policies",
+    "SpikingTD3Policy": "sb3_photonic_snn.policies",
+}
+__all__ = sorted(_PUBLIC)
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> Any:
+    if name in _PUBLIC:
+        return getattr(importlib.import_module(_PUBLIC[name]), name)
+    raise AttributeError(f"module 'sb3_photonic_snn' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_PUBLIC])

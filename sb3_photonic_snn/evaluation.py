@@ -1,4 +1,4 @@
-"""Software-vs-hardware comparisons (metric definitions: ``../shared/design.md``).
+"""Software-vs-hardware comparisons (metric definitions: ``docs/design.md``).
 
 Each function compares the model's software MZI layer with the hardware module installed in its slot
 (static or live), on the same states.
@@ -15,7 +15,6 @@ import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
 
-from sb3_photonic_snn.callbacks import layer_inputs
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
@@ -81,7 +80,7 @@ def layer_output_error(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, A
         raise ValueError("no hardware layer is installed: there is nothing to compare with software")
     actor = model.spiking_policy.actor
     with model.software_path():
-        spikes = layer_inputs(model, states)
+        spikes = model.mzi_layer_inputs(states)
         x = th.as_tensor(spikes, dtype=th.float32, device=model.device)
         with th.no_grad():
             y_sw = actor.mzi_layer(x).double().cpu().numpy()

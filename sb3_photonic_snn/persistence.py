@@ -13,6 +13,13 @@ import zipfile
 from typing import Any
 
 import numpy as np
+import torch as th
+
+from sb3_photonic_snn.calibration import CalibrationResult
+from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.photonics.chip import SimulatedChip
+from sb3_photonic_snn.photonics.mesh import Topology
 
 PREFIX = "hardware/"
 STATE = PREFIX + "state.json"
@@ -63,3 +70,63 @@ def read(path: pathlib.Path) -> tuple[dict[str, Any], dict[str, np.ndarray]] | N
             except (ValueError, OSError, EOFError) as err:
                 raise ValueError(f"{path}: hardware entry '{entry}' is corrupt: {err}") from err
     return state, arrays
+
+
+def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The chip state of ``model`` as JSON plus arrays: its calibration, its backend's description and,
+    when ``layer`` (the installed hardware module) is given, the mode and a phase layer's parameters."""
+    state: dict[str, Any] = {}
+    arrays: dict[str, np.ndarray] = {}
+    if model.calibration is not None:
+        state["calibration"] = model.calibration.to_json()
+        arrays["voltages"] = model.calibration.voltages
+        arrays["equivalent"] = model.calibration.equivalent
+    if model.backend is not None:
+        state["backend"] = describe_backend(model.backend)
+    if layer is not None:
+        state["mode"] = model.hardware_mode
+        if isinstance(layer, PhaseMZILayer):
+            state["phase_layer"] = {
+                "topology": layer.topology.name,
+                "n": layer.topology.n,
+                "log_gain": layer.log_gain.item(),
+            }
+            arrays["phases"] = layer.phases.detach().cpu().numpy()
+            arrays["phase_bias"] = layer.bias.detach().cpu().numpy()
+    if state:
+        state["arrays"] = sorted(arrays)
+    return state, arrays
+
+
+def restore_hardware(
+    model: Any, state: dict[str, Any], arrays: dict[str, np.ndarray], backend: PhotonicBackend | None
+) -> None:
+    """Inverse of :func:`hardware_state`: static and phase modes come back bit for bit; live mode
+    rebuilds a ``SimulatedChip`` from its description, or uses ``backend``."""
+    if "calibration" in state:
+        for name in ("voltages", "equivalent"):
+            if name not in arrays:
+                raise ValueError(f"hardware entry '{PREFIX}{name}.npy' is missing")
+        model.calibration = CalibrationResult.from_json(
+            state["calibration"], arrays["voltages"], arrays["equivalent"]
+        )
+    if backend is not None:
+        model.backend = backend
+    elif state.get("backend", {}).get("backend") == "SimulatedChip":
+        model.backend = SimulatedChip.from_description(state["backend"])
+    if model.backend is not None and model.calibration is not None:
+        model.backend.set_voltages(model.calibration.voltages)
+    mode = state.get("mode")
+    if mode is None:
+        return
+    if mode == "phase":
+        meta = state["phase_layer"]
+        topo = Topology.build(meta["topology"], int(meta["n"]))
+        layer = PhaseMZILayer(topo, arrays["phases"], 1.0, arrays["phase_bias"])
+        with th.no_grad():
+            layer.log_gain.fill_(float(meta["log_gain"]))
+        model.install_hardware(layer)
+    elif mode in ("static", "live"):
+        model.install_hardware(model.hardware_layer(mode))
+    else:
+        raise ValueError(f"hardware entry '{STATE}' has unknown mode {mode!r}")

@@ -220,27 +220,13 @@ class SpikingTD3Policy(TD3Policy):
     ) -> None:
         if not isinstance(action_space, spaces.Box):
             raise ValueError(f"SpikingTD3Policy needs a Box action space, got {action_space}")
-        if not (isinstance(time_steps, int) and not isinstance(time_steps, bool)) or time_steps < 1:
-            raise ValueError(f"time_steps (T) must be an int >= 1, got {time_steps!r}")
-        if encoding not in ENCODINGS:
-            raise ValueError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
-        self.lif_config = LIFConfig(tau_mem, v_threshold, v_reset, surrogate, surrogate_alpha)
         if net_arch is None:
             net_arch = dict(pi=[16, 16], qf=[32, 32])
-        actor_arch = net_arch["pi"] if isinstance(net_arch, dict) else net_arch
-        resolve_mzi_layer(mzi_layer, len(actor_arch))  # fail at construction, before any module exists
-        self.spiking_kwargs = dict(
-            time_steps=time_steps,
-            tau_mem=tau_mem,
-            v_threshold=v_threshold,
-            v_reset=v_reset,
-            surrogate=surrogate,
-            surrogate_alpha=surrogate_alpha,
-            encoding=encoding,
-            pop_size=pop_size,
-            pop_range=pop_range,
-            mzi_layer=mzi_layer,
-        )
+        self.spiking_kwargs = _spiking_kwargs(
+            net_arch, time_steps, tau_mem, v_threshold, v_reset, surrogate, surrogate_alpha,
+            encoding, pop_size, pop_range, mzi_layer,
+        )  # fmt: skip
+        self.lif_config = LIFConfig(tau_mem, v_threshold, v_reset, surrogate, surrogate_alpha)
         super().__init__(
             observation_space,
             action_space,
@@ -306,6 +292,40 @@ class SpikingTD3Policy(TD3Policy):
 
     def firing_rates(self) -> list[float]:
         return self.actor.firing_rates()
+
+
+def _spiking_kwargs(
+    net_arch: list[int] | dict[str, list[int]],
+    time_steps: int,
+    tau_mem: float,
+    v_threshold: float,
+    v_reset: float | None,
+    surrogate: str,
+    surrogate_alpha: float | None,
+    encoding: str,
+    pop_size: int,
+    pop_range: float,
+    mzi_layer: int | str | None,
+) -> dict[str, Any]:
+    """The spiking settings, checked before any module exists, as saved by ``save``."""
+    if not (isinstance(time_steps, int) and not isinstance(time_steps, bool)) or time_steps < 1:
+        raise ValueError(f"time_steps (T) must be an int >= 1, got {time_steps!r}")
+    if encoding not in ENCODINGS:
+        raise ValueError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
+    actor_arch = net_arch["pi"] if isinstance(net_arch, dict) else net_arch
+    resolve_mzi_layer(mzi_layer, len(actor_arch))
+    return dict(
+        time_steps=time_steps,
+        tau_mem=tau_mem,
+        v_threshold=v_threshold,
+        v_reset=v_reset,
+        surrogate=surrogate,
+        surrogate_alpha=surrogate_alpha,
+        encoding=encoding,
+        pop_size=pop_size,
+        pop_range=pop_range,
+        mzi_layer=mzi_layer,
+    )
 
 
 SpikingMlpPolicy = SpikingTD3Policy

@@ -36,7 +36,7 @@ _PRIMITIVES = {"atan": _atan_primitive, "sigmoid": _sigmoid_primitive}
 def surrogate_derivative(x: np.ndarray, config: LIFConfig, scale: float = 1.0) -> np.ndarray:
     """``scale`` times the derivative of the primitive above (what :func:`spike` gives the step at
     ``x = v - v_th``), on arrays and in place on ``x``: the hand-written backward of
-    :mod:`sb3_photonic_snn.manual` uses it, so the two definitions of each surrogate sit together."""
+    :mod:`sb3_photonic_snn.fast.passes` uses it, so the two definitions of each surrogate sit together."""
     alpha = config.surrogate_alpha
     if config.surrogate == "atan":
         x *= math.pi / 2 * alpha
@@ -97,7 +97,7 @@ def lif_unroll(
 
     ``v <- beta v + I``; spike where ``v >= v_th``; then hard reset to ``v_reset`` or soft reset
     ``v -= v_th``, the reset detached from the graph.  The values come from one array kernel whatever
-    the mode, so inference, autograd and the hand-written backward of :mod:`sb3_photonic_snn.manual`
+    the mode, so inference, autograd and the hand-written backward of :mod:`sb3_photonic_snn.fast.passes`
     see identical spikes.  With autograd the membranes are rebuilt in the graph from the currents and the
     (constant) gates: the same recursion, differentiable in the currents.
     """

@@ -1,5 +1,10 @@
-"""PhotonicSNNTD3: SB3's TD3 with a spiking-actor policy alias, the chip's hardware state, and
-firing-rate logging."""
+"""PhotonicSNNTD3: SB3's TD3 with a spiking-actor policy alias, the fast update, and the chip.
+
+The algorithm is SB3's; :class:`~sb3_photonic_snn.fast.FastPath` runs the same math with fewer ops.
+What this class adds is the hardware API: map the MZI layer onto a chip (:meth:`map_to_chip`), put a
+hardware module in its slot (:meth:`install_hardware`), and save and load that state without pickle
+(:mod:`sb3_photonic_snn.persistence`).
+"""
 
 from __future__ import annotations
 
@@ -10,17 +15,16 @@ from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3 import TD3
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
 from torch import nn
 
-from sb3_photonic_snn import fast, manual, persistence
-from sb3_photonic_snn.calibration import CalibrationResult, describe_backend
-from sb3_photonic_snn.hardware import LiveMZILayer, PhaseMZILayer, StaticMZILayer
-from sb3_photonic_snn.photonics.chip import PhotonicBackend, SimulatedChip
+from sb3_photonic_snn import persistence
+from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.fast import FastPath, kernels
+from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer, phase_start
+from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpikingTD3Policy
 
@@ -36,9 +40,8 @@ class PhotonicSNNTD3(TD3):
     """TD3 whose actor may be a spiking network with one layer computed on a photonic chip.
 
     ``"SpikingMlpPolicy"`` selects :class:`SpikingTD3Policy`; ``"MlpPolicy"`` is SB3's ANN ``TD3Policy``,
-    so ANN baselines run through the same class.  The training math is SB3's TD3; ``fast=True`` (the
-    default) runs it with hand-written passes and fewer torch ops (:mod:`sb3_photonic_snn.manual`,
-    :mod:`sb3_photonic_snn.fast`), ``fast=False`` uses SB3's code.
+    so ANN baselines run through the same class.  ``fast=True`` (the default) trains on the fast path,
+    ``fast=False`` with SB3's code.
 
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
@@ -56,13 +59,7 @@ class PhotonicSNNTD3(TD3):
         self, policy: str | type[TD3Policy], env: Any, *args: Any, fast: bool = True, **kwargs: Any
     ) -> None:
         self.fast = fast
-        self._twin: Any = None
-        self._twin_target: Any = None
-        self._manual_critic: manual.TwinCritic | None = None
-        self._manual_actors: tuple[Any, Any] | None = None
-        self._action_scale: tuple[np.ndarray, np.ndarray] | None = None
-        self._mode_free = False
-        self._polyak_lists: list | None = None
+        self._fast: FastPath | None = None
         self.hardware_mode: str | None = None
         self.calibration: CalibrationResult | None = None
         self.backend: PhotonicBackend | None = None
@@ -80,156 +77,33 @@ class PhotonicSNNTD3(TD3):
     def _setup_model(self) -> None:
         super()._setup_model()
         if self.fast:
-            self.actor.optimizer = fast.fused_adam_like(self.actor.optimizer)
-            self.critic.optimizer = fast.fused_adam_like(self.critic.optimizer)
-        self._polyak_lists = None
-        self._manual_critic, self._manual_actors = None, None
-        self._twin = fast.twin_layers(self.critic)
-        self._twin_target = fast.twin_layers(self.critic_target)
-        self._mode_free = fast.mode_free(self.policy)
-        if self.fast and self._mode_free:
-            # SB3 flips train/eval on every rollout step; without dropout or batch norm that changes
-            # nothing but costs a walk over all modules, so only a real change of mode goes through
-            fast.skip_repeated_mode_switches(self.policy)
-
-    def _fast_ok(self) -> bool:
-        return bool(
-            self.fast and self._mode_free and self._twin is not None and self._twin_target is not None
-        )
+            self.actor.optimizer = kernels.fused_adam_like(self.actor.optimizer)
+            self.critic.optimizer = kernels.fused_adam_like(self.critic.optimizer)
+        self._fast = FastPath(self)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        if self._fast_ok():
-            self._fast_train(gradient_steps, batch_size)
+        if self._fast is not None and self._fast.ok:
+            self._fast.train(gradient_steps, batch_size)
         else:
             super().train(gradient_steps, batch_size)
         if self.mzi_optimizer is not None:  # phase-parametrized MZI layer: its own optimizer
             self.mzi_optimizer.step()
             self.mzi_optimizer.zero_grad(set_to_none=True)
 
-    def dump_logs(self) -> None:
-        self._record_firing_rates()  # at each log dump, not each step: reading them costs a sync
-        super().dump_logs()
-
-    def _fast_train(self, gradient_steps: int, batch_size: int) -> None:
-        """SB3's TD3 update with fewer ops (see :mod:`sb3_photonic_snn.fast`); same math, same logging."""
-        self._update_learning_rate([self.actor.optimizer, self.critic.optimizer])
-        critic_losses, actor_losses = [], []
-        for _ in range(gradient_steps):
-            self._n_updates += 1
-            batch = self._sample_batch(batch_size)
-            critic_loss, actor_loss = self.gradient_step(batch, self._n_updates % self.policy_delay == 0)
-            critic_losses.append(critic_loss)
-            if actor_loss is not None:
-                actor_losses.append(actor_loss)
-        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        if actor_losses:
-            self.logger.record("train/actor_loss", sum(x.item() for x in actor_losses) / len(actor_losses))
-        self.logger.record("train/critic_loss", sum(x.item() for x in critic_losses) / len(critic_losses))
-
-    def _sample_batch(self, batch_size: int) -> fast.Batch:
-        batch = None if self._vec_normalize_env is not None else fast.sample(self.replay_buffer, batch_size)
-        if batch is None:
-            d = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
-            batch = fast.Batch(
-                d.observations.float(), d.actions.float(), d.next_observations.float(), d.dones, d.rewards
-            )
-        return batch
-
-    def _critic_pass(self) -> manual.TwinCritic | None:
-        """The hand-written twin critic, built on first use (it rebinds the critics' storage)."""
-        twin = self._manual_critic
-        if twin is None or not twin.bound(self._twin):
-            twin = self._manual_critic = manual.TwinCritic(self._twin, self._twin_target)
-        return twin
-
-    def _actor_passes(self) -> tuple[Any, Any]:
-        """Hand-written passes for actor and target actor, or None each where autograd has to run."""
-        passes = self._manual_actors
-        if passes is None or not all(p is None or p.valid() for p in passes):
-            passes = self._manual_actors = (
-                manual.actor_pass(self.actor),
-                manual.actor_pass(self.actor_target),
-            )
-            if passes[0] is not None:  # a parameter the pass does not write must not keep a stale gradient
-                written = {id(p) for p in passes[0].parameters_written()}
-                for p in self.actor.parameters():
-                    if id(p) not in written:
-                        p.grad = None
-        return passes
-
-    def gradient_step(self, batch: fast.Batch, update_actor: bool) -> tuple[th.Tensor, th.Tensor | None]:
-        """One TD3 update on ``batch``: clipped double-Q critic step; every ``policy_delay``-th call an
-        actor step on Q1 and Polyak averaging of both targets.  Returns the (detached) losses.
-
-        Forward and backward are hand-written (:mod:`sb3_photonic_snn.manual`); an actor the hand-written
-        passes do not cover (a live or phase-parametrized chip layer) runs through autograd."""
-        twin = self._critic_pass()
-        actor_pass, target_pass = self._actor_passes()
-        obs, next_obs = batch.observations, batch.next_observations
-        with th.no_grad():
-            noise = th.empty_like(batch.actions).normal_(0, self.target_policy_noise)
-            noise = noise.clamp_(-self.target_noise_clip, self.target_noise_clip)
-            next_actions = target_pass.forward(next_obs) if target_pass else self.actor_target(next_obs)
-            next_actions = next_actions.add_(noise).clamp_(-1, 1)
-            next_q = twin.target_q(th.cat([next_obs, next_actions], 1)).min(0).values
-            target_q = th.addcmul(batch.rewards, 1 - batch.dones, next_q, value=self.gamma)
-            critic_loss = twin.loss_and_grads(th.cat([obs, batch.actions], 1), target_q)
-        fast.adam_step(self.critic.optimizer)
-        if not update_actor:
-            return critic_loss, None
-        columns = slice(obs.shape[1], None)
-        if actor_pass is not None:
-            with th.no_grad():
-                keep: list = []
-                actions = actor_pass.forward(obs, keep)
-                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
-                actor_pass.backward(keep, actions, grad)
-        else:
-            actions = self.actor(obs)
-            with th.no_grad():
-                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
-            self.actor.optimizer.zero_grad()
-            actions.backward(grad)
-        fast.adam_step(self.actor.optimizer)
-        if self._polyak_lists is None:  # parameter lists change only when the MZI layer is swapped
-            self._polyak_lists = (list(self.actor.parameters()), list(self.actor_target.parameters()))
-        twin.polyak(self.tau)
-        fast.polyak(*self._polyak_lists, self.tau)
-        return critic_loss, -q1.mean()
-
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        """After warm-up, the actor's output under inference_mode instead of ``predict``: the same action
-        (squashed, plus clipped exploration noise), without the mode switches and conversions."""
-        simple = isinstance(self.observation_space, spaces.Box) and not is_image_space(self.observation_space)
-        if not (self.fast and self._mode_free and simple) or self.num_timesteps < learning_starts:
-            return super()._sample_action(learning_starts, action_noise, n_envs)
-        actor_pass = self._actor_passes()[0]
-        if actor_pass is not None and self._numpy_rollout(actor_pass):
-            scaled = actor_pass.forward_numpy(self._last_obs)
-        else:
-            with th.inference_mode():
-                obs = th.as_tensor(self._last_obs, device=self.device).float()
-                scaled = (actor_pass.forward(obs) if actor_pass else self.actor(obs)).cpu().numpy()
-        if action_noise is not None:
-            scaled = np.clip(scaled + action_noise(), -1, 1)
-        if self._action_scale is None:  # SB3's unscale_action, with its constants computed once
-            low, high = self.action_space.low, self.action_space.high
-            self._action_scale = (low + 0.5 * (high - low), 0.5 * (high - low))
-        mid, half = self._action_scale
-        return mid + scaled * half, scaled
+        if self._fast is not None and self._fast.rollout_ok(learning_starts):
+            return self._fast.sample_action(action_noise)
+        return super()._sample_action(learning_starts, action_noise, n_envs)
 
-    def _numpy_rollout(self, actor_pass: Any) -> bool:
-        """Rollout actions on arrays: CPU parameters, few envs, and (spiking) direct encoding."""
-        return self.device.type == "cpu" and self.n_envs <= 8 and getattr(actor_pass, "encoder", None) is None
-
-    def _record_firing_rates(self) -> None:
-        if isinstance(self.policy, SpikingTD3Policy):
+    def dump_logs(self) -> None:
+        if isinstance(self.policy, SpikingTD3Policy):  # at each dump, not each step: reading costs a sync
             for i, rate in enumerate(self.policy.firing_rates()):
                 self.logger.record(f"snn/firing_rate_lif{i + 1}", rate)
+        super().dump_logs()
 
-    # --- the hardware layer -------------------------------------------------------------------------------
+    # --- the chip -----------------------------------------------------------------------------------------
 
     @property
     def spiking_policy(self) -> SpikingTD3Policy:
@@ -237,33 +111,71 @@ class PhotonicSNNTD3(TD3):
             raise ValueError("hardware features need the spiking policy ('SpikingMlpPolicy')")
         return self.policy
 
+    def map_to_chip(
+        self, backend: PhotonicBackend, install: str | None = None, probe_states: int = 256, **settings: Any
+    ) -> CalibrationResult:
+        """Calibrate ``backend`` to the MZI layer (:meth:`mzi_target_weight`) and keep the result and the
+        backend on the model; ``install='static'`` or ``'live'`` then puts the chip in the layer's slot.
+
+        ``settings`` go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate`.  A phase layer
+        (hardware-aware training) starts from its trained phases.  With ``probe='data'`` and no
+        ``probe_inputs``, the layer's input spikes for ``probe_states`` replay-buffer states are sent."""
+        if not self.spiking_policy.has_mzi_layer:
+            raise ValueError("the actor has no hidden-to-hidden layer: there is nothing to map")
+        if settings.get("probe") == "data" and settings.get("probe_inputs") is None:
+            settings["probe_inputs"] = self._replay_spikes(probe_states)
+        target = self.mzi_target_weight()
+        settings = phase_start(self.spiking_policy.actor.mzi_layer, backend, settings)
+        self.calibration, self.backend = spgd_calibrate(backend, target, **settings), backend
+        if install is not None:
+            self.install_hardware(self.hardware_layer(install))
+        return self.calibration
+
+    def mzi_layer_inputs(self, observations: np.ndarray) -> np.ndarray:
+        """The spike vectors the MZI layer receives for these observations (all T steps stacked)."""
+        actor = self.spiking_policy.actor
+        captured: list[th.Tensor] = []
+        hook = actor.mzi_layer.register_forward_pre_hook(lambda _m, args: captured.append(args[0].detach()))
+        try:
+            with th.no_grad():
+                actor(th.as_tensor(observations, dtype=th.float32, device=self.device))
+        finally:
+            hook.remove()
+        return captured[0].double().cpu().numpy()
+
+    def _replay_spikes(self, n: int) -> np.ndarray:
+        buffer = self.replay_buffer
+        size = buffer.buffer_size if buffer.full else buffer.pos
+        if size == 0:
+            raise ValueError("probe='data' needs observations: the replay buffer is empty at this step")
+        idx = np.random.default_rng(0).integers(0, size, n)
+        return self.mzi_layer_inputs(buffer.observations[idx, 0])
+
     def install_hardware(self, module: nn.Module) -> None:
         """Put a hardware module (static, live or phase) in the MZI slot of actor and target actor."""
         policy = self.spiking_policy
         current = policy.actor.mzi_layer
         policy.restore_software_mzi_layer()
         if isinstance(current, PhaseMZILayer) and not isinstance(module, PhaseMZILayer):
-            self._sync_software_from_phases(current)
+            software = policy.actor.mzi_layer  # the phase layer was the trained network: keep its weight
+            with th.no_grad():
+                software.weight.copy_(current.weight().to(software.weight.dtype))
+                software.bias.copy_(current.bias.to(software.bias.dtype))
         policy.set_mzi_layer(module.to(self.device), which="both")
-        self._polyak_lists = None
-        self.hardware_mode = getattr(module, "mode", "custom")
-        self.mzi_optimizer = None
+        self._parameters_changed(getattr(module, "mode", "custom"))
         if isinstance(module, PhaseMZILayer):
             lr = self.lr_schedule(self._current_progress_remaining)
             self.mzi_optimizer = th.optim.Adam(module.parameters(), lr=lr)
 
-    def _sync_software_from_phases(self, layer: PhaseMZILayer) -> None:
-        """The phase layer was the trained network: its weight becomes the software reference."""
-        software = self.spiking_policy.actor.mzi_layer
-        with th.no_grad():
-            software.weight.copy_(layer.weight().to(software.weight.dtype))
-            software.bias.copy_(layer.bias.to(software.bias.dtype))
-
     def remove_hardware(self) -> None:
         """Back to the software MZI layer (the calibration and backend are kept)."""
         self.spiking_policy.restore_software_mzi_layer()
-        self._polyak_lists = None
-        self.hardware_mode = None
+        self._parameters_changed(None)
+
+    def _parameters_changed(self, mode: str | None) -> None:
+        if self._fast is not None:
+            self._fast.parameters_changed()
+        self.hardware_mode = mode
         self.mzi_optimizer = None
 
     @contextlib.contextmanager
@@ -287,7 +199,7 @@ class PhotonicSNNTD3(TD3):
     def hardware_layer(self, mode: str) -> nn.Module:
         """A static or live module built from ``self.calibration`` (and ``self.backend`` for live)."""
         if self.calibration is None:
-            raise ValueError("no calibration yet: map the MZI layer onto a chip first (MZIMappingCallback)")
+            raise ValueError("no calibration yet: map the MZI layer onto a chip first (map_to_chip)")
         bias = self.spiking_policy.mzi_layer_weight()[1].cpu().numpy()
         cal = self.calibration
         if mode == "static":
@@ -320,21 +232,7 @@ class PhotonicSNNTD3(TD3):
     # --- persistence --------------------------------------------------------------------------------------
 
     def _excluded_save_params(self) -> list[str]:
-        return [
-            *super()._excluded_save_params(),
-            *(
-                "calibration",
-                "backend",
-                "mzi_optimizer",
-                "_twin",
-                "_twin_target",
-                "_mode_free",
-                "_polyak_lists",
-                "_manual_critic",
-                "_manual_actors",
-                "_action_scale",
-            ),
-        ]
+        return [*super()._excluded_save_params(), "calibration", "backend", "mzi_optimizer", "_fast"]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
         """SB3's save with the software network in ``policy.pth`` and the chip state beside it."""
@@ -347,39 +245,15 @@ class PhotonicSNNTD3(TD3):
         with self.software_path(keep_phase_layer=False):
             super().save(path, *args, **kwargs)
         installed = self.hardware_mode is not None and layer is not None and not isinstance(layer, nn.Linear)
-        state, arrays = self._hardware_state(layer if installed else None)
+        state, arrays = persistence.hardware_state(self, layer if installed else None)
         if state:
             persistence.write(persistence.zip_path(path, for_reading=False), state, arrays)
-
-    def _hardware_state(self, layer: nn.Module | None) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        state: dict[str, Any] = {}
-        arrays: dict[str, np.ndarray] = {}
-        if self.calibration is not None:
-            state["calibration"] = self.calibration.to_json()
-            arrays["voltages"] = self.calibration.voltages
-            arrays["equivalent"] = self.calibration.equivalent
-        if self.backend is not None:
-            state["backend"] = describe_backend(self.backend)
-        if layer is not None:
-            state["mode"] = self.hardware_mode
-            if isinstance(layer, PhaseMZILayer):
-                state["phase_layer"] = {
-                    "topology": layer.topology.name,
-                    "n": layer.topology.n,
-                    "log_gain": layer.log_gain.item(),
-                }
-                arrays["phases"] = layer.phases.detach().cpu().numpy()
-                arrays["phase_bias"] = layer.bias.detach().cpu().numpy()
-        if state:
-            state["arrays"] = sorted(arrays)
-        return state, arrays
 
     @classmethod
     def load(
         cls, path: str | pathlib.Path, *args: Any, backend: PhotonicBackend | None = None, **kwargs: Any
     ):  # type: ignore[override]
-        """SB3's load, then the chip state: static and phase modes come back bit for bit; live mode
-        rebuilds a ``SimulatedChip`` from its description, or uses ``backend``."""
+        """SB3's load, then the chip state (:func:`~sb3_photonic_snn.persistence.restore_hardware`)."""
         model = super().load(path, *args, **kwargs)
         zpath = persistence.zip_path(path, for_reading=True) if isinstance(path, str | pathlib.Path) else None
         found = persistence.read(zpath) if zpath is not None else None
@@ -392,40 +266,8 @@ class PhotonicSNNTD3(TD3):
                     f"{zpath}: hardware entry '{persistence.STATE}' is missing (mode was {mode!r})"
                 )
             return model
-        state, arrays = found
         try:
-            model._restore_hardware(state, arrays, backend)
+            persistence.restore_hardware(model, *found, backend)
         except KeyError as err:
             raise ValueError(f"{zpath}: hardware entry '{persistence.STATE}' lacks {err}") from err
         return model
-
-    def _restore_hardware(
-        self, state: dict[str, Any], arrays: dict[str, np.ndarray], backend: PhotonicBackend | None
-    ) -> None:
-        if "calibration" in state:
-            for name in ("voltages", "equivalent"):
-                if name not in arrays:
-                    raise ValueError(f"hardware entry '{persistence.PREFIX}{name}.npy' is missing")
-            self.calibration = CalibrationResult.from_json(
-                state["calibration"], arrays["voltages"], arrays["equivalent"]
-            )
-        if backend is not None:
-            self.backend = backend
-        elif state.get("backend", {}).get("backend") == "SimulatedChip":
-            self.backend = SimulatedChip.from_description(state["backend"])
-        if self.backend is not None and self.calibration is not None:
-            self.backend.set_voltages(self.calibration.voltages)
-        mode = state.get("mode")
-        if mode is None:
-            return
-        if mode == "phase":
-            meta = state["phase_layer"]
-            topo = Topology.build(meta["topology"], int(meta["n"]))
-            layer = PhaseMZILayer(topo, arrays["phases"], 1.0, arrays["phase_bias"])
-            with th.no_grad():
-                layer.log_gain.fill_(float(meta["log_gain"]))
-            self.install_hardware(layer)
-        elif mode in ("static", "live"):
-            self.install_hardware(self.hardware_layer(mode))
-        else:
-            raise ValueError(f"hardware entry '{persistence.STATE}' has unknown mode {mode!r}")

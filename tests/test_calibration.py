@@ -256,7 +256,7 @@ def test_characterized_model_start_reaches_098_of_the_ceiling_on_a_typical_paper
 
 @pytest.mark.parametrize("topology", ["svd", "paper"])
 def test_characterization_uses_only_the_protocol(topology):
-    from sb3_photonic_snn.characterization import characterize_offsets
+    from sb3_photonic_snn.calibration import characterize_offsets
 
     chip = SimulatedChip(topology, 4, "typical", seed=1)
 

@@ -21,7 +21,7 @@ from sb3_photonic_snn.evaluation import (
     compare_rewards,
     layer_output_error,
 )
-from sb3_photonic_snn.hardware import LiveMZILayer, PhaseMZILayer, StaticMZILayer
+from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip
 
 KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
@@ -214,7 +214,31 @@ def test_recalibration_on_drift():
     assert recal.recalibrations >= 1 and recal.last_cosine is not None
 
 
-def test_nothing_to_map_without_hidden_to_hidden_layer(capsys):
+def test_recalibration_counts_environment_steps_and_reinstalls_the_new_matrix():
+    from stable_baselines3.common.env_util import make_vec_env
+
+    checked_at = []
+
+    class Spy(RecalibrationCallback):
+        def _check(self, model):
+            checked_at.append(self.num_timesteps)
+            super()._check(model)
+
+    chip = SimulatedChip("paper", 8, ChipConfig(drift_std=0.05), seed=0)
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
+    m = PhotonicSNNTD3("SpikingMlpPolicy", env, learning_starts=100, policy_kwargs=KW, seed=0)
+    recal = Spy(every=50, threshold=1.01, iterations=3)  # every check recalibrates
+    m.learn(200, callback=[HybridFineTuneCallback(chip, **FAST), recal])
+    assert checked_at == [50, 100, 150, 200]  # environment steps: 25 calls of 2 envs each
+    assert recal.recalibrations == 4 and m.hardware_mode == "static"
+    installed = m.policy.actor.mzi_layer.equivalent
+    th.testing.assert_close(
+        installed, th.as_tensor(m.calibration.equivalent, dtype=th.float32), rtol=0, atol=0
+    )
+    assert m.policy.actor_target.mzi_layer is m.policy.actor.mzi_layer
+
+
+def test_nothing_to_map_without_hidden_to_hidden_layer():
     m = PhotonicSNNTD3(
         "SpikingMlpPolicy",
         "Pendulum-v1",
@@ -222,5 +246,6 @@ def test_nothing_to_map_without_hidden_to_hidden_layer(capsys):
         policy_kwargs=dict(net_arch=dict(pi=[8], qf=[8])),
     )
     cb = MZIMappingCallback(SimulatedChip("paper", 8, "ideal"))
-    m.learn(60, callback=cb)
-    assert "nothing to map" in capsys.readouterr().out and m.calibration is None
+    with pytest.warns(UserWarning, match="no hidden-to-hidden layer"):
+        m.learn(60, callback=cb)
+    assert m.calibration is None and cb.fired_at == 0

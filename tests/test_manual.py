@@ -7,8 +7,9 @@ from gymnasium import spaces
 from stable_baselines3.common.utils import ConstantSchedule
 from stable_baselines3.td3.policies import TD3Policy
 
-from sb3_photonic_snn import SpikingTD3Policy, fast, manual
-from sb3_photonic_snn.hardware import StaticMZILayer
+from sb3_photonic_snn import SpikingTD3Policy
+from sb3_photonic_snn.fast import kernels, passes
+from sb3_photonic_snn.mzi_layers import StaticMZILayer
 
 OBS = spaces.Box(-5.0, 5.0, (7,), np.float32)
 ACT = spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -22,7 +23,7 @@ def _batch(n=64, seed=0):
 
 def _compare_actor(actor):
     obs, grad_action = _batch()
-    ours = manual.actor_pass(actor)
+    ours = passes.actor_pass(actor)
     assert ours is not None
     actions = actor(obs)
     (actions * grad_action).sum().backward()
@@ -73,10 +74,10 @@ def test_mlp_actor_pass_matches_autograd():
 
 def test_unsupported_actors_fall_back_to_autograd():
     policy = TD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, activation_fn=th.nn.Tanh)
-    assert manual.actor_pass(policy.actor) is None
+    assert passes.actor_pass(policy.actor) is None
     spiking = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH)
     spiking.actor.linears[0].weight.requires_grad_(False)
-    assert manual.actor_pass(spiking.actor) is None
+    assert passes.actor_pass(spiking.actor) is None
 
 
 def test_twin_critic_matches_autograd_and_keeps_sb3_parameters():
@@ -85,7 +86,7 @@ def test_twin_critic_matches_autograd_and_keeps_sb3_parameters():
     critic, target = policy.critic, policy.critic_target
     before = {k: v.clone() for k, v in critic.state_dict().items()}
     params = list(critic.parameters())
-    twin = manual.TwinCritic(fast.twin_layers(critic), fast.twin_layers(target))
+    twin = passes.TwinCritic(kernels.twin_layers(critic), kernels.twin_layers(target))
     assert list(critic.parameters()) == params  # same Parameter objects, now views of one tensor
     for k, v in critic.state_dict().items():
         th.testing.assert_close(v, before[k], rtol=0, atol=0)
@@ -126,7 +127,7 @@ def test_adam_step_is_adam():
         for p, q, g in zip(ps, qs, grads, strict=True):
             p.grad, q.grad = g.clone(), g.clone()
         ref.step()
-        fast.adam_step(ours)
+        kernels.adam_step(ours)
         if i == 2:  # a state reloaded mid-run is picked up again
             ours.load_state_dict(ours.state_dict())
     for p, q in zip(ps, qs, strict=True):
@@ -139,7 +140,7 @@ def test_rollout_forward_on_arrays_matches_the_torch_pass(policy_class):
     th.manual_seed(7)
     kwargs = dict(time_steps=4, v_threshold=0.5) if policy_class is SpikingTD3Policy else {}
     policy = policy_class(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, **kwargs)
-    ours = manual.actor_pass(policy.actor)
+    ours = passes.actor_pass(policy.actor)
     obs, _ = _batch(n=20, seed=8)
     with th.no_grad():
         expected = ours.forward(obs)

@@ -243,13 +243,38 @@ def test_energy_preset_reproduces_the_paper_chip():
         EnergySpec(modulation_rate_hz=-1.0)
 
 
-def test_photonics_has_no_rl_imports():
+RL_MODULES = ("stable_baselines3", "gymnasium", "rl_zoo3")
+OUR_RL_MODULES = ("policies", "td3", "callbacks", "evaluation", "persistence", "mzi_layers", "fast", "cli")
+
+
+def _imported_modules(path):
+    import ast
+
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            yield from (alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            yield node.module
+
+
+def test_photonics_and_calibration_have_no_rl_imports():
+    """Every file of photonics/ and calibration/ (none skipped), read as code, plus a fresh interpreter
+    that imports both packages and must not load any RL module."""
     import pathlib
+    import subprocess
+    import sys
 
     root = pathlib.Path(__file__).resolve().parents[1] / "sb3_photonic_snn"
-    for path in [*(root / "photonics").glob("*.py"), root / "calibration.py"]:
-        if not path.exists():
-            continue
-        text = path.read_text()
-        for banned in ("stable_baselines3", "gymnasium", "sb3_photonic_snn.policies", "sb3_photonic_snn.td3"):
-            assert banned not in text, f"{path.name} imports {banned}"
+    files = sorted([*(root / "photonics").glob("*.py"), *(root / "calibration").glob("*.py")])
+    assert {p.parent.name for p in files} == {"photonics", "calibration"} and len(files) >= 10
+    banned = (*RL_MODULES, *(f"sb3_photonic_snn.{m}" for m in OUR_RL_MODULES))
+    for path in files:
+        for module in _imported_modules(path):
+            assert not module.startswith(banned), f"{path.parent.name}/{path.name} imports {module}"
+    probe = (
+        "import sys, sb3_photonic_snn.photonics, sb3_photonic_snn.calibration; "
+        f"print([m for m in sys.modules if m.startswith({banned!r})])"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

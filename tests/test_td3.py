@@ -91,16 +91,16 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
     from stable_baselines3 import TD3
     from stable_baselines3.common.logger import configure
 
-    from sb3_photonic_snn import fast
+    from sb3_photonic_snn.fast import kernels
 
     kwargs = dict(net_arch=dict(pi=[16, 16], qf=[32, 32]))
     ours = PhotonicSNNTD3(policy, "HalfCheetah-v4", policy_kwargs=kwargs, seed=0, learning_starts=0)
     ref_policy = SpikingTD3Policy if policy == "SpikingMlpPolicy" else "MlpPolicy"
     ref = TD3(ref_policy, "HalfCheetah-v4", policy_kwargs=kwargs, seed=0, learning_starts=0)
     ref.policy.load_state_dict(ours.policy.state_dict())
-    assert ours._fast_ok()
+    assert ours._fast.ok
     batch = _fixed_batch(ours)
-    monkeypatch.setattr(fast, "sample", lambda *a, **k: None)  # both read the same fixed batch
+    monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)  # both read the same fixed batch
     for model in (ours, ref):
         model.replay_buffer.sample = lambda *a, **k: batch
         model.set_logger(configure(str(tmp_path), []))
@@ -119,7 +119,7 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
 def test_fast_sampler_draws_what_sb3_draws(n_envs, memory):
     from stable_baselines3.common.env_util import make_vec_env
 
-    from sb3_photonic_snn import fast
+    from sb3_photonic_snn.fast import kernels
 
     env = make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0)
     extra = dict(optimize_memory_usage=True, replay_buffer_kwargs=dict(handle_timeout_termination=False))
@@ -131,6 +131,6 @@ def test_fast_sampler_draws_what_sb3_draws(n_envs, memory):
     np.random.seed(7)
     ref = buffer.sample(32)
     np.random.seed(7)
-    got = fast.sample(buffer, 32)
+    got = kernels.sample(buffer, 32)
     for field in ("observations", "actions", "next_observations", "dones", "rewards"):
         th.testing.assert_close(getattr(got, field), getattr(ref, field).float(), rtol=0, atol=0)

@@ -4,9 +4,11 @@ Nothing in this package imports RL code; a lab driver replaces :class:`Simulated
 :class:`PhotonicBackend`.
 """
 
-from sb3_photonic_snn.photonics.chip import PRESETS, ChipConfig, PhaseLaw, PhotonicBackend, SimulatedChip
+from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.photonics.chip import PRESETS, ChipConfig, PhaseLaw, SimulatedChip
+from sb3_photonic_snn.photonics.clements import clements_decompose
 from sb3_photonic_snn.photonics.energy import EnergySpec, estimate
-from sb3_photonic_snn.photonics.mesh import TOPOLOGIES, MeshLayout, Topology, clements_decompose
+from sb3_photonic_snn.photonics.mesh import TOPOLOGIES, MeshLayout, Topology
 from sb3_photonic_snn.photonics.programming import (
     cosine_similarity,
     expressivity_ceiling,
@@ -26,6 +28,7 @@ __all__ = [
     "Topology",
     "clements_decompose",
     "cosine_similarity",
+    "describe_backend",
     "estimate",
     "expressivity_ceiling",
     "fit_gain",

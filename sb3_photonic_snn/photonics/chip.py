@@ -1,15 +1,12 @@
-"""The backend protocol that calibration and RL code talk to, and a simulated MZI chip behind it.
-
-A lab with a real chip implements :class:`PhotonicBackend` around its driver; everything upstream
-(calibration, the hardware layer, the callbacks) uses only these members.
-"""
+"""A simulated MZI chip behind the backend protocol (:mod:`sb3_photonic_snn.photonics.backend`), with
+the non-idealities a real one has, its presets and its phase law."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 import torch as th
@@ -18,34 +15,6 @@ from sb3_photonic_snn.photonics.mesh import CROSSING, Topology, couplers, mzi_fr
 
 PRESETS = ("ideal", "typical", "paper")
 PHASE_LAWS = ("power", "linear")
-
-
-@runtime_checkable
-class PhotonicBackend(Protocol):
-    """What a chip offers: controls with bounds, and batched measurements.
-
-    ``measure(x)`` takes input amplitudes ``(batch, n_inputs)`` and returns readings ``(batch, n_outputs)``
-    (coherent, signed field, in the same units for every call).  ``set_voltages`` raises on values
-    outside ``voltage_bounds``; it never clamps.
-    """
-
-    @property
-    def n_inputs(self) -> int: ...
-
-    @property
-    def n_outputs(self) -> int: ...
-
-    @property
-    def n_controls(self) -> int: ...
-
-    @property
-    def voltage_bounds(self) -> tuple[np.ndarray, np.ndarray]: ...
-
-    def set_voltages(self, v: np.ndarray) -> None: ...
-
-    def get_voltages(self) -> np.ndarray: ...
-
-    def measure(self, x: np.ndarray | th.Tensor) -> np.ndarray: ...
 
 
 @dataclass(frozen=True)
@@ -82,7 +51,7 @@ class PhaseLaw:
 class ChipConfig:
     """Every non-ideality of the simulated chip, each switched off by its zero/None value.
 
-    Figures of the ``typical`` preset come from the literature summarized in ``design.md``.
+    Figures of the ``typical`` preset come from the literature summarized in ``docs/design.md``.
     """
 
     phase_law: str = "power"

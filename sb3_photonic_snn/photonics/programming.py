@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch as th
 
-from sb3_photonic_snn.photonics.mesh import Topology, clements_decompose
+from sb3_photonic_snn.photonics.clements import clements_decompose
+from sb3_photonic_snn.photonics.mesh import Topology
 
 
 def cosine_similarity(a: np.ndarray | th.Tensor, b: np.ndarray | th.Tensor) -> float:

@@ -41,7 +41,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch as th
 
-from sb3_photonic_snn.photonics.chip import PhaseLaw, PhotonicBackend
+from sb3_photonic_snn.calibration.meter import Coordinates, Meter
+from sb3_photonic_snn.photonics.backend import PhotonicBackend
+from sb3_photonic_snn.photonics.chip import PhaseLaw
 from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
@@ -57,24 +59,6 @@ class Characterization:
     n_measurements: int
     residual: float  # 1 - cos between the model with this table and the chip, at the base setting
     candidates: list[np.ndarray] = field(default_factory=list)  # every attempt's table, best first
-
-
-class _Chip:
-    """The backend seen as drive phases in, measured matrix (out, in) out, counting measurements."""
-
-    def __init__(self, backend: PhotonicBackend, law: PhaseLaw) -> None:
-        self.backend, self.law = backend, law
-        self.eye = np.eye(backend.n_inputs)
-        lo, hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
-        self.lo = law.phase(lo)
-        if np.any(law.phase(hi) - self.lo < 4 * math.pi):
-            raise ValueError("characterization needs every shifter to span 4 pi of phase")
-        self.count = 0
-
-    def matrix(self, drive: np.ndarray) -> np.ndarray:
-        self.backend.set_voltages(self.law.voltage(np.mod(drive - self.lo, 4 * math.pi) + self.lo))
-        self.count += len(self.eye)
-        return np.asarray(self.backend.measure(self.eye), dtype=np.float64).T
 
 
 def characterize_offsets(
@@ -98,17 +82,23 @@ def characterize_offsets(
         raise ValueError("characterization needs the chip's topology and phase law")
     if topology.n_controls != backend.n_controls:
         raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
-    chip = _Chip(backend, phase_law)
+    meter, coords = Meter(backend), Coordinates(backend, phase_law, 0.0)
+    if not coords.periodic:
+        raise ValueError("characterization needs every shifter to span 4 pi of phase")
+
+    def read(drive: np.ndarray) -> np.ndarray:
+        return meter.matrix(coords.wrapped_voltages(drive))
+
     rng = np.random.default_rng(seed)
-    drive = rng.uniform(0, 4 * math.pi, topology.n_controls) + chip.lo
+    drive = rng.uniform(0, 4 * math.pi, topology.n_controls) + coords.lo
+    gains = _measure_attenuators(read, topology, drive)
+    if progress is not None:
+        progress("attenuators", meter.count)
+    base = read(drive)
+    sweeps = _measure_sweeps(read, topology, drive, base)
+    if progress is not None:
+        progress("sweeps", meter.count)
     fitter = _Peeling(topology, rng)
-    gains = fitter.attenuators(chip, drive)
-    if progress is not None:
-        progress("attenuators", chip.count)
-    base = chip.matrix(drive)
-    sweeps = fitter.sweeps(chip, drive, base)
-    if progress is not None:
-        progress("sweeps", chip.count)
     found = []
     for attempt in range(attempts):  # the fits restart at random: rank the tables by how well they explain M1
         if topology.name == "svd":
@@ -120,14 +110,61 @@ def characterize_offsets(
         residual = 1.0 - abs(float(np.sum(model * base) / (np.linalg.norm(model) * np.linalg.norm(base))))
         found.append((residual, phases - drive))
         if progress is not None:
-            progress(f"fit {attempt + 1}", chip.count)
+            progress(f"fit {attempt + 1}", meter.count)
     found.sort(key=lambda f: f[0])
     return Characterization(
         offsets=found[0][1],
-        n_measurements=chip.count,
+        n_measurements=meter.count,
         residual=found[0][0],
         candidates=[f[1] for f in found],
     )
+
+
+def _measure_attenuators(
+    read: Callable[[np.ndarray], np.ndarray], topo: Topology, drive: np.ndarray
+) -> list[float]:
+    """Offsets of the attenuators (set into ``drive`` at full transmission) and the gain."""
+    gains = []
+    shifts = np.array([0.0, 4 * math.pi / 3, 8 * math.pi / 3])
+    for j in range(topo.n):
+        k = topo.n_mesh_controls + j
+        rows = []
+        for d in shifts:
+            trial = drive.copy()
+            trial[k] += d
+            rows.append(read(trial).ravel())
+        x = (drive[k] + shifts) / 2
+        coef = np.linalg.solve(np.stack([np.ones(3), np.cos(x), np.sin(x)], 1), np.array(rows))
+        b_mat, c_mat = coef[1].reshape(topo.n, topo.n), coef[2].reshape(topo.n, topo.n)
+        u, _, vt = np.linalg.svd(b_mat if np.linalg.norm(b_mat) > np.linalg.norm(c_mat) else c_mat)
+        rank1 = np.outer(u[:, 0], vt[0])
+        b, c = float((b_mat * rank1).sum()), float((c_mat * rank1).sum())
+        gains.append(math.hypot(b, c))
+        offset = 2 * math.atan2(-c, b)  # transmission cos((drive + offset) / 2) * (+-1)
+        drive[k] = np.mod(-offset - drive[k], 4 * math.pi) + drive[k]  # drive + offset = 0 (mod 4 pi)
+    return gains
+
+
+def _measure_sweeps(
+    read: Callable[[np.ndarray], np.ndarray], topo: Topology, drive: np.ndarray, base: np.ndarray
+) -> list[dict]:
+    """Per mesh, each MZI's quarter-turn response: svd ``[M_k M1^-1 (U), M1^-1 M_k (V)]``,
+    paper ``[M_k]``."""
+    base_inv = np.linalg.pinv(base) if topo.name == "svd" else None
+    order = (1, 0) if topo.name == "svd" else (0,)
+    nm = topo.meshes[0].n_mzis
+    out: list[dict] = []
+    for mesh in order:
+        found = {}
+        for k in range(nm):
+            trial = drive.copy()
+            trial[mesh * nm + k] += SWEEP
+            m = read(trial)
+            if base_inv is not None:
+                m = m @ base_inv if mesh == 1 else base_inv @ m
+            found[k] = th.as_tensor(m)
+        out.append(found)
+    return out
 
 
 class _Peeling:
@@ -140,46 +177,6 @@ class _Peeling:
         self.cols = self.layout.column_slices
         self.att0 = topology.n_mesh_controls
         self.quarter = rotation_blocks(th.tensor([SWEEP], dtype=th.float64))[0]
-
-    def attenuators(self, chip: _Chip, drive: np.ndarray) -> list[float]:
-        """Offsets of the attenuators (set into ``drive`` at full transmission) and the gain."""
-        gains = []
-        shifts = np.array([0.0, 4 * math.pi / 3, 8 * math.pi / 3])
-        for j in range(self.n):
-            k = self.att0 + j
-            rows = []
-            for d in shifts:
-                trial = drive.copy()
-                trial[k] += d
-                rows.append(chip.matrix(trial).ravel())
-            x = (drive[k] + shifts) / 2
-            coef = np.linalg.solve(np.stack([np.ones(3), np.cos(x), np.sin(x)], 1), np.array(rows))
-            b_mat, c_mat = coef[1].reshape(self.n, self.n), coef[2].reshape(self.n, self.n)
-            u, _, vt = np.linalg.svd(b_mat if np.linalg.norm(b_mat) > np.linalg.norm(c_mat) else c_mat)
-            rank1 = np.outer(u[:, 0], vt[0])
-            b, c = float((b_mat * rank1).sum()), float((c_mat * rank1).sum())
-            gains.append(math.hypot(b, c))
-            offset = 2 * math.atan2(-c, b)  # transmission cos((drive + offset) / 2) * (+-1)
-            drive[k] = np.mod(-offset - drive[k], 4 * math.pi) + drive[k]  # drive + offset = 0 (mod 4 pi)
-        return gains
-
-    def sweeps(self, chip: _Chip, drive: np.ndarray, base: np.ndarray) -> list[dict]:
-        """Per mesh, each MZI's quarter-turn response: svd ``[M_k M1^-1 (U), M1^-1 M_k (V)]``,
-        paper ``[M_k]``."""
-        base_inv = np.linalg.pinv(base) if self.topo.name == "svd" else None
-        order = (1, 0) if self.topo.name == "svd" else (0,)
-        out: list[dict] = []
-        for mesh in order:
-            found = {}
-            for k in range(self.nm):
-                trial = drive.copy()
-                trial[mesh * self.nm + k] += SWEEP
-                m = chip.matrix(trial)
-                if base_inv is not None:
-                    m = m @ base_inv if mesh == 1 else base_inv @ m
-                found[k] = th.as_tensor(m)
-            out.append(found)
-        return out
 
     def _column(self, c: int, angles: th.Tensor) -> th.Tensor:
         blocks = rotation_blocks(angles)

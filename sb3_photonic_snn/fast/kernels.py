@@ -1,5 +1,5 @@
 """The plumbing of the fast TD3 step, with TD3's math unchanged (the networks' own passes are in
-:mod:`sb3_photonic_snn.manual`).
+:mod:`sb3_photonic_snn.fast.passes`).
 
 What costs time at the paper's sizes is per-op overhead, not arithmetic, so every lever removes ops or
 Python: the replay sample is one ``index_select`` per array on zero-copy views of SB3's buffer, Adam is

@@ -13,7 +13,8 @@ import numpy as np
 import torch as th
 from torch import nn
 
-from sb3_photonic_snn.photonics.chip import PhotonicBackend
+from sb3_photonic_snn.calibration import characterize_offsets
+from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import program
 
@@ -84,3 +85,21 @@ class PhaseMZILayer(nn.Module):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return th.addmm(self.bias, x, self.weight().T)
+
+
+def phase_start(layer: nn.Module | None, backend: PhotonicBackend, settings: dict) -> dict:
+    """Calibration settings that start from a phase layer's trained phases: after hardware-aware
+    training, mapping is programming those phases (with the chip's offset table, if one is given or
+    ``offsets='characterize'`` measures one), then refining in situ.  Other layers, backends without a
+    phase law, or settings that name their own ``init`` come back unchanged."""
+    law = getattr(backend, "phase_law", None)
+    if not isinstance(layer, PhaseMZILayer) or "init" in settings or law is None:
+        return settings
+    settings = dict(settings)
+    phases = layer.phases.detach().cpu().numpy()
+    table = settings.pop("offsets", 0.0)
+    if isinstance(table, str) and table == "characterize":  # measured here, counted in the result
+        settings["offsets"] = characterize_offsets(backend, seed=int(settings.get("seed", 0)))
+        table = settings["offsets"].offsets
+    settings["init"] = law.voltage_for(phases, table)
+    return settings

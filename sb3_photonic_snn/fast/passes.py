@@ -25,7 +25,7 @@ from stable_baselines3.common.torch_layers import FlattenExtractor
 from stable_baselines3.td3.policies import Actor
 from torch import nn
 
-from sb3_photonic_snn.hardware import StaticMZILayer
+from sb3_photonic_snn.mzi_layers import StaticMZILayer
 from sb3_photonic_snn.policies import SpikingActor
 from sb3_photonic_snn.snn import (
     LIF,

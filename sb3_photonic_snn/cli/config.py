@@ -8,13 +8,18 @@ from __future__ import annotations
 
 import ast
 import copy
+import importlib.resources
 from pathlib import Path
 from typing import Any
 
 import yaml
 from torch import nn
 
-DEFAULT_YAML = Path(__file__).resolve().parent.parent / "hyperparams" / "photonic_snn_td3.yml"
+# shipped inside the package (a link to the top-level hyperparams/ in a checkout), so that a plain
+# `pip install .` finds it as well as an editable install
+DEFAULT_YAML = Path(
+    str(importlib.resources.files("sb3_photonic_snn") / "hyperparams" / "photonic_snn_td3.yml")
+)
 NAMES: dict[str, Any] = {
     "True": True,
     "False": False,

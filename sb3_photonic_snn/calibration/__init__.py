@@ -1,0 +1,31 @@
+"""In-situ calibration: mapping a weight matrix onto a chip through the backend protocol only.
+
+* :func:`spgd_calibrate` (``spgd.py``): SPGD with optional model start, coordinate sweeps and
+  Gauss-Newton steps; returns a :class:`CalibrationResult` (``result.py``).
+* :func:`characterize_offsets` (``characterization.py``): the chip's phase-offset table from measurements.
+* :class:`CalibrationSettings` (``settings.py``): the settings and the defaults that depend on the start.
+* :class:`Meter` and :class:`Coordinates` (``meter.py``): the measurement counter and the search space.
+
+Nothing in this package imports RL code.
+"""
+
+from sb3_photonic_snn.calibration.characterization import ATTEMPTS, Characterization, characterize_offsets
+from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
+from sb3_photonic_snn.calibration.result import CalibrationResult
+from sb3_photonic_snn.calibration.settings import INITS, OBJECTIVES, PROBES, CalibrationSettings
+from sb3_photonic_snn.calibration.spgd import spgd_calibrate
+
+__all__ = [
+    "ATTEMPTS",
+    "INITS",
+    "OBJECTIVES",
+    "PERIOD",
+    "PROBES",
+    "CalibrationResult",
+    "CalibrationSettings",
+    "Characterization",
+    "Coordinates",
+    "Meter",
+    "characterize_offsets",
+    "spgd_calibrate",
+]

@@ -1,0 +1,90 @@
+"""How calibration sees a chip: a measurement counter over the backend protocol, and the coordinates
+(drive phases or volts) that the searches move in.
+
+One measurement is one input vector sent through the chip and read out; every access to the chip in
+calibration and characterization goes through :class:`Meter`, so the count in a result is complete.
+No RL imports.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from sb3_photonic_snn.photonics.backend import PhotonicBackend
+from sb3_photonic_snn.photonics.chip import PhaseLaw
+from sb3_photonic_snn.photonics.programming import cosine_similarity
+
+PERIOD = 4 * math.pi  # one full turn of an MZI's rotation angle theta/2
+
+
+class Meter:
+    """Programs voltages and reads the chip's answer to a fixed set of inputs (the unit vectors by
+    default), counting measurements; with a ``target`` it also scores the reading against it."""
+
+    def __init__(
+        self, backend: PhotonicBackend, target: np.ndarray | None = None, inputs: np.ndarray | None = None
+    ) -> None:
+        self.backend = backend
+        self.basis = inputs is None
+        self.inputs = np.eye(backend.n_inputs) if inputs is None else inputs
+        self.reference = None if target is None else self.inputs @ target.T  # outputs, up to the gain
+        self.count = 0
+
+    def readout(self, voltages: np.ndarray) -> np.ndarray:
+        """The readings ``(k, n_outputs)`` for the inputs at these voltages."""
+        self.backend.set_voltages(voltages)
+        y = np.asarray(self.backend.measure(self.inputs), dtype=np.float64)
+        self.count += self.inputs.shape[0]
+        return y
+
+    def cosine(self, voltages: np.ndarray) -> tuple[float, np.ndarray]:
+        """Cosine similarity of the readout to the target's, and the readout."""
+        y = self.readout(voltages)
+        return cosine_similarity(y, self.reference), y
+
+    def matrix(self, voltages: np.ndarray) -> np.ndarray:
+        """The measured matrix (out, in) at these voltages."""
+        return self.as_matrix(self.readout(voltages))
+
+    def as_matrix(self, y: np.ndarray) -> np.ndarray:
+        """The measured matrix (out, in): straight from a basis probe, by least squares from data."""
+        if self.basis:
+            return y.T.copy()
+        return np.linalg.lstsq(self.inputs, y, rcond=None)[0].T
+
+
+class Coordinates:
+    """Maps search variables to voltages: drive phases (radians) when a law is known, else volts."""
+
+    def __init__(self, backend: PhotonicBackend, law: PhaseLaw | None, delta: float) -> None:
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
+        self.law = law
+        self.lo, self.hi = (lo, hi) if law is None else (law.phase(lo), law.phase(hi))
+        if np.any(self.hi - self.lo <= 2 * delta):
+            raise ValueError(f"perturbation delta={delta} does not fit inside the control range")
+        self.periodic = law is not None and bool(np.all(self.hi - self.lo >= PERIOD))
+
+    def voltages(self, u: np.ndarray) -> np.ndarray:
+        if self.law is None:
+            return u
+        v = self.law.voltage(np.maximum(u, 0.0))
+        lo, hi = self.law.voltage(self.lo), self.law.voltage(self.hi)
+        return np.clip(v, lo, hi)  # round-off only: u already lies inside
+
+    def wrapped_voltages(self, drive: np.ndarray) -> np.ndarray:
+        """Voltages for any drive phases, each folded into the first period above the lower bound."""
+        assert self.law is not None
+        return self.law.voltage(np.mod(drive - self.lo, PERIOD) + self.lo)
+
+    def from_voltages(self, v: np.ndarray) -> np.ndarray:
+        return v if self.law is None else self.law.phase(v)
+
+    def keep_inside(self, u: np.ndarray, margin: float) -> np.ndarray:
+        """Fold by the 4 pi period where the range allows it, then clip, so u +- margin stays in bounds."""
+        lo, hi = self.lo + margin, self.hi - margin
+        if self.periodic:
+            u = np.where(u < lo, u + PERIOD, u)
+            u = np.where(u > hi, u - PERIOD, u)
+        return np.clip(u, lo, hi)

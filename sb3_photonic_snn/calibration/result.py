@@ -1,0 +1,111 @@
+"""What a calibration produced, saved as CSV, JSON and .npy (never pickle).  No RL imports."""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass
+class CalibrationResult:
+    """What a calibration produced; ``save``/``load`` use CSV, JSON and .npy only."""
+
+    voltages: np.ndarray
+    equivalent: np.ndarray  # gain * measured matrix, (out, in)
+    gain: float
+    cosine: float  # of the final, freshly measured matrix
+    cosine_history: list[float]
+    nmse_history: list[float]
+    measurements_history: list[int]
+    n_measurements: int
+    wall_time_s: float
+    seed: int
+    backend: dict[str, Any]
+    settings: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+    @property
+    def nmse(self) -> float:
+        return float(1.0 - self.cosine**2)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "cosine": self.cosine,
+            "nmse": self.nmse,
+            "gain": self.gain,
+            "n_measurements": self.n_measurements,
+            "iterations": len(self.cosine_history),
+            "wall_time_s": self.wall_time_s,
+            "error": self.error,
+        }
+
+    def to_json(self) -> dict[str, Any]:
+        """Everything but the two arrays, JSON-ready."""
+        return {
+            "format": "sb3_photonic_snn.calibration/1",
+            "gain": self.gain,
+            "cosine": self.cosine,
+            "cosine_history": self.cosine_history,
+            "nmse_history": self.nmse_history,
+            "measurements_history": self.measurements_history,
+            "n_measurements": self.n_measurements,
+            "wall_time_s": self.wall_time_s,
+            "seed": self.seed,
+            "backend": self.backend,
+            "settings": self.settings,
+            "error": self.error,
+        }
+
+    @staticmethod
+    def from_json(payload: dict[str, Any], voltages: np.ndarray, equivalent: np.ndarray) -> CalibrationResult:
+        """Inverse of :meth:`to_json`; raises ValueError on missing or malformed fields."""
+        try:
+            return CalibrationResult(
+                voltages=np.asarray(voltages, dtype=np.float64),
+                equivalent=np.asarray(equivalent, dtype=np.float64),
+                gain=float(payload["gain"]),
+                cosine=float(payload["cosine"]),
+                cosine_history=[float(x) for x in payload["cosine_history"]],
+                nmse_history=[float(x) for x in payload["nmse_history"]],
+                measurements_history=[int(x) for x in payload["measurements_history"]],
+                n_measurements=int(payload["n_measurements"]),
+                wall_time_s=float(payload["wall_time_s"]),
+                seed=int(payload["seed"]),
+                backend=dict(payload["backend"]),
+                settings=dict(payload.get("settings", {})),
+                error=payload.get("error"),
+            )
+        except (KeyError, ValueError, TypeError) as err:
+            raise ValueError(f"malformed calibration record: {err!r}") from err
+
+    def save(self, directory: str | Path) -> Path:
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        with open(d / "voltages.csv", "w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(["control", "voltage_v"])
+            writer.writerows((i, repr(float(v))) for i, v in enumerate(self.voltages))
+        np.save(d / "equivalent.npy", np.asarray(self.equivalent, dtype=np.float64), allow_pickle=False)
+        (d / "result.json").write_text(json.dumps(self.to_json(), indent=1))
+        return d
+
+    @staticmethod
+    def load(directory: str | Path) -> CalibrationResult:
+        d = Path(directory)
+        for name in ("voltages.csv", "result.json", "equivalent.npy"):
+            if not (d / name).is_file():
+                raise FileNotFoundError(f"calibration directory {d} has no {name}")
+        try:
+            payload = json.loads((d / "result.json").read_text())
+            with open(d / "voltages.csv", newline="") as f:
+                rows = list(csv.reader(f))[1:]
+            voltages = np.array([float(r[1]) for r in rows])
+            equivalent = np.load(d / "equivalent.npy", allow_pickle=False)
+            return CalibrationResult.from_json(payload, voltages, equivalent)
+        except (ValueError, IndexError) as err:
+            raise ValueError(f"corrupt calibration files in {d}: {err}") from err

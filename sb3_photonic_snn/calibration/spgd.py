@@ -1,0 +1,360 @@
+"""In-situ mapping of a weight matrix onto a chip: SPGD over the shifter settings, with optional
+coordinate sweeps, a model-based start and model-based Gauss-Newton steps.
+
+Everything here talks to the chip only through :class:`~sb3_photonic_snn.photonics.PhotonicBackend`
+(``set_voltages``, ``measure``, bounds).  Two optional extras are used when the backend offers them or
+the caller passes them: ``phase_law`` (the datasheet V-to-phase law, so the search runs in phase units)
+and ``topology`` (the mesh design, for ``init='model'``).  Cost is counted in measurements: one input
+vector sent through the chip and read out.  A run goes through its phases in order (start, sweeps,
+Newton, SPGD, a final fresh reading), each a function over one :class:`_Run`.
+
+No RL imports here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from sb3_photonic_snn.calibration.characterization import Characterization, characterize_offsets
+from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
+from sb3_photonic_snn.calibration.result import CalibrationResult
+from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inputs, check_offsets
+from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.photonics.chip import PhaseLaw
+from sb3_photonic_snn.photonics.mesh import Topology
+from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
+
+ProgressFn = Callable[[int, float, int], Any]
+
+
+def spgd_calibrate(
+    backend: PhotonicBackend,
+    target: np.ndarray,
+    iterations: int = 1000,
+    delta: float | None = None,
+    gain: float | None = None,
+    probe: str = "basis",
+    probe_inputs: np.ndarray | None = None,
+    init: str | np.ndarray = "random",
+    objective: str = "cosine",
+    sweeps: int | None = None,
+    sweep_points: int = 5,
+    optimizer: str = "adam",
+    tol: float | None = None,
+    seed: int = 0,
+    progress: ProgressFn | None = None,
+    phase_law: PhaseLaw | None = None,
+    topology: Topology | None = None,
+    offsets: np.ndarray | str | Characterization | None = None,
+    newton: int | None = None,
+) -> CalibrationResult:
+    """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
+
+    * Start: ``init='random'`` (the paper's procedure, with ``sweeps=0``), ``'model'`` (the ideal-model
+      solution for the backend's ``topology``, programmed with an offset table: an array, a measured
+      :class:`Characterization`, or ``offsets='characterize'`` to measure one first; its measurements
+      count), or explicit voltages.
+    * ``sweeps``: coordinate-wise exact minimization, ``sweep_points`` probes per control (default 2
+      sweeps for a model start without a table, else 0).
+    * ``newton``: model-based Gauss-Newton steps after a model start (default 8 with a table, else 0).
+    * ``iterations`` of SPGD: two-sided perturbation of every control by +-``delta``, steps of ``gain``
+      through ``optimizer`` ('adam' or 'decay'); both in radians of drive phase when a ``phase_law`` is
+      known, else volts.  Defaults: :meth:`CalibrationSettings.resolve`.
+    * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
+      input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``.
+
+    ``progress(step, cosine, measurements)`` is called after each sweep, Newton step and iteration.  If
+    the backend raises, the best result measured so far is returned with the error recorded.
+    """
+    t_start = time.perf_counter()
+    target = np.asarray(target, dtype=np.float64)
+    explicit = not isinstance(init, str)
+    settings = CalibrationSettings(
+        iterations, delta, gain, probe, "explicit" if explicit else init, objective,
+        sweeps, sweep_points, newton, optimizer, tol, seed,
+    ).resolve(has_table=offsets is not None)  # fmt: skip
+    check_offsets(offsets, settings.init)
+    settings.check()
+    check_inputs(backend, target, probe_inputs if probe == "data" else None, settings, init)
+    phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
+    topology = topology if topology is not None else getattr(backend, "topology", None)
+    found = offsets if isinstance(offsets, Characterization) else None
+    if isinstance(offsets, str):
+        found = characterize_offsets(backend, topology, phase_law, seed=seed)
+    coords = Coordinates(backend, phase_law, settings.delta)
+    inputs = None if probe == "basis" else np.asarray(probe_inputs, dtype=np.float64)
+    meter = Meter(backend, target, inputs)
+    rng = np.random.default_rng(seed)
+    if found is not None:  # every measurement of the characterization counts
+        meter.count = found.n_measurements
+        if not explicit:  # explicit voltages were programmed with the table by the caller: only counted
+            offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, settings)
+    u = coords.keep_inside(_initial(init, backend, target, coords, rng, topology, offsets), settings.delta)
+    run = _Run(meter, coords, settings, rng, target, u, progress)
+    error = None
+    try:
+        _start(run)
+        _sweeps(run)
+        if settings.newton:
+            table = np.zeros_like(u) if offsets is None else np.asarray(offsets, dtype=np.float64)
+            _newton(run, topology, table)
+        _spgd(run)
+        final_u = run.best_u
+        cos_final, y_final = meter.cosine(coords.voltages(final_u))  # a fresh look at the chosen setting
+    except Exception as err:  # a lab driver can fail mid-run: keep what was measured
+        error = f"{type(err).__name__}: {err}"
+        final_u, y_final, cos_final = run.best_u, run.best_y, run.best_cos
+    units = "rad" if phase_law is not None else "V"
+    record = settings.record(units, 0 if found is None else found.n_measurements)
+    return _result(run, final_u, y_final, cos_final, record, error, time.perf_counter() - t_start)
+
+
+class _Run:
+    """One calibration in progress: where the search is (``u``, in :class:`Coordinates`), the best
+    reading seen so far, and the histories (one entry per sweep, Newton step or SPGD iteration)."""
+
+    def __init__(
+        self,
+        meter: Meter,
+        coords: Coordinates,
+        settings: CalibrationSettings,
+        rng: np.random.Generator,
+        target: np.ndarray,
+        u: np.ndarray,
+        progress: ProgressFn | None,
+    ) -> None:
+        self.meter, self.coords, self.settings, self.rng = meter, coords, settings, rng
+        self.target, self.u, self.progress = target, u, progress
+        self.best_cos, self.best_u, self.best_y = -2.0, u.copy(), None
+        self.cos_now, self.y_now = -2.0, None
+        self.cos_hist: list[float] = []
+        self.nmse_hist: list[float] = []
+        self.meas_hist: list[int] = []
+
+    def look(self, point: np.ndarray) -> tuple[float, np.ndarray]:
+        """Measure the chip at ``point`` and remember it if it is the best so far."""
+        cos, y = self.meter.cosine(self.coords.voltages(point))
+        self.note(cos, point, y)
+        return cos, y
+
+    def note(self, cos: float, point: np.ndarray, y: np.ndarray) -> None:
+        if cos > self.best_cos:
+            self.best_cos, self.best_u, self.best_y = cos, point.copy(), y
+
+    def record(self, cos: float, report: bool = True) -> None:
+        self.cos_hist.append(cos)
+        self.nmse_hist.append(1.0 - cos * cos)
+        self.meas_hist.append(self.meter.count)
+        if report and self.progress is not None:
+            self.progress(len(self.cos_hist) - 1, cos, self.meter.count)
+
+
+def _start(run: _Run) -> None:
+    run.cos_now, run.y_now = run.look(run.u)
+    run.record(run.cos_now, report=False)
+
+
+def _sweeps(run: _Run) -> None:
+    """Coordinate-wise exact minimization, every control once per sweep in random order."""
+    s = run.settings
+    for _ in range(s.sweeps):
+        for k in run.rng.permutation(len(run.u)):
+            run.u, seen = _sweep_control(run.meter, run.coords, run.u, int(k), s.sweep_points)
+            for cos, point, y in seen:
+                run.note(cos, point, y)
+        run.u = run.coords.keep_inside(run.u, s.delta)
+        run.cos_now, run.y_now = run.look(run.u)
+        run.record(run.cos_now)
+
+
+def _newton(run: _Run, topology: Topology, table: np.ndarray) -> None:
+    """Model-based Gauss-Newton steps, each tried at full and half length; the better is kept when it
+    improves on the present reading.  Starts from the last measurement at ``u`` (no extra probe)."""
+    delta = run.settings.delta
+    for _ in range(run.settings.newton):
+        measured = run.meter.as_matrix(run.y_now)
+        step = _newton_step(topology, run.u + table, measured, run.target, damping=1e-3)
+        tried = []
+        for scale in (1.0, 0.5):
+            point = run.coords.keep_inside(run.u + scale * step, delta)
+            cos_try, y_try = run.look(point)
+            tried.append((cos_try, point, y_try))
+        cos_try, point, y_try = max(tried, key=lambda t: t[0])
+        if cos_try > run.cos_now:
+            run.u, run.cos_now, run.y_now = point, cos_try, y_try
+        run.record(run.cos_now)
+    run.u = run.best_u.copy()
+
+
+def _spgd(run: _Run) -> None:
+    """Two-sided simultaneous perturbation: every control moves by +-delta at once, the step goes
+    against ``(J+ - J-) du`` through Adam moments with a step that anneals linearly to 10 %
+    (``optimizer='adam'``), or with a 1/sqrt(t) decaying gain (``'decay'``)."""
+    s, coords = run.settings, run.coords
+    m = np.zeros_like(run.u)
+    v2 = np.zeros_like(run.u)
+    for it in range(1, s.iterations + 1):
+        sign = run.rng.choice((-1.0, 1.0), size=run.u.shape)
+        cos_p, _ = run.look(coords.keep_inside(run.u + s.delta * sign, 0.0))
+        cos_m, _ = run.look(coords.keep_inside(run.u - s.delta * sign, 0.0))
+        grad = (s.loss(cos_p) - s.loss(cos_m)) / (2 * s.delta) * sign
+        if s.optimizer == "adam":
+            m = 0.9 * m + 0.1 * grad
+            v2 = 0.999 * v2 + 0.001 * grad * grad
+            # the step anneals linearly to 10 % so the end settles instead of jittering
+            lr = s.gain * (1.0 - 0.9 * (it - 1) / max(s.iterations - 1, 1))
+            step = lr * (m / (1 - 0.9**it)) / (np.sqrt(v2 / (1 - 0.999**it)) + 1e-8)
+        else:
+            step = s.gain / math.sqrt(it) * grad
+        run.u = coords.keep_inside(run.u - step, s.delta)
+        run.record(0.5 * (cos_p + cos_m))
+        if s.tol is not None and s.loss(run.best_cos) < s.tol:
+            break
+
+
+def _result(
+    run: _Run,
+    final_u: np.ndarray,
+    y_final: np.ndarray | None,
+    cos_final: float,
+    settings: dict[str, Any],
+    error: str | None,
+    wall_time_s: float,
+) -> CalibrationResult:
+    meter, target = run.meter, run.target
+    measured = meter.as_matrix(y_final) if y_final is not None else np.zeros_like(target)
+    g = fit_gain(measured, target)
+    if y_final is not None and not meter.basis:
+        cos_final = cosine_similarity(measured, target)
+    return CalibrationResult(
+        voltages=run.coords.voltages(final_u),
+        equivalent=g * measured,
+        gain=g,
+        cosine=float(cos_final) if y_final is not None else float("nan"),
+        cosine_history=run.cos_hist,
+        nmse_history=run.nmse_hist,
+        measurements_history=run.meas_hist,
+        n_measurements=meter.count,
+        wall_time_s=wall_time_s,
+        seed=run.settings.seed,
+        backend=describe_backend(meter.backend),
+        settings=settings,
+        error=error,
+    )
+
+
+def _harmonics(x: np.ndarray, order: int) -> np.ndarray:
+    """Columns 1, cos kx, sin kx for k = 1..order: the basis of a sinusoid up to that harmonic."""
+    cols = [np.ones_like(x)]
+    for k in range(1, order + 1):
+        cols += [np.cos(k * x), np.sin(k * x)]
+    return np.stack(cols, 1)
+
+
+def _sweep_control(
+    probe: Meter, coords: Coordinates, u: np.ndarray, k: int, points: int
+) -> tuple[np.ndarray, list]:
+    """Exact best setting of control k with all others held.
+
+    The readout is affine in (cos x, sin x) of one MZI's half-phase x, so <Y, R> is a first-harmonic
+    sinusoid in x and |Y|^2 a second-harmonic one; ``points`` >= 5 settings one period apart pin both.
+    """
+    base = u[k]
+    steps = base + PERIOD * np.arange(points) / points
+    xs = steps / 2
+    ip, sq, seen = [], [], []
+    for value in steps:
+        trial = u.copy()
+        trial[k] = value
+        trial = coords.keep_inside(trial, 0.0)
+        cos, y = probe.cosine(coords.voltages(trial))
+        ip.append(float(np.sum(y * probe.reference)))
+        sq.append(float(np.sum(y * y)))
+        seen.append((cos, trial, y))
+    c_ip = np.linalg.lstsq(_harmonics(xs, 1), np.array(ip), rcond=None)[0]
+    c_sq = np.linalg.lstsq(_harmonics(xs, 2), np.array(sq), rcond=None)[0]
+    grid = base / 2 + np.linspace(0, math.pi * 2, 720, endpoint=False)
+    score = (_harmonics(grid, 1) @ c_ip) / np.sqrt(np.maximum(_harmonics(grid, 2) @ c_sq, 1e-300))
+    new = u.copy()
+    new[k] = 2 * grid[int(np.argmax(score))]
+    return coords.keep_inside(new, 0.0), seen
+
+
+def _pick_table(
+    tables: list[np.ndarray],
+    backend: PhotonicBackend,
+    meter: Meter,
+    coords: Coordinates,
+    rng: np.random.Generator,
+    target: np.ndarray,
+    topology: Topology | None,
+    settings: CalibrationSettings,
+) -> np.ndarray:
+    """The offset table whose model start measures best on this target (one probe set per table)."""
+    if len(tables) == 1:
+        return tables[0]
+    scores = []
+    for table in tables:
+        start = _initial("model", backend, target, coords, rng, topology, table)
+        scores.append(meter.cosine(coords.voltages(coords.keep_inside(start, settings.delta)))[0])
+    return tables[int(np.argmax(scores))]
+
+
+def _model_jacobian(topology: Topology, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ideal model's matrix at ``phases`` and its Jacobian, (out*in, n_controls)."""
+    import torch as th  # the differentiable model lives in torch; imported here, used only here
+
+    p = th.as_tensor(phases, dtype=th.float64)
+    jac = th.autograd.functional.jacobian(topology.ideal_matrix, p, vectorize=True)
+    return topology.ideal_matrix(p).detach().numpy(), jac.reshape(-1, p.numel()).numpy()
+
+
+def _newton_step(
+    topology: Topology, phases: np.ndarray, measured: np.ndarray, target: np.ndarray, damping: float
+) -> np.ndarray:
+    """One damped Gauss-Newton step on ``|g M - W|^2``: the residual is measured, the Jacobian is the
+    ideal model's at the estimated phases (free: no measurements).  Near the answer the model's Jacobian
+    is close to the chip's (split errors, crosstalk and loss perturb it by a few percent), so each step
+    removes most of the remaining error for one matrix measurement."""
+    ideal, jac = _model_jacobian(topology, phases)
+    jac = jac * fit_gain(ideal, target)
+    residual = (fit_gain(measured, target) * measured - target).ravel()
+    normal = jac.T @ jac
+    normal[np.diag_indices_from(normal)] += damping * np.trace(normal) / len(phases)
+    return -np.linalg.solve(normal, jac.T @ residual)
+
+
+def _initial(
+    init: str | np.ndarray,
+    backend: PhotonicBackend,
+    target: np.ndarray,
+    coords: Coordinates,
+    rng: np.random.Generator,
+    topology: Topology | None,
+    offsets: np.ndarray | None,
+) -> np.ndarray:
+    if not isinstance(init, str):
+        return coords.from_voltages(np.asarray(init, dtype=np.float64))
+    if init == "random":
+        if coords.periodic:
+            return coords.lo + rng.uniform(0, PERIOD, backend.n_controls)
+        return rng.uniform(coords.lo, coords.hi)
+    topology = topology if topology is not None else getattr(backend, "topology", None)
+    if not isinstance(topology, Topology) or coords.law is None:
+        raise ValueError(
+            "init='model' needs the chip's topology and phase law (pass topology= and phase_law=)"
+        )
+    if topology.n_controls != backend.n_controls:
+        raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
+    phases = program(target, topology).phases
+    if offsets is not None:
+        offsets = np.asarray(offsets, dtype=np.float64)
+        if offsets.shape != phases.shape or not np.all(np.isfinite(offsets)):
+            raise ValueError(f"offsets must be a finite array of {phases.size} phases (rad)")
+        phases = phases - offsets
+    return np.mod(phases - coords.lo, PERIOD) + coords.lo

@@ -1,0 +1,3 @@
+"""The command-line front-end: ``train``, ``evaluate`` and ``calibrate`` (each also runs as
+``python -m sb3_photonic_snn.NAME`` and as the console script ``sb3-photonic-NAME``), with the yaml
+reader (``config.py``), the report plots (``plots.py``) and what they share (``common.py``)."""

@@ -1,0 +1,151 @@
+"""Command line: map a weight matrix onto a (simulated) chip.
+
+    python -m sb3_photonic_snn.calibrate --weights W.npy --topology paper --preset typical --out DIR \
+        [--iterations N] [--init model|random] [--seed S]
+
+Writes ``voltages.csv``, ``result.json``, ``equivalent.npy`` and ``similarity.png`` to DIR; with
+``--offsets characterize`` also ``offsets.npy``, the measured table, to pass as ``--offsets`` next time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from sb3_photonic_snn.calibration import (
+    ATTEMPTS,
+    INITS,
+    OBJECTIVES,
+    PROBES,
+    CalibrationResult,
+    CalibrationSettings,
+    Characterization,
+    characterize_offsets,
+    spgd_calibrate,
+)
+from sb3_photonic_snn.cli.common import run_cli
+from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_photonic_snn.calibrate", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--weights", required=True, help="target matrix, .npy (out x in), square")
+    p.add_argument("--topology", default="paper", choices=TOPOLOGIES)
+    p.add_argument("--preset", default="typical", choices=PRESETS, help="simulated chip preset")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations (default: 2000)")
+    p.add_argument("--init", default="model", choices=INITS)
+    p.add_argument("--sweeps", type=int, default=None, help="coordinate sweeps before SPGD")
+    p.add_argument(
+        "--offsets",
+        help="phase-offset table, .npy (rad per control), or 'characterize' to measure one first",
+    )
+    p.add_argument(
+        "--newton", type=int, default=None, help="model Gauss-Newton steps (default 8 with --offsets, else 0)"
+    )
+    p.add_argument("--probe", default="basis", choices=PROBES)
+    p.add_argument("--probe-inputs", help="for --probe data: .npy of real layer inputs (k x in)")
+    p.add_argument("--objective", default="cosine", choices=OBJECTIVES)
+    p.add_argument(
+        "--delta", type=float, default=None, help="perturbation, rad of drive phase (default by init)"
+    )
+    p.add_argument("--gain", type=float, default=None, help="SPGD step size, rad (default by init)")
+    p.add_argument("--tol", type=float, default=None)
+    p.add_argument("--seed", type=int, default=0, help="seed of the calibration")
+    p.add_argument("--chip-seed", type=int, default=0, help="seed of the simulated chip")
+    return p.parse_args(argv)
+
+
+def _load_matrix(path: str, what: str) -> np.ndarray:
+    if not Path(path).is_file():
+        raise ValueError(f"{what} file not found: {path}")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError) as err:
+        raise ValueError(f"cannot read {what} file {path} as .npy: {err}") from err
+
+
+def _characterize(chip: SimulatedChip, seed: int) -> Characterization:
+    """The in-situ offset table, with a bar over its stages (the fits take a minute or two at N=16)."""
+    with tqdm(total=2 + ATTEMPTS, desc="characterizing", unit="stage", file=sys.stderr) as bar:
+
+        def progress(stage: str, n_meas: int) -> None:
+            bar.update(1)
+            bar.set_postfix(done=stage, measurements=n_meas)
+
+        return characterize_offsets(chip, seed=seed, progress=progress)
+
+
+def run(args: argparse.Namespace) -> CalibrationResult:
+    from sb3_photonic_snn.cli.plots import similarity_curve
+
+    w = _load_matrix(args.weights, "weights")
+    if w.ndim != 2 or w.shape[0] != w.shape[1]:
+        raise ValueError(f"weights must be a square matrix, got shape {w.shape}")
+    chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
+    inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
+    offsets: np.ndarray | Characterization | None = None
+    if args.offsets == "characterize":
+        if args.init != "model":
+            raise ValueError("--offsets characterize needs --init model")
+        offsets = _characterize(chip, args.seed)
+    elif args.offsets:
+        offsets = _load_matrix(args.offsets, "offsets")
+    asked = CalibrationSettings(
+        iterations=args.iterations,
+        delta=args.delta,
+        gain=args.gain,
+        probe=args.probe,
+        init=args.init,
+        objective=args.objective,
+        sweeps=args.sweeps,
+        newton=args.newton,
+        tol=args.tol,
+        seed=args.seed,
+    )
+    planned = asked.resolve(has_table=offsets is not None)
+    total = args.iterations + planned.sweeps + planned.newton
+    with tqdm(total=total, desc="calibrating", unit="it", file=sys.stderr) as bar:
+
+        def progress(it: int, cos: float, n_meas: int) -> None:
+            bar.update(1)
+            bar.set_postfix(cos=f"{cos:.4f}", measurements=n_meas)
+
+        kwargs = dataclasses.asdict(asked)
+        result = spgd_calibrate(chip, w, probe_inputs=inputs, offsets=offsets, progress=progress, **kwargs)
+    out = result.save(args.out)
+    if isinstance(offsets, Characterization):
+        np.save(out / "offsets.npy", offsets.offsets, allow_pickle=False)
+    hist = result.cosine_history
+    similarity_curve(
+        {"cosine similarity": (result.measurements_history, hist)},
+        out / "similarity.png",
+        "measurements (input vectors sent through the chip)",
+        f"{args.topology} topology, {args.preset} chip, init={args.init}: final {result.cosine:.4f}",
+    )
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    code, result = run_cli(run, args)
+    if result is None:
+        return code
+    print(
+        f"cosine similarity {result.cosine:.4f} after {result.n_measurements} measurements "
+        f"({result.wall_time_s:.1f} s); files in {args.out}"
+    )
+    if result.error:
+        print(f"warning: the backend failed mid-run ({result.error}); the best result so far was kept")
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,31 @@
+"""What the command-line entry points share: env-id checks and the one-line error contract (a
+message on stderr and exit code 2 for anything the user can fix)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import gymnasium as gym
+
+from sb3_photonic_snn.cli.config import ConfigError
+
+USER_ERRORS = (ConfigError, FileNotFoundError, ValueError)
+
+
+def check_env_id(env_id: str) -> None:
+    try:
+        gym.spec(env_id)
+    except gym.error.Error as err:
+        raise ConfigError(f"unknown env id {env_id!r}: {err}") from err
+
+
+def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) -> tuple[int, Any]:
+    """``(0, run(args))``, or ``(2, None)`` after printing ``error: ...`` for a user error."""
+    try:
+        return 0, run(args)
+    except USER_ERRORS as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2, None

@@ -1,0 +1,201 @@
+"""Command line: hardware-vs-software evaluation report of a trained model.
+
+    python -m sb3_photonic_snn.evaluate --model PATH [--env ENV] [--episodes 10] [--states 1000] \
+        [--hardware static|live|both] [--compare MODEL2] --out DIR
+
+Writes ``report.md``, ``report.json`` and PNGs to DIR.  A model without a calibration (a plain
+``PhotonicSNNTD3.save`` file) is mapped first onto a simulated chip (``--topology``, ``--preset``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_photonic_snn.cli.common import check_env_id, run_cli
+from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.cli.report import markdown
+from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, EnergySpec, SimulatedChip, estimate
+from sb3_photonic_snn.td3 import PhotonicSNNTD3
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_photonic_snn.evaluate", description=__doc__.split("\n")[0]
+    )
+    p.add_argument("--model", required=True, help="model zip")
+    p.add_argument("--env", default=None, help="env id (default: the one the model was trained on)")
+    p.add_argument("--episodes", type=int, default=10)
+    p.add_argument("--states", type=int, default=1000)
+    p.add_argument("--hardware", default="both", choices=["static", "live", "both"])
+    p.add_argument("--compare", default=None, help="a second model zip to compare with")
+    p.add_argument("--out", required=True)
+    p.add_argument("--topology", default="paper", choices=TOPOLOGIES, help="for a model without calibration")
+    p.add_argument("--preset", default="typical", choices=PRESETS, help="for a model without calibration")
+    p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations when mapping here")
+    p.add_argument("--seed", type=int, default=0)
+    return p.parse_args(argv)
+
+
+def load_model(path: str) -> PhotonicSNNTD3:
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"model file not found: {path}")
+    try:
+        return PhotonicSNNTD3.load(p)
+    except (zipfile.BadZipFile, KeyError, EOFError, RuntimeError, ValueError) as err:
+        raise ConfigError(f"cannot load model {path}: {err}") from err
+
+
+def resolve_env(model: PhotonicSNNTD3, env_arg: str | None) -> str:
+    env_id = env_arg or model.env_id
+    if env_id is None:
+        raise ConfigError("the model does not record its env id: pass --env")
+    check_env_id(env_id)
+    if model.env_id is not None and env_arg is not None and env_arg != model.env_id:
+        raise ConfigError(f"the model was trained on {model.env_id}, not {env_arg}")
+    env = gym.make(env_id)
+    if (
+        env.observation_space.shape != model.observation_space.shape
+        or env.action_space.shape != model.action_space.shape
+    ):
+        raise ConfigError(f"the model's spaces do not match {env_id}: it was trained for a different env")
+    return env_id
+
+
+def ensure_calibrated(model: PhotonicSNNTD3, args: argparse.Namespace) -> None:
+    if model.calibration is not None and model.backend is not None:
+        return
+    if not model.spiking_policy.has_mzi_layer:
+        raise ConfigError("the model has no hidden-to-hidden layer: nothing runs on the chip")
+    n = model.policy.actor.mzi_shape[0]
+    chip = SimulatedChip(args.topology, n, args.preset, seed=args.seed)
+    print(f"the model has no calibration: mapping it onto a {args.topology}/{args.preset} chip now")
+    model.map_to_chip(chip, iterations=args.iterations, seed=args.seed)
+
+
+def evaluate(args: argparse.Namespace) -> dict[str, Any]:
+    from sb3_photonic_snn.evaluation import collect_states, deviation_stats
+
+    if args.episodes < 1 or args.states < 1:
+        raise ConfigError("--episodes and --states must be >= 1")
+    model = load_model(args.model)
+    env_id = resolve_env(model, args.env)
+    ensure_calibrated(model, args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    states = collect_states(model, env_id, args.states, seed=args.seed)
+    modes = ["static", "live"] if args.hardware == "both" else [args.hardware]
+    report: dict[str, Any] = {
+        "model": args.model,
+        "env": env_id,
+        "states": len(states),
+        "episodes": args.episodes,
+        "calibration": model.calibration.summary(),
+    }
+    actions: dict[str, np.ndarray] = {}
+    report["hardware"] = {}
+    for mode in modes:
+        report["hardware"][mode], report["software_reward"], actions[mode] = _on_chip(
+            model, mode, env_id, states, args, out if mode == modes[0] else None
+        )
+    if len(actions) == 2:
+        report["static_vs_live"] = deviation_stats(actions["static"], actions["live"], model.action_space)
+    if args.compare:
+        report["compare"] = _compare(model, args.compare, env_id, states, args)
+    chip = model.backend
+    heater = chip.heater_power_w() if hasattr(chip, "heater_power_w") else None
+    spec = EnergySpec(n=model.policy.actor.mzi_shape[0], n_heaters=chip.n_controls)
+    report["energy_estimate"] = estimate(spec, heater)
+    _summary_plots(report, model, out)
+    (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
+    (out / "report.md").write_text(markdown(report))
+    return report
+
+
+def _on_chip(
+    model: PhotonicSNNTD3, mode: str, env_id: str, states: np.ndarray, args: argparse.Namespace, plot_to
+) -> tuple[dict[str, Any], dict[str, Any], np.ndarray]:
+    """With the chip installed in ``mode``: the comparison with software, the software reward, and the
+    actions on ``states``; the layer-error plots go to ``plot_to`` when it is given."""
+    from sb3_photonic_snn.cli import plots
+    from sb3_photonic_snn.evaluation import action_deviation, compare_rewards, layer_output_error
+
+    model.install_hardware(model.hardware_layer(mode))
+    rewards = compare_rewards(model, env_id, args.episodes, seed=args.seed)
+    err = layer_output_error(model, states)
+    result = {
+        "reward": rewards["hardware"],
+        "action_deviation": action_deviation(model, states),
+        "layer_error": {"mean": err["mean"], "std": err["std"], "per_channel_std": err["per_channel_std"]},
+    }
+    if plot_to is not None:
+        title = f"MZI-layer output error ({mode})"
+        plots.error_histogram(err["errors"], err["mean"], err["std"], plot_to / "layer_error.png", title)
+        plots.channel_traces(err["software"], err["hardware"], plot_to / "channels.png")
+    return result, rewards["software"], model.predict(states, deterministic=True)[0]
+
+
+def _compare(
+    model: PhotonicSNNTD3, path: str, env_id: str, states: np.ndarray, args: argparse.Namespace
+) -> dict[str, Any]:
+    from sb3_photonic_snn.evaluation import compare_actions, compare_rewards
+
+    other = load_model(path)
+    resolve_env(other, env_id)
+    rewards = compare_rewards(other, env_id, args.episodes, seed=args.seed)
+    return {
+        "model": path,
+        "reward": rewards["hardware" if other.hardware_mode else "software"],
+        "action_deviation_vs_this_model": compare_actions(model, other, states),
+    }
+
+
+def _summary_plots(report: dict[str, Any], model: PhotonicSNNTD3, out: Path) -> None:
+    from sb3_photonic_snn.cli import plots
+
+    software, per_mode = report["software_reward"], report["hardware"]
+    bars = {"software": (software["mean"], software["std"])}
+    bars.update({f"hardware ({m})": (v["reward"]["mean"], v["reward"]["std"]) for m, v in per_mode.items()})
+    title = f"{report['env']}: {report['episodes']} deterministic episodes"
+    plots.reward_bars(bars, out / "rewards.png", title)
+    devs = {f"hw ({m}) vs sw": v["action_deviation"] for m, v in per_mode.items()}
+    if "static_vs_live" in report:
+        devs["static vs live"] = report["static_vs_live"]
+    plots.deviation_bars(devs, out / "action_deviation.png")
+    cal = model.calibration
+    plots.similarity_curve(
+        {"cosine similarity": (cal.measurements_history, cal.cosine_history)},
+        out / "similarity.png",
+        "measurements",
+        f"SPGD mapping: final {cal.cosine:.4f}",
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    code, report = run_cli(evaluate, args)
+    if report is not None:
+        print_headline(report, args.out)
+    return code
+
+
+def print_headline(report: dict[str, Any], out: str) -> None:
+    sw = report["software_reward"]
+    print(f"software reward {sw['mean']:.1f} +- {sw['std']:.1f}")
+    for m, v in report["hardware"].items():
+        print(
+            f"hardware ({m}) reward {v['reward']['mean']:.1f} +- {v['reward']['std']:.1f}; "
+            f"action deviation {v['action_deviation']['mean_pct']:.2f}%"
+        )
+    print(f"report: {Path(out) / 'report.md'}")
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,99 @@
+"""The evaluate command's ``report.md``, section by section, from its ``report.json`` content."""
+
+from __future__ import annotations
+
+from typing import Any
+
+
+def markdown(r: dict[str, Any]) -> str:
+    sections = [_header, _rewards, _deviations, _layer_error, _mapping, _compared, _energy]
+    return "\n".join(line for section in sections for line in section(r))
+
+
+def _row(label: str, d: dict[str, float]) -> str:
+    return f"| {label} | {d['mean_pct']:.2f} | {d['p95_pct']:.2f} | {d['max_pct']:.2f} |"
+
+
+def _header(r: dict[str, Any]) -> list[str]:
+    return [
+        f"# Hardware vs software: {r['env']}",
+        "",
+        f"Model `{r['model']}`; {r['episodes']} deterministic episodes; {r['states']} states.",
+        "",
+    ]
+
+
+def _rewards(r: dict[str, Any]) -> list[str]:
+    sw = r["software_reward"]
+    lines = ["## Reward", "", "| path | mean | std |", "|---|---|---|"]
+    lines.append(f"| software | {sw['mean']:.1f} | {sw['std']:.1f} |")
+    lines += [
+        f"| hardware ({m}) | {v['reward']['mean']:.1f} | {v['reward']['std']:.1f} |"
+        for m, v in r["hardware"].items()
+    ]
+    return [*lines, "", "![rewards](rewards.png)", ""]
+
+
+def _deviations(r: dict[str, Any]) -> list[str]:
+    lines = ["## Action deviation (% of the action range)", "", "| comparison | mean | p95 | max |"]
+    lines.append("|---|---|---|---|")
+    lines += [_row(f"hardware ({m}) vs software", v["action_deviation"]) for m, v in r["hardware"].items()]
+    if "static_vs_live" in r:
+        lines.append(_row("static vs live", r["static_vs_live"]))
+    return [*lines, "", "![action deviation](action_deviation.png)", ""]
+
+
+def _layer_error(r: dict[str, Any]) -> list[str]:
+    lines = ["## MZI-layer output error", ""]
+    for m, v in r["hardware"].items():
+        e = v["layer_error"]
+        lines.append(
+            f"- {m}: normal fit mean {e['mean']:.4f}, std {e['std']:.4f} "
+            "(per channel, normalized by its range)"
+        )
+    return [*lines, "", "![error histogram](layer_error.png)", "", "![channels](channels.png)", ""]
+
+
+def _mapping(r: dict[str, Any]) -> list[str]:
+    c = r["calibration"]
+    return [
+        "## Mapping",
+        "",
+        f"Cosine similarity {c['cosine']:.4f} after {c['n_measurements']} measurements.",
+        "",
+        "![similarity](similarity.png)",
+        "",
+    ]
+
+
+def _compared(r: dict[str, Any]) -> list[str]:
+    if "compare" not in r:
+        return []
+    cmp = r["compare"]
+    d = cmp["action_deviation_vs_this_model"]
+    return [
+        "## Compared model",
+        "",
+        f"`{cmp['model']}`: reward {cmp['reward']['mean']:.1f} +- "
+        f"{cmp['reward']['std']:.1f}; action deviation vs this model {d['mean_pct']:.2f}% mean.",
+        "",
+    ]
+
+
+def _energy(r: dict[str, Any]) -> list[str]:
+    e = r["energy_estimate"]
+    p = e["power_w"]
+    return [
+        "## Energy and latency (model estimates, not measurements)",
+        "",
+        "| quantity | estimate |",
+        "|---|---|",
+        f"| throughput | {e['throughput_tops']:.2f} TOPS |",
+        f"| power | {p['total_w']:.2f} W (heaters {p['heaters_w']:.2f}, laser {p['laser_w']:.2f}, "
+        f"modulators {p['modulators_w']:.2f}, detectors {p['detectors_tia_w']:.2f}, "
+        f"DAC/ADC {p['dac_adc_w']:.2f}) |",
+        f"| efficiency | {e['tops_per_w']:.2f} TOPS/W |",
+        f"| density | {e['tops_per_mm2']:.3f} TOPS/mm^2 |",
+        f"| latency | {e['latency_ps']['total']:.0f} ps through the optical layer |",
+        "",
+    ]

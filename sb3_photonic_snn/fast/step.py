@@ -1,0 +1,170 @@
+"""The fast TD3 update and rollout action of one model: SB3's math, with fewer torch ops.
+
+:class:`FastPath` holds what the fast path caches for a model (the twin critics as one network, the
+hand-written passes, the Polyak lists, the action scale).  The model builds one in ``_setup_model`` and
+asks it to train when :attr:`FastPath.ok`; otherwise SB3's own ``TD3.train`` runs.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import is_image_space
+
+from sb3_photonic_snn.fast import kernels, passes
+
+
+class FastPath:
+    """SB3's TD3 update on ``model`` (a ``TD3`` subclass), written with fewer ops."""
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self.twin = kernels.twin_layers(model.critic)
+        self.twin_target = kernels.twin_layers(model.critic_target)
+        self.mode_free = kernels.mode_free(model.policy)
+        self.critic: passes.TwinCritic | None = None
+        self.actors: tuple[Any, Any] | None = None
+        self.polyak_lists: tuple[list, list] | None = None
+        self.action_scale: tuple[np.ndarray, np.ndarray] | None = None
+        if model.fast and self.mode_free:
+            # SB3 flips train/eval on every rollout step; without dropout or batch norm that changes
+            # nothing but costs a walk over all modules, so only a real change of mode goes through
+            kernels.skip_repeated_mode_switches(model.policy)
+
+    @property
+    def ok(self) -> bool:
+        """The fast update applies: asked for, no mode-dependent layers, plain twin critics."""
+        return bool(
+            self.model.fast and self.mode_free and self.twin is not None and self.twin_target is not None
+        )
+
+    def parameters_changed(self) -> None:
+        """The actor's parameter list changed (the MZI layer was swapped)."""
+        self.polyak_lists = None
+
+    def train(self, gradient_steps: int, batch_size: int) -> None:
+        """``TD3.train``: the same updates, learning-rate schedule and logged losses."""
+        model = self.model
+        model._update_learning_rate([model.actor.optimizer, model.critic.optimizer])
+        critic_losses, actor_losses = [], []
+        for _ in range(gradient_steps):
+            model._n_updates += 1
+            batch = self.sample_batch(batch_size)
+            critic_loss, actor_loss = self.gradient_step(batch, model._n_updates % model.policy_delay == 0)
+            critic_losses.append(critic_loss)
+            if actor_loss is not None:
+                actor_losses.append(actor_loss)
+        model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
+        if actor_losses:
+            model.logger.record("train/actor_loss", sum(x.item() for x in actor_losses) / len(actor_losses))
+        model.logger.record("train/critic_loss", sum(x.item() for x in critic_losses) / len(critic_losses))
+
+    def sample_batch(self, batch_size: int) -> kernels.Batch:
+        model = self.model
+        normalize = model._vec_normalize_env
+        batch = None if normalize is not None else kernels.sample(model.replay_buffer, batch_size)
+        if batch is None:
+            d = model.replay_buffer.sample(batch_size, env=normalize)
+            batch = kernels.Batch(
+                d.observations.float(), d.actions.float(), d.next_observations.float(), d.dones, d.rewards
+            )
+        return batch
+
+    def critic_pass(self) -> passes.TwinCritic:
+        """The hand-written twin critic, built on first use (it rebinds the critics' storage)."""
+        twin = self.critic
+        if twin is None or not twin.bound(self.twin):
+            twin = self.critic = passes.TwinCritic(self.twin, self.twin_target)
+        return twin
+
+    def actor_passes(self) -> tuple[Any, Any]:
+        """Hand-written passes for actor and target actor, or None each where autograd has to run."""
+        found = self.actors
+        if found is None or not all(p is None or p.valid() for p in found):
+            model = self.model
+            found = self.actors = (passes.actor_pass(model.actor), passes.actor_pass(model.actor_target))
+            if found[0] is not None:  # a parameter the pass does not write must not keep a stale gradient
+                written = {id(p) for p in found[0].parameters_written()}
+                for p in model.actor.parameters():
+                    if id(p) not in written:
+                        p.grad = None
+        return found
+
+    def gradient_step(self, batch: kernels.Batch, update_actor: bool) -> tuple[th.Tensor, th.Tensor | None]:
+        """One TD3 update on ``batch``: clipped double-Q critic step; when ``update_actor``, an actor step
+        on Q1 and Polyak averaging of both targets.  Returns the (detached) losses."""
+        model, twin = self.model, self.critic_pass()
+        actor_pass, target_pass = self.actor_passes()
+        obs, next_obs = batch.observations, batch.next_observations
+        with th.no_grad():
+            noise = th.empty_like(batch.actions).normal_(0, model.target_policy_noise)
+            noise = noise.clamp_(-model.target_noise_clip, model.target_noise_clip)
+            next_actions = target_pass.forward(next_obs) if target_pass else model.actor_target(next_obs)
+            next_actions = next_actions.add_(noise).clamp_(-1, 1)
+            next_q = twin.target_q(th.cat([next_obs, next_actions], 1)).min(0).values
+            target_q = th.addcmul(batch.rewards, 1 - batch.dones, next_q, value=model.gamma)
+            critic_loss = twin.loss_and_grads(th.cat([obs, batch.actions], 1), target_q)
+        kernels.adam_step(model.critic.optimizer)
+        if not update_actor:
+            return critic_loss, None
+        q1 = self._actor_step(twin, actor_pass, obs)
+        if self.polyak_lists is None:  # parameter lists change only when the MZI layer is swapped
+            self.polyak_lists = (list(model.actor.parameters()), list(model.actor_target.parameters()))
+        twin.polyak(model.tau)
+        kernels.polyak(*self.polyak_lists, model.tau)
+        return critic_loss, -q1.mean()
+
+    def _actor_step(self, twin: passes.TwinCritic, actor_pass: Any, obs: th.Tensor) -> th.Tensor:
+        """Gradient of -Q1(s, actor(s)) into the actor, then its Adam step; returns Q1."""
+        actor = self.model.actor
+        columns = slice(obs.shape[1], None)
+        if actor_pass is not None:
+            with th.no_grad():
+                keep: list = []
+                actions = actor_pass.forward(obs, keep)
+                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
+                actor_pass.backward(keep, actions, grad)
+        else:  # a live or phase-parametrized chip layer: autograd
+            actions = actor(obs)
+            with th.no_grad():
+                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
+            actor.optimizer.zero_grad()
+            actions.backward(grad)
+        kernels.adam_step(actor.optimizer)
+        return q1
+
+    def rollout_ok(self, learning_starts: int) -> bool:
+        """The fast rollout action applies: flat Box observations, after warm-up."""
+        model = self.model
+        space = model.observation_space
+        simple = isinstance(space, spaces.Box) and not is_image_space(space)
+        return bool(model.fast and self.mode_free and simple and model.num_timesteps >= learning_starts)
+
+    def sample_action(self, action_noise: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``TD3._sample_action`` after warm-up, under inference_mode instead of ``predict``: the same
+        action (squashed, plus clipped exploration noise), without the mode switches and conversions."""
+        model = self.model
+        actor_pass = self.actor_passes()[0]
+        if actor_pass is not None and self._numpy_rollout(actor_pass):
+            scaled = actor_pass.forward_numpy(model._last_obs)
+        else:
+            with th.inference_mode():
+                obs = th.as_tensor(model._last_obs, device=model.device).float()
+                scaled = (actor_pass.forward(obs) if actor_pass else model.actor(obs)).cpu().numpy()
+        if action_noise is not None:
+            scaled = np.clip(scaled + action_noise(), -1, 1)
+        if self.action_scale is None:  # SB3's unscale_action, with its constants computed once
+            low, high = model.action_space.low, model.action_space.high
+            self.action_scale = (low + 0.5 * (high - low), 0.5 * (high - low))
+        mid, half = self.action_scale
+        return mid + scaled * half, scaled
+
+    def _numpy_rollout(self, actor_pass: Any) -> bool:
+        """Rollout actions on arrays: CPU parameters, few envs, and (spiking) direct encoding."""
+        model = self.model
+        return (
+            model.device.type == "cpu" and model.n_envs <= 8 and getattr(actor_pass, "encoder", None) is None
+        )
