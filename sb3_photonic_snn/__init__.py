@@ -14,7 +14,9 @@ _PUBLIC = {
     "LIFConfig": "sb3_photonic_snn.snn",
     "PhotonicSNNTD3": "sb3_photonic_snn.td3",
     "SpikingActor": "sb3_photonic_snn.policies",
+    "SpaceError": "sb3_photonic_snn.policies",
     "SpikingMlpPolicy": "sb3_photonic_snn.policies",
+    "SpikingMultiInputPolicy": "sb3_photonic_snn.policies",
     "SpikingTD3Policy": "sb3_photonic_snn.policies",
 }
 __all__ = sorted(_PUBLIC)

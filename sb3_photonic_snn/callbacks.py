@@ -14,8 +14,10 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
 
-from sb3_photonic_snn.calibration import CalibrationResult
+from sb3_photonic_snn.calibration import CalibrationResult, check_calibration_kwargs
+from sb3_photonic_snn.mzi_layers import PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
+from sb3_photonic_snn.photonics.backend_checker import check_backend
 from sb3_photonic_snn.photonics.programming import cosine_similarity
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -86,12 +88,17 @@ class MZIMappingCallback(_AtStep):
         self.calibration_kwargs = calibration_kwargs
         self.result: CalibrationResult | None = None
 
+    def _init_callback(self) -> None:  # at learn() start: a mistake fails before training, not at the map
+        layer = self.photonic.spiking_policy.actor.mzi_layer
+        aware = isinstance(layer, PhaseMZILayer) and getattr(self.backend, "phase_law", None) is not None
+        check_calibration_kwargs({**self.calibration_kwargs, "probe_states": self.probe_states}, aware)
+        check_backend(self.backend, measure=False)
+
     def _act(self) -> None:
         model = self.photonic
         self.result = model.map_to_chip(
             self.backend, probe_states=self.probe_states, **self.calibration_kwargs
         )
-        _log_calibration(self, self.result)
         if self.verbose:
             r = self.result
             print(f"mapped the MZI layer: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
@@ -155,6 +162,9 @@ class RecalibrationCallback(BaseCallback):
         self.every = every
         self.threshold = threshold
         self.calibration_kwargs = {"iterations": 200, **calibration_kwargs}
+        check_calibration_kwargs(
+            {"init": np.zeros(1), **self.calibration_kwargs}
+        )  # init: the present voltages
         self.recalibrations = 0
         self.last_cosine: float | None = None
         self._period = 0
@@ -185,7 +195,6 @@ class RecalibrationCallback(BaseCallback):
         settings = {"init": model.calibration.voltages, **self.calibration_kwargs}
         result = model.map_to_chip(backend, install=mode, **settings)
         self.recalibrations += 1
-        _log_calibration(self, result)
         if self.verbose:
             before, after = self.last_cosine, result.cosine
             print(f"recalibrated at step {self.num_timesteps}: cosine {before:.4f} -> {after:.4f}")
@@ -210,9 +219,3 @@ class HardwareEvalCallback(EvalCallback):
                 "eval/hw_action_deviation_pct", action_deviation(model, self.states)["mean_pct"]
             )
         return result
-
-
-def _log_calibration(callback: BaseCallback, result: CalibrationResult) -> None:
-    if getattr(callback.model, "_logger", None) is not None:  # a model that never ran learn() has none
-        callback.logger.record("hardware/calibration_cosine", result.cosine)
-        callback.logger.record("hardware/calibration_measurements", result.n_measurements)

@@ -6,24 +6,65 @@ writes it), so a file loads in plain SB3 too; these entries put the chip back on
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import pathlib
+import pickle
 import zipfile
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import torch as th
+from torch import nn
 
+from sb3_photonic_snn import safe_zip
 from sb3_photonic_snn.calibration import CalibrationResult
 from sb3_photonic_snn.mzi_layers import PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.photonics.chip import SimulatedChip
 from sb3_photonic_snn.photonics.mesh import Topology
 
+FILE_ERRORS = (zipfile.BadZipFile, AssertionError, KeyError, EOFError, RuntimeError, pickle.UnpicklingError)
+FILE_ERRORS += (json.JSONDecodeError,)
+
+
+class ModelFileError(ValueError):
+    """A model file that cannot be read (truncated, a corrupt entry, an entry missing)."""
+
+    @staticmethod
+    def of(path: Any, err: BaseException) -> ModelFileError:
+        first = str(err).splitlines()[0] if str(err) else ""
+        return ModelFileError(f"{path}: not a readable model zip ({type(err).__name__}: {first})")
+
+
 PREFIX = "hardware/"
 STATE = PREFIX + "state.json"
 FORMAT = "sb3_photonic_snn.hardware/1"
+
+
+def save(model: Any, path: str | pathlib.Path, sb3_save: Callable[[pathlib.Path], None]) -> None:
+    """``sb3_save`` (SB3's save) with the software network in the slot, then the chip state and the
+    JSON description appended; all into a temporary file that is renamed at the end, so a failure
+    (a full disk) never leaves a broken zip under the name."""
+    final = zip_path(path, for_reading=False)
+    partial = final.with_name(final.name + ".partial")
+    spiking = hasattr(model.policy, "set_mzi_layer")
+    layer = model.policy.actor.mzi_layer if spiking else None
+    try:
+        with model.software_path(keep_phase_layer=False) if spiking else contextlib.nullcontext():
+            sb3_save(partial)
+        installed = model.hardware_mode is not None and layer is not None and not isinstance(layer, nn.Linear)
+        state, arrays = hardware_state(model, layer if installed else None)
+        if state:
+            write(partial, state, arrays)
+        description = safe_zip.describe(model)
+        if description is not None:
+            safe_zip.write(partial, description)
+        partial.replace(final)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def zip_path(path: str | pathlib.Path, for_reading: bool) -> pathlib.Path:
@@ -56,6 +97,8 @@ def read(path: pathlib.Path) -> tuple[dict[str, Any], dict[str, np.ndarray]] | N
             return None
         try:
             state = json.loads(archive.read(STATE))
+            if not isinstance(state, dict):
+                raise ValueError(f"expected a JSON object, got {type(state).__name__}")
             if state.get("format") != FORMAT:
                 raise ValueError(f"unknown format {state.get('format')!r}")
         except (ValueError, UnicodeDecodeError) as err:
@@ -98,24 +141,62 @@ def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np
     return state, arrays
 
 
+def _check_arrays(arrays: dict[str, np.ndarray], shape: tuple[int, int]) -> None:
+    """The calibration's arrays: present, numeric, finite, and of the MZI layer's shape."""
+    for name in ("voltages", "equivalent"):
+        entry = f"{PREFIX}{name}.npy"
+        if name not in arrays:
+            raise ValueError(f"hardware entry '{entry}' is missing")
+        array = arrays[name]
+        if not np.issubdtype(array.dtype, np.floating) or not np.all(np.isfinite(array)):
+            raise ValueError(f"hardware entry '{entry}' must hold finite real numbers")
+    if arrays["equivalent"].shape != shape:
+        raise ValueError(
+            f"hardware entry '{PREFIX}equivalent.npy' has shape {arrays['equivalent'].shape}, "
+            f"but the model's MZI layer is {shape} (out, in)"
+        )
+    if arrays["voltages"].ndim != 1:
+        raise ValueError(f"hardware entry '{PREFIX}voltages.npy' must be one voltage per control (1-D)")
+
+
+def attach_hardware(model: Any, path: pathlib.Path, backend: PhotonicBackend | None) -> None:
+    """After SB3's load: the chip state from ``path``, or a clear error when it is missing or corrupt;
+    errors name the file and the entry."""
+    found = read(path)
+    mode = getattr(model, "hardware_mode", None)
+    model.hardware_mode = None
+    model.calibration, model.backend, model.mzi_optimizer = None, None, None
+    if found is None:
+        if mode is not None:
+            raise ValueError(f"{path}: hardware entry '{STATE}' is missing (mode was {mode!r})")
+        return
+    try:
+        restore_hardware(model, *found, backend)
+    except KeyError as err:
+        raise ValueError(f"{path}: hardware entry '{STATE}' lacks {err}") from err
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
+
+
 def restore_hardware(
     model: Any, state: dict[str, Any], arrays: dict[str, np.ndarray], backend: PhotonicBackend | None
 ) -> None:
     """Inverse of :func:`hardware_state`: static and phase modes come back bit for bit; live mode
     rebuilds a ``SimulatedChip`` from its description, or uses ``backend``."""
     if "calibration" in state:
-        for name in ("voltages", "equivalent"):
-            if name not in arrays:
-                raise ValueError(f"hardware entry '{PREFIX}{name}.npy' is missing")
+        _check_arrays(arrays, model.policy.actor.mzi_shape)
         model.calibration = CalibrationResult.from_json(
             state["calibration"], arrays["voltages"], arrays["equivalent"]
         )
     if backend is not None:
         model.backend = backend
-    elif state.get("backend", {}).get("backend") == "SimulatedChip":
+    elif dict(state.get("backend") or {}).get("backend") == "SimulatedChip":
         model.backend = SimulatedChip.from_description(state["backend"])
     if model.backend is not None and model.calibration is not None:
-        model.backend.set_voltages(model.calibration.voltages)
+        try:
+            model.backend.set_voltages(model.calibration.voltages)
+        except ValueError as err:
+            raise ValueError(f"hardware entry '{PREFIX}voltages.npy' does not fit the chip: {err}") from err
     mode = state.get("mode")
     if mode is None:
         return

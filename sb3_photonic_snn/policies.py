@@ -15,7 +15,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
-from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, FlattenExtractor
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, CombinedExtractor, FlattenExtractor
 from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
@@ -23,6 +23,13 @@ from torch import nn
 from sb3_photonic_snn.snn import ENCODINGS, LIF, LIFConfig, PopulationEncoder
 
 MziWhich = Literal["both", "actor", "target"]
+
+
+class SpaceError(ValueError, AssertionError):
+    """A space the algorithm cannot handle.  Both a ValueError and the AssertionError that SB3 raises
+    for it, so code written for either keeps working."""
+
+
 AUTO = "auto"
 
 
@@ -219,7 +226,12 @@ class SpikingTD3Policy(TD3Policy):
         mzi_layer: int | str | None = AUTO,
     ) -> None:
         if not isinstance(action_space, spaces.Box):
-            raise ValueError(f"SpikingTD3Policy needs a Box action space, got {action_space}")
+            raise SpaceError(f"SpikingTD3Policy needs a Box action space, got {action_space}")
+        if isinstance(observation_space, spaces.Dict) and features_extractor_class is FlattenExtractor:
+            raise SpaceError(
+                "You must use `SpikingMultiInputPolicy` when working with dict observation space, "
+                "not SpikingMlpPolicy"
+            )
         if net_arch is None:
             net_arch = dict(pi=[16, 16], qf=[32, 32])
         self.spiking_kwargs = _spiking_kwargs(
@@ -313,6 +325,8 @@ def _spiking_kwargs(
     if encoding not in ENCODINGS:
         raise ValueError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
     actor_arch = net_arch["pi"] if isinstance(net_arch, dict) else net_arch
+    if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in actor_arch):
+        raise ValueError(f"the actor's net_arch must list layer sizes >= 1, got {actor_arch!r}")
     resolve_mzi_layer(mzi_layer, len(actor_arch))
     return dict(
         time_steps=time_steps,
@@ -329,3 +343,12 @@ def _spiking_kwargs(
 
 
 SpikingMlpPolicy = SpikingTD3Policy
+
+
+class SpikingMultiInputPolicy(SpikingTD3Policy):
+    """The spiking policy for dict observations: SB3's ``CombinedExtractor`` by default (as its
+    ``MultiInputPolicy``), then the same spiking actor on the combined features."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("features_extractor_class", CombinedExtractor)
+        super().__init__(*args, **kwargs)

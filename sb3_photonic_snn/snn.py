@@ -145,6 +145,11 @@ def spike(
     return step + (g - g.detach())
 
 
+def _finite(value: object) -> bool:
+    """A real number (not a bool, not a string) that is neither inf nor nan."""
+    return isinstance(value, int | float | np.number) and not isinstance(value, bool) and math.isfinite(value)
+
+
 @dataclass(frozen=True)
 class LIFConfig:
     """Parameters of one LIF population; ``v_reset=None`` selects a soft (subtractive) reset."""
@@ -158,12 +163,18 @@ class LIFConfig:
     def __post_init__(self) -> None:
         if self.surrogate not in SURROGATES:
             raise ValueError(f"unknown surrogate {self.surrogate!r}; choose one of {SURROGATES}")
-        if not self.tau_mem >= 1.0:
-            raise ValueError(f"tau_mem must be >= 1 (decay 1 - 1/tau in [0, 1)), got {self.tau_mem}")
-        if not self.v_threshold > 0:
-            raise ValueError(f"v_threshold must be > 0, got {self.v_threshold}")
-        if self.alpha is not None and not self.alpha > 0:
-            raise ValueError(f"surrogate alpha must be > 0, got {self.alpha}")
+        if not (_finite(self.tau_mem) and self.tau_mem >= 1.0):
+            raise ValueError(
+                f"tau_mem must be finite and >= 1 (decay 1 - 1/tau in [0, 1)), got {self.tau_mem!r}"
+            )
+        if not (_finite(self.v_threshold) and self.v_threshold > 0):
+            raise ValueError(f"v_threshold must be finite and > 0, got {self.v_threshold!r}")
+        if self.v_reset is not None and not (_finite(self.v_reset) and self.v_reset < self.v_threshold):
+            raise ValueError(
+                f"v_reset must be a finite number below v_threshold or None (soft), got {self.v_reset!r}"
+            )
+        if self.alpha is not None and not (_finite(self.alpha) and self.alpha > 0):
+            raise ValueError(f"surrogate alpha must be finite and > 0, got {self.alpha!r}")
 
     @property
     def beta(self) -> float:

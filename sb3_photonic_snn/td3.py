@@ -20,13 +20,13 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
 from torch import nn
 
-from sb3_photonic_snn import persistence
-from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn import persistence, safe_zip
+from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, spgd_calibrate
 from sb3_photonic_snn.fast import FastPath, kernels
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer, phase_start
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
-from sb3_photonic_snn.policies import SpikingTD3Policy
+from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy
 
 
 def _spec_id(env: Any) -> str | None:
@@ -53,6 +53,7 @@ class PhotonicSNNTD3(TD3):
         "CnnPolicy": CnnPolicy,
         "MultiInputPolicy": MultiInputPolicy,
         "SpikingMlpPolicy": SpikingTD3Policy,
+        "SpikingMultiInputPolicy": SpikingMultiInputPolicy,
     }
 
     def __init__(
@@ -67,9 +68,9 @@ class PhotonicSNNTD3(TD3):
         self.env_id: str | None = env if isinstance(env, str) else _spec_id(env)
         try:
             super().__init__(policy, env, *args, **kwargs)
-        except AssertionError as err:  # SB3 asserts on the action space; users deserve a ValueError
-            if "action space" in str(err):
-                raise ValueError(str(err)) from err
+        except AssertionError as err:  # SB3 asserts on the action space: keep that, and be a ValueError too
+            if "action space" in str(err) and not isinstance(err, SpaceError):
+                raise SpaceError(str(err)) from err
             raise
 
     # --- training -----------------------------------------------------------------------------------------
@@ -112,24 +113,39 @@ class PhotonicSNNTD3(TD3):
         return self.policy
 
     def map_to_chip(
-        self, backend: PhotonicBackend, install: str | None = None, probe_states: int = 256, **settings: Any
+        self,
+        backend: PhotonicBackend,
+        install: str | None = None,
+        probe_states: int = 256,
+        min_cosine: float | None = None,
+        **settings: Any,
     ) -> CalibrationResult:
         """Calibrate ``backend`` to the MZI layer (:meth:`mzi_target_weight`) and keep the result and the
         backend on the model; ``install='static'`` or ``'live'`` then puts the chip in the layer's slot.
 
         ``settings`` go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate`.  A phase layer
         (hardware-aware training) starts from its trained phases.  With ``probe='data'`` and no
-        ``probe_inputs``, the layer's input spikes for ``probe_states`` replay-buffer states are sent."""
+        ``probe_inputs``, the layer's input spikes for ``probe_states`` replay-buffer states are sent.
+        A calibration that failed (see :meth:`CalibrationResult.problem`), or ended at a cosine not above
+        ``min_cosine``, raises :class:`~sb3_photonic_snn.calibration.CalibrationFailed` and changes
+        nothing on the model.  Logs ``hardware/calibration_cosine`` and ``_measurements``."""
         if not self.spiking_policy.has_mzi_layer:
             raise ValueError("the actor has no hidden-to-hidden layer: there is nothing to map")
         if settings.get("probe") == "data" and settings.get("probe_inputs") is None:
             settings["probe_inputs"] = self._replay_spikes(probe_states)
         target = self.mzi_target_weight()
         settings = phase_start(self.spiking_policy.actor.mzi_layer, backend, settings)
-        self.calibration, self.backend = spgd_calibrate(backend, target, **settings), backend
+        result = spgd_calibrate(backend, target, **settings)
+        problem = result.problem(min_cosine)
+        if problem is not None:
+            raise CalibrationFailed(f"{problem}; the MZI layer stays as it was", result)
+        self.calibration, self.backend = result, backend
+        if getattr(self, "_logger", None) is not None:  # a model that never ran learn() has none
+            self.logger.record("hardware/calibration_cosine", result.cosine)
+            self.logger.record("hardware/calibration_measurements", result.n_measurements)
         if install is not None:
             self.install_hardware(self.hardware_layer(install))
-        return self.calibration
+        return result
 
     def mzi_layer_inputs(self, observations: np.ndarray) -> np.ndarray:
         """The spike vectors the MZI layer receives for these observations (all T steps stacked)."""
@@ -231,43 +247,61 @@ class PhotonicSNNTD3(TD3):
 
     # --- persistence --------------------------------------------------------------------------------------
 
+    def get_parameters(self) -> dict[str, dict]:
+        """SB3's parameters of the software network (what ``save`` writes), chip module or not."""
+        if not isinstance(self.policy, SpikingTD3Policy):
+            return super().get_parameters()
+        with self.software_path(keep_phase_layer=False):
+            return super().get_parameters()
+
+    def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: Any = "auto") -> None:
+        """SB3's, into the software network; a static or live chip module is rebuilt on top (same
+        calibration, the new bias), a phase layer stays.  Map again if the new weights need it."""
+        layer = self.policy.actor.mzi_layer if isinstance(self.policy, SpikingTD3Policy) else None
+        if layer is None or isinstance(layer, nn.Linear):  # no chip module in the slot (as during load)
+            super().set_parameters(load_path_or_dict, exact_match, device)
+            return
+        mode = self.hardware_mode
+        with self.software_path(keep_phase_layer=False):
+            super().set_parameters(load_path_or_dict, exact_match, device)
+        if mode in ("static", "live"):
+            self.install_hardware(self.hardware_layer(mode))
+
     def _excluded_save_params(self) -> list[str]:
         return [*super()._excluded_save_params(), "calibration", "backend", "mzi_optimizer", "_fast"]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
-        """SB3's save with the software network in ``policy.pth`` and the chip state beside it."""
+        """SB3's save, with the software network in ``policy.pth``, the chip state and a JSON description
+        (for ``load(safe=True)``) beside it, written whole or not at all (:func:`persistence.save`)."""
         if not isinstance(path, str | pathlib.Path):
             raise ValueError("PhotonicSNNTD3.save needs a file path (the hardware entries are appended)")
-        if not isinstance(self.policy, SpikingTD3Policy):
-            super().save(path, *args, **kwargs)
-            return
-        layer = self.policy.actor.mzi_layer
-        with self.software_path(keep_phase_layer=False):
-            super().save(path, *args, **kwargs)
-        installed = self.hardware_mode is not None and layer is not None and not isinstance(layer, nn.Linear)
-        state, arrays = persistence.hardware_state(self, layer if installed else None)
-        if state:
-            persistence.write(persistence.zip_path(path, for_reading=False), state, arrays)
+        persistence.save(self, path, lambda p: super(PhotonicSNNTD3, self).save(p, *args, **kwargs))
 
     @classmethod
-    def load(
-        cls, path: str | pathlib.Path, *args: Any, backend: PhotonicBackend | None = None, **kwargs: Any
-    ):  # type: ignore[override]
-        """SB3's load, then the chip state (:func:`~sb3_photonic_snn.persistence.restore_hardware`)."""
-        model = super().load(path, *args, **kwargs)
+    def load(  # type: ignore[override]
+        cls,
+        path: str | pathlib.Path,
+        env: Any = None,
+        device: th.device | str = "auto",
+        *args: Any,
+        backend: PhotonicBackend | None = None,
+        safe: bool = False,
+        **kwargs: Any,
+    ) -> PhotonicSNNTD3:
+        """SB3's load, then the chip state (:func:`~sb3_photonic_snn.persistence.restore_hardware`).
+
+        SB3's format unpickles the zip's ``data`` entry: load only files you trust.  ``safe=True`` reads
+        nothing pickled (:mod:`~sb3_photonic_snn.safe_zip`) and refuses files it cannot rebuild."""
         zpath = persistence.zip_path(path, for_reading=True) if isinstance(path, str | pathlib.Path) else None
-        found = persistence.read(zpath) if zpath is not None else None
-        mode = getattr(model, "hardware_mode", None)
-        model.hardware_mode = None
-        model.calibration, model.backend, model.mzi_optimizer = None, None, None
-        if found is None:
-            if mode is not None:
-                raise ValueError(
-                    f"{zpath}: hardware entry '{persistence.STATE}' is missing (mode was {mode!r})"
-                )
-            return model
         try:
-            persistence.restore_hardware(model, *found, backend)
-        except KeyError as err:
-            raise ValueError(f"{zpath}: hardware entry '{persistence.STATE}' lacks {err}") from err
+            if safe:
+                if zpath is None or args or kwargs:
+                    raise ValueError("load(safe=True) takes a file path, env and device only")
+                model = safe_zip.load_safe(cls, zpath, env=env, device=device)
+            else:
+                model = super().load(path, env, device, *args, **kwargs)
+        except persistence.FILE_ERRORS as err:  # SB3 fails on a broken file in many ways: name the file
+            raise persistence.ModelFileError.of(path, err) from err
+        if zpath is not None:
+            persistence.attach_hardware(model, zpath, backend)
         return model

@@ -1,6 +1,7 @@
 """train and evaluate end to end in subprocesses with tiny budgets, and every error's exit code."""
 
 import json
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -52,6 +53,7 @@ def trained(tmp_path_factory) -> Path:
         "3",
         "--save-freq",
         "500",
+        "--save-replay-buffer",
         "--tensorboard-log",
         str(logs / "tb"),
         *TINY,
@@ -84,6 +86,10 @@ def test_train_writes_the_zoo_layout(trained):
     config = yaml.safe_load((trained / "config.yml").read_text())
     assert config["policy_kwargs"]["time_steps"] == 1 and config["hardware"]["finetune_steps"] == 200
     assert list(trained.glob("rl_model_*_steps.zip")) and list(trained.glob("*replay_buffer*.pkl"))
+    assert summary["status"] == "complete" and (trained / "Pendulum-v1_pretrained.zip").is_file()
+    command = (trained / "command.txt").read_text()
+    assert shlex.split(command)[:3] == ["python", "-m", "sb3_photonic_snn.train"]
+    assert "hardware.calibration:dict(iterations=20)" in shlex.split(command)  # quoted, pastes back
     tb = list((trained.parent.parent / "tb").rglob("events.out.tfevents*"))
     assert tb, "no TensorBoard events"
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -110,7 +116,8 @@ def test_continue_training_from_checkpoint(trained, tmp_path):
         *QUIET,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "replay buffer" in done.stdout
+    steps = ckpt.name.split("_")[2]
+    assert f"with its replay buffer rl_model_replay_buffer_{steps}_steps.pkl" in done.stdout
 
 
 def test_evaluate_report(trained, tmp_path):

@@ -249,3 +249,30 @@ def test_nothing_to_map_without_hidden_to_hidden_layer():
     with pytest.warns(UserWarning, match="no hidden-to-hidden layer"):
         m.learn(60, callback=cb)
     assert m.calibration is None and cb.fired_at == 0
+
+
+def test_get_and_set_parameters_round_trip_on_the_chip(tmp_path):
+    m = model()
+    m.learn(150, callback=HybridFineTuneCallback(SimulatedChip("paper", 8, "typical", seed=1), **FAST))
+    assert m.hardware_mode == "static"
+    params = m.get_parameters()
+    software = model()  # the same network, never on a chip: SB3's keys
+    assert {k: set(v) for k, v in params.items()} == {k: set(v) for k, v in software.get_parameters().items()}
+    states = collect_states(m, "Pendulum-v1", 20)
+    with m.software_path():
+        expected_software = m.predict(states, deterministic=True)[0]
+    expected_chip = m.predict(states, deterministic=True)[0]
+    other = model()
+    other.map_to_chip(SimulatedChip("paper", 8, "typical", seed=1), install="static", iterations=2)
+    other.calibration = m.calibration  # the same chip state, so the chip path must agree too
+    other.set_parameters(params)
+    assert other.hardware_mode == "static"
+    np.testing.assert_array_equal(other.predict(states, deterministic=True)[0], expected_chip)
+    with other.software_path():
+        np.testing.assert_array_equal(other.predict(states, deterministic=True)[0], expected_software)
+    m.save(tmp_path / "m.zip")
+    third = model()
+    third.map_to_chip(SimulatedChip("paper", 8, "typical", seed=1), install="static", iterations=2)
+    third.calibration = m.calibration
+    third.set_parameters(str(tmp_path / "m.zip"))
+    np.testing.assert_array_equal(third.predict(states, deterministic=True)[0], expected_chip)

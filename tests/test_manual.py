@@ -146,3 +146,25 @@ def test_rollout_forward_on_arrays_matches_the_torch_pass(policy_class):
         expected = ours.forward(obs)
     got = np.concatenate([ours.forward_numpy(o[None].numpy().astype(np.float64)) for o in obs])
     np.testing.assert_allclose(got, expected.numpy(), rtol=1e-5, atol=1e-6)
+
+
+def test_spiking_actor_pass_trains_a_phase_layer_as_autograd_does():
+    """Hardware-aware training on the fast path: dL/dW from the hand-written pass, pushed once through
+    the mesh model, gives autograd's phase, gain and bias gradients; the weight follows every change."""
+    from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+    from sb3_photonic_snn.photonics import Topology
+
+    th.manual_seed(5)
+    policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=4)
+    weight, bias = policy.actor.mzi_layer_weight()
+    layer = PhaseMZILayer.from_weight(Topology.build("paper", 16), weight.double().numpy(), bias.numpy())
+    policy.actor.set_mzi_layer(layer)
+    _compare_actor(policy.actor)
+    ours = passes.actor_pass(policy.actor)
+    with th.no_grad():
+        layer.phases.add_(0.3)  # an optimizer step moves the phases in place
+        obs = _batch()[0]
+        th.testing.assert_close(ours.forward(obs), policy.actor(obs), rtol=0, atol=0)
+        np.testing.assert_allclose(
+            ours.forward_numpy(obs[:1].numpy()), policy.actor(obs[:1]).numpy(), atol=1e-6
+        )

@@ -114,7 +114,9 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
 
 
 @pytest.mark.parametrize(
-    "n_envs, memory", [(1, False), (2, False), (1, True)], ids=["one-env", "two-envs", "optimize-memory"]
+    "n_envs, memory",
+    [(1, False), (2, False), (1, True), (2, True)],
+    ids=["one-env", "two-envs", "optimize-memory", "two-envs-optimize-memory"],
 )
 def test_fast_sampler_draws_what_sb3_draws(n_envs, memory):
     from stable_baselines3.common.env_util import make_vec_env
@@ -129,8 +131,9 @@ def test_fast_sampler_draws_what_sb3_draws(n_envs, memory):
     model.learn(400 * n_envs)  # a full (wrapped) buffer with optimize_memory_usage
     buffer = model.replay_buffer
     np.random.seed(7)
-    ref = buffer.sample(32)
+    ref = buffer.sample(4096)  # enough draws to meet the few timeout rows (episodes of 200 steps)
     np.random.seed(7)
-    got = kernels.sample(buffer, 32)
+    got = kernels.sample(buffer, 4096)
+    assert memory or buffer.timeouts.any()  # timeouts are not kept with optimize_memory_usage
     for field in ("observations", "actions", "next_observations", "dones", "rewards"):
         th.testing.assert_close(getattr(got, field), getattr(ref, field).float(), rtol=0, atol=0)

@@ -10,9 +10,15 @@ Nothing in this package imports RL code.
 """
 
 from sb3_photonic_snn.calibration.characterization import ATTEMPTS, Characterization, characterize_offsets
-from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
-from sb3_photonic_snn.calibration.result import CalibrationResult
-from sb3_photonic_snn.calibration.settings import INITS, OBJECTIVES, PROBES, CalibrationSettings
+from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, ReadingError
+from sb3_photonic_snn.calibration.result import CalibrationFailed, CalibrationResult
+from sb3_photonic_snn.calibration.settings import (
+    INITS,
+    OBJECTIVES,
+    PROBES,
+    CalibrationSettings,
+    check_calibration_kwargs,
+)
 from sb3_photonic_snn.calibration.spgd import spgd_calibrate
 
 __all__ = [
@@ -21,11 +27,14 @@ __all__ = [
     "OBJECTIVES",
     "PERIOD",
     "PROBES",
+    "CalibrationFailed",
     "CalibrationResult",
     "CalibrationSettings",
     "Characterization",
     "Coordinates",
     "Meter",
+    "ReadingError",
     "characterize_offsets",
+    "check_calibration_kwargs",
     "spgd_calibrate",
 ]

@@ -19,6 +19,10 @@ from sb3_photonic_snn.photonics.programming import cosine_similarity
 PERIOD = 4 * math.pi  # one full turn of an MZI's rotation angle theta/2
 
 
+class ReadingError(ValueError):
+    """The chip answered a measurement with readings that cannot be used."""
+
+
 class Meter:
     """Programs voltages and reads the chip's answer to a fixed set of inputs (the unit vectors by
     default), counting measurements; with a ``target`` it also scores the reading against it."""
@@ -33,10 +37,17 @@ class Meter:
         self.count = 0
 
     def readout(self, voltages: np.ndarray) -> np.ndarray:
-        """The readings ``(k, n_outputs)`` for the inputs at these voltages."""
+        """The readings ``(k, n_outputs)`` for the inputs at these voltages; :class:`ReadingError` when
+        the backend answers with the wrong shape or with non-finite values."""
         self.backend.set_voltages(voltages)
         y = np.asarray(self.backend.measure(self.inputs), dtype=np.float64)
         self.count += self.inputs.shape[0]
+        expected = (self.inputs.shape[0], self.backend.n_outputs)
+        if y.shape != expected:
+            raise ReadingError(f"the backend returned readings of shape {y.shape}, expected {expected}")
+        if not np.all(np.isfinite(y)):
+            bad = int(np.sum(~np.isfinite(y)))
+            raise ReadingError(f"the backend returned non-finite readings ({bad} of {y.size} values)")
         return y
 
     def cosine(self, voltages: np.ndarray) -> tuple[float, np.ndarray]:

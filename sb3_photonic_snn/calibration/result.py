@@ -11,6 +11,14 @@ from typing import Any
 import numpy as np
 
 
+class CalibrationFailed(ValueError):
+    """A calibration that must not go on the chip; ``result`` is what it produced."""
+
+    def __init__(self, message: str, result: CalibrationResult) -> None:
+        super().__init__(message)
+        self.result = result
+
+
 @dataclass
 class CalibrationResult:
     """What a calibration produced; ``save``/``load`` use CSV, JSON and .npy only."""
@@ -28,6 +36,19 @@ class CalibrationResult:
     backend: dict[str, Any]
     settings: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
+
+    def problem(self, min_cosine: float | None = None) -> str | None:
+        """Why this result must not be installed on a chip, or None when it may: the backend failed,
+        the matrix is not finite or all zeros, or the cosine is not above ``min_cosine`` (if given)."""
+        if self.error is not None:
+            return f"the calibration failed: {self.error}"
+        if not (np.isfinite(self.cosine) and np.all(np.isfinite(self.equivalent))):
+            return "the calibration produced a non-finite matrix"
+        if not np.any(self.equivalent):
+            return "the calibration measured an all-zero matrix (is the chip's light on?)"
+        if min_cosine is not None and not self.cosine > min_cosine:
+            return f"the calibration reached cosine {self.cosine:.4f}, not above the required {min_cosine}"
+        return None
 
     @property
     def nmse(self) -> float:

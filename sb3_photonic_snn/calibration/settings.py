@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -54,8 +55,18 @@ class CalibrationSettings:
         """ValueError for any setting out of its domain (after :meth:`resolve`)."""
         if not (_is_int(self.iterations) and self.iterations >= 1):
             raise ValueError(f"iterations must be an int >= 1, got {self.iterations!r}")
-        if not self.delta > 0 or not self.gain > 0:
-            raise ValueError(f"delta and gain must be > 0, got delta={self.delta}, gain={self.gain}")
+        if not (_positive(self.delta) and _positive(self.gain)):
+            raise ValueError(
+                f"delta and gain must be finite and > 0, got delta={self.delta}, gain={self.gain}"
+            )
+        if not (_is_int(self.sweeps) and self.sweeps >= 0):
+            raise ValueError(f"sweeps must be an int >= 0, got {self.sweeps!r}")
+        if not (_is_int(self.sweep_points) and self.sweep_points >= 5):
+            raise ValueError(f"sweep_points must be an int >= 5 (two harmonics), got {self.sweep_points!r}")
+        if self.tol is not None and not _positive(self.tol):
+            raise ValueError(f"tol must be None or a finite number > 0, got {self.tol!r}")
+        if not _is_int(self.seed):
+            raise ValueError(f"seed must be an int, got {self.seed!r}")
         if self.probe not in PROBES:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {PROBES}")
         if self.init not in (*INITS, "explicit"):
@@ -77,6 +88,14 @@ class CalibrationSettings:
         """The JSON-ready record kept in a :class:`CalibrationResult`."""
         record = dataclasses.asdict(self)
         return {**record, "characterization_measurements": characterization_measurements, "units": units}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, int | float | np.number) and not isinstance(value, bool)
+
+
+def _positive(value: Any) -> bool:
+    return _is_number(value) and 0 < value < math.inf
 
 
 def _is_int(value: Any) -> bool:
@@ -115,3 +134,31 @@ def check_inputs(
             raise ValueError(f"probe_inputs must be a finite (k, {backend.n_inputs}) array, got {x.shape}")
     if not isinstance(init, str) and np.asarray(init).shape != (backend.n_controls,):
         raise ValueError(f"explicit init needs {backend.n_controls} voltages, got {np.asarray(init).shape}")
+
+
+MAPPING_KEYS = ("min_cosine", "probe_states")  # taken by map_to_chip, not by spgd_calibrate
+
+
+def check_calibration_kwargs(kwargs: dict[str, Any], phase_start: bool = False) -> None:
+    """ValueError for a key that neither ``spgd_calibrate`` nor ``map_to_chip`` takes, or for a value
+    out of its domain, before any measurement.  ``phase_start``: the model will start from a phase
+    layer's trained phases (so no ``init`` is needed for an offset table)."""
+    fields = {f.name for f in dataclasses.fields(CalibrationSettings)}
+    allowed = fields | {"offsets", "probe_inputs", "phase_law", "topology"} | set(MAPPING_KEYS)
+    unknown = sorted(set(kwargs) - allowed)
+    if unknown:
+        raise ValueError(f"unknown calibration setting(s) {unknown}; known: {sorted(allowed)}")
+    given = {k: v for k, v in kwargs.items() if k in fields}
+    if not isinstance(given.get("init", "random"), str) or (phase_start and "init" not in given):
+        given["init"] = "explicit"
+    offsets = kwargs.get("offsets")
+    settings = CalibrationSettings(**given).resolve(has_table=offsets is not None)
+    if not (phase_start and isinstance(offsets, str) and offsets == "characterize"):
+        check_offsets(offsets, settings.init)
+    settings.check()
+    min_cosine = kwargs.get("min_cosine")
+    if min_cosine is not None and not (_is_number(min_cosine) and -1 <= min_cosine < 1):
+        raise ValueError(f"min_cosine must be None or a number in [-1, 1), got {min_cosine!r}")
+    probe_states = kwargs.get("probe_states", 256)
+    if not (_is_int(probe_states) and probe_states >= 1):
+        raise ValueError(f"probe_states must be an int >= 1, got {probe_states!r}")

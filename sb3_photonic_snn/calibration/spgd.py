@@ -25,6 +25,7 @@ from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
 from sb3_photonic_snn.calibration.result import CalibrationResult
 from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inputs, check_offsets
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.photonics.backend_checker import check_backend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
@@ -78,6 +79,7 @@ def spgd_calibrate(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
         sweeps, sweep_points, newton, optimizer, tol, seed,
     ).resolve(has_table=offsets is not None)  # fmt: skip
+    check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
     settings.check()
     check_inputs(backend, target, probe_inputs if probe == "data" else None, settings, init)

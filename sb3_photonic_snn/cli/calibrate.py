@@ -28,7 +28,7 @@ from sb3_photonic_snn.calibration import (
     characterize_offsets,
     spgd_calibrate,
 )
-from sb3_photonic_snn.cli.common import run_cli
+from sb3_photonic_snn.cli.common import run_cli, writable_folder
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip
 
 
@@ -64,12 +64,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def _load_matrix(path: str, what: str) -> np.ndarray:
+    """A finite real array from a ``.npy`` file; ``.npz`` archives, complex and object arrays refused."""
     if not Path(path).is_file():
         raise ValueError(f"{what} file not found: {path}")
     try:
-        return np.load(path, allow_pickle=False)
-    except (ValueError, OSError) as err:
+        array = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as err:
         raise ValueError(f"cannot read {what} file {path} as .npy: {err}") from err
+    if not isinstance(array, np.ndarray):  # np.load gives an archive for .npz
+        array.close()
+        raise ValueError(f"{what} file {path} is an .npz archive; save the one array with np.save (.npy)")
+    if np.iscomplexobj(array):
+        raise ValueError(f"{what} in {path} are complex; the chip realizes real matrices")
+    if array.dtype.kind not in "fiub" or not np.all(np.isfinite(array)):
+        raise ValueError(f"{what} in {path} must be finite real numbers, got dtype {array.dtype}")
+    return array.astype(np.float64)
 
 
 def _characterize(chip: SimulatedChip, seed: int) -> Characterization:
@@ -86,6 +95,7 @@ def _characterize(chip: SimulatedChip, seed: int) -> Characterization:
 def run(args: argparse.Namespace) -> CalibrationResult:
     from sb3_photonic_snn.cli.plots import similarity_curve
 
+    writable_folder(args.out)  # before the work, not after it
     w = _load_matrix(args.weights, "weights")
     if w.ndim != 2 or w.shape[0] != w.shape[1]:
         raise ValueError(f"weights must be a square matrix, got shape {w.shape}")

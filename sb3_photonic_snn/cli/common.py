@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -20,6 +21,19 @@ def check_env_id(env_id: str) -> None:
         gym.spec(env_id)
     except gym.error.Error as err:
         raise ConfigError(f"unknown env id {env_id!r}: {err}") from err
+
+
+def writable_folder(path: str | Path) -> Path:
+    """``path`` as a folder that exists and takes files, checked before any work is spent."""
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = folder / ".write-check"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as err:
+        raise ConfigError(f"cannot write to {folder}: {err.strerror or err}") from err
+    return folder
 
 
 def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) -> tuple[int, Any]:

@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import zipfile
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from sb3_photonic_snn.cli.common import check_env_id, run_cli
+from sb3_photonic_snn.cli.common import check_env_id, run_cli, writable_folder
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.report import markdown
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, EnergySpec, SimulatedChip, estimate
@@ -40,17 +39,20 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--preset", default="typical", choices=PRESETS, help="for a model without calibration")
     p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations when mapping here")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--safe", action="store_true", help="load without unpickling (files saved by this version)"
+    )
     return p.parse_args(argv)
 
 
-def load_model(path: str) -> PhotonicSNNTD3:
+def load_model(path: str, safe: bool = False) -> PhotonicSNNTD3:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"model file not found: {path}")
     try:
-        return PhotonicSNNTD3.load(p)
-    except (zipfile.BadZipFile, KeyError, EOFError, RuntimeError, ValueError) as err:
-        raise ConfigError(f"cannot load model {path}: {err}") from err
+        return PhotonicSNNTD3.load(p, safe=safe)
+    except ValueError as err:  # the messages name the file and the entry
+        raise ConfigError(f"cannot load model: {err}") from err
 
 
 def resolve_env(model: PhotonicSNNTD3, env_arg: str | None) -> str:
@@ -85,11 +87,10 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.episodes < 1 or args.states < 1:
         raise ConfigError("--episodes and --states must be >= 1")
-    model = load_model(args.model)
+    out = writable_folder(args.out)
+    model = load_model(args.model, safe=args.safe)
     env_id = resolve_env(model, args.env)
     ensure_calibrated(model, args)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     states = collect_states(model, env_id, args.states, seed=args.seed)
     modes = ["static", "live"] if args.hardware == "both" else [args.hardware]
     report: dict[str, Any] = {
@@ -147,7 +148,7 @@ def _compare(
 ) -> dict[str, Any]:
     from sb3_photonic_snn.evaluation import compare_actions, compare_rewards
 
-    other = load_model(path)
+    other = load_model(path, safe=args.safe)
     resolve_env(other, env_id)
     rewards = compare_rewards(other, env_id, args.episodes, seed=args.seed)
     return {

@@ -10,8 +10,10 @@ onto the simulated chip, then fine-tunes ``hardware.finetune_steps`` more with i
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import re
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -25,7 +27,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
-from sb3_photonic_snn.callbacks import HardwareEvalCallback, HybridFineTuneCallback
+from sb3_photonic_snn.callbacks import HardwareEvalCallback
+from sb3_photonic_snn.cli.checks import check_entry
 from sb3_photonic_snn.cli.common import check_env_id, run_cli
 from sb3_photonic_snn.cli.config import ConfigError, apply_overrides, load_hyperparams
 from sb3_photonic_snn.photonics import SimulatedChip
@@ -54,7 +57,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--tensorboard-log", default="", help="TensorBoard log dir")
     p.add_argument("-P", "--progress", action="store_true", help="show a progress bar")
     p.add_argument("-i", "--trained-agent", default="", help="continue training this model zip")
-    p.add_argument("--save-freq", type=int, default=-1, help="checkpoint (with replay buffer) every N steps")
+    p.add_argument("--save-freq", type=int, default=-1, help="checkpoint every N steps")
+    p.add_argument(
+        "--save-replay-buffer",
+        action="store_true",
+        help="save the replay buffer with checkpoints and at the end",
+    )
     p.add_argument("--pipeline", default="software", choices=["software", "hybrid"])
     p.add_argument("--device", default="auto")
     p.add_argument("--verbose", type=int, default=1)
@@ -62,14 +70,35 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def next_run_dir(log_folder: str, env_id: str) -> Path:
+    """``LOG_FOLDER/photonic_snn_td3/ENV_k`` for the next free k; a run started at the same moment in the
+    same folder takes the number after (mkdir is the lock)."""
     base = Path(log_folder) / ALGO
-    base.mkdir(parents=True, exist_ok=True)
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(f"cannot create the log folder {base}: {err}") from err
     taken = [
         int(m.group(1)) for d in base.iterdir() if (m := re.fullmatch(re.escape(env_id) + r"_(\d+)", d.name))
     ]
-    run = base / f"{env_id}_{max(taken, default=0) + 1}"
-    run.mkdir()
-    return run
+    for k in itertools.count(max(taken, default=0) + 1):
+        run = base / f"{env_id}_{k}"
+        try:
+            run.mkdir()
+        except FileExistsError:
+            continue
+        except OSError as err:
+            raise ConfigError(f"cannot create the run folder {run}: {err}") from err
+        return run
+    raise AssertionError("unreachable")
+
+
+def replay_buffer_for(model_path: Path) -> Path:
+    """The replay buffer saved with a model, the zoo's way: ``rl_model_replay_buffer_N_steps.pkl`` for
+    the checkpoint ``rl_model_N_steps.zip``, else ``replay_buffer.pkl`` beside the model."""
+    m = re.fullmatch(r"(.+)_(\d+)_steps\.zip", model_path.name)
+    if m:
+        return model_path.with_name(f"{m.group(1)}_replay_buffer_{m.group(2)}_steps.pkl")
+    return model_path.parent / "replay_buffer.pkl"
 
 
 def action_noise(entry: dict[str, Any], n_actions: int):
@@ -83,33 +112,45 @@ def action_noise(entry: dict[str, Any], n_actions: int):
     raise ConfigError(f"unknown noise_type {kind!r}; use 'normal', 'ornstein-uhlenbeck' or 'none'")
 
 
-def build_model(args: argparse.Namespace, entry: dict[str, Any], env, run_dir: Path) -> PhotonicSNNTD3:
+def build_model(args: argparse.Namespace, entry: dict[str, Any], env) -> PhotonicSNNTD3:
     tb = args.tensorboard_log or None
     if args.trained_agent:
-        path = Path(args.trained_agent)
-        if not path.is_file():
-            raise ConfigError(f"trained agent not found: {path}")
-        model = PhotonicSNNTD3.load(path, env=env, device=args.device, tensorboard_log=tb)
-        buffers = sorted(path.parent.glob("*replay_buffer*.pkl"), key=lambda p: p.stat().st_mtime)
-        if buffers:  # SB3's replay buffer format (its own pickle), written by --save-freq checkpoints
-            model.load_replay_buffer(buffers[-1])
-            print(f"continuing from {path} with replay buffer {buffers[-1].name}")
-        return model
+        return _resume(Path(args.trained_agent), env, args, tb)
     kwargs = {k: entry[k] for k in TD3_ARGS if k in entry}
     for k in ("buffer_size", "learning_starts", "batch_size", "gradient_steps"):
         if k in kwargs:
             kwargs[k] = int(kwargs[k])
-    return PhotonicSNNTD3(
-        entry.get("policy", "SpikingMlpPolicy"),
-        env,
-        action_noise=action_noise(entry, env.action_space.shape[0]),
-        policy_kwargs=entry.get("policy_kwargs") or None,
-        tensorboard_log=tb,
-        seed=args.seed,
-        device=args.device,
-        verbose=args.verbose,
-        **kwargs,
-    )
+    try:
+        return PhotonicSNNTD3(
+            entry.get("policy", "SpikingMlpPolicy"),
+            env,
+            action_noise=action_noise(entry, env.action_space.shape[0]),
+            policy_kwargs=entry.get("policy_kwargs") or None,
+            tensorboard_log=tb,
+            seed=args.seed,
+            device=args.device,
+            verbose=args.verbose,
+            **kwargs,
+        )
+    except TypeError as err:  # an unknown policy_kwargs key reaches a constructor
+        raise ConfigError(f"bad policy_kwargs or hyperparameter: {err}") from err
+
+
+def _resume(path: Path, env, args: argparse.Namespace, tb: str | None) -> PhotonicSNNTD3:
+    """The model to continue, with its own replay buffer if one was saved with it (and only that one)."""
+    if not path.is_file():
+        raise ConfigError(f"trained agent not found: {path}")
+    model = PhotonicSNNTD3.load(path, env=env, device=args.device, tensorboard_log=tb)
+    buffer = replay_buffer_for(path)
+    if buffer.is_file():  # SB3's replay buffer format, its own pickle: see the README's security note
+        try:
+            model.load_replay_buffer(buffer)
+        except Exception as err:
+            raise ConfigError(f"cannot read the replay buffer {buffer}: {type(err).__name__}: {err}") from err
+        print(f"continuing from {path} with its replay buffer {buffer.name}")
+    else:
+        print(f"continuing from {path} with an empty replay buffer ({buffer.name} not found)")
+    return model
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
@@ -117,23 +158,61 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     entry, note = load_hyperparams(args.env, args.yaml_file)
     print(note)
     entry = apply_overrides(entry, args.hyperparams)
+    check_entry(entry, note.split(": ", 1)[-1])
+    if args.trained_agent and not Path(args.trained_agent).is_file():
+        raise ConfigError(f"trained agent not found: {args.trained_agent}")
     run_dir = next_run_dir(args.log_folder, args.env)
-    (run_dir / "command.txt").write_text(" ".join(["python -m sb3_photonic_snn.train", *sys.argv[1:]]) + "\n")
+    try:
+        return _train(args, entry, run_dir)
+    except BaseException as err:  # an interrupt too: the folder says what happened and what it kept
+        _mark_failed(run_dir, err)
+        raise
+
+
+def _train(args: argparse.Namespace, entry: dict[str, Any], run_dir: Path) -> dict[str, Any]:
+    (run_dir / "command.txt").write_text(
+        shlex.join(["python", "-m", "sb3_photonic_snn.train", *sys.argv[1:]]) + "\n"
+    )
     (run_dir / "args.yml").write_text(yaml.safe_dump(vars(args), sort_keys=True))
     (run_dir / "config.yml").write_text(yaml.safe_dump(_plain(entry), sort_keys=True))
     n_steps = int(args.n_timesteps if args.n_timesteps > 0 else entry["n_timesteps"])
     hw = dict(entry.get("hardware") or {})
     hybrid = args.pipeline == "hybrid"
-    map_step = int(args.n_timesteps if args.n_timesteps > 0 else hw.get("map_step", n_steps))
-    total = map_step + int(hw.get("finetune_steps", 0)) if hybrid else n_steps
-
+    pretrain = (
+        int(args.n_timesteps if args.n_timesteps > 0 else hw.get("map_step", n_steps)) if hybrid else n_steps
+    )
     env = make_vec_env(args.env, n_envs=1, seed=args.seed, monitor_dir=str(run_dir))
-    model = build_model(args, entry, env, run_dir)
-    eval_env = Monitor(gym.make(args.env))
-    eval_env.reset(seed=args.seed + 1000)
+    model = build_model(args, entry, env)
     states = _probe_states(args.env, args.seed, 200)
+    callbacks = _callbacks(args, run_dir, states)
+    chip = _chip(model, hw) if hybrid else None
+    learn = dict(callback=callbacks, progress_bar=args.progress, tb_log_name=args.env)
+    t0 = time.perf_counter()
+    model.learn(pretrain, reset_num_timesteps=not args.trained_agent, **learn)
+    if chip is not None:
+        model.save(run_dir / f"{args.env}_pretrained.zip")  # a failure while mapping loses nothing
+        result = model.map_to_chip(
+            chip, install=hw.get("mode", "static"), **dict(hw.get("calibration") or {})
+        )
+        if args.verbose:
+            print(f"mapped the MZI layer: cosine {result.cosine:.4f}, {result.n_measurements} measurements")
+        mapped_at = model.num_timesteps
+        model.learn(int(hw.get("finetune_steps", 0)), reset_num_timesteps=False, **learn)
+        model.logger.record("hardware/calibration_cosine", result.cosine)  # learn() made a new logger
+        model.logger.record("hardware/calibration_measurements", result.n_measurements)
+        model.logger.dump(mapped_at)
+    wall = time.perf_counter() - t0
+    model.save(run_dir / f"{args.env}.zip")
+    if args.save_replay_buffer:
+        model.save_replay_buffer(run_dir / "replay_buffer.pkl")
+    return summarize(model, args, run_dir, states, wall, hybrid)
+
+
+def _callbacks(args: argparse.Namespace, run_dir: Path, states: np.ndarray) -> list[BaseCallback]:
     callbacks: list[BaseCallback] = []
     if args.eval_freq > 0:
+        eval_env = Monitor(gym.make(args.env))
+        eval_env.reset(seed=args.seed + 1000)
         callbacks.append(
             HardwareEvalCallback(
                 eval_env,
@@ -147,39 +226,29 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             )
         )
     if args.save_freq > 0:
+        save_buffer = args.save_replay_buffer
         callbacks.append(
-            CheckpointCallback(args.save_freq, str(run_dir), "rl_model", save_replay_buffer=True)
+            CheckpointCallback(args.save_freq, str(run_dir), "rl_model", save_replay_buffer=save_buffer)
         )
-    chip = None
-    if hybrid:
-        if not getattr(model.policy, "has_mzi_layer", False):
-            raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
-        topology = hw.get("topology", "paper")
-        if hw.get("hardware_aware") and model.hardware_mode is None:
-            model.enable_hardware_aware(topology)
-        chip = SimulatedChip(
-            topology,
-            model.policy.actor.mzi_shape[0],
-            hw.get("preset", "typical"),
-            seed=int(hw.get("chip_seed", 0)),
-        )
-        calibration = dict(hw.get("calibration") or {})
-        callbacks.append(
-            HybridFineTuneCallback(
-                chip, at_step=map_step, mode=hw.get("mode", "static"), verbose=args.verbose, **calibration
-            )
-        )
-    t0 = time.perf_counter()
-    model.learn(
-        total,
-        callback=callbacks,
-        progress_bar=args.progress,
-        tb_log_name=args.env,
-        reset_num_timesteps=not args.trained_agent,
-    )
-    wall = time.perf_counter() - t0
-    model.save(run_dir / f"{args.env}.zip")
-    return summarize(model, args, run_dir, states, wall, hybrid)
+    return callbacks
+
+
+def _chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> SimulatedChip:
+    """The simulated chip of the hybrid pipeline (hardware-aware training, if asked, starts here)."""
+    if not getattr(model.policy, "has_mzi_layer", False):
+        raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
+    topology = hw.get("topology", "paper")
+    if hw.get("hardware_aware") and model.hardware_mode is None:
+        model.enable_hardware_aware(topology)
+    n = model.policy.actor.mzi_shape[0]
+    return SimulatedChip(topology, n, hw.get("preset", "typical"), seed=int(hw.get("chip_seed", 0)))
+
+
+def _mark_failed(run_dir: Path, err: BaseException) -> None:
+    kept = sorted(p.name for p in run_dir.iterdir() if p.name != "summary.json")
+    summary = {"status": "failed", "error": f"{type(err).__name__}: {err}", "files": kept}
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(f"the run failed; {run_dir / 'summary.json'} says so and lists what it kept", file=sys.stderr)
 
 
 def _probe_states(env_id: str, seed: int, n: int) -> np.ndarray:
@@ -212,6 +281,7 @@ def summarize(
 
     rewards = compare_rewards(model, args.env, max(args.eval_episodes, 1), seed=args.seed + 3000)
     summary: dict[str, Any] = {
+        "status": "complete",
         "env": args.env,
         "pipeline": args.pipeline,
         "steps": int(model.num_timesteps),

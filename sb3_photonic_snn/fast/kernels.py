@@ -28,6 +28,7 @@ class Batch:
     next_observations: th.Tensor
     dones: th.Tensor
     rewards: th.Tensor
+    discounts: th.Tensor | None = None  # per sample, from an n-step buffer; None: gamma for all
 
 
 def mode_free(module: nn.Module) -> bool:

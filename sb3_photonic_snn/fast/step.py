@@ -36,10 +36,11 @@ class FastPath:
 
     @property
     def ok(self) -> bool:
-        """The fast update applies: asked for, no mode-dependent layers, plain twin critics."""
-        return bool(
-            self.model.fast and self.mode_free and self.twin is not None and self.twin_target is not None
-        )
+        """The fast update applies: asked for, no mode-dependent layers, plain twin critics, and
+        observations that SB3 would not preprocess (a non-image Box; others go to SB3's ``train``)."""
+        model = self.model
+        plain = self.twin is not None and self.twin_target is not None and _box(model.observation_space)
+        return bool(model.fast and self.mode_free and plain)
 
     def parameters_changed(self) -> None:
         """The actor's parameter list changed (the MZI layer was swapped)."""
@@ -68,8 +69,13 @@ class FastPath:
         batch = None if normalize is not None else kernels.sample(model.replay_buffer, batch_size)
         if batch is None:
             d = model.replay_buffer.sample(batch_size, env=normalize)
-            batch = kernels.Batch(
-                d.observations.float(), d.actions.float(), d.next_observations.float(), d.dones, d.rewards
+            batch = kernels.Batch(  # rows flat, as kernels.sample gives them (Box observations of any shape)
+                d.observations.float().flatten(1),
+                d.actions.float(),
+                d.next_observations.float().flatten(1),
+                d.dones,
+                d.rewards,
+                getattr(d, "discounts", None),  # SB3's n-step buffer discounts each sample by its own steps
             )
         return batch
 
@@ -105,7 +111,10 @@ class FastPath:
             next_actions = target_pass.forward(next_obs) if target_pass else model.actor_target(next_obs)
             next_actions = next_actions.add_(noise).clamp_(-1, 1)
             next_q = twin.target_q(th.cat([next_obs, next_actions], 1)).min(0).values
-            target_q = th.addcmul(batch.rewards, 1 - batch.dones, next_q, value=model.gamma)
+            if batch.discounts is None:
+                target_q = th.addcmul(batch.rewards, 1 - batch.dones, next_q, value=model.gamma)
+            else:  # as SB3's TD3.train writes it for an n-step buffer
+                target_q = batch.rewards + (1 - batch.dones) * batch.discounts * next_q
             critic_loss = twin.loss_and_grads(th.cat([obs, batch.actions], 1), target_q)
         kernels.adam_step(model.critic.optimizer)
         if not update_actor:
@@ -139,8 +148,7 @@ class FastPath:
     def rollout_ok(self, learning_starts: int) -> bool:
         """The fast rollout action applies: flat Box observations, after warm-up."""
         model = self.model
-        space = model.observation_space
-        simple = isinstance(space, spaces.Box) and not is_image_space(space)
+        simple = _box(model.observation_space)
         return bool(model.fast and self.mode_free and simple and model.num_timesteps >= learning_starts)
 
     def sample_action(self, action_noise: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -154,6 +162,7 @@ class FastPath:
             with th.inference_mode():
                 obs = th.as_tensor(model._last_obs, device=model.device).float()
                 scaled = (actor_pass.forward(obs) if actor_pass else model.actor(obs)).cpu().numpy()
+        scaled = scaled.reshape(-1, *model.action_space.shape)  # as predict shapes it
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
         if self.action_scale is None:  # SB3's unscale_action, with its constants computed once
@@ -168,3 +177,8 @@ class FastPath:
         return (
             model.device.type == "cpu" and model.n_envs <= 8 and getattr(actor_pass, "encoder", None) is None
         )
+
+
+def _box(space: spaces.Space) -> bool:
+    """A Box of floats that SB3 feeds to the networks as it is (no one-hot, no image scaling)."""
+    return isinstance(space, spaces.Box) and not is_image_space(space)

@@ -5,6 +5,7 @@ Nothing in this package imports RL code; a lab driver replaces :class:`Simulated
 """
 
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.photonics.backend_checker import BackendError, check_backend
 from sb3_photonic_snn.photonics.chip import PRESETS, ChipConfig, PhaseLaw, SimulatedChip
 from sb3_photonic_snn.photonics.clements import clements_decompose
 from sb3_photonic_snn.photonics.energy import EnergySpec, estimate
@@ -19,6 +20,7 @@ from sb3_photonic_snn.photonics.programming import (
 __all__ = [
     "PRESETS",
     "TOPOLOGIES",
+    "BackendError",
     "ChipConfig",
     "EnergySpec",
     "MeshLayout",
@@ -26,6 +28,7 @@ __all__ = [
     "PhotonicBackend",
     "SimulatedChip",
     "Topology",
+    "check_backend",
     "clements_decompose",
     "cosine_similarity",
     "describe_backend",

@@ -1,0 +1,86 @@
+"""Every value of a hyperparameter entry, checked before any work starts: a run fails at once with one
+line naming the key, not hours in with a traceback."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+from sb3_photonic_snn.calibration import check_calibration_kwargs
+from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES
+
+POLICIES = ("SpikingMlpPolicy", "SpikingMultiInputPolicy", "MlpPolicy", "MultiInputPolicy", "CnnPolicy")
+NOISE_TYPES = (None, "none", "normal", "ornstein-uhlenbeck")
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _whole(value: Any) -> bool:
+    """An int, or a float with an integral value (the zoo writes 1e6)."""
+    return _number(value) and float(value).is_integer()
+
+
+def _at_least(low: float, whole: bool = True) -> Callable[[Any], bool]:
+    return lambda v: (_whole(v) if whole else _number(v)) and v >= low
+
+
+def _in_unit(value: Any) -> bool:
+    return _number(value) and 0 < value <= 1
+
+
+def _train_freq(value: Any) -> bool:
+    if isinstance(value, list | tuple):
+        return len(value) == 2 and _at_least(1)(value[0]) and value[1] in ("step", "episode")
+    return _at_least(1)(value)
+
+
+TD3_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "n_timesteps": (_at_least(1), "a whole number >= 1"),
+    "learning_rate": (lambda v: _number(v) and v > 0, "a finite number > 0"),
+    "gamma": (_in_unit, "a number in (0, 1]"),
+    "tau": (_in_unit, "a number in (0, 1]"),
+    "buffer_size": (_at_least(1), "a whole number >= 1"),
+    "learning_starts": (_at_least(0), "a whole number >= 0"),
+    "batch_size": (_at_least(1), "a whole number >= 1"),
+    "train_freq": (_train_freq, "a whole number >= 1 or [n, 'step'|'episode']"),
+    "gradient_steps": (lambda v: _whole(v) and (v >= 1 or v == -1), "a whole number >= 1, or -1"),
+    "policy_delay": (_at_least(1), "a whole number >= 1"),
+    "target_policy_noise": (_at_least(0, whole=False), "a finite number >= 0"),
+    "target_noise_clip": (_at_least(0, whole=False), "a finite number >= 0"),
+    "noise_std": (_at_least(0, whole=False), "a finite number >= 0"),
+    "noise_type": (lambda v: v in NOISE_TYPES, f"one of {NOISE_TYPES[1:]}"),
+    "policy": (lambda v: v in POLICIES, f"one of {POLICIES}"),
+}
+HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "topology": (lambda v: v in TOPOLOGIES, f"one of {TOPOLOGIES}"),
+    "preset": (lambda v: v in PRESETS, f"one of {PRESETS}"),
+    "chip_seed": (_at_least(0), "a whole number >= 0"),
+    "map_step": (_at_least(0), "a whole number >= 0"),
+    "finetune_steps": (_at_least(0), "a whole number >= 0"),
+    "mode": (lambda v: v in ("static", "live"), "'static' or 'live'"),
+    "hardware_aware": (lambda v: isinstance(v, bool), "true or false"),
+}
+
+
+def check_entry(entry: dict[str, Any], where: str) -> None:
+    """ConfigError for the first value out of its domain (keys are checked by ``config.validate``)."""
+    _check_all(entry, TD3_CHECKS, "", where)
+    hardware = entry.get("hardware") or {}
+    _check_all(hardware, HARDWARE_CHECKS, "hardware.", where)
+    calibration = hardware.get("calibration") or {}
+    if not isinstance(calibration, dict):
+        raise ConfigError(f"hardware.calibration must be a mapping or a dict(...) string in {where}")
+    try:
+        check_calibration_kwargs(calibration, phase_start=bool(hardware.get("hardware_aware")))
+    except (ValueError, TypeError) as err:
+        raise ConfigError(f"hardware.calibration in {where}: {err}") from err
+
+
+def _check_all(block: dict[str, Any], checks: dict, prefix: str, where: str) -> None:
+    for key, (ok, expected) in checks.items():
+        if key in block and not ok(block[key]):
+            raise ConfigError(f"{prefix}{key} must be {expected}, got {block[key]!r} (in {where})")

@@ -1,0 +1,202 @@
+"""The command line's promise for everything a user can get wrong: one line ``error: ...`` on stderr,
+exit code 2, before any work is spent where the mistake can be seen up front, and nothing lost where it
+cannot.  In-process (``main(argv)``), so each case costs milliseconds, not an interpreter start."""
+
+from __future__ import annotations
+
+import io
+import json
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.cli import calibrate, evaluate, train
+
+QUIET = ["--eval-freq", "-1", "--verbose", "0"]
+ZOO_MODEL = Path(__file__).resolve().parents[1] / "zoo/photonic_snn_td3/Pendulum-v1_hybrid/Pendulum-v1.zip"
+
+
+def _error(capsys, main, argv: list[str]) -> str:
+    assert main(argv) == 2
+    lines = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1, lines
+    return lines[0]
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("learning_rate:abc", "learning_rate must be a finite number > 0, got 'abc'"),
+        ("learning_rate:1e999", "learning_rate must be a finite number > 0, got inf"),
+        ("gamma:abc", "gamma must be a number in (0, 1], got 'abc'"),
+        ("batch_size:0", "batch_size must be a whole number >= 1, got 0"),
+        ("buffer_size:-5", "buffer_size must be a whole number >= 1, got -5"),
+        ("buffer_size:0", "buffer_size must be a whole number >= 1, got 0"),
+        ("train_freq:[1, 'hour']", "train_freq must be"),
+        ("hardware.calibration:dict(bogus=1)", "unknown calibration setting(s) ['bogus']"),
+        ("hardware.calibration:dict(iteration=5)", "unknown calibration setting(s) ['iteration']"),
+        ("hardware.calibration:dict(iterations=0)", "iterations must be an int >= 1, got 0"),
+        (
+            "hardware.calibration:dict(init='model', offsets='table')",
+            "offsets must be an array or 'characterize'",
+        ),
+        ("hardware.mode:lve", "hardware.mode must be 'static' or 'live', got 'lve'"),
+        ("hardware.topology:mesh", "hardware.topology must be one of"),
+    ],
+)
+def test_bad_settings_fail_before_any_run_folder(capsys, tmp_path, override, message):
+    argv = ["--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path), "-params", override, *QUIET]
+    line = _error(capsys, train.main, argv)
+    assert message in line, line
+    assert not (tmp_path / "photonic_snn_td3").exists() or not any((tmp_path / "photonic_snn_td3").iterdir())
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ("dict(tau_mem=1e999)", "tau_mem must be finite"),
+        ("dict(v_threshold=1e999)", "v_threshold must be finite"),
+        ("dict(v_reset='x')", "v_reset must be a finite number"),
+        ("dict(net_arch=dict(pi=[0, 0], qf=[8]))", "net_arch must list layer sizes >= 1"),
+        ("dict(bogus=1)", "bad policy_kwargs"),
+    ],
+)
+def test_bad_policy_settings_fail_before_training(capsys, tmp_path, kwargs, message):
+    argv = ["--env", "Pendulum-v1", "-n", "100000", "-f", str(tmp_path), "-params", f"policy_kwargs:{kwargs}"]
+    line = _error(capsys, train.main, [*argv, *QUIET])
+    assert message in line, line
+    (run,) = (tmp_path / "photonic_snn_td3").iterdir()
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["status"] == "failed" and message.split()[0] in summary["error"]
+    assert not (run / "Pendulum-v1.zip").exists()  # it failed before the first step
+
+
+def test_a_failed_mapping_keeps_the_pretrained_model(capsys, tmp_path):
+    argv = ["--env", "Pendulum-v1", "--pipeline", "hybrid", "-n", "150", "-f", str(tmp_path), *QUIET]
+    params = ["-params", "learning_starts:100", "hardware.calibration:dict(iterations=2, min_cosine=0.9999)"]
+    line = _error(capsys, train.main, [*argv, *params])
+    assert "the calibration reached cosine" in line and "not above the required 0.9999" in line
+    run = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
+    pretrained = PhotonicSNNTD3.load(run / "Pendulum-v1_pretrained.zip")
+    assert pretrained.num_timesteps == 150 and pretrained.hardware_mode is None
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["status"] == "failed" and "Pendulum-v1_pretrained.zip" in summary["files"]
+
+
+def test_run_folders_are_taken_one_at_a_time(tmp_path, monkeypatch):
+    base = tmp_path / "photonic_snn_td3"
+    (base / "Pendulum-v1_1").mkdir(parents=True)
+    (base / "Pendulum-v1_2").mkdir()
+    monkeypatch.setattr(Path, "iterdir", lambda self: iter([]))  # a listing taken before the others started
+    assert train.next_run_dir(str(tmp_path), "Pendulum-v1") == base / "Pendulum-v1_3"
+
+
+def test_resume_loads_only_the_checkpoints_own_buffer(capsys, tmp_path):
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, seed=0)
+    model.learn(120)
+    model.save(tmp_path / "rl_model_500_steps.zip")
+    model.learn(30, reset_num_timesteps=False)
+    model.save_replay_buffer(tmp_path / "rl_model_replay_buffer_1500_steps.pkl")  # another checkpoint's
+    (tmp_path / "stray_replay_buffer.pkl").write_bytes(b"not a pickle")
+    argv = [
+        "--env",
+        "Pendulum-v1",
+        "-i",
+        str(tmp_path / "rl_model_500_steps.zip"),
+        "-n",
+        "10",
+        "-f",
+        str(tmp_path),
+    ]
+    assert train.main([*argv, *QUIET]) == 0
+    assert "empty replay buffer (rl_model_replay_buffer_500_steps.pkl not found)" in capsys.readouterr().out
+    own = tmp_path / "rl_model_replay_buffer_500_steps.pkl"
+    own.write_bytes(b"\x80\x04\x95 truncated")
+    assert "cannot read the replay buffer" in _error(capsys, train.main, [*argv, *QUIET])
+    assert "trained agent not found" in _error(
+        capsys, train.main, ["--env", "Pendulum-v1", "-i", "no.zip", *QUIET]
+    )
+
+
+def _rewrite(src: Path, dst: Path, drop: str | None = None, replace: dict | None = None) -> Path:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            if item.filename != drop:
+                zout.writestr(item, (replace or {}).get(item.filename, zin.read(item.filename)))
+    return dst
+
+
+def _npy(array: np.ndarray) -> bytes:
+    buf = io.BytesIO()
+    np.save(buf, array)
+    return buf.getvalue()
+
+
+BROKEN = {  # file name: (entry dropped or replaced, its new bytes, what the message must say)
+    "nodata.zip": ("data", None, "not a readable model zip"),
+    "pth.zip": ("policy.pth", b"garbage" * 9, "not a readable model zip (UnpicklingError"),
+    "state.zip": (
+        "hardware/state.json",
+        b"[1, 2, 3]",
+        "'hardware/state.json' is corrupt: expected a JSON object",
+    ),
+    "eq.zip": (
+        "hardware/equivalent.npy",
+        np.zeros((3, 3)),
+        "'hardware/equivalent.npy' has shape (3, 3), but",
+    ),
+    "nan.zip": ("hardware/equivalent.npy", np.full((16, 16), np.nan), "must hold finite real numbers"),
+    "v.zip": ("hardware/voltages.npy", np.full(152, 1e9), "'hardware/voltages.npy' does not fit the chip"),
+}
+
+
+def test_broken_model_files_are_named(capsys, tmp_path):
+    data = ZOO_MODEL.read_bytes()
+    (tmp_path / "truncated.zip").write_bytes(data[: len(data) // 2])
+    cases = {"truncated.zip": "not a readable model zip"}
+    for name, (entry, value, message) in BROKEN.items():
+        new = value if value is None or isinstance(value, bytes) else _npy(value)
+        _rewrite(
+            ZOO_MODEL, tmp_path / name, **({"drop": entry} if new is None else {"replace": {entry: new}})
+        )
+        cases[name] = message
+    for name, message in cases.items():
+        line = _error(capsys, evaluate.main, ["--model", str(tmp_path / name), "--out", str(tmp_path / "r")])
+        assert message in line and name in line, (name, line)
+
+
+def test_outputs_that_cannot_be_written_fail_first(capsys, tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    weights = tmp_path / "w.npy"
+    np.save(weights, np.eye(4))
+    out = str(blocker / "below")
+    assert "cannot write to" in _error(capsys, calibrate.main, ["--weights", str(weights), "--out", out])
+    assert "cannot write to" in _error(capsys, evaluate.main, ["--model", str(ZOO_MODEL), "--out", out])
+    assert "cannot create the log folder" in _error(capsys, train.main, ["--env", "Pendulum-v1", "-f", out])
+
+
+def test_calibrate_refuses_complex_and_npz_weights(capsys, tmp_path):
+    np.save(tmp_path / "c.npy", np.eye(4) * (1 + 1j))
+    np.savez(tmp_path / "w.npz", w=np.eye(4))
+    out = ["--out", str(tmp_path / "o")]
+    assert "complex" in _error(capsys, calibrate.main, ["--weights", str(tmp_path / "c.npy"), *out])
+    assert ".npz archive" in _error(capsys, calibrate.main, ["--weights", str(tmp_path / "w.npz"), *out])
+
+
+def test_an_atomic_save_leaves_no_broken_zip(tmp_path, monkeypatch):
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0)
+    model.save(tmp_path / "m.zip")
+    before = (tmp_path / "m.zip").read_bytes()
+    from sb3_photonic_snn import persistence
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(persistence, "hardware_state", full_disk)  # fails after SB3 wrote its part
+    with pytest.raises(OSError, match="No space left"):
+        model.save(tmp_path / "m.zip")
+    assert (tmp_path / "m.zip").read_bytes() == before and list(tmp_path.iterdir()) == [tmp_path / "m.zip"]

@@ -1,0 +1,168 @@
+"""A chip that fails: readings that cannot be used are errors, a failed calibration is never installed,
+and a user-written backend is checked against the protocol before any work."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+from torch import nn
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.calibration import CalibrationFailed, spgd_calibrate
+from sb3_photonic_snn.callbacks import HybridFineTuneCallback
+from sb3_photonic_snn.photonics import BackendError, SimulatedChip, check_backend
+
+KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
+
+
+class MatrixBackend:
+    """A backend written from the protocol alone: ``W(v) = A * cos(pi v / span)`` per column."""
+
+    def __init__(self, n: int = 4, span: float = 5.0) -> None:
+        self.n_inputs = self.n_outputs = n
+        self.n_controls = n
+        self.span = span
+        self._v = np.zeros(n)
+        self.a = np.random.default_rng(0).normal(size=(n, n))
+
+    @property
+    def voltage_bounds(self):
+        return np.zeros(self.n_controls), np.full(self.n_controls, self.span)
+
+    def set_voltages(self, v):
+        v = np.asarray(v, dtype=np.float64)
+        lo, hi = self.voltage_bounds
+        if v.shape != (self.n_controls,) or np.any(v < lo) or np.any(v > hi):
+            raise ValueError("voltages out of bounds")
+        self._v = v.copy()
+
+    def get_voltages(self):
+        return self._v.copy()
+
+    def measure(self, x):
+        return np.asarray(x) @ (self.a * np.cos(np.pi * self._v / self.span)).T
+
+
+class Broken(SimulatedChip):
+    """A simulated chip whose readings go bad: 'nan', 'inf' or 'shape'."""
+
+    def __init__(self, fault: str, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.fault = fault
+
+    def measure(self, x):
+        y = super().measure(x)
+        if self.fault == "shape":
+            return y[:, :-1]
+        if self.fault == "zero":  # a dark chip: valid readings, no light
+            return np.zeros_like(y)
+        y[0, 0] = np.nan if self.fault == "nan" else np.inf
+        return y
+
+
+@pytest.mark.parametrize(
+    "fault, message",
+    [
+        ("nan", "non-finite readings"),
+        ("inf", "non-finite readings"),
+        ("shape", r"shape \(8, 7\), expected \(8, 8\)"),
+    ],
+)
+def test_bad_readings_are_recorded_as_errors(fault, message):
+    chip = Broken(fault, "paper", 8, "ideal")
+    result = spgd_calibrate(chip, np.eye(8), iterations=3)
+    assert result.error is not None and "ReadingError: the backend returned" in result.error
+    assert re.search(message, result.error)
+    assert "voltages must be finite" not in result.error
+    assert np.isnan(result.cosine) and result.n_measurements == 8  # the first reading already failed
+    assert result.problem() is not None
+
+
+def test_a_failed_calibration_is_never_installed():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    with pytest.raises(CalibrationFailed, match="non-finite readings") as info:
+        model.map_to_chip(Broken("nan", "paper", 8, "ideal"), install="static", iterations=3)
+    assert np.isnan(info.value.result.cosine)
+    assert model.calibration is None and model.backend is None and model.hardware_mode is None
+    with pytest.raises(CalibrationFailed, match="non-finite readings"):
+        model.learn(60, callback=HybridFineTuneCallback(Broken("nan", "paper", 8, "ideal"), iterations=3))
+    assert isinstance(model.policy.actor.mzi_layer, nn.Linear) and model.hardware_mode is None
+
+
+def test_an_all_zero_chip_is_never_installed():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    with pytest.raises(CalibrationFailed, match="all-zero matrix"):
+        model.map_to_chip(Broken("zero", "paper", 8, "ideal"), install="static", iterations=3)
+    assert model.hardware_mode is None and model.calibration is None
+
+
+def test_a_calibration_below_the_threshold_is_refused():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    chip = SimulatedChip("paper", 8, "typical", seed=0)
+    with pytest.raises(CalibrationFailed, match=r"reached cosine 0\.\d+, not above the required 0\.999"):
+        model.map_to_chip(chip, install="static", iterations=2, min_cosine=0.999)
+    assert model.calibration is None and model.hardware_mode is None
+    result = model.map_to_chip(chip, install="static", iterations=2)  # no threshold by default
+    assert model.calibration is result and model.hardware_mode == "static"
+
+
+def test_check_backend_accepts_a_protocol_backend_and_leaves_its_voltages():
+    backend = MatrixBackend()
+    backend.set_voltages(np.full(4, 1.25))
+    check_backend(backend)
+    np.testing.assert_array_equal(backend.get_voltages(), np.full(4, 1.25))
+    check_backend(SimulatedChip("paper", 4, "typical"))
+
+
+class Clamping(MatrixBackend):
+    def set_voltages(self, v):
+        lo, hi = self.voltage_bounds
+        self._v = np.clip(np.asarray(v, dtype=np.float64), lo, hi)
+
+
+class Forgetful(MatrixBackend):
+    def get_voltages(self):
+        return np.zeros(self.n_controls)
+
+
+class WrongShape(MatrixBackend):
+    def measure(self, x):
+        return super().measure(x)[:, :2]
+
+
+class NaNs(MatrixBackend):
+    def measure(self, x):
+        return super().measure(x) * np.nan
+
+
+class BadBounds(MatrixBackend):
+    @property
+    def voltage_bounds(self):
+        return np.zeros(self.n_controls), np.zeros(self.n_controls)
+
+
+@pytest.mark.parametrize(
+    "backend, message",
+    [
+        (Clamping(), "set_voltages accepted voltages above the upper bound"),
+        (Forgetful(), "get_voltages does not return the voltages just set"),
+        (WrongShape(), r"measure of 4 inputs returned shape \(4, 2\), not \(4, 4\)"),
+        (NaNs(), "measure returned non-finite readings"),
+        (BadBounds(), "low < high for every control"),
+        (object(), "lacks protocol member"),
+    ],
+)
+def test_check_backend_names_what_is_wrong(backend, message):
+    with pytest.raises(BackendError, match=message):
+        check_backend(backend)
+
+
+def test_calibration_and_callbacks_check_the_backend_first():
+    with pytest.raises(BackendError, match="set_voltages accepted"):
+        spgd_calibrate(Clamping(), np.eye(4), iterations=2)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    with pytest.raises(BackendError, match="set_voltages accepted"):
+        model.learn(10, callback=HybridFineTuneCallback(Clamping(8), at_step=5, iterations=2))
+    assert model.num_timesteps == 0  # refused before the first step

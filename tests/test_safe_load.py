@@ -1,0 +1,72 @@
+"""``PhotonicSNNTD3.load(path, safe=True)`` unpickles nothing: a crafted zip runs no code on it."""
+
+from __future__ import annotations
+
+import base64
+import contextlib
+import json
+import pathlib
+import pickle
+import zipfile
+
+import numpy as np
+import pytest
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.photonics import SimulatedChip
+from sb3_photonic_snn.safe_zip import UnsafeContent
+
+KW = dict(time_steps=2, net_arch=dict(pi=[8, 8], qf=[16, 16]))
+
+
+class Payload:
+    """Unpickling this creates the marker file: the stand-in for any code a crafted file could run."""
+
+    def __init__(self, marker: pathlib.Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (pathlib.Path.touch, (self.marker,))
+
+
+def _craft(src: pathlib.Path, dst: pathlib.Path, marker: pathlib.Path) -> None:
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            content = zin.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(content)
+                evil = base64.b64encode(pickle.dumps(Payload(marker))).decode()
+                data["observation_space"] = {":type:": "<class 'x'>", ":serialized:": evil}
+                content = json.dumps(data).encode()
+            zout.writestr(item, content)
+
+
+def test_a_crafted_zip_runs_nothing_on_the_safe_path(tmp_path):
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    model.learn(60)
+    model.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), install="static", iterations=3)
+    model.save(tmp_path / "good.zip")
+    marker = tmp_path / "payload-ran"
+    _craft(tmp_path / "good.zip", tmp_path / "crafted.zip", marker)
+    with contextlib.suppress(Exception):  # SB3's own load unpickles the entry: the payload is real
+        PhotonicSNNTD3.load(tmp_path / "crafted.zip")
+    assert marker.exists()
+    marker.unlink()
+    safe = PhotonicSNNTD3.load(tmp_path / "crafted.zip", safe=True)
+    assert not marker.exists()
+    states = np.random.default_rng(0).uniform(-1, 1, (16, 3)).astype(np.float32)
+    np.testing.assert_array_equal(safe.predict(states, True)[0], model.predict(states, True)[0])
+    assert safe.hardware_mode == "static" and safe.observation_space == model.observation_space
+    np.testing.assert_array_equal(safe.calibration.voltages, model.calibration.voltages)
+    assert safe.gamma == model.gamma and safe.batch_size == model.batch_size and safe.num_timesteps == 60
+
+
+def test_the_safe_path_refuses_what_it_cannot_rebuild(tmp_path):
+    old = (
+        pathlib.Path(__file__).resolve().parents[1]
+        / "zoo/photonic_snn_td3/Pendulum-v1_hybrid/Pendulum-v1.zip"
+    )
+    with pytest.raises(UnsafeContent, match="cannot be loaded without pickle"):
+        PhotonicSNNTD3.load(old, safe=True)  # saved before the description existed
+    with pytest.raises(ValueError, match="file path, env and device only"):
+        PhotonicSNNTD3.load(old, safe=True, custom_objects={})
