@@ -4,8 +4,10 @@ gradient step per environment step, as a ratio to SB3's TD3 with the same networ
     python benchmarks/throughput.py [--envs HalfCheetah-v4 Pendulum-v1] [--steps 3000] [--sizes small large]
 
 Variants: (a) SB3 TD3 MlpPolicy; (b) PhotonicSNNTD3 MlpPolicy; (c) PhotonicSNNTD3 SpikingMlpPolicy,
-T=1 and T=4.  Sizes: ``small`` = actor 16x16, critics 32x32; ``large`` = 256x256 both.  Also reports the
-floor: one env step plus one forward/backward of the nets.  Writes ``benchmarks/out/throughput.json``.
+T=1 and T=4; (d) the same spiking T=4 with hardware-aware training of L2 in the paper topology's phases
+(``model.enable_hardware_aware("paper")``; small sizes only), also as a ratio to (c) T=4.
+Sizes: ``small`` = actor 16x16, critics 32x32; ``large`` = 256x256 both.  Also reports the
+floor: one env step plus one forward/backward of the nets.  Writes ``benchmarks/out/throughput{TAG}.json``.
 """
 
 from __future__ import annotations
@@ -46,10 +48,14 @@ class Clock(BaseCallback):
         self.t1 = time.perf_counter()
 
 
-def steps_per_s(algo, policy: str, env_id: str, arch: dict, steps: int, **policy_kwargs) -> float:
+def steps_per_s(
+    algo, policy: str, env_id: str, arch: dict, steps: int, aware: bool = False, **policy_kwargs
+) -> float:
     model = algo(
         policy, env_id, learning_starts=WARMUP, policy_kwargs=dict(net_arch=arch, **policy_kwargs), seed=0
     )
+    if aware:
+        model.enable_hardware_aware("paper")
     clock = Clock(WARMUP)
     model.learn(WARMUP + steps, callback=clock)
     return (steps) / (clock.t1 - clock.t0)
@@ -90,6 +96,7 @@ def main() -> None:
     p.add_argument("--envs", nargs="+", default=["HalfCheetah-v4", "Pendulum-v1"])
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--sizes", nargs="+", default=["small", "large"], choices=sorted(SIZES))
+    p.add_argument("--tag", default="", help="suffix of the output file name")
     args = p.parse_args()
     th.set_num_threads(1)
     rows = []
@@ -103,14 +110,22 @@ def main() -> None:
                 row[f"c_ours_spiking_T{T}"] = steps_per_s(
                     PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, time_steps=T
                 )
+            if size == "small":
+                row["d_ours_aware_T4"] = steps_per_s(
+                    PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, aware=True, time_steps=4
+                )
+                row["aware_vs_spiking_T4"] = row["d_ours_aware_T4"] / row["c_ours_spiking_T4"]
             row["floor_ms_per_step"] = floor_ms(env_id, arch)
-            row["ratios_to_a"] = {k: v / base for k, v in row.items() if k[:2] in ("b_", "c_")}
+            row["ratios_to_a"] = {k: v / base for k, v in row.items() if k[:2] in ("b_", "c_", "d_")}
             rows.append(row)
             print(row, flush=True)
-    out = write_json("throughput.json", {"command": " ".join(sys.argv), "args": vars(args), "rows": rows})
+    out = write_json(
+        f"throughput{args.tag}.json", {"command": " ".join(sys.argv), "args": vars(args), "rows": rows}
+    )
     print(f"wrote {out}")
     print("\n| env | sizes | (a) SB3 TD3 | (b) ours MLP | (c) spiking T=1 | (c) spiking T=4 | floor |")
     print("|---|---|---|---|---|---|---|")
+    aware = [r for r in rows if "d_ours_aware_T4" in r]
     for r in rows:
         q = r["ratios_to_a"]
         cells = [
@@ -121,6 +136,11 @@ def main() -> None:
             + " | ".join(cells)
             + f" | {r['floor_ms_per_step']:.2f} ms |"
         )
+    print("\n| env | (c) spiking T=4 | (d) hardware-aware T=4 | (d) / (c) |")
+    print("|---|---|---|---|")
+    for r in aware:
+        c, d = r["c_ours_spiking_T4"], r["d_ours_aware_T4"]
+        print(f"| {r['env']} | {c:.0f}/s | {d:.0f}/s | {r['aware_vs_spiking_T4']:.2f} |")
 
 
 if __name__ == "__main__":

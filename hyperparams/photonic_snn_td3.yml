@@ -2,7 +2,9 @@
 # TD3 fields follow the zoo's td3.yml; the actor is the paper's spiking 16x16, the critics 32x32.
 # policy_kwargs may be a mapping or a "dict(...)" string; both are parsed without eval.
 # hardware: used by --pipeline hybrid (pretrain map_step steps, map L2 onto the chip, fine-tune
-# finetune_steps more with L2 on the chip).
+# finetune_steps more with L2 on the chip).  mapping: best (default: L2 trained in the chip's phases,
+# mapped with an offset table characterized in situ) or paper (a software L2, SPGD from random voltages);
+# hardware_aware and calibration, when given, override the preset.
 
 Pendulum-v1:
   n_timesteps: 30000
@@ -24,10 +26,7 @@ Pendulum-v1:
     map_step: 30000
     finetune_steps: 10000
     mode: static
-    hardware_aware: false
-    calibration:
-      iterations: 2000
-      init: random
+    mapping: best  # or paper; see docs/cli.md
 
 HalfCheetah-v4: &mujoco
   n_timesteps: !!float 1e6
@@ -53,10 +52,7 @@ HalfCheetah-v4: &mujoco
     map_step: 750000
     finetune_steps: 250000
     mode: static
-    hardware_aware: false
-    calibration:
-      iterations: 2000
-      init: random
+    mapping: best  # or paper; see docs/cli.md
 
 HalfCheetah-v5: *mujoco
 Hopper-v4: *mujoco
@@ -76,6 +72,4 @@ default:
     map_step: 750000
     finetune_steps: 250000
     mode: static
-    calibration:
-      iterations: 2000
-      init: random
+    mapping: best

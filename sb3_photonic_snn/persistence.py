@@ -165,7 +165,7 @@ def attach_hardware(model: Any, path: pathlib.Path, backend: PhotonicBackend | N
     found = read(path)
     mode = getattr(model, "hardware_mode", None)
     model.hardware_mode = None
-    model.calibration, model.backend, model.mzi_optimizer = None, None, None
+    model.calibration, model.backend, model.mzi_optimizers = None, None, []
     if found is None:
         if mode is not None:
             raise ValueError(f"{path}: hardware entry '{STATE}' is missing (mode was {mode!r})")

@@ -12,11 +12,14 @@ import contextlib
 import pathlib
 from collections.abc import Iterator
 from typing import Any, ClassVar
+from unittest import mock
 
 import numpy as np
 import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.utils import polyak_update
+from stable_baselines3.td3 import td3 as sb3_td3
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
 from torch import nn
 
@@ -34,6 +37,13 @@ def _spec_id(env: Any) -> str | None:
     inner = env.envs[0] if hasattr(env, "envs") and len(env.envs) else env
     spec = getattr(inner, "spec", None) or getattr(getattr(inner, "unwrapped", None), "spec", None)
     return getattr(spec, "id", None)
+
+
+def _polyak_of_distinct(params: Any, target_params: Any, tau: float) -> None:
+    """SB3's ``polyak_update`` on the pairs whose target is not the parameter itself (for a shared
+    module ``t <- (1 - tau) t + tau t`` written in two in-place steps is not the identity)."""
+    pairs = [(p, t) for p, t in zip(params, target_params, strict=True) if p is not t]
+    polyak_update([p for p, _ in pairs], [t for _, t in pairs], tau)
 
 
 class PhotonicSNNTD3(TD3):
@@ -64,7 +74,7 @@ class PhotonicSNNTD3(TD3):
         self.hardware_mode: str | None = None
         self.calibration: CalibrationResult | None = None
         self.backend: PhotonicBackend | None = None
-        self.mzi_optimizer: th.optim.Optimizer | None = None
+        self.mzi_optimizers: list[th.optim.Optimizer] = []  # a phase layer's own, one per dtype
         self.env_id: str | None = env if isinstance(env, str) else _spec_id(env)
         try:
             super().__init__(policy, env, *args, **kwargs)
@@ -85,11 +95,17 @@ class PhotonicSNNTD3(TD3):
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         if self._fast is not None and self._fast.ok:
             self._fast.train(gradient_steps, batch_size)
-        else:
+        elif not self.mzi_optimizers:
             super().train(gradient_steps, batch_size)
-        if self.mzi_optimizer is not None:  # phase-parametrized MZI layer: its own optimizer
-            self.mzi_optimizer.step()
-            self.mzi_optimizer.zero_grad(set_to_none=True)
+        else:  # the phase layer is shared by actor and target: SB3's Polyak would shrink it by tau^2
+            with mock.patch.object(sb3_td3, "polyak_update", _polyak_of_distinct):
+                super().train(gradient_steps, batch_size)
+        for optimizer in self.mzi_optimizers:  # a phase layer, after a step that updated the actor
+            params = optimizer.param_groups[0]["params"]
+            if any(p.grad is not None for p in params):
+                kernels.adam_step(optimizer)
+                for p in params:
+                    p.grad = None
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1
@@ -181,7 +197,10 @@ class PhotonicSNNTD3(TD3):
         self._parameters_changed(getattr(module, "mode", "custom"))
         if isinstance(module, PhaseMZILayer):
             lr = self.lr_schedule(self._current_progress_remaining)
-            self.mzi_optimizer = th.optim.Adam(module.parameters(), lr=lr)
+            by_dtype: dict[th.dtype, list] = {}
+            for p in module.parameters():
+                by_dtype.setdefault(p.dtype, []).append(p)
+            self.mzi_optimizers = [th.optim.Adam(ps, lr=lr, fused=self.fast) for ps in by_dtype.values()]
 
     def remove_hardware(self) -> None:
         """Back to the software MZI layer (the calibration and backend are kept)."""
@@ -192,7 +211,7 @@ class PhotonicSNNTD3(TD3):
         if self._fast is not None:
             self._fast.parameters_changed()
         self.hardware_mode = mode
-        self.mzi_optimizer = None
+        self.mzi_optimizers = []
 
     @contextlib.contextmanager
     def software_path(self, keep_phase_layer: bool = True) -> Iterator[None]:
@@ -268,7 +287,7 @@ class PhotonicSNNTD3(TD3):
             self.install_hardware(self.hardware_layer(mode))
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "calibration", "backend", "mzi_optimizer", "_fast"]
+        return [*super()._excluded_save_params(), "calibration", "backend", "mzi_optimizers", "_fast"]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
         """SB3's save, with the software network in ``policy.pth``, the chip state and a JSON description

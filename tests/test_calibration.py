@@ -272,3 +272,47 @@ def test_characterization_uses_only_the_protocol(topology):
     known = spgd_calibrate(Driver(), w, iterations=1, init="model", offsets=found.offsets, newton=0)
     blind = spgd_calibrate(Driver(), w, iterations=1, init="model", sweeps=0, newton=0)
     assert known.cosine > 0.9 > blind.cosine
+
+
+class RangeBackend:
+    """A lab-like backend without a phase law: voltages 0..v_max, ``W(v) = A cos(pi v / v_max)`` per
+    column (the same device at any voltage scale)."""
+
+    def __init__(self, v_max: float, n: int = 4) -> None:
+        self.n_inputs = self.n_outputs = self.n_controls = n
+        self.v_max, self.v = v_max, np.zeros(n)
+        self.a = np.random.default_rng(4).normal(size=(n, n))
+
+    @property
+    def voltage_bounds(self):
+        return np.zeros(self.n_controls), np.full(self.n_controls, self.v_max)
+
+    def matrix(self, v):
+        return self.a * np.cos(np.pi * np.asarray(v) / self.v_max)
+
+    def set_voltages(self, v):
+        v = np.asarray(v, dtype=np.float64)
+        if np.any(v < 0) or np.any(v > self.v_max):
+            raise ValueError("out of range")
+        self.v = v.copy()
+
+    def get_voltages(self):
+        return self.v.copy()
+
+    def measure(self, x):
+        return np.asarray(x) @ self.matrix(self.v).T
+
+
+def test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold():
+    """Without a phase law the search runs in each control's range scaled to 4 pi, so the default
+    perturbation and step converge on a 0-5 V and on a 0-50 V backend alike, with no tuning."""
+    results = []
+    for v_max in (5.0, 50.0):
+        backend = RangeBackend(v_max)
+        target = backend.matrix(np.array([0.15, 0.4, 0.6, 0.85]) * v_max)
+        results.append(spgd_calibrate(backend, target, iterations=2000, init="random", seed=2))
+    small, large = results
+    assert small.cosine > 0.99 and large.cosine > 0.99
+    assert small.cosine == pytest.approx(large.cosine, abs=1e-9)  # the same search, in scaled units
+    np.testing.assert_allclose(large.voltages, 10 * small.voltages, rtol=1e-9)
+    assert small.settings["units"] == "fraction of the voltage range x 4 pi"

@@ -17,6 +17,7 @@ TINY = [
     "learning_starts:200",
     "hardware.finetune_steps:200",
     "hardware.calibration:dict(iterations=20)",
+    "policy_kwargs:dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16]))",  # the best mapping, fast
     "--eval-freq",
     "400",
     "--eval-episodes",
@@ -87,6 +88,9 @@ def test_train_writes_the_zoo_layout(trained):
     assert config["policy_kwargs"]["time_steps"] == 1 and config["hardware"]["finetune_steps"] == 200
     assert list(trained.glob("rl_model_*_steps.zip")) and list(trained.glob("*replay_buffer*.pkl"))
     assert summary["status"] == "complete" and (trained / "Pendulum-v1_pretrained.zip").is_file()
+    assert summary["mapping"] == "best" and summary["calibration_cosine"] > 0.9  # aware + characterized
+    result = json.loads((trained / "calibration" / "result.json").read_text())
+    assert result["settings"]["characterization_measurements"] == (8 * 3 + 1 + 36) * 8
     command = (trained / "command.txt").read_text()
     assert shlex.split(command)[:3] == ["python", "-m", "sb3_photonic_snn.train"]
     assert "hardware.calibration:dict(iterations=20)" in shlex.split(command)  # quoted, pastes back

@@ -45,6 +45,7 @@ def _error(capsys, main, argv: list[str]) -> str:
         ),
         ("hardware.mode:lve", "hardware.mode must be 'static' or 'live', got 'lve'"),
         ("hardware.topology:mesh", "hardware.topology must be one of"),
+        ("hardware.mapping:fast", "hardware.mapping must be one of ['best', 'paper']"),
     ],
 )
 def test_bad_settings_fail_before_any_run_folder(capsys, tmp_path, override, message):
@@ -76,7 +77,8 @@ def test_bad_policy_settings_fail_before_training(capsys, tmp_path, kwargs, mess
 
 def test_a_failed_mapping_keeps_the_pretrained_model(capsys, tmp_path):
     argv = ["--env", "Pendulum-v1", "--pipeline", "hybrid", "-n", "150", "-f", str(tmp_path), *QUIET]
-    params = ["-params", "learning_starts:100", "hardware.calibration:dict(iterations=2, min_cosine=0.9999)"]
+    calibration = "hardware.calibration:dict(iterations=2, min_cosine=0.9999)"
+    params = ["-params", "learning_starts:100", "hardware.mapping:paper", calibration]
     line = _error(capsys, train.main, [*argv, *params])
     assert "the calibration reached cosine" in line and "not above the required 0.9999" in line
     run = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"

@@ -9,6 +9,7 @@ from stable_baselines3.td3.policies import TD3Policy
 
 from sb3_photonic_snn import SpikingTD3Policy
 from sb3_photonic_snn.fast import kernels, passes
+from sb3_photonic_snn.fast.critic import TwinCritic
 from sb3_photonic_snn.mzi_layers import StaticMZILayer
 
 OBS = spaces.Box(-5.0, 5.0, (7,), np.float32)
@@ -86,7 +87,7 @@ def test_twin_critic_matches_autograd_and_keeps_sb3_parameters():
     critic, target = policy.critic, policy.critic_target
     before = {k: v.clone() for k, v in critic.state_dict().items()}
     params = list(critic.parameters())
-    twin = passes.TwinCritic(kernels.twin_layers(critic), kernels.twin_layers(target))
+    twin = TwinCritic(kernels.twin_layers(critic), kernels.twin_layers(target))
     assert list(critic.parameters()) == params  # same Parameter objects, now views of one tensor
     for k, v in critic.state_dict().items():
         th.testing.assert_close(v, before[k], rtol=0, atol=0)
@@ -168,3 +169,24 @@ def test_spiking_actor_pass_trains_a_phase_layer_as_autograd_does():
         np.testing.assert_allclose(
             ours.forward_numpy(obs[:1].numpy()), policy.actor(obs[:1]).numpy(), atol=1e-6
         )
+
+
+@pytest.mark.parametrize("n", [2, 7, 16])
+def test_paper_mesh_model_on_arrays_matches_the_torch_model_and_autograd(n):
+    from sb3_photonic_snn.fast.mesh_model import PaperMeshModel
+    from sb3_photonic_snn.photonics import Topology
+
+    topology = Topology.build("paper", n)
+    rng = np.random.default_rng(n)
+    phases, log_gain = rng.uniform(0, 4 * np.pi, topology.n_controls), -0.4
+    grad_weight = rng.normal(size=(n, n))
+    p = th.tensor(phases, requires_grad=True)
+    g = th.tensor(log_gain, dtype=th.float64, requires_grad=True)
+    weight = g.exp() * topology.ideal_matrix(p)
+    weight.backward(th.as_tensor(grad_weight))
+    model = PaperMeshModel(topology)
+    built = model.forward(phases, log_gain)
+    np.testing.assert_allclose(built.weight, weight.detach().numpy(), rtol=0, atol=1e-14)
+    grad, grad_log_gain = model.backward(built, grad_weight, phases)
+    np.testing.assert_allclose(grad, p.grad.numpy(), rtol=0, atol=1e-13)
+    assert grad_log_gain == pytest.approx(g.grad.item(), abs=1e-13)

@@ -137,3 +137,36 @@ def test_fast_sampler_draws_what_sb3_draws(n_envs, memory):
     assert memory or buffer.timeouts.any()  # timeouts are not kept with optimize_memory_usage
     for field in ("observations", "actions", "next_observations", "dones", "rewards"):
         th.testing.assert_close(getattr(got, field), getattr(ref, field).float(), rtol=0, atol=0)
+
+
+def test_hardware_aware_training_on_the_fast_path_matches_sb3s_train(tmp_path, monkeypatch):
+    """The phase layer trains on the hand-written passes (no autograd through the actor) with the same
+    updates as SB3's own train, which runs autograd through the mesh model at every forward."""
+    from stable_baselines3.common.logger import configure
+
+    from sb3_photonic_snn.fast import kernels
+
+    arch = dict(time_steps=4, net_arch=dict(pi=[16, 16], qf=[32, 32]))
+    fast, slow = (
+        PhotonicSNNTD3(
+            "SpikingMlpPolicy", "Pendulum-v1", fast=f, policy_kwargs=arch, seed=0, learning_starts=0
+        )
+        for f in (True, False)
+    )
+    for model in (fast, slow):
+        model.enable_hardware_aware("paper")
+    slow.policy.load_state_dict(fast.policy.state_dict())
+    assert fast._fast.ok and fast._fast.actor_passes()[0] is not None and not slow._fast.ok
+    batch = _fixed_batch(fast)
+    start = fast.policy.actor.mzi_layer.phases.detach().clone()
+    monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
+    for model in (fast, slow):
+        model.replay_buffer.sample = lambda *a, **k: batch
+        model.set_logger(configure(str(tmp_path), []))
+        th.manual_seed(11)
+        for _ in range(4):  # one gradient step per call, the phase optimizer steps after each
+            model.train(gradient_steps=1, batch_size=64)
+    assert (fast.policy.actor.mzi_layer.phases - start).abs().max() > 1e-4  # the phases did train
+    pairs = zip(fast.policy.state_dict().items(), slow.policy.state_dict().items(), strict=True)
+    for (name, p), (_, q) in pairs:
+        th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)

@@ -67,19 +67,28 @@ class Meter:
 
 
 class Coordinates:
-    """Maps search variables to voltages: drive phases (radians) when a law is known, else volts."""
+    """Maps the search variables to voltages.  With a phase law they are drive phases (radians); without
+    one, each control's voltage range is scaled to one period, ``[0, 4 pi)``, so that the same SPGD
+    perturbation and step fit any backend, whether its controls run 0-5 V or 0-50 V."""
 
     def __init__(self, backend: PhotonicBackend, law: PhaseLaw | None, delta: float) -> None:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
         self.law = law
-        self.lo, self.hi = (lo, hi) if law is None else (law.phase(lo), law.phase(hi))
+        self.v_lo, self.v_span = lo, hi - lo
+        self.lo, self.hi = (
+            (np.zeros_like(lo), np.full_like(lo, PERIOD)) if law is None else (law.phase(lo), law.phase(hi))
+        )
         if np.any(self.hi - self.lo <= 2 * delta):
             raise ValueError(f"perturbation delta={delta} does not fit inside the control range")
         self.periodic = law is not None and bool(np.all(self.hi - self.lo >= PERIOD))
 
+    @property
+    def units(self) -> str:
+        return "rad" if self.law is not None else "fraction of the voltage range x 4 pi"
+
     def voltages(self, u: np.ndarray) -> np.ndarray:
         if self.law is None:
-            return u
+            return np.clip(self.v_lo + self.v_span * (u / PERIOD), self.v_lo, self.v_lo + self.v_span)
         v = self.law.voltage(np.maximum(u, 0.0))
         lo, hi = self.law.voltage(self.lo), self.law.voltage(self.hi)
         return np.clip(v, lo, hi)  # round-off only: u already lies inside
@@ -90,7 +99,9 @@ class Coordinates:
         return self.law.voltage(np.mod(drive - self.lo, PERIOD) + self.lo)
 
     def from_voltages(self, v: np.ndarray) -> np.ndarray:
-        return v if self.law is None else self.law.phase(v)
+        if self.law is None:
+            return PERIOD * (np.asarray(v, dtype=np.float64) - self.v_lo) / self.v_span
+        return self.law.phase(v)
 
     def keep_inside(self, u: np.ndarray, margin: float) -> np.ndarray:
         """Fold by the 4 pi period where the range allows it, then clip, so u +- margin stays in bounds."""

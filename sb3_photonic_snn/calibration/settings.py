@@ -37,12 +37,13 @@ class CalibrationSettings:
     seed: int = 0
 
     def resolve(self, has_table: bool) -> CalibrationSettings:
-        """Fill in the defaults.  A model start with an offset table is a refinement: small SPGD
+        """Fill in the defaults.  A start programmed with an offset table (``init='model'``, or explicit
+        voltages derived from one, as a phase layer's trained phases) is a refinement: small SPGD
         perturbation and step (0.02, 0.005; large moves of all controls at once hide the small gradient
         near the optimum) and 8 Newton steps.  A model start without a table gets 2 coordinate sweeps
         instead; every other start 0.05 and 0.05, no sweeps, no Newton steps."""
         model = self.init == "model"
-        refine = model and has_table
+        refine = self.init in ("model", "explicit") and has_table  # a start programmed with the table
         return dataclasses.replace(
             self,
             delta=(0.02 if refine else 0.05) if self.delta is None else self.delta,
@@ -77,8 +78,8 @@ class CalibrationSettings:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; choose 'adam' or 'decay'")
         if not (_is_int(self.newton) and self.newton >= 0):
             raise ValueError(f"newton must be an int >= 0, got {self.newton!r}")
-        if self.newton and self.init != "model":
-            raise ValueError("newton steps need init='model' (they use the chip's ideal model)")
+        if self.newton and self.init not in ("model", "explicit"):
+            raise ValueError("newton steps need a programmed start: init='model' or explicit voltages")
 
     def loss(self, cos: float) -> float:
         """The objective SPGD minimizes: 1 - cos, or the gain-fitted NMSE 1 - cos^2 (signed)."""

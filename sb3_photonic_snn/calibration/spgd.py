@@ -62,10 +62,12 @@ def spgd_calibrate(
       count), or explicit voltages.
     * ``sweeps``: coordinate-wise exact minimization, ``sweep_points`` probes per control (default 2
       sweeps for a model start without a table, else 0).
-    * ``newton``: model-based Gauss-Newton steps after a model start (default 8 with a table, else 0).
+    * ``newton``: model-based Gauss-Newton steps after a start programmed with an offset table (a model
+      start, or explicit voltages with a :class:`Characterization`; default 8 then, else 0).
     * ``iterations`` of SPGD: two-sided perturbation of every control by +-``delta``, steps of ``gain``
       through ``optimizer`` ('adam' or 'decay'); both in radians of drive phase when a ``phase_law`` is
-      known, else volts.  Defaults: :meth:`CalibrationSettings.resolve`.
+      known, else in units of each control's voltage range scaled to 4 pi (the same defaults then fit
+      any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
     * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
       input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``.
 
@@ -85,6 +87,8 @@ def spgd_calibrate(
     check_inputs(backend, target, probe_inputs if probe == "data" else None, settings, init)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     topology = topology if topology is not None else getattr(backend, "topology", None)
+    if settings.newton and not isinstance(topology, Topology):
+        raise ValueError("newton steps need the chip's topology (pass topology=, or a backend that has one)")
     found = offsets if isinstance(offsets, Characterization) else None
     if isinstance(offsets, str):
         found = characterize_offsets(backend, topology, phase_law, seed=seed)
@@ -103,16 +107,14 @@ def spgd_calibrate(
         _start(run)
         _sweeps(run)
         if settings.newton:
-            table = np.zeros_like(u) if offsets is None else np.asarray(offsets, dtype=np.float64)
-            _newton(run, topology, table)
+            _newton(run, topology, _newton_table(offsets, u))
         _spgd(run)
         final_u = run.best_u
         cos_final, y_final = meter.cosine(coords.voltages(final_u))  # a fresh look at the chosen setting
     except Exception as err:  # a lab driver can fail mid-run: keep what was measured
         error = f"{type(err).__name__}: {err}"
         final_u, y_final, cos_final = run.best_u, run.best_y, run.best_cos
-    units = "rad" if phase_law is not None else "V"
-    record = settings.record(units, 0 if found is None else found.n_measurements)
+    record = settings.record(coords.units, 0 if found is None else found.n_measurements)
     return _result(run, final_u, y_final, cos_final, record, error, time.perf_counter() - t_start)
 
 
@@ -285,6 +287,16 @@ def _sweep_control(
     new = u.copy()
     new[k] = 2 * grid[int(np.argmax(score))]
     return coords.keep_inside(new, 0.0), seen
+
+
+def _newton_table(offsets: Any, u: np.ndarray) -> np.ndarray:
+    """The offset table the Newton steps' model uses: the chosen one, a characterization's best (with
+    explicit voltages derived from it), or zeros."""
+    if isinstance(offsets, Characterization):
+        return np.asarray(offsets.offsets, dtype=np.float64)
+    if offsets is None:
+        return np.zeros_like(u)
+    return np.asarray(offsets, dtype=np.float64)
 
 
 def _pick_table(

@@ -8,7 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sb3_photonic_snn.calibration import check_calibration_kwargs
-from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.cli.config import ConfigError, resolve_hardware
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES
 
 POLICIES = ("SpikingMlpPolicy", "SpikingMultiInputPolicy", "MlpPolicy", "MultiInputPolicy", "CnnPolicy")
@@ -69,11 +69,9 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
 def check_entry(entry: dict[str, Any], where: str) -> None:
     """ConfigError for the first value out of its domain (keys are checked by ``config.validate``)."""
     _check_all(entry, TD3_CHECKS, "", where)
-    hardware = entry.get("hardware") or {}
+    hardware = resolve_hardware(entry.get("hardware") or {})
     _check_all(hardware, HARDWARE_CHECKS, "hardware.", where)
-    calibration = hardware.get("calibration") or {}
-    if not isinstance(calibration, dict):
-        raise ConfigError(f"hardware.calibration must be a mapping or a dict(...) string in {where}")
+    calibration = hardware["calibration"]
     try:
         check_calibration_kwargs(calibration, phase_start=bool(hardware.get("hardware_aware")))
     except (ValueError, TypeError) as err:

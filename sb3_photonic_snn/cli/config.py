@@ -36,7 +36,28 @@ TD3_KEYS = {
 }  # fmt: skip
 HARDWARE_KEYS = {
     "topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware", "calibration",
+    "mapping",
 }  # fmt: skip
+# How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
+MAPPINGS: dict[str, dict[str, Any]] = {
+    # the project's best: L2 trained in the chip's phases, programmed with an offset table measured in
+    # situ, then Newton steps and a short SPGD refinement (docs/benchmarks/pipeline.md)
+    "best": {"hardware_aware": True, "calibration": {"offsets": "characterize", "iterations": 500}},
+    # the paper's procedure: a software-trained L2, SPGD from random voltages
+    "paper": {"hardware_aware": False, "calibration": {"init": "random", "iterations": 2000}},
+}
+
+
+def resolve_hardware(hw: dict[str, Any]) -> dict[str, Any]:
+    """The hardware block with its mapping preset (default ``best``) filled in under its own keys."""
+    name = hw.get("mapping", "best")
+    if name not in MAPPINGS:
+        raise ConfigError(f"hardware.mapping must be one of {sorted(MAPPINGS)}, got {name!r}")
+    preset = MAPPINGS[name]
+    calibration = hw.get("calibration") or {}
+    if not isinstance(calibration, dict):
+        raise ConfigError("hardware.calibration must be a mapping or a dict(...) string")
+    return {**preset, **hw, "mapping": name, "calibration": {**preset["calibration"], **calibration}}
 
 
 class ConfigError(ValueError):

@@ -30,7 +30,7 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from sb3_photonic_snn.callbacks import HardwareEvalCallback
 from sb3_photonic_snn.cli.checks import check_entry
 from sb3_photonic_snn.cli.common import check_env_id, run_cli
-from sb3_photonic_snn.cli.config import ConfigError, apply_overrides, load_hyperparams
+from sb3_photonic_snn.cli.config import ConfigError, apply_overrides, load_hyperparams, resolve_hardware
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -176,7 +176,7 @@ def _train(args: argparse.Namespace, entry: dict[str, Any], run_dir: Path) -> di
     (run_dir / "args.yml").write_text(yaml.safe_dump(vars(args), sort_keys=True))
     (run_dir / "config.yml").write_text(yaml.safe_dump(_plain(entry), sort_keys=True))
     n_steps = int(args.n_timesteps if args.n_timesteps > 0 else entry["n_timesteps"])
-    hw = dict(entry.get("hardware") or {})
+    hw = resolve_hardware(dict(entry.get("hardware") or {}))
     hybrid = args.pipeline == "hybrid"
     pretrain = (
         int(args.n_timesteps if args.n_timesteps > 0 else hw.get("map_step", n_steps)) if hybrid else n_steps
@@ -205,7 +205,7 @@ def _train(args: argparse.Namespace, entry: dict[str, Any], run_dir: Path) -> di
     model.save(run_dir / f"{args.env}.zip")
     if args.save_replay_buffer:
         model.save_replay_buffer(run_dir / "replay_buffer.pkl")
-    return summarize(model, args, run_dir, states, wall, hybrid)
+    return summarize(model, args, run_dir, states, wall, hw["mapping"] if hybrid else None)
 
 
 def _callbacks(args: argparse.Namespace, run_dir: Path, states: np.ndarray) -> list[BaseCallback]:
@@ -275,7 +275,7 @@ def _plain(value: Any) -> Any:
 
 
 def summarize(
-    model: PhotonicSNNTD3, args, run_dir: Path, states: np.ndarray, wall: float, hybrid: bool
+    model: PhotonicSNNTD3, args, run_dir: Path, states: np.ndarray, wall: float, mapping: str | None
 ) -> dict:
     from sb3_photonic_snn.evaluation import action_deviation, compare_rewards
 
@@ -284,6 +284,7 @@ def summarize(
         "status": "complete",
         "env": args.env,
         "pipeline": args.pipeline,
+        "mapping": mapping,
         "steps": int(model.num_timesteps),
         "wall_s": wall,
         "software_reward": rewards["software"],
@@ -303,7 +304,7 @@ def summarize(
         )
         summary["calibration_cosine"] = cal.cosine
         summary["calibration_dir"] = str(cal_dir)
-    if hybrid and model.hardware_mode is not None:
+    if mapping is not None and model.hardware_mode is not None:
         summary["hardware_reward"] = rewards["hardware"]
         summary["action_deviation_pct"] = action_deviation(model, states)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
@@ -314,7 +315,7 @@ def summarize(
 def print_summary(s: dict[str, Any]) -> None:
     rows = [
         ("env", s["env"]),
-        ("pipeline", s["pipeline"]),
+        ("pipeline", s["pipeline"] + (f" (mapping: {s['mapping']})" if s.get("mapping") else "")),
         ("steps", f"{s['steps']} in {s['wall_s']:.0f} s"),
         ("software reward", f"{s['software_reward']['mean']:.1f} +- {s['software_reward']['std']:.1f}"),
     ]

@@ -14,7 +14,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.preprocessing import is_image_space
 
-from sb3_photonic_snn.fast import kernels, passes
+from sb3_photonic_snn.fast import critic, kernels, passes
 
 
 class FastPath:
@@ -25,7 +25,7 @@ class FastPath:
         self.twin = kernels.twin_layers(model.critic)
         self.twin_target = kernels.twin_layers(model.critic_target)
         self.mode_free = kernels.mode_free(model.policy)
-        self.critic: passes.TwinCritic | None = None
+        self.critic: critic.TwinCritic | None = None
         self.actors: tuple[Any, Any] | None = None
         self.polyak_lists: tuple[list, list] | None = None
         self.action_scale: tuple[np.ndarray, np.ndarray] | None = None
@@ -79,11 +79,11 @@ class FastPath:
             )
         return batch
 
-    def critic_pass(self) -> passes.TwinCritic:
+    def critic_pass(self) -> critic.TwinCritic:
         """The hand-written twin critic, built on first use (it rebinds the critics' storage)."""
         twin = self.critic
         if twin is None or not twin.bound(self.twin):
-            twin = self.critic = passes.TwinCritic(self.twin, self.twin_target)
+            twin = self.critic = critic.TwinCritic(self.twin, self.twin_target)
         return twin
 
     def actor_passes(self) -> tuple[Any, Any]:
@@ -126,7 +126,7 @@ class FastPath:
         kernels.polyak(*self.polyak_lists, model.tau)
         return critic_loss, -q1.mean()
 
-    def _actor_step(self, twin: passes.TwinCritic, actor_pass: Any, obs: th.Tensor) -> th.Tensor:
+    def _actor_step(self, twin: critic.TwinCritic, actor_pass: Any, obs: th.Tensor) -> th.Tensor:
         """Gradient of -Q1(s, actor(s)) into the actor, then its Adam step; returns Q1."""
         actor = self.model.actor
         columns = slice(obs.shape[1], None)
