@@ -201,8 +201,10 @@ class RecalibrationCallback(BaseCallback):
 
 
 class HardwareEvalCallback(EvalCallback):
-    """SB3's EvalCallback, plus the hardware-vs-software action deviation on fixed states when the MZI
-    layer is on the chip (``eval/hw_action_deviation_pct``)."""
+    """SB3's EvalCallback, plus the paper's metric on fixed states while the MZI layer is on the chip:
+    the live chip against the deployed network's software twin (``eval/hw_vs_twin_pct``, mean action
+    deviation in % of the range) and the fraction of states with a flipped spike
+    (``eval/spike_flip_fraction``)."""
 
     def __init__(self, *args: Any, states: np.ndarray | None = None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
@@ -212,10 +214,11 @@ class HardwareEvalCallback(EvalCallback):
         result = super()._on_step()
         due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
         model = self.model
-        if due and self.states is not None and getattr(model, "hardware_mode", None):
-            from sb3_photonic_snn.evaluation import action_deviation
+        on_chip = getattr(model, "hardware_mode", None) in HARDWARE_MODES and model.backend is not None
+        if due and self.states is not None and on_chip:
+            from sb3_photonic_snn.evaluation import hardware_vs_twin
 
-            self.logger.record(
-                "eval/hw_action_deviation_pct", action_deviation(model, self.states)["mean_pct"]
-            )
+            twin = hardware_vs_twin(model, self.states)
+            self.logger.record("eval/hw_vs_twin_pct", twin["mean_pct"])
+            self.logger.record("eval/spike_flip_fraction", twin["spike_flip_fraction"])
         return result

@@ -1,7 +1,9 @@
 """Software-vs-hardware comparisons (metric definitions: ``docs/design.md``).
 
-Each function compares the model's software MZI layer with the hardware module installed in its slot
-(static or live), on the same states.
+:func:`hardware_vs_twin` is the paper's metric: the live chip against the deployed network's software
+twin.  :func:`action_deviation` and :func:`layer_output_error` compare the installed hardware module with
+the model's software MZI layer (after hybrid fine-tuning that layer is stale: the figure then measures
+how far mapping and fine-tuning moved the network, not chip error).
 """
 
 from __future__ import annotations
@@ -100,22 +102,59 @@ def layer_output_error(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, A
     }
 
 
+def episode_rewards(
+    model: PhotonicSNNTD3, env: gym.Env | str, n_episodes: int = 10, seed: int = 0
+) -> dict[str, Any]:
+    """Return of the installed path: mean and std over ``n_episodes`` deterministic episodes."""
+    e = Monitor(gym.make(env)) if isinstance(env, str) else env
+    e.reset(seed=seed)
+    rewards, _ = evaluate_policy(model, e, n_episodes, deterministic=True, return_episode_rewards=True)
+    return {
+        "mean": float(np.mean(rewards)),
+        "std": float(np.std(rewards)),
+        "episodes": list(map(float, rewards)),
+    }
+
+
 def compare_rewards(
     model: PhotonicSNNTD3, env: gym.Env | str, n_episodes: int = 10, seed: int = 0
 ) -> dict[str, Any]:
     """Software vs hardware return, mean and std over ``n_episodes`` deterministic episodes each."""
-    out = {}
-    for name in ("software", "hardware"):
-        e = Monitor(gym.make(env)) if isinstance(env, str) else env
-        e.reset(seed=seed)
-        path = model.software_path() if name == "software" else contextlib.nullcontext()
-        with path:
-            rewards, _ = evaluate_policy(
-                model, e, n_episodes, deterministic=True, return_episode_rewards=True
-            )
-        out[name] = {
-            "mean": float(np.mean(rewards)),
-            "std": float(np.std(rewards)),
-            "episodes": list(map(float, rewards)),
-        }
-    return out
+    with model.software_path():
+        software = episode_rewards(model, env, n_episodes, seed)
+    return {"software": software, "hardware": episode_rewards(model, env, n_episodes, seed)}
+
+
+def _actions_and_spikes(model: PhotonicSNNTD3, states: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+    actions = _actions(model, states)
+    spikes = [s.cpu().numpy() for s in model.spiking_policy.actor._last_spikes]  # (T, states, n) per layer
+    return actions, spikes
+
+
+def hardware_vs_twin(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
+    """The paper's HW-vs-SW metric: the deployed network with the chip in the loop (live: every forward
+    measured) against the same network computed in software with the calibrated equivalent matrix (its
+    twin, static).  Action deviation (mean, p95, max, % of the action range) and the fraction of states
+    on which any spike of any layer differs.  The model's installed layer is put back afterwards."""
+    if model.calibration is None or model.backend is None:
+        raise ValueError("the paper's metric needs a calibrated model with its backend (map_to_chip)")
+    layer, mode = model.spiking_policy.actor.mzi_layer, model.hardware_mode
+    try:
+        model.install_hardware(model.hardware_layer("live"))
+        live, live_spikes = _actions_and_spikes(model, states)
+        model.install_hardware(model.hardware_layer("static"))
+        twin, twin_spikes = _actions_and_spikes(model, states)
+    finally:
+        model.spiking_policy.restore_software_mzi_layer()
+        if mode is not None:
+            model.install_hardware(layer)
+        else:
+            model.remove_hardware()
+    flipped = np.zeros(len(states), dtype=bool)
+    for a, b in zip(live_spikes, twin_spikes, strict=True):
+        flipped |= (a != b).any(axis=(0, 2))
+    return {
+        **deviation_stats(live, twin, model.action_space),
+        "spike_flip_fraction": float(flipped.mean()),
+        "n_states": len(states),
+    }

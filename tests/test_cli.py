@@ -60,7 +60,7 @@ def trained(tmp_path_factory) -> Path:
         *TINY,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "hardware reward" in done.stdout and "calibration similarity" in done.stdout
+    assert "hw vs software twin (paper)" in done.stdout and "calibration similarity" in done.stdout
     return logs / "photonic_snn_td3" / "Pendulum-v1_1"
 
 
@@ -83,7 +83,11 @@ def test_train_writes_the_zoo_layout(trained):
     assert set(evaluations.files) >= {"timesteps", "results", "ep_lengths"}
     assert np.isfinite(evaluations["results"]).all()
     summary = json.loads((trained / "summary.json").read_text())
-    assert summary["steps"] == 800 and np.isfinite(summary["hardware_reward"]["mean"])
+    assert summary["steps"] == 800
+    stages = ("software_before_mapping", "chip_right_after_mapping", "chip_after_finetuning_")
+    assert set(summary["rewards"]) == {*stages[:2], stages[2] + "twin", stages[2] + "live"}
+    twin = summary["hardware_vs_twin"]
+    assert 0 <= twin["mean_pct"] <= twin["max_pct"] and 0 <= twin["spike_flip_fraction"] <= 1
     config = yaml.safe_load((trained / "config.yml").read_text())
     assert config["policy_kwargs"]["time_steps"] == 1 and config["hardware"]["finetune_steps"] == 200
     assert list(trained.glob("rl_model_*_steps.zip")) and list(trained.glob("*replay_buffer*.pkl"))
@@ -102,7 +106,7 @@ def test_train_writes_the_zoo_layout(trained):
     acc.Reload()
     tags = set(acc.Tags()["scalars"])
     assert {"hardware/calibration_cosine", "snn/firing_rate_lif1", "eval/mean_reward"} <= tags
-    assert "eval/hw_action_deviation_pct" in tags and "rollout/ep_rew_mean" in tags
+    assert {"eval/hw_vs_twin_pct", "eval/spike_flip_fraction", "rollout/ep_rew_mean"} <= tags
 
 
 def test_continue_training_from_checkpoint(trained, tmp_path):
@@ -147,7 +151,9 @@ def test_evaluate_report(trained, tmp_path):
         hw = report["hardware"][mode]
         assert np.isfinite(hw["reward"]["mean"]) and np.isfinite(hw["action_deviation"]["mean_pct"])
         assert np.isfinite(hw["layer_error"]["std"])
-    assert np.isfinite(report["static_vs_live"]["mean_pct"]) and "compare" in report
+    twin = report["hardware_vs_twin"]
+    assert 0 <= twin["mean_pct"] <= twin["max_pct"] and 0 <= twin["spike_flip_fraction"] <= 1
+    assert "compare" in report and "the paper's metric" in (out / "report.md").read_text()
     assert report["energy_estimate"]["kind"] == "estimate"
     text = (out / "report.md").read_text()
     assert "hardware (live)" in text and "estimates" in text

@@ -276,3 +276,20 @@ def test_get_and_set_parameters_round_trip_on_the_chip(tmp_path):
     third.calibration = m.calibration
     third.set_parameters(str(tmp_path / "m.zip"))
     np.testing.assert_array_equal(third.predict(states, deterministic=True)[0], expected_chip)
+
+
+def test_the_papers_metric_compares_the_live_chip_with_its_software_twin():
+    m = model()
+    m.learn(120)
+    ideal = SimulatedChip("paper", 8, "ideal", seed=0)
+    m.map_to_chip(ideal, install="static", iterations=5)
+    installed = m.policy.actor.mzi_layer
+    states = collect_states(m, "Pendulum-v1", 40)
+    from sb3_photonic_snn.evaluation import hardware_vs_twin
+
+    exact = hardware_vs_twin(m, states)  # a noiseless chip is its own twin
+    assert exact["mean_pct"] == exact["max_pct"] == 0.0 and exact["spike_flip_fraction"] == 0.0
+    assert m.policy.actor.mzi_layer is installed and m.hardware_mode == "static"
+    m.backend = SimulatedChip("paper", 8, ChipConfig(detector_noise=0.2), seed=0)  # a loud detector
+    noisy = hardware_vs_twin(m, states)
+    assert noisy["spike_flip_fraction"] > 0 and noisy["max_pct"] > 0

@@ -83,7 +83,7 @@ def ensure_calibrated(model: PhotonicSNNTD3, args: argparse.Namespace) -> None:
 
 
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    from sb3_photonic_snn.evaluation import collect_states, deviation_stats
+    from sb3_photonic_snn.evaluation import collect_states, hardware_vs_twin
 
     if args.episodes < 1 or args.states < 1:
         raise ConfigError("--episodes and --states must be >= 1")
@@ -107,7 +107,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
             model, mode, env_id, states, args, out if mode == modes[0] else None
         )
     if len(actions) == 2:
-        report["static_vs_live"] = deviation_stats(actions["static"], actions["live"], model.action_space)
+        report["hardware_vs_twin"] = hardware_vs_twin(model, states)  # the paper's metric
     if args.compare:
         report["compare"] = _compare(model, args.compare, env_id, states, args)
     chip = model.backend
@@ -166,9 +166,9 @@ def _summary_plots(report: dict[str, Any], model: PhotonicSNNTD3, out: Path) -> 
     bars.update({f"hardware ({m})": (v["reward"]["mean"], v["reward"]["std"]) for m, v in per_mode.items()})
     title = f"{report['env']}: {report['episodes']} deterministic episodes"
     plots.reward_bars(bars, out / "rewards.png", title)
-    devs = {f"hw ({m}) vs sw": v["action_deviation"] for m, v in per_mode.items()}
-    if "static_vs_live" in report:
-        devs["static vs live"] = report["static_vs_live"]
+    devs = {f"hw ({m}) vs software L2": v["action_deviation"] for m, v in per_mode.items()}
+    if "hardware_vs_twin" in report:
+        devs = {"hw (live) vs its software twin": report["hardware_vs_twin"], **devs}
     plots.deviation_bars(devs, out / "action_deviation.png")
     cal = model.calibration
     plots.similarity_curve(
@@ -194,6 +194,12 @@ def print_headline(report: dict[str, Any], out: str) -> None:
         print(
             f"hardware ({m}) reward {v['reward']['mean']:.1f} +- {v['reward']['std']:.1f}; "
             f"action deviation {v['action_deviation']['mean_pct']:.2f}%"
+        )
+    if "hardware_vs_twin" in report:
+        t = report["hardware_vs_twin"]
+        print(
+            f"hardware vs software twin (the paper's metric): {t['mean_pct']:.2f}% mean, "
+            f"{t['p95_pct']:.2f}% p95; spikes differ on {100 * t['spike_flip_fraction']:.1f}% of states"
         )
     print(f"report: {Path(out) / 'report.md'}")
 

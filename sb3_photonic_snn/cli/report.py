@@ -35,11 +35,23 @@ def _rewards(r: dict[str, Any]) -> list[str]:
 
 
 def _deviations(r: dict[str, Any]) -> list[str]:
-    lines = ["## Action deviation (% of the action range)", "", "| comparison | mean | p95 | max |"]
-    lines.append("|---|---|---|---|")
-    lines += [_row(f"hardware ({m}) vs software", v["action_deviation"]) for m, v in r["hardware"].items()]
-    if "static_vs_live" in r:
-        lines.append(_row("static vs live", r["static_vs_live"]))
+    lines = ["## Action deviation (% of the action range)", ""]
+    if "hardware_vs_twin" in r:
+        t = r["hardware_vs_twin"]
+        lines += [
+            "**Hardware vs software twin (the paper's metric):** the deployed network with the chip in the "
+            "loop (live) against the same network computed with the calibrated equivalent matrix (static): "
+            f"{t['mean_pct']:.2f} % mean, {t['p95_pct']:.2f} % p95, {t['max_pct']:.2f} % max; "
+            f"a spike differs on {100 * t['spike_flip_fraction']:.1f} % of the {t['n_states']} states.",
+            "",
+        ]
+    lines += ["| comparison | mean | p95 | max |", "|---|---|---|---|"]
+    if "hardware_vs_twin" in r:
+        lines.append(_row("hardware (live) vs its software twin (the paper's metric)", r["hardware_vs_twin"]))
+    lines += [
+        _row(f"hardware ({m}) vs the model's software L2 (stale after fine-tuning)", v["action_deviation"])
+        for m, v in r["hardware"].items()
+    ]
     return [*lines, "", "![action deviation](action_deviation.png)", ""]
 
 

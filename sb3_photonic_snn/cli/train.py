@@ -31,6 +31,7 @@ from sb3_photonic_snn.callbacks import HardwareEvalCallback
 from sb3_photonic_snn.cli.checks import check_entry
 from sb3_photonic_snn.cli.common import check_env_id, run_cli
 from sb3_photonic_snn.cli.config import ConfigError, apply_overrides, load_hyperparams, resolve_hardware
+from sb3_photonic_snn.cli.summary import summarize
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -189,23 +190,37 @@ def _train(args: argparse.Namespace, entry: dict[str, Any], run_dir: Path) -> di
     learn = dict(callback=callbacks, progress_bar=args.progress, tb_log_name=args.env)
     t0 = time.perf_counter()
     model.learn(pretrain, reset_num_timesteps=not args.trained_agent, **learn)
+    stages: dict[str, Any] = {}
     if chip is not None:
         model.save(run_dir / f"{args.env}_pretrained.zip")  # a failure while mapping loses nothing
-        result = model.map_to_chip(
-            chip, install=hw.get("mode", "static"), **dict(hw.get("calibration") or {})
-        )
-        if args.verbose:
-            print(f"mapped the MZI layer: cosine {result.cosine:.4f}, {result.n_measurements} measurements")
-        mapped_at = model.num_timesteps
-        model.learn(int(hw.get("finetune_steps", 0)), reset_num_timesteps=False, **learn)
-        model.logger.record("hardware/calibration_cosine", result.cosine)  # learn() made a new logger
-        model.logger.record("hardware/calibration_measurements", result.n_measurements)
-        model.logger.dump(mapped_at)
+        stages = _map_and_finetune(model, chip, hw, args, states, learn)
     wall = time.perf_counter() - t0
     model.save(run_dir / f"{args.env}.zip")
     if args.save_replay_buffer:
         model.save_replay_buffer(run_dir / "replay_buffer.pkl")
-    return summarize(model, args, run_dir, states, wall, hw["mapping"] if hybrid else None)
+    return summarize(model, args, run_dir, states, wall, hw["mapping"] if hybrid else None, stages)
+
+
+def _map_and_finetune(
+    model: PhotonicSNNTD3, chip: SimulatedChip, hw: dict[str, Any], args, states: np.ndarray, learn: dict
+) -> dict[str, Any]:
+    """Map, fine-tune, and what the summary reports of the stages: the rewards before mapping and right
+    after it, and the pre-mapping network's actions (for the change that mapping and fine-tuning made)."""
+    from sb3_photonic_snn.evaluation import episode_rewards
+
+    n, seed = max(args.eval_episodes, 1), args.seed + 3000
+    stages = {"before_mapping": episode_rewards(model, args.env, n, seed)}
+    stages["pre_mapping_actions"] = model.predict(states, deterministic=True)[0]
+    result = model.map_to_chip(chip, install=hw.get("mode", "static"), **dict(hw["calibration"]))
+    if args.verbose:
+        print(f"mapped the MZI layer: cosine {result.cosine:.4f}, {result.n_measurements} measurements")
+    stages["after_mapping"] = episode_rewards(model, args.env, n, seed)
+    mapped_at = model.num_timesteps
+    model.learn(int(hw.get("finetune_steps", 0)), reset_num_timesteps=False, **learn)
+    model.logger.record("hardware/calibration_cosine", result.cosine)  # learn() made a new logger
+    model.logger.record("hardware/calibration_measurements", result.n_measurements)
+    model.logger.dump(mapped_at)
+    return stages
 
 
 def _callbacks(args: argparse.Namespace, run_dir: Path, states: np.ndarray) -> list[BaseCallback]:
@@ -272,68 +287,6 @@ def _plain(value: Any) -> Any:
     if isinstance(value, type):
         return f"{value.__module__}.{value.__name__}"
     return value
-
-
-def summarize(
-    model: PhotonicSNNTD3, args, run_dir: Path, states: np.ndarray, wall: float, mapping: str | None
-) -> dict:
-    from sb3_photonic_snn.evaluation import action_deviation, compare_rewards
-
-    rewards = compare_rewards(model, args.env, max(args.eval_episodes, 1), seed=args.seed + 3000)
-    summary: dict[str, Any] = {
-        "status": "complete",
-        "env": args.env,
-        "pipeline": args.pipeline,
-        "mapping": mapping,
-        "steps": int(model.num_timesteps),
-        "wall_s": wall,
-        "software_reward": rewards["software"],
-        "run_dir": str(run_dir),
-        "model": str(run_dir / f"{args.env}.zip"),
-    }
-    if model.calibration is not None:
-        cal_dir = model.calibration.save(run_dir / "calibration")
-        from sb3_photonic_snn.cli.plots import similarity_curve
-
-        cal = model.calibration
-        similarity_curve(
-            {"cosine similarity": (cal.measurements_history, cal.cosine_history)},
-            cal_dir / "similarity.png",
-            "measurements",
-            f"{args.env}: final {cal.cosine:.4f}",
-        )
-        summary["calibration_cosine"] = cal.cosine
-        summary["calibration_dir"] = str(cal_dir)
-    if mapping is not None and model.hardware_mode is not None:
-        summary["hardware_reward"] = rewards["hardware"]
-        summary["action_deviation_pct"] = action_deviation(model, states)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
-    print_summary(summary)
-    return summary
-
-
-def print_summary(s: dict[str, Any]) -> None:
-    rows = [
-        ("env", s["env"]),
-        ("pipeline", s["pipeline"] + (f" (mapping: {s['mapping']})" if s.get("mapping") else "")),
-        ("steps", f"{s['steps']} in {s['wall_s']:.0f} s"),
-        ("software reward", f"{s['software_reward']['mean']:.1f} +- {s['software_reward']['std']:.1f}"),
-    ]
-    if "hardware_reward" in s:
-        rows.append(
-            ("hardware reward", f"{s['hardware_reward']['mean']:.1f} +- {s['hardware_reward']['std']:.1f}")
-        )
-    if "calibration_cosine" in s:
-        rows.append(("calibration similarity", f"{s['calibration_cosine']:.4f}"))
-    if "action_deviation_pct" in s:
-        d = s["action_deviation_pct"]
-        rows.append(("hw vs sw action deviation", f"{d['mean_pct']:.2f}% mean, {d['p95_pct']:.2f}% p95"))
-    rows += [("model", s["model"]), ("run folder", s["run_dir"])]
-    width = max(len(k) for k, _ in rows)
-    print("\n" + "-" * (width + 40))
-    for k, v in rows:
-        print(f"{k:<{width}}  {v}")
-    print("-" * (width + 40))
 
 
 def main(argv: list[str] | None = None) -> int:

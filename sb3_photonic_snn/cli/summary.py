@@ -1,0 +1,127 @@
+"""The train command's closing summary: ``summary.json`` and the table it prints.
+
+For the hybrid pipeline the paper's metric comes first (the live chip against the deployed network's
+software twin), then the labelled rewards of each stage and the change that mapping and fine-tuning made
+to the network (against the pre-mapping software network's actions).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sb3_photonic_snn.policies import SpikingTD3Policy
+from sb3_photonic_snn.td3 import PhotonicSNNTD3
+
+
+def summarize(
+    model: PhotonicSNNTD3,
+    args,
+    run_dir: Path,
+    states: np.ndarray,
+    wall: float,
+    mapping: str | None,
+    stages: dict[str, Any],
+) -> dict:
+    from sb3_photonic_snn.evaluation import deviation_stats, episode_rewards, hardware_vs_twin
+
+    n, seed = max(args.eval_episodes, 1), args.seed + 3000
+    summary: dict[str, Any] = {
+        "status": "complete",
+        "env": args.env,
+        "pipeline": args.pipeline,
+        "mapping": mapping,
+        "steps": int(model.num_timesteps),
+        "wall_s": wall,
+        "run_dir": str(run_dir),
+        "model": str(run_dir / f"{args.env}.zip"),
+    }
+    if model.calibration is not None:
+        summary.update(_calibration_files(model, args, run_dir))
+    if mapping is None or model.hardware_mode is None:
+        with (
+            model.software_path() if isinstance(model.policy, SpikingTD3Policy) else contextlib.nullcontext()
+        ):
+            summary["software_reward"] = episode_rewards(model, args.env, n, seed)
+    else:
+        summary["hardware_vs_twin"] = hardware_vs_twin(model, states)  # the paper's metric
+        twin = model.predict(states, deterministic=True)[0]
+        summary["change_from_mapping_and_finetuning"] = deviation_stats(
+            twin, stages["pre_mapping_actions"], model.action_space
+        )
+        summary["rewards"] = {
+            "software_before_mapping": stages["before_mapping"],
+            "chip_right_after_mapping": stages["after_mapping"],
+            "chip_after_finetuning_twin": episode_rewards(model, args.env, n, seed),
+            "chip_after_finetuning_live": _live_rewards(model, args.env, n, seed),
+        }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    print_summary(summary)
+    return summary
+
+
+def _live_rewards(model: PhotonicSNNTD3, env_id: str, n: int, seed: int) -> dict[str, Any]:
+    from sb3_photonic_snn.evaluation import episode_rewards
+
+    installed = model.spiking_policy.actor.mzi_layer
+    model.install_hardware(model.hardware_layer("live"))
+    try:
+        return episode_rewards(model, env_id, n, seed)
+    finally:
+        model.install_hardware(installed)
+
+
+def _calibration_files(model: PhotonicSNNTD3, args, run_dir: Path) -> dict[str, Any]:
+    from sb3_photonic_snn.cli.plots import similarity_curve
+
+    cal = model.calibration
+    cal_dir = cal.save(run_dir / "calibration")
+    similarity_curve(
+        {"cosine similarity": (cal.measurements_history, cal.cosine_history)},
+        cal_dir / "similarity.png",
+        "measurements",
+        f"{args.env}: final {cal.cosine:.4f}",
+    )
+    return {"calibration_cosine": cal.cosine, "calibration_dir": str(cal_dir)}
+
+
+def _reward(r: dict[str, Any]) -> str:
+    return f"{r['mean']:.1f} +- {r['std']:.1f}"
+
+
+def _deviation(d: dict[str, Any]) -> str:
+    return f"{d['mean_pct']:.2f}% mean, {d['p95_pct']:.2f}% p95, {d['max_pct']:.1f}% max"
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    rows = [
+        ("env", s["env"]),
+        ("pipeline", s["pipeline"] + (f" (mapping: {s['mapping']})" if s.get("mapping") else "")),
+        ("steps", f"{s['steps']} in {s['wall_s']:.0f} s"),
+    ]
+    if "software_reward" in s:
+        rows.append(("software reward", _reward(s["software_reward"])))
+    if "hardware_vs_twin" in s:
+        d = s["hardware_vs_twin"]
+        flips = f"; spikes differ on {100 * d['spike_flip_fraction']:.1f}% of {d['n_states']} states"
+        rows.append(("hw vs software twin (paper)", _deviation(d) + flips))
+        r = s["rewards"]
+        rows += [
+            ("reward: software, before mapping", _reward(r["software_before_mapping"])),
+            ("reward: chip, right after mapping", _reward(r["chip_right_after_mapping"])),
+            ("reward: chip after fine-tuning, live", _reward(r["chip_after_finetuning_live"])),
+            ("reward: its software twin", _reward(r["chip_after_finetuning_twin"])),
+            ("change from mapping + fine-tuning", _deviation(s["change_from_mapping_and_finetuning"])),
+        ]
+    if "calibration_cosine" in s:
+        rows.append(("calibration similarity", f"{s['calibration_cosine']:.4f}"))
+    rows += [("model", s["model"]), ("run folder", s["run_dir"])]
+    width = max(len(k) for k, _ in rows)
+    print("\n" + "-" * (width + 40))
+    for k, v in rows:
+        print(f"{k:<{width}}  {v}")
+    print("-" * (width + 40))
