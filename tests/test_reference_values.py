@@ -16,9 +16,11 @@ from sb3_photonic_snn.photonics import ChipConfig, EnergySpec, SimulatedChip, es
 from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, surrogate_derivative
 
 
-def test_an_input_exactly_at_threshold_spikes():
-    assert LIF(LIFConfig(v_threshold=1.0))(th.full((1, 1), 1.0), time_steps=1).item() == 1.0
-    assert LIF(LIFConfig(v_threshold=1.0))(th.full((1, 1), 0.999), time_steps=1).item() == 0.0
+@pytest.mark.parametrize("v_reset", [0.0, None], ids=["hard-reset", "soft-reset"])
+def test_an_input_exactly_at_threshold_spikes(v_reset):
+    config = LIFConfig(v_threshold=1.0, v_reset=v_reset)
+    assert LIF(config)(th.full((1, 1), 1.0), time_steps=1).item() == 1.0
+    assert LIF(config)(th.full((1, 1), 0.999), time_steps=1).item() == 0.0
 
 
 def test_soft_reset_subtracts_the_threshold_and_hard_reset_sets_v_reset():

@@ -135,8 +135,8 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "recalibration counts calls",
         "callbacks.py",
-        "period = self.num_timesteps // self.every",
-        "period = self.n_calls // self.every",
+        "period = self.num_timesteps // self.every  # environment steps",
+        "period = self.n_calls // self.every  # environment steps",
         ["tests/test_hardware.py"],
     ),
     (
