@@ -15,7 +15,7 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
 
 from sb3_photonic_snn.calibration import CalibrationResult, check_calibration_kwargs
-from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+from sb3_photonic_snn.mzi_layers import starts_from_phases
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.backend_checker import check_backend
 from sb3_photonic_snn.photonics.programming import cosine_similarity
@@ -89,8 +89,7 @@ class MZIMappingCallback(_AtStep):
         self.result: CalibrationResult | None = None
 
     def _init_callback(self) -> None:  # at learn() start: a mistake fails before training, not at the map
-        layer = self.photonic.spiking_policy.actor.mzi_layer
-        aware = isinstance(layer, PhaseMZILayer) and getattr(self.backend, "phase_law", None) is not None
+        aware = starts_from_phases(self.photonic.spiking_policy.actor.mzi_layer, self.backend)
         check_calibration_kwargs({**self.calibration_kwargs, "probe_states": self.probe_states}, aware)
         check_backend(self.backend, measure=False)
 

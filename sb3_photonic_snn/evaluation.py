@@ -9,6 +9,7 @@ how far mapping and fine-tuning moved the network, not chip error).
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -125,6 +126,21 @@ def compare_rewards(
     return {"software": software, "hardware": episode_rewards(model, env, n_episodes, seed)}
 
 
+@contextlib.contextmanager
+def chip_in_slot(model: PhotonicSNNTD3, mode: str) -> Iterator[None]:
+    """Within the block the MZI slot holds the chip in ``mode`` ('static' or 'live', built from the
+    model's calibration); whatever was there before (the software layer included) comes back after."""
+    layer, installed = model.spiking_policy.actor.mzi_layer, model.hardware_mode
+    model.install_hardware(model.hardware_layer(mode))
+    try:
+        yield
+    finally:
+        if installed is None:
+            model.remove_hardware()
+        else:
+            model.install_hardware(layer)
+
+
 def _actions_and_spikes(model: PhotonicSNNTD3, states: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
     actions = _actions(model, states)
     spikes = [s.cpu().numpy() for s in model.spiking_policy.actor._last_spikes]  # (T, states, n) per layer
@@ -138,18 +154,10 @@ def hardware_vs_twin(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any
     on which any spike of any layer differs.  The model's installed layer is put back afterwards."""
     if model.calibration is None or model.backend is None:
         raise ValueError("the paper's metric needs a calibrated model with its backend (map_to_chip)")
-    layer, mode = model.spiking_policy.actor.mzi_layer, model.hardware_mode
-    try:
-        model.install_hardware(model.hardware_layer("live"))
+    with chip_in_slot(model, "live"):
         live, live_spikes = _actions_and_spikes(model, states)
-        model.install_hardware(model.hardware_layer("static"))
+    with chip_in_slot(model, "static"):
         twin, twin_spikes = _actions_and_spikes(model, states)
-    finally:
-        model.spiking_policy.restore_software_mzi_layer()
-        if mode is not None:
-            model.install_hardware(layer)
-        else:
-            model.remove_hardware()
     flipped = np.zeros(len(states), dtype=bool)
     for a, b in zip(live_spikes, twin_spikes, strict=True):
         flipped |= (a != b).any(axis=(0, 2))

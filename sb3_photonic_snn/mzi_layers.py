@@ -87,14 +87,20 @@ class PhaseMZILayer(nn.Module):
         return th.addmm(self.bias, x, self.weight().T)
 
 
+def starts_from_phases(layer: nn.Module | None, backend: PhotonicBackend) -> bool:
+    """Whether a mapping of ``layer`` onto ``backend`` programs trained phases (see :func:`phase_start`):
+    a phase layer, and a backend whose phase law turns phases into voltages."""
+    return isinstance(layer, PhaseMZILayer) and getattr(backend, "phase_law", None) is not None
+
+
 def phase_start(layer: nn.Module | None, backend: PhotonicBackend, settings: dict) -> dict:
     """Calibration settings that start from a phase layer's trained phases: after hardware-aware
     training, mapping is programming those phases (with the chip's offset table, if one is given or
     ``offsets='characterize'`` measures one), then refining in situ.  Other layers, backends without a
     phase law, or settings that name their own ``init`` come back unchanged."""
-    law = getattr(backend, "phase_law", None)
-    if not isinstance(layer, PhaseMZILayer) or "init" in settings or law is None:
+    if "init" in settings or not starts_from_phases(layer, backend):
         return settings
+    law = backend.phase_law
     settings = dict(settings)
     phases = layer.phases.detach().cpu().numpy()
     table = settings.pop("offsets", 0.0)

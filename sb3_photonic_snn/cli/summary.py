@@ -65,14 +65,10 @@ def summarize(
 
 
 def _live_rewards(model: PhotonicSNNTD3, env_id: str, n: int, seed: int) -> dict[str, Any]:
-    from sb3_photonic_snn.evaluation import episode_rewards
+    from sb3_photonic_snn.evaluation import chip_in_slot, episode_rewards
 
-    installed = model.spiking_policy.actor.mzi_layer
-    model.install_hardware(model.hardware_layer("live"))
-    try:
+    with chip_in_slot(model, "live"):
         return episode_rewards(model, env_id, n, seed)
-    finally:
-        model.install_hardware(installed)
 
 
 def _calibration_files(model: PhotonicSNNTD3, args, run_dir: Path) -> dict[str, Any]:

@@ -138,9 +138,8 @@ def build_model(args: argparse.Namespace, entry: dict[str, Any], env) -> Photoni
 
 
 def _resume(path: Path, env, args: argparse.Namespace, tb: str | None) -> PhotonicSNNTD3:
-    """The model to continue, with its own replay buffer if one was saved with it (and only that one)."""
-    if not path.is_file():
-        raise ConfigError(f"trained agent not found: {path}")
+    """The model to continue (``run`` checked that it exists), with its own replay buffer if one was
+    saved with it (and only that one)."""
     model = PhotonicSNNTD3.load(path, env=env, device=args.device, tensorboard_log=tb)
     buffer = replay_buffer_for(path)
     if buffer.is_file():  # SB3's replay buffer format, its own pickle: see the README's security note

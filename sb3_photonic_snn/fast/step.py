@@ -25,6 +25,7 @@ class FastPath:
         self.twin = kernels.twin_layers(model.critic)
         self.twin_target = kernels.twin_layers(model.critic_target)
         self.mode_free = kernels.mode_free(model.policy)
+        self.plain_observations = _box(model.observation_space)  # fixed once the model is set up
         self.critic: critic.TwinCritic | None = None
         self.actors: tuple[Any, Any] | None = None
         self.polyak_lists: tuple[list, list] | None = None
@@ -39,7 +40,7 @@ class FastPath:
         """The fast update applies: asked for, no mode-dependent layers, plain twin critics, and
         observations that SB3 would not preprocess (a non-image Box; others go to SB3's ``train``)."""
         model = self.model
-        plain = self.twin is not None and self.twin_target is not None and _box(model.observation_space)
+        plain = self.twin is not None and self.twin_target is not None and self.plain_observations
         return bool(model.fast and self.mode_free and plain)
 
     def parameters_changed(self) -> None:
@@ -148,7 +149,7 @@ class FastPath:
     def rollout_ok(self, learning_starts: int) -> bool:
         """The fast rollout action applies: flat Box observations, after warm-up."""
         model = self.model
-        simple = _box(model.observation_space)
+        simple = self.plain_observations
         return bool(model.fast and self.mode_free and simple and model.num_timesteps >= learning_starts)
 
     def sample_action(self, action_noise: Any) -> tuple[np.ndarray, np.ndarray]:
