@@ -28,7 +28,9 @@ Pendulum-v1:
     mode: static
     mapping: best  # or paper; see docs/cli.md
 
-HalfCheetah-v4: &mujoco
+# HalfCheetah-v4 presets (--preset paper|best); the plain HalfCheetah-v4 entry is the best one.
+# paper: the paper's sizes (critic 23x32x32x1), 1M steps, 750k pretraining + 250k on the chip.
+"HalfCheetah-v4:paper": &mujoco
   n_timesteps: !!float 1e6
   policy: SpikingMlpPolicy
   policy_kwargs:
@@ -54,6 +56,26 @@ HalfCheetah-v4: &mujoco
     mode: static
     mapping: best  # or paper; see docs/cli.md
 
+# best: the same chip-side actor, a 256x256 critic (never on the chip), 400k + 100k steps
+# (docs/benchmarks/halfcheetah.md says how it was chosen).
+"HalfCheetah-v4:best": &best
+  <<: *mujoco
+  n_timesteps: 500000
+  policy_kwargs:
+    time_steps: 4
+    net_arch:
+      pi: [16, 16]
+      qf: [256, 256]
+  hardware:
+    topology: paper
+    preset: typical
+    chip_seed: 0
+    map_step: 400000
+    finetune_steps: 100000
+    mode: static
+    mapping: best
+
+HalfCheetah-v4: *best
 HalfCheetah-v5: *mujoco
 Hopper-v4: *mujoco
 Walker2d-v4: *mujoco

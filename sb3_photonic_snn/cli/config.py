@@ -112,8 +112,11 @@ def parse_policy_kwargs(value: Any) -> dict[str, Any]:
     return value
 
 
-def load_hyperparams(env_id: str, path: str | Path | None = None) -> tuple[dict[str, Any], str]:
-    """The entry for ``env_id`` (or the ``default`` entry) and a note saying which was used."""
+def load_hyperparams(
+    env_id: str, path: str | Path | None = None, preset: str | None = None
+) -> tuple[dict[str, Any], str]:
+    """The entry for ``env_id`` (``ENV:PRESET`` with a preset, else ``ENV`` or the ``default`` entry)
+    and a note saying which was used."""
     path = Path(path) if path is not None else DEFAULT_YAML
     if not path.is_file():
         raise ConfigError(f"hyperparameter file not found: {path}")
@@ -123,14 +126,20 @@ def load_hyperparams(env_id: str, path: str | Path | None = None) -> tuple[dict[
         raise ConfigError(f"malformed yaml in {path}: {str(err).splitlines()[0]}") from err
     if not isinstance(data, dict):
         raise ConfigError(f"malformed yaml in {path}: expected a mapping of env ids")
-    if env_id in data:
-        entry, note = data[env_id], f"hyperparameters: {path.name}[{env_id}]"
+    key = f"{env_id}:{preset}" if preset else env_id
+    if key in data:
+        entry, note = data[key], f"hyperparameters: {path.name}[{key}]"
+    elif preset:
+        known = sorted(k.split(":", 1)[1] for k in data if str(k).startswith(f"{env_id}:"))
+        raise ConfigError(
+            f"no preset {preset!r} for {env_id} in {path.name}; presets for it: {known or 'none'}"
+        )
     elif "default" in data:
         entry, note = data["default"], f"{env_id} is not in {path.name}: using its 'default' entry"
     else:
         raise ConfigError(f"{env_id} is not in {path} and the file has no 'default' entry")
     if not isinstance(entry, dict):
-        raise ConfigError(f"malformed yaml in {path}: the entry for {env_id} is not a mapping")
+        raise ConfigError(f"malformed yaml in {path}: the entry for {key} is not a mapping")
     entry = copy.deepcopy(entry)
     validate(entry, str(path))
     entry["policy_kwargs"] = parse_policy_kwargs(entry.get("policy_kwargs"))

@@ -21,6 +21,7 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -54,6 +55,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--yaml-file", default=None, help="hyperparameter file (default: hyperparams/photonic_snn_td3.yml)"
     )
+    p.add_argument("--preset", default=None, help="a named entry ENV:PRESET of the yaml, e.g. best or paper")
     p.add_argument("-params", "--hyperparams", nargs="+", default=[], metavar="KEY:VALUE", help="overrides")
     p.add_argument("--tensorboard-log", default="", help="TensorBoard log dir")
     p.add_argument("-P", "--progress", action="store_true", help="show a progress bar")
@@ -66,6 +68,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--pipeline", default="software", choices=["software", "hybrid"])
     p.add_argument("--device", default="auto")
+    p.add_argument(
+        "--num-threads",
+        type=int,
+        default=1,
+        help="torch threads (default 1: the paper's sizes run fastest on one; -1 keeps torch's default)",
+    )
     p.add_argument("--verbose", type=int, default=1)
     return p.parse_args(argv)
 
@@ -155,7 +163,9 @@ def _resume(path: Path, env, args: argparse.Namespace, tb: str | None) -> Photon
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     check_env_id(args.env)
-    entry, note = load_hyperparams(args.env, args.yaml_file)
+    if args.num_threads > 0:
+        th.set_num_threads(args.num_threads)
+    entry, note = load_hyperparams(args.env, args.yaml_file, args.preset)
     print(note)
     entry = apply_overrides(entry, args.hyperparams)
     check_entry(entry, note.split(": ", 1)[-1])
