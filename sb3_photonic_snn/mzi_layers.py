@@ -15,6 +15,7 @@ from torch import nn
 
 from sb3_photonic_snn.calibration import characterize_offsets
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
+from sb3_photonic_snn.photonics.heater_power import cheapest_phases
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import program
 
@@ -107,5 +108,8 @@ def phase_start(layer: nn.Module | None, backend: PhotonicBackend, settings: dic
     if isinstance(table, str) and table == "characterize":  # measured here, counted in the result
         settings["offsets"] = characterize_offsets(backend, seed=int(settings.get("seed", 0)))
         table = settings["offsets"].offsets
+    topology = getattr(backend, "topology", None)
+    if isinstance(topology, Topology) and topology.n_controls == phases.size:  # the least heater power
+        phases = cheapest_phases(topology, phases, table, law)
     settings["init"] = law.voltage_for(phases, table)
     return settings

@@ -1,5 +1,6 @@
 """SPGD calibration: works through the protocol alone, converges, saves without pickle, fails clearly."""
 
+import csv
 import json
 import subprocess
 import sys
@@ -113,7 +114,14 @@ def test_save_load_round_trip_without_pickle(tmp_path):
     result = spgd_calibrate(backend, target, iterations=20, init="random")
     d = result.save(tmp_path / "cal")
     assert sorted(p.name for p in d.iterdir()) == ["equivalent.npy", "result.json", "voltages.csv"]
-    json.loads((d / "result.json").read_text())
+    payload = json.loads((d / "result.json").read_text())  # plain JSON: the figures a reader needs
+    assert payload["cosine"] == result.cosine and payload["n_measurements"] == result.n_measurements
+    assert payload["cosine_history"] == result.cosine_history and payload["gain"] == result.gain
+    with open(d / "voltages.csv", newline="") as f:  # one row per control, in order, exact reprs
+        rows = list(csv.reader(f))
+    assert rows[0] == ["control", "voltage_v"] and [int(r[0]) for r in rows[1:]] == [0, 1, 2, 3]
+    assert [float(r[1]) for r in rows[1:]] == result.voltages.tolist()
+    np.testing.assert_array_equal(np.load(d / "equivalent.npy", allow_pickle=False), result.equivalent)
     loaded = CalibrationResult.load(d)
     np.testing.assert_array_equal(loaded.voltages, result.voltages)
     np.testing.assert_array_equal(loaded.equivalent, result.equivalent)

@@ -154,10 +154,21 @@ def test_evaluate_report(trained, tmp_path):
     twin = report["hardware_vs_twin"]
     assert 0 <= twin["mean_pct"] <= twin["max_pct"] and 0 <= twin["spike_flip_fraction"] <= 1
     assert "compare" in report and "the paper's metric" in (out / "report.md").read_text()
-    assert report["energy_estimate"]["kind"] == "estimate"
+    # energy: the 8x8 layer on a typical paper-topology chip has 8*9/2 + 8 = 44 heaters; naive, each
+    # draws 2 P_pi = 50 mW (2.2 W); the mapping programs the cheapest equivalent setting
+    heaters, energy = report["heaters"], report["energy_estimate"]
+    assert heaters["naive_expectation_w"] == pytest.approx(44 * 0.050, rel=1e-6)
+    assert heaters["programmed_w"] == pytest.approx(sum(heaters["per_control_mw"]) / 1e3)
+    assert len(heaters["per_control_mw"]) == 44 and heaters["below_naive_pct"] >= 30
+    parts = {k: v for k, v in energy["power_w"].items() if k != "total_w"}
+    assert parts["heaters_w"] == pytest.approx(heaters["programmed_w"])
+    assert energy["power_w"]["total_w"] == pytest.approx(sum(parts.values()))
+    assert energy["throughput_tops"] == pytest.approx(2 * 8**2 * 4.883e9 / 1e12)
+    assert energy["tops_per_w"] == pytest.approx(energy["throughput_tops"] / energy["power_w"]["total_w"])
     text = (out / "report.md").read_text()
-    assert "hardware (live)" in text and "estimates" in text
-    for png in ("rewards.png", "action_deviation.png", "layer_error.png", "channels.png", "similarity.png"):
+    assert "hardware (live)" in text and "estimates" in text and "naive expectation" in text
+    pngs = ("rewards.png", "action_deviation.png", "layer_error.png", "channels.png", "similarity.png")
+    for png in (*pngs, "heaters.png"):
         assert (out / png).stat().st_size > 5000, png
 
 

@@ -20,6 +20,8 @@ from sb3_photonic_snn.photonics import (
     expressivity_ceiling,
     program,
 )
+from sb3_photonic_snn.photonics.chip import PhaseLaw
+from sb3_photonic_snn.photonics.heater_power import cheapest_phases, drive_power_w, naive_heater_power_w
 from sb3_photonic_snn.photonics.mesh import mesh_matrix, mzi_blocks, rotation_blocks
 
 SIZES = [4, 16, 64, 128]
@@ -241,6 +243,54 @@ def test_energy_preset_reproduces_the_paper_chip():
     assert estimate(EnergySpec(), chip.heater_power_w())["power_w"]["heaters_w"] == pytest.approx(3.8)
     with pytest.raises(ValueError, match="modulation_rate_hz"):
         EnergySpec(modulation_rate_hz=-1.0)
+
+
+def test_paper_chip_heaters_at_p_pi_give_the_papers_efficiency():
+    # P_pi of the paper preset is 4 mW: 152 heaters at V_pi draw 0.608 W, and with the other 1.192 W of
+    # the energy model that is 1.8 W, i.e. 2 * 16^2 * 4.883e9 / 1.8 W = 1.389 TOPS/W
+    chip = SimulatedChip("paper", 16, "paper")
+    chip.set_voltages(np.full(152, chip.config.v_pi))
+    assert chip.heater_powers_w() == pytest.approx(np.full(152, 0.004), rel=1e-4)  # 16-bit DAC
+    e = estimate(EnergySpec(), chip.heater_power_w())
+    assert e["power_w"]["total_w"] == pytest.approx(1.8, rel=1e-4)
+    assert e["tops_per_w"] == pytest.approx(2 * 16**2 * 4.883e9 / 1e12 / 1.8, rel=1e-4)
+    # naive expectation: drives uniform over 4 pi, P = P_pi * drive / pi, so 2 P_pi a heater
+    assert naive_heater_power_w(ChipConfig.preset("typical"), 152) == pytest.approx(152 * 2 * 0.025, rel=1e-6)
+    linear = ChipConfig(phase_law="linear", v_max=4 * 4.36)  # P ~ drive^2: mean of (d/pi)^2 is 16/3
+    assert naive_heater_power_w(linear, 10) == pytest.approx(10 * 16 / 3 * 0.025, rel=1e-5)
+
+
+@pytest.mark.parametrize("topology", ["paper", "svd"])
+def test_cheapest_phases_keep_the_matrix_and_halve_the_heater_power(topology):
+    topo = Topology.build(topology, 16)
+    law, rng = PhaseLaw(), np.random.default_rng(3)
+    ratios = []
+    for _ in range(10):
+        phases = rng.uniform(0, 4 * np.pi, topo.n_controls)
+        offsets = rng.uniform(0, 2 * np.pi, topo.n_controls)
+        cheap = cheapest_phases(topo, phases, offsets, law)
+        before = topo.ideal_matrix(th.as_tensor(phases))
+        after = topo.ideal_matrix(th.as_tensor(cheap))
+        assert th.allclose(after, before, atol=1e-12)
+        power = [drive_power_w(law, 25.0, np.mod(p - offsets, 4 * np.pi)).sum() for p in (phases, cheap)]
+        ratios.append(power[1] / power[0])
+    # every control ends at the cheaper of two drives half a period apart: min of d and d + 2 pi (mod
+    # 4 pi) with d uniform is uniform over [0, 2 pi), half the naive mean under the power law
+    assert 0.45 < np.mean(ratios) < 0.56
+
+
+def test_cheapest_phases_by_hand_on_the_smallest_paper_mesh():
+    # n=2: MZIs on modes (0,1), (1,2), (0,1), then 2 attenuators; zero offsets, drive = phase mod 4 pi.
+    # Free sign -1 on the dark mode 2: MZI 0 at 3 pi goes to pi (-1 on modes 0, 1, now all modes -1);
+    # MZI 1 (equal signs) keeps 0.25 pi; MZI 2 keeps pi; the attenuators absorb -1: 0.5 pi -> 1.5 pi
+    # (-(0.5 pi) + 2 pi) and 3.5 pi -> 1.5 pi (3.5 pi + 2 pi): 5.25 pi of drive against 8.25 pi.
+    # (Free sign +1 mirrors MZIs 1 and 2 and costs 5.75 pi.)
+    topo = Topology.build("paper", 2)
+    pi = np.pi
+    phases = np.array([3, 0.25, 1, 0.5, 3.5]) * pi
+    cheap = cheapest_phases(topo, phases, 0.0, PhaseLaw())
+    assert np.mod(cheap, 4 * pi) == pytest.approx(np.array([1, 0.25, 1, 1.5, 1.5]) * pi)
+    assert th.allclose(topo.ideal_matrix(th.as_tensor(cheap)), topo.ideal_matrix(th.as_tensor(phases)))
 
 
 RL_MODULES = ("stable_baselines3", "gymnasium", "rl_zoo3")

@@ -104,9 +104,10 @@ class Coordinates:
         return self.law.phase(v)
 
     def keep_inside(self, u: np.ndarray, margin: float) -> np.ndarray:
-        """Fold by the 4 pi period where the range allows it, then clip, so u +- margin stays in bounds."""
-        lo, hi = self.lo + margin, self.hi - margin
+        """Fold by the 4 pi period what lies outside the range (where the range allows it), then clip,
+        so u +- margin stays in bounds.  A point inside the range but within ``margin`` of an end is
+        clipped (moved by at most ``margin``), not folded: folding would add a period of heater drive."""
         if self.periodic:
-            u = np.where(u < lo, u + PERIOD, u)
-            u = np.where(u > hi, u - PERIOD, u)
-        return np.clip(u, lo, hi)
+            u = np.where(u < self.lo, u + PERIOD, u)
+            u = np.where(u > self.hi, u - PERIOD, u)
+        return np.clip(u, self.lo + margin, self.hi - margin)

@@ -27,6 +27,7 @@ from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inp
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.photonics.backend_checker import check_backend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
+from sb3_photonic_snn.photonics.heater_power import cheapest_phases
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
 
@@ -366,9 +367,8 @@ def _initial(
     if topology.n_controls != backend.n_controls:
         raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
     phases = program(target, topology).phases
-    if offsets is not None:
-        offsets = np.asarray(offsets, dtype=np.float64)
-        if offsets.shape != phases.shape or not np.all(np.isfinite(offsets)):
-            raise ValueError(f"offsets must be a finite array of {phases.size} phases (rad)")
-        phases = phases - offsets
+    table = np.zeros_like(phases) if offsets is None else np.asarray(offsets, dtype=np.float64)
+    if table.shape != phases.shape or not np.all(np.isfinite(table)):
+        raise ValueError(f"offsets must be a finite array of {phases.size} phases (rad)")
+    phases = cheapest_phases(topology, phases, table, coords.law) - table  # the least heater power
     return np.mod(phases - coords.lo, PERIOD) + coords.lo

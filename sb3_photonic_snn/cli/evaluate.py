@@ -110,14 +110,35 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         report["hardware_vs_twin"] = hardware_vs_twin(model, states)  # the paper's metric
     if args.compare:
         report["compare"] = _compare(model, args.compare, env_id, states, args)
-    chip = model.backend
-    heater = chip.heater_power_w() if hasattr(chip, "heater_power_w") else None
-    spec = EnergySpec(n=model.policy.actor.mzi_shape[0], n_heaters=chip.n_controls)
-    report["energy_estimate"] = estimate(spec, heater)
+    report.update(_energy(model, out))
     _summary_plots(report, model, out)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
     (out / "report.md").write_text(markdown(report))
     return report
+
+
+def _energy(model: PhotonicSNNTD3, out: Path) -> dict[str, Any]:
+    """The energy estimate with the programmed chip's heater power, and that power per control beside
+    the naive expectation (offsets uniform over a period, no use of the symmetries) when the backend
+    reports its heaters (else the energy model's assumed mean)."""
+    from sb3_photonic_snn.cli import plots
+    from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
+
+    chip = model.backend
+    spec = EnergySpec(n=model.policy.actor.mzi_shape[0], n_heaters=chip.n_controls)
+    if not hasattr(chip, "heater_powers_w"):
+        return {"energy_estimate": estimate(spec)}
+    per_control = chip.heater_powers_w()
+    naive = naive_heater_power_w(chip.config, chip.n_controls)
+    heaters = {
+        "programmed_w": float(per_control.sum()),
+        "naive_expectation_w": naive,
+        "below_naive_pct": 100 * (1 - float(per_control.sum()) / naive),
+        "p_pi_mw": chip.config.p_pi_mw,
+        "per_control_mw": (1e3 * per_control).tolist(),
+    }
+    plots.heater_histogram(per_control * 1e3, naive * 1e3 / chip.n_controls, out / "heaters.png")
+    return {"energy_estimate": estimate(spec, heaters["programmed_w"]), "heaters": heaters}
 
 
 def _on_chip(

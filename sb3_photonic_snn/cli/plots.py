@@ -115,3 +115,22 @@ def channel_traces(software, hardware, path: str | Path, channels: int = 4, samp
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return Path(path)
+
+
+def heater_histogram(per_control_mw, naive_mean_mw: float, path: str | Path) -> Path:
+    """Heater power per control, with its mean and the naive setting's expected mean."""
+    import numpy as np
+
+    fig, ax = plt.subplots(figsize=(6.4, 4))
+    ax.hist(per_control_mw, bins=30, color="tab:orange", alpha=0.8, label="programmed controls")
+    ax.axvline(float(np.mean(per_control_mw)), color="tab:red", lw=1.6, label="programmed mean")
+    ax.axvline(naive_mean_mw, color="k", ls="--", lw=1.4, label="naive setting, expected mean")
+    ax.set_xlabel("heater power per control (mW)")
+    ax.set_ylabel("controls")
+    ax.set_title(f"Heaters: {np.sum(per_control_mw) / 1e3:.3f} W in all")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

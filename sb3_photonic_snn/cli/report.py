@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+PAPER_TOPS_PER_W = 1.39
+
 
 def markdown(r: dict[str, Any]) -> str:
     sections = [_header, _rewards, _deviations, _layer_error, _mapping, _compared, _energy]
@@ -92,6 +94,18 @@ def _compared(r: dict[str, Any]) -> list[str]:
     ]
 
 
+def _heater_rows(h: dict[str, Any] | None) -> list[str]:
+    if h is None:
+        return ["| heaters | the energy model's assumed mean (the backend reports no heater power) |"]
+    n = len(h["per_control_mw"])
+    return [
+        f"| heaters, as programmed | {h['programmed_w']:.3f} W over {n} controls "
+        f"({1e3 * h['programmed_w'] / n:.1f} mW mean, P_pi {h['p_pi_mw']:g} mW; `heaters.png`) |",
+        f"| heaters, naive expectation | {h['naive_expectation_w']:.3f} W (offsets uniform over a period, "
+        f"no equivalent settings used): programmed is {h['below_naive_pct']:.0f}% below |",
+    ]
+
+
 def _energy(r: dict[str, Any]) -> list[str]:
     e = r["energy_estimate"]
     p = e["power_w"]
@@ -104,7 +118,8 @@ def _energy(r: dict[str, Any]) -> list[str]:
         f"| power | {p['total_w']:.2f} W (heaters {p['heaters_w']:.2f}, laser {p['laser_w']:.2f}, "
         f"modulators {p['modulators_w']:.2f}, detectors {p['detectors_tia_w']:.2f}, "
         f"DAC/ADC {p['dac_adc_w']:.2f}) |",
-        f"| efficiency | {e['tops_per_w']:.2f} TOPS/W |",
+        *_heater_rows(r.get("heaters")),
+        f"| efficiency | {e['tops_per_w']:.2f} TOPS/W (the paper's chip: {PAPER_TOPS_PER_W}) |",
         f"| density | {e['tops_per_mm2']:.3f} TOPS/mm^2 |",
         f"| latency | {e['latency_ps']['total']:.0f} ps through the optical layer |",
         "",

@@ -111,7 +111,11 @@ class ChipConfig:
             return typical
         if name == "paper":
             # 16x16 thermo-optic TiN chip on a TEC at 25 C: typical figures, drift held off by the TEC.
-            return dataclasses.replace(typical, drift_std=0.0)
+            # P_pi from the paper's energy figures: 1.8 W in all, of which the laser, modulators,
+            # detectors and converters take 1.19 W (energy.EnergySpec), leaves 0.61 W for 152 heaters,
+            # 4.0 mW each on average; programmed at the cheapest equivalent setting a heater draws about
+            # P_pi on average (heater_power.py), so P_pi = 4 mW (thermally isolated TiN heaters reach 1-3).
+            return dataclasses.replace(typical, drift_std=0.0, p_pi_mw=4.0)
         raise ValueError(f"unknown chip preset {name!r}; choose one of {PRESETS}")
 
     def to_dict(self) -> dict[str, Any]:
@@ -277,10 +281,14 @@ class SimulatedChip:
             self.offsets = self.offsets + self._drift_rng.normal(0.0, step, self.n_controls)
             self._matrix = None
 
-    def heater_power_w(self) -> float:
-        """Electrical power in the heaters at the present voltages (P = V^2 / R, R from P_pi at V_pi)."""
+    def heater_powers_w(self) -> np.ndarray:
+        """Electrical power of each heater at the present voltages (P = V^2 / R, R from P_pi at V_pi)."""
         r_ohm = self.config.v_pi**2 / (self.config.p_pi_mw * 1e-3)
-        return float(np.sum(self.applied_voltages() ** 2) / r_ohm)
+        return self.applied_voltages() ** 2 / r_ohm
+
+    def heater_power_w(self) -> float:
+        """Electrical power in all heaters at the present voltages."""
+        return float(np.sum(self.heater_powers_w()))
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready description, enough to rebuild the same chip in its present (drifted) state."""
