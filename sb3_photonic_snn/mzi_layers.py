@@ -23,17 +23,31 @@ HARDWARE_MODES = ("static", "live", "phase")
 
 
 class StaticMZILayer(nn.Module):
-    """The hardware-equivalent matrix measured once after calibration, frozen, plus the software bias."""
+    """The hardware-equivalent matrix measured once after calibration, frozen, plus the software bias.
+
+    With ``read_noise`` (the chip's measured std of one reading, per output), forwards in training mode
+    add that noise, so that fine-tuning sees what the live chip does to the layer's output; in eval mode
+    (rollouts, evaluation, the software twin) the layer is exact."""
 
     mode = "static"
 
-    def __init__(self, equivalent: np.ndarray | th.Tensor, bias: np.ndarray | th.Tensor) -> None:
+    def __init__(
+        self,
+        equivalent: np.ndarray | th.Tensor,
+        bias: np.ndarray | th.Tensor,
+        read_noise: np.ndarray | list[float] | None = None,
+    ) -> None:
         super().__init__()
         self.register_buffer("equivalent", th.as_tensor(np.asarray(equivalent), dtype=th.float32).clone())
         self.register_buffer("bias", th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+        noise = None if read_noise is None else th.as_tensor(np.asarray(read_noise), dtype=th.float32)
+        self.register_buffer("read_noise", noise if noise is not None and bool((noise > 0).any()) else None)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        return th.addmm(self.bias, x, self.equivalent.T)
+        y = th.addmm(self.bias, x, self.equivalent.T)
+        if self.training and self.read_noise is not None:
+            y = y + th.randn_like(y) * self.read_noise
+        return y
 
 
 class LiveMZILayer(nn.Module):

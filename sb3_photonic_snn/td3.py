@@ -51,7 +51,9 @@ class PhotonicSNNTD3(TD3):
 
     ``"SpikingMlpPolicy"`` selects :class:`SpikingTD3Policy`; ``"MlpPolicy"`` is SB3's ANN ``TD3Policy``,
     so ANN baselines run through the same class.  ``fast=True`` (the default) trains on the fast path,
-    ``fast=False`` with SB3's code.
+    ``fast=False`` with SB3's code.  ``train_with_read_noise=True`` (the default): the actor's updates
+    with a static chip layer add the chip's measured read noise to that layer's output (noise-aware
+    fine-tuning; rollouts and evaluation stay exact).
 
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
@@ -67,7 +69,13 @@ class PhotonicSNNTD3(TD3):
     }
 
     def __init__(
-        self, policy: str | type[TD3Policy], env: Any, *args: Any, fast: bool = True, **kwargs: Any
+        self,
+        policy: str | type[TD3Policy],
+        env: Any,
+        *args: Any,
+        fast: bool = True,
+        train_with_read_noise: bool = True,
+        **kwargs: Any,
     ) -> None:
         self.fast = fast
         self._fast: FastPath | None = None
@@ -75,6 +83,8 @@ class PhotonicSNNTD3(TD3):
         self.calibration: CalibrationResult | None = None
         self.backend: PhotonicBackend | None = None
         self.mzi_optimizers: list[th.optim.Optimizer] = []  # a phase layer's own, one per dtype
+        # fine-tuning with a static chip layer adds the chip's measured read noise to its output
+        self.train_with_read_noise = train_with_read_noise
         self.env_id: str | None = env if isinstance(env, str) else _spec_id(env)
         try:
             super().__init__(policy, env, *args, **kwargs)
@@ -238,7 +248,8 @@ class PhotonicSNNTD3(TD3):
         bias = self.spiking_policy.mzi_layer_weight()[1].cpu().numpy()
         cal = self.calibration
         if mode == "static":
-            return StaticMZILayer(cal.equivalent, bias)
+            noise = cal.read_noise_std if self.train_with_read_noise else None
+            return StaticMZILayer(cal.equivalent, bias, noise)
         if mode == "live":
             if self.backend is None:
                 raise ValueError("live mode needs a backend: set model.backend to the chip")

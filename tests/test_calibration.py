@@ -123,6 +123,8 @@ def test_save_load_round_trip_without_pickle(tmp_path):
     assert [float(r[1]) for r in rows[1:]] == result.voltages.tolist()
     np.testing.assert_array_equal(np.load(d / "equivalent.npy", allow_pickle=False), result.equivalent)
     loaded = CalibrationResult.load(d)
+    assert payload["read_noise_std"] == result.read_noise_std == loaded.read_noise_std
+    assert len(result.read_noise_std) == 3  # 16 reads by default: one std per output
     np.testing.assert_array_equal(loaded.voltages, result.voltages)
     np.testing.assert_array_equal(loaded.equivalent, result.equivalent)
     assert loaded.cosine_history == result.cosine_history and loaded.backend == result.backend
@@ -324,3 +326,28 @@ def test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold():
     assert small.cosine == pytest.approx(large.cosine, abs=1e-9)  # the same search, in scaled units
     np.testing.assert_allclose(large.voltages, 10 * small.voltages, rtol=1e-9)
     assert small.settings["units"] == "fraction of the voltage range x 4 pi"
+
+
+def test_equivalent_averages_its_reads_to_cut_the_twins_noise():
+    # read noise only (std 0.01 of full scale sqrt(n) * 1 for the unit inputs): one reading leaves
+    # 0.04 rms on every entry of the equivalent; 16 readings averaged leave 0.01, four times less
+    n, noise = 16, 0.01
+    errors, counts = {}, {}
+    for reads in (1, 16):
+        chip = SimulatedChip("paper", n, ChipConfig(detector_noise=noise), seed=1)
+        w = np.random.default_rng(0).normal(size=(n, n))
+        result = spgd_calibrate(chip, w, iterations=2, init="random", reads=reads)
+        chip.set_voltages(result.voltages)
+        truth = result.gain * chip.field_matrix().numpy().real
+        errors[reads] = np.sqrt(np.mean((result.equivalent - truth) ** 2)) / result.gain
+        counts[reads] = result.n_measurements
+        assert result.settings["reads"] == reads
+        if reads > 1:  # the spread of the reads: one reading's noise, in the equivalent's units
+            expected = noise * np.sqrt(n) * abs(result.gain)
+            assert np.asarray(result.read_noise_std) == pytest.approx(np.full(n, expected), rel=0.25)
+            assert np.mean(result.read_noise_std) == pytest.approx(expected, rel=0.05)
+        else:
+            assert result.read_noise_std is None
+    assert errors[1] == pytest.approx(noise * np.sqrt(n), rel=0.15)
+    assert errors[16] == pytest.approx(noise * np.sqrt(n) / 4, rel=0.15)
+    assert counts[16] - counts[1] == 15 * n  # 15 more readings of the 16 unit inputs

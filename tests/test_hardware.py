@@ -295,3 +295,36 @@ def test_the_papers_metric_compares_the_live_chip_with_its_software_twin():
     m.backend = SimulatedChip("paper", 8, ChipConfig(detector_noise=0.2), seed=0)  # a loud detector
     noisy = hardware_vs_twin(m, states)
     assert noisy["spike_flip_fraction"] > 0 and noisy["max_pct"] > 0
+
+
+def test_static_layer_adds_the_measured_read_noise_only_in_training():
+    n, noise = 16, np.linspace(0.01, 0.1, 16)
+    layer = StaticMZILayer(np.eye(n), np.zeros(n), noise)
+    x = th.zeros(20_000, n)
+    layer.eval()
+    assert th.equal(layer(x), th.zeros(20_000, n))  # exact: rollouts, evaluation and the twin
+    layer.train()
+    spread = layer(x).std(0).numpy()
+    assert spread == pytest.approx(noise, rel=0.05)  # std/sqrt(2 * 20000) ~ 0.5 %: 10 sigma
+    assert StaticMZILayer(np.eye(n), np.zeros(n), np.zeros(n)).read_noise is None  # a noiseless chip
+
+
+def test_fast_path_adds_read_noise_to_the_actor_update_not_the_target():
+    from sb3_photonic_snn.fast.layers import LinearStep
+
+    m = model()  # a typical chip: 16 reads of the final setting give a nonzero std per output
+    m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), iterations=5)
+    cal = m.calibration
+    assert cal.read_noise_std is not None and min(cal.read_noise_std) > 0
+    m.install_hardware(m.hardware_layer("static"))
+    actor_pass, target_pass = m._fast.actor_passes()
+    layer = m.spiking_policy.actor.mzi_layer
+    (noisy,) = [s for s in actor_pass.steps if s.weight is layer.equivalent]
+    (exact,) = [s for s in target_pass.steps if s.weight is layer.equivalent]
+    x = th.zeros(20_000, layer.equivalent.shape[1])
+    assert th.equal(exact.forward(x), layer.bias.expand_as(exact.forward(x)))
+    spread = (noisy.forward(x) - layer.bias).std(0).numpy()
+    assert spread == pytest.approx(np.asarray(cal.read_noise_std), rel=0.05)
+    m.train_with_read_noise = False  # the opt-out: an exact static layer
+    assert m.hardware_layer("static").read_noise is None
+    assert LinearStep(m.hardware_layer("static"), read_noise=True).noise is None

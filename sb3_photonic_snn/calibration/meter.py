@@ -55,6 +55,13 @@ class Meter:
         y = self.readout(voltages)
         return cosine_similarity(y, self.reference), y
 
+    def repeated(self, voltages: np.ndarray, reads: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """The mean of ``reads`` readouts, and the std of one reading of each output (pooled over the
+        inputs; None for a single read)."""
+        ys = np.stack([self.readout(voltages) for _ in range(reads)])
+        spread = np.sqrt(ys.var(axis=0, ddof=1).mean(axis=0)) if reads > 1 else None
+        return ys.mean(axis=0), spread
+
     def matrix(self, voltages: np.ndarray) -> np.ndarray:
         """The measured matrix (out, in) at these voltages."""
         return self.as_matrix(self.readout(voltages))

@@ -36,6 +36,8 @@ class CalibrationResult:
     backend: dict[str, Any]
     settings: dict[str, Any] = field(default_factory=dict)
     error: str | None = None
+    # std of one reading of each output, in the equivalent's units (from the final reads; None if one)
+    read_noise_std: list[float] | None = None
 
     def problem(self, min_cosine: float | None = None) -> str | None:
         """Why this result must not be installed on a chip, or None when it may: the backend failed,
@@ -80,6 +82,7 @@ class CalibrationResult:
             "backend": self.backend,
             "settings": self.settings,
             "error": self.error,
+            "read_noise_std": self.read_noise_std,
         }
 
     @staticmethod
@@ -100,6 +103,7 @@ class CalibrationResult:
                 backend=dict(payload["backend"]),
                 settings=dict(payload.get("settings", {})),
                 error=payload.get("error"),
+                read_noise_std=_floats_or_none(payload.get("read_noise_std")),
             )
         except (KeyError, ValueError, TypeError) as err:
             raise ValueError(f"malformed calibration record: {err!r}") from err
@@ -130,3 +134,7 @@ class CalibrationResult:
             return CalibrationResult.from_json(payload, voltages, equivalent)
         except (ValueError, IndexError) as err:
             raise ValueError(f"corrupt calibration files in {d}: {err}") from err
+
+
+def _floats_or_none(values: Any) -> list[float] | None:
+    return None if values is None else [float(x) for x in values]

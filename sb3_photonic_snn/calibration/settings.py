@@ -35,6 +35,7 @@ class CalibrationSettings:
     optimizer: str = "adam"
     tol: float | None = None
     seed: int = 0
+    reads: int = 16  # readings of the final setting averaged into the equivalent matrix
 
     def resolve(self, has_table: bool) -> CalibrationSettings:
         """Fill in the defaults.  A start programmed with an offset table (``init='model'``, or explicit
@@ -68,6 +69,8 @@ class CalibrationSettings:
             raise ValueError(f"tol must be None or a finite number > 0, got {self.tol!r}")
         if not _is_int(self.seed):
             raise ValueError(f"seed must be an int, got {self.seed!r}")
+        if not (_is_int(self.reads) and self.reads >= 1):
+            raise ValueError(f"reads must be an int >= 1, got {self.reads!r}")
         if self.probe not in PROBES:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {PROBES}")
         if self.init not in (*INITS, "explicit"):

@@ -54,6 +54,7 @@ def spgd_calibrate(
     topology: Topology | None = None,
     offsets: np.ndarray | str | Characterization | None = None,
     newton: int | None = None,
+    reads: int = 16,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
 
@@ -69,6 +70,7 @@ def spgd_calibrate(
       through ``optimizer`` ('adam' or 'decay'); both in radians of drive phase when a ``phase_law`` is
       known, else in units of each control's voltage range scaled to 4 pi (the same defaults then fit
       any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
+    * ``reads``: readings of the final setting averaged into the equivalent matrix.
     * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
       input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``.
 
@@ -80,7 +82,7 @@ def spgd_calibrate(
     explicit = not isinstance(init, str)
     settings = CalibrationSettings(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
-        sweeps, sweep_points, newton, optimizer, tol, seed,
+        sweeps, sweep_points, newton, optimizer, tol, seed, reads,
     ).resolve(has_table=offsets is not None)  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
@@ -103,7 +105,7 @@ def spgd_calibrate(
             offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, settings)
     u = coords.keep_inside(_initial(init, backend, target, coords, rng, topology, offsets), settings.delta)
     run = _Run(meter, coords, settings, rng, target, u, progress)
-    error = None
+    error, spread = None, None
     try:
         _start(run)
         _sweeps(run)
@@ -111,12 +113,18 @@ def spgd_calibrate(
             _newton(run, topology, _newton_table(offsets, u))
         _spgd(run)
         final_u = run.best_u
-        cos_final, y_final = meter.cosine(coords.voltages(final_u))  # a fresh look at the chosen setting
+        # a fresh look at the chosen setting, averaged over `reads` readings: the equivalent matrix (the
+        # software twin's weights) then carries 1/sqrt(reads) of one reading's noise
+        y_final, spread = meter.repeated(coords.voltages(final_u), settings.reads)
+        cos_final = cosine_similarity(y_final, meter.reference)
     except Exception as err:  # a lab driver can fail mid-run: keep what was measured
         error = f"{type(err).__name__}: {err}"
         final_u, y_final, cos_final = run.best_u, run.best_y, run.best_cos
     record = settings.record(coords.units, 0 if found is None else found.n_measurements)
-    return _result(run, final_u, y_final, cos_final, record, error, time.perf_counter() - t_start)
+    result = _result(run, final_u, y_final, cos_final, record, error, time.perf_counter() - t_start)
+    if spread is not None:
+        result.read_noise_std = (abs(result.gain) * spread).tolist()
+    return result
 
 
 class _Run:

@@ -58,6 +58,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--gain", type=float, default=None, help="SPGD step size, rad (default by init)")
     p.add_argument("--tol", type=float, default=None)
+    p.add_argument("--reads", type=int, default=16, help="readings averaged into the equivalent matrix")
     p.add_argument("--seed", type=int, default=0, help="seed of the calibration")
     p.add_argument("--chip-seed", type=int, default=0, help="seed of the simulated chip")
     return p.parse_args(argv)
@@ -119,6 +120,7 @@ def run(args: argparse.Namespace) -> CalibrationResult:
         newton=args.newton,
         tol=args.tol,
         seed=args.seed,
+        reads=args.reads,
     )
     planned = asked.resolve(has_table=offsets is not None)
     total = args.iterations + planned.sweeps + planned.newton

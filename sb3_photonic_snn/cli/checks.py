@@ -63,6 +63,7 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "finetune_steps": (_at_least(0), "a whole number >= 0"),
     "mode": (lambda v: v in ("static", "live"), "'static' or 'live'"),
     "hardware_aware": (lambda v: isinstance(v, bool), "true or false"),
+    "read_noise": (lambda v: isinstance(v, bool), "true or false"),
 }
 
 

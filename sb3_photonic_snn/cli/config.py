@@ -36,15 +36,24 @@ TD3_KEYS = {
 }  # fmt: skip
 HARDWARE_KEYS = {
     "topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware", "calibration",
-    "mapping",
+    "mapping", "read_noise",
 }  # fmt: skip
 # How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
 MAPPINGS: dict[str, dict[str, Any]] = {
     # the project's best: L2 trained in the chip's phases, programmed with an offset table measured in
-    # situ, then Newton steps and a short SPGD refinement (docs/benchmarks/pipeline.md)
-    "best": {"hardware_aware": True, "calibration": {"offsets": "characterize", "iterations": 500}},
-    # the paper's procedure: a software-trained L2, SPGD from random voltages
-    "paper": {"hardware_aware": False, "calibration": {"init": "random", "iterations": 2000}},
+    # situ, then Newton steps and a short SPGD refinement; fine-tuned with the chip's measured read
+    # noise on L2 (docs/benchmarks/pipeline.md)
+    "best": {
+        "hardware_aware": True,
+        "read_noise": True,
+        "calibration": {"offsets": "characterize", "iterations": 500},
+    },
+    # the paper's procedure: a software-trained L2, SPGD from random voltages, exact fine-tuning
+    "paper": {
+        "hardware_aware": False,
+        "read_noise": False,
+        "calibration": {"init": "random", "iterations": 2000},
+    },
 }
 
 

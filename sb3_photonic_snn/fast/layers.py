@@ -34,16 +34,23 @@ def grad_buffer(p: nn.Parameter) -> Tensor:
 class LinearStep:
     """One affine layer of an actor: a software ``nn.Linear`` (trainable) or a frozen static chip layer."""
 
-    def __init__(self, module: nn.Module) -> None:
+    def __init__(self, module: nn.Module, read_noise: bool = False) -> None:
+        self.noise: Tensor | None = None
         if isinstance(module, nn.Linear):
             self.weight, self.bias, self.trainable = module.weight, module.bias, True
         else:
             assert isinstance(module, StaticMZILayer)
             self.weight, self.bias, self.trainable = module.equivalent, module.bias, False
+            self.noise = module.read_noise if read_noise else None
         self._arrays: tuple | None = None
 
     def forward(self, x: Tensor, alpha: float = 1.0) -> Tensor:
-        return th.addmm(self.bias, x, self.weight.T, alpha=alpha)
+        """The layer on a training batch; a static chip layer with read noise adds it (see
+        :class:`StaticMZILayer`; the rollout's :meth:`forward_numpy` never does)."""
+        y = th.addmm(self.bias, x, self.weight.T, alpha=alpha)
+        if self.noise is not None:
+            y.addcmul_(th.randn_like(y), self.noise)
+        return y
 
     def forward_numpy(self, x: np.ndarray, alpha: float = 1.0) -> np.ndarray:
         """The same layer on arrays that share the parameters' memory (one env's action per step)."""
@@ -137,7 +144,7 @@ class PhaseStep(LinearStep):
             shared = _PHASE_WEIGHTS[module] = PhaseWeight(module)
         self.shared, self.layer = shared, module
         self.weight, self.bias, self.trainable = shared.value, module.bias, True
-        self._arrays = None
+        self._arrays, self.noise = None, None
         self._grad_weight: Tensor | None = None
 
     def written(self) -> list[nn.Parameter]:
@@ -164,8 +171,10 @@ class PhaseStep(LinearStep):
             self._grad_weight = None
 
 
-def make_step(module: nn.Module) -> LinearStep:
-    return PhaseStep(module) if isinstance(module, PhaseMZILayer) else LinearStep(module)
+def make_step(module: nn.Module, read_noise: bool = False) -> LinearStep:
+    """The step of one layer; ``read_noise``: a static chip layer adds its read noise (the actor's
+    update pass, as SB3's train does with the actor in training mode and its target in eval mode)."""
+    return PhaseStep(module) if isinstance(module, PhaseMZILayer) else LinearStep(module, read_noise)
 
 
 def as_input(obs: np.ndarray, first: LinearStep) -> np.ndarray:

@@ -121,10 +121,10 @@ def _lif_backward(grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale
 class SpikingActorPass:
     """:class:`SpikingActor` forward and backward, layer-major as the module computes it."""
 
-    def __init__(self, actor: SpikingActor) -> None:
+    def __init__(self, actor: SpikingActor, read_noise: bool = False) -> None:
         self.actor = actor
         self._container, self._modules = actor.linears._modules, list(actor.linears)
-        self.steps = [make_step(m) for m in actor.linears]
+        self.steps = [make_step(m, read_noise) for m in actor.linears]
         self.head = LinearStep(actor.head)
         self.configs = [n.config for n in actor.neurons]
         self.encoder = None if isinstance(actor.encoder, nn.Identity) else actor.encoder
@@ -204,10 +204,11 @@ class SpikingActorPass:
             step.finish()
 
 
-def actor_pass(actor: nn.Module) -> MlpActor | SpikingActorPass | None:
-    """The hand-written pass for ``actor``, or None when autograd has to do it."""
+def actor_pass(actor: nn.Module, read_noise: bool = False) -> MlpActor | SpikingActorPass | None:
+    """The hand-written pass for ``actor``, or None when autograd has to do it; ``read_noise``: a static
+    chip layer adds its read noise (the actor being updated, not its target)."""
     if MlpActor.supports(actor):
         return MlpActor(actor)  # type: ignore[arg-type]
     if SpikingActorPass.supports(actor):
-        return SpikingActorPass(actor)  # type: ignore[arg-type]
+        return SpikingActorPass(actor, read_noise)  # type: ignore[arg-type]
     return None

@@ -92,7 +92,10 @@ class FastPath:
         found = self.actors
         if found is None or not all(p is None or p.valid() for p in found):
             model = self.model
-            found = self.actors = (passes.actor_pass(model.actor), passes.actor_pass(model.actor_target))
+            found = self.actors = (
+                passes.actor_pass(model.actor, read_noise=True),
+                passes.actor_pass(model.actor_target),
+            )
             if found[0] is not None:  # a parameter the pass does not write must not keep a stale gradient
                 written = {id(p) for p in found[0].parameters_written()}
                 for p in model.actor.parameters():
