@@ -258,3 +258,41 @@ def test_evaluate_errors(trained, tmp_path):
         "evaluate", "--model", model, "--env", "HalfCheetah-v4", "--out", out
     )
     assert "unknown env id" in _error("evaluate", "--model", model, "--env", "Nope-v0", "--out", out)
+
+
+def _monitor(folder, rows):
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = ['#{"t_start": 0, "env_id": "Pendulum-v1"}', "r,l,t", *(f"{r},{n},0.1" for r, n in rows)]
+    (folder / "0.monitor.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_figure_curves_follow_a_resumed_run_back_to_its_checkpoint(tmp_path):
+    from sb3_photonic_snn.cli.figures import episodes, moving_average
+
+    first, second = tmp_path / "ENV_1", tmp_path / "ENV_2"
+    _monitor(first, [(-5, 200), (-4, 200), (-3, 200)])  # episodes end at 200, 400, 600
+    (first / "args.yml").write_text("trained_agent: ''\n")
+    _monitor(second, [(-2, 200), (-1, 200)])  # resumed from the 400-step checkpoint: ends at 600, 800
+    (second / "args.yml").write_text(f"trained_agent: {first / 'rl_model_400_steps.zip'}\n")
+    steps, rewards = episodes(second)
+    assert steps.tolist() == [200, 400, 600, 800] and rewards.tolist() == [-5, -4, -2, -1]
+    assert episodes(first)[0].tolist() == [200, 400, 600]
+    # the mean of the last (up to) 2 values at each point
+    assert moving_average(np.array([1.0, 3.0, 5.0, 9.0]), 2).tolist() == [1.0, 2.0, 4.0, 7.0]
+
+
+def test_figure4_of_a_hybrid_run(trained, tmp_path):
+    done = run("figures", "--run", str(trained), "--states", "40", "--window", "3", "--out", str(tmp_path))
+    assert done.returncode == 0, done.stderr[-3000:]
+    fig = json.loads((tmp_path / "fig4.json").read_text())
+    summary = json.loads((trained / "summary.json").read_text())
+    assert fig["mapped_at_step"] == summary["mapped_at_step"] == 600  # -n 600 of pretraining
+    monitor = np.genfromtxt(trained / "0.monitor.csv", delimiter=",", skip_header=2)
+    ends = np.cumsum(monitor[:, 1])
+    assert fig["episodes"] == len(monitor)
+    assert fig["pretraining_last_average"] == pytest.approx(monitor[ends <= 600, 0][-3:].mean())
+    assert fig["error_values"] == 40 * 1 * 8  # states x T x the 8 channels of L2
+    assert fig["calibration_cosine"] == pytest.approx(summary["calibration_cosine"])
+    assert (tmp_path / "fig4.png").stat().st_size > 20_000
+    bad = run("figures", "--run", str(tmp_path))
+    assert bad.returncode == 2 and "summary.json" in bad.stderr

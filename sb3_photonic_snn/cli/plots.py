@@ -134,3 +134,66 @@ def heater_histogram(per_control_mw, naive_mean_mw: float, path: str | Path) -> 
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return Path(path)
+
+
+def figure4(curve, mapping, errors, traces, path: str | Path, title: str, channels: int = 3) -> Path:
+    """The paper's Fig. 4 layout: (a) pre-training and (c) co-training reward (raw and moving average,
+    split at the mapping step), (b) the mapping curve, (d) the L2 error distribution with its normal fit,
+    (e) chip against target traces with a zoomed inset.  Arguments: ``curve = (steps, rewards, average,
+    mapped_at)``, ``mapping = (measurements, cosines, final cosine)``, ``errors = (values, mean, std)``,
+    ``traces = (target, chip)``."""
+    import numpy as np
+
+    steps, rewards, average, split = curve
+    fig = plt.figure(figsize=(15, 8))
+    grid = fig.add_gridspec(2, 3)
+    for col, (label, mask) in enumerate(
+        [("(a) pre-training (software)", steps <= split), ("(c) co-training (L2 on the chip)", steps > split)]
+    ):
+        ax = fig.add_subplot(grid[0, 2 * col])
+        dots = "." if mask.sum() < 50 else None
+        ax.plot(steps[mask], rewards[mask], color="0.7", lw=0.8, marker=dots, label="episode return")
+        ax.plot(steps[mask], average[mask], color="tab:blue", lw=1.6, label="moving average")
+        ax.set(title=label, xlabel="environment steps", ylabel="episode return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    ax = fig.add_subplot(grid[0, 1])
+    measurements, cosines, final = mapping
+    ax.plot(measurements, cosines, color="tab:green", lw=1.4)
+    ax.set(title=f"(b) mapping: final cosine {final:.4f}", xlabel="measurements", ylabel="cosine")
+    ax.grid(alpha=0.3)
+    values, mean, std = errors
+    flat = np.asarray(values).ravel()
+    ax = fig.add_subplot(grid[1, 0])
+    ax.hist(flat, bins=80, density=True, alpha=0.6, color="tab:blue")
+    if std > 0:
+        xs = np.linspace(flat.min(), flat.max(), 300)
+        pdf = np.exp(-0.5 * ((xs - mean) / std) ** 2) / (std * np.sqrt(2 * np.pi))
+        ax.plot(xs, pdf, "r-", label=f"normal fit: mean {mean:.3g}, std {std:.3g}")
+        ax.legend(fontsize=8)
+    ax.set(title=f"(d) L2 output error, {flat.size} values", xlabel="(chip - target) / channel range")
+    _traces(fig.add_subplot(grid[1, 1:]), *traces, channels)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)
+
+
+def _traces(ax, target, chip, channels: int, samples: int = 240, zoom: int = 30) -> None:
+    import numpy as np
+
+    target, chip = np.asarray(target)[:samples], np.asarray(chip)[:samples]
+    inset = ax.inset_axes([0.68, 0.62, 0.3, 0.35])
+    for c in range(min(channels, target.shape[1])):
+        offset = 3 * c * max(float(np.ptp(target)), 1e-9) / 2
+        for a, n in ((ax, samples), (inset, zoom)):
+            a.plot(target[:n, c] + offset, color="black", lw=1.0, label="target" if c == 0 else None)
+            a.plot(chip[:n, c] + offset, color="tab:red", lw=0.8, ls="--", label="chip" if c == 0 else None)
+    inset.set_title(f"first {zoom}", fontsize=7)
+    inset.tick_params(labelsize=6)
+    ax.indicate_inset_zoom(inset, edgecolor="0.5")
+    ax.set(
+        title=f"(e) chip vs target, {min(channels, target.shape[1])} channels (offset)", xlabel="input vector"
+    )
+    ax.legend(fontsize=8, loc="upper left")

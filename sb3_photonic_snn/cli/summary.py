@@ -48,6 +48,7 @@ def summarize(
         ):
             summary["software_reward"] = episode_rewards(model, args.env, n, seed)
     else:
+        summary["mapped_at_step"] = stages["mapped_at_step"]
         summary["hardware_vs_twin"] = hardware_vs_twin(model, states)  # the paper's metric
         twin = model.predict(states, deterministic=True)[0]
         summary["change_from_mapping_and_finetuning"] = deviation_stats(

@@ -225,7 +225,7 @@ def _map_and_finetune(
     if args.verbose:
         print(f"mapped the MZI layer: cosine {result.cosine:.4f}, {result.n_measurements} measurements")
     stages["after_mapping"] = episode_rewards(model, args.env, n, seed)
-    mapped_at = model.num_timesteps
+    mapped_at = stages["mapped_at_step"] = model.num_timesteps
     model.learn(int(hw.get("finetune_steps", 0)), reset_num_timesteps=False, **learn)
     model.logger.record("hardware/calibration_cosine", result.cosine)  # learn() made a new logger
     model.logger.record("hardware/calibration_measurements", result.n_measurements)

@@ -1,0 +1,152 @@
+"""Command line: the paper's Fig. 4 from a hybrid run folder.
+
+    python -m sb3_photonic_snn.figures --run logs/photonic_snn_td3/ENV_k [--states 1000] [--out DIR]
+
+Panels: (a) pre-training reward, raw episodes and their moving average; (b) the mapping curve (cosine
+similarity against measurements); (c) the co-training reward with L2 on the chip; (d) the error
+distribution of the L2 outputs (live chip against the target layer, on the same input spikes, every
+state and time step) with a normal fit; (e) chip against target traces of a few channels, with a zoomed
+inset.  Writes ``fig4.png`` and ``fig4.json`` (the figures behind the panels) to DIR (default: the run
+folder).  A run resumed with ``-i`` continues the curves of the run it started from.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sb3_photonic_snn.cli.common import run_cli, writable_folder
+from sb3_photonic_snn.cli.config import ConfigError
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.figures", description=__doc__.split("\n")[0])
+    p.add_argument("--run", required=True, help="a hybrid run folder (it holds ENV.zip and summary.json)")
+    p.add_argument("--states", type=int, default=1000, help="states for the error distribution")
+    p.add_argument("--window", type=int, default=10, help="episodes in the moving average")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="folder for fig4.png and fig4.json (default: the run)")
+    return p.parse_args(argv)
+
+
+def episodes(run: Path) -> tuple[np.ndarray, np.ndarray]:
+    """(cumulative step at the end of each episode, episode return) from the run's monitor files,
+    preceded by those of the runs it was resumed from (``-i``, recorded in args.yml), each up to the
+    checkpoint it was resumed from."""
+    steps, rewards, offset = [], [], 0
+    for folder, until in _chain(run):
+        for monitor in sorted(folder.glob("*monitor.csv")):
+            data = np.genfromtxt(monitor, delimiter=",", skip_header=2, usecols=(0, 1), ndmin=2)
+            if data.size:
+                ends = offset + np.cumsum(data[:, 1])
+                rewards.append(data[ends <= until, 0])
+                steps.append(ends[ends <= until])
+        if steps and steps[-1].size:
+            offset = int(until) if np.isfinite(until) else int(steps[-1][-1])
+    if not steps or not sum(s.size for s in steps):
+        raise ConfigError(f"no episodes in the monitor files of {run}: is it a training run folder?")
+    return np.concatenate(steps), np.concatenate(rewards)
+
+
+def _chain(run: Path) -> list[tuple[Path, float]]:
+    """The run and the runs it was resumed from, oldest first, each with the last step it contributes:
+    the step of the checkpoint the next run started from (``rl_model_N_steps.zip``), else all."""
+    chain: list[tuple[Path, float]] = [(run, np.inf)]
+    seen = {run.resolve()}
+    while True:
+        args_file = chain[0][0] / "args.yml"
+        found = yaml.safe_load(args_file.read_text()) if args_file.is_file() else None
+        agent = str((found or {}).get("trained_agent") or "")
+        parent = Path(agent).parent
+        if not agent or not parent.is_dir() or parent.resolve() in seen:
+            return chain
+        seen.add(parent.resolve())
+        step = re.fullmatch(r".+_(\d+)_steps\.zip", Path(agent).name)
+        chain.insert(0, (parent, float(step.group(1)) if step else np.inf))
+
+
+def mapped_at(run: Path, summary: dict[str, Any]) -> int:
+    """The step at which L2 went onto the chip."""
+    if "mapped_at_step" in summary:
+        return int(summary["mapped_at_step"])
+    config = yaml.safe_load((run / "config.yml").read_text())
+    args = yaml.safe_load((run / "args.yml").read_text())
+    hw = config.get("hardware") or {}
+    n = int(args.get("n_timesteps", -1))
+    return n if n > 0 else int(hw.get("map_step", config["n_timesteps"]))
+
+
+def moving_average(values: np.ndarray, window: int) -> np.ndarray:
+    """Mean of the last ``window`` values at each point (fewer at the start)."""
+    c = np.cumsum(np.insert(np.asarray(values, dtype=np.float64), 0, 0.0))
+    k = np.minimum(np.arange(1, len(values) + 1), window)
+    return (c[1:] - c[np.arange(1, len(values) + 1) - k]) / k
+
+
+def figure4(args: argparse.Namespace) -> dict[str, Any]:
+    from sb3_photonic_snn.cli import plots
+    from sb3_photonic_snn.evaluation import chip_in_slot, collect_states, layer_output_error
+    from sb3_photonic_snn.td3 import PhotonicSNNTD3
+
+    run = Path(args.run)
+    summary_file = run / "summary.json"
+    if not summary_file.is_file():
+        raise ConfigError(f"{run} has no summary.json: not a finished run folder")
+    summary = json.loads(summary_file.read_text())
+    if summary.get("pipeline") != "hybrid" or summary.get("status") == "failed":
+        raise ConfigError(f"{run} is not a finished hybrid run (Fig. 4 needs the mapping)")
+    if args.states < 1 or args.window < 1:
+        raise ConfigError("--states and --window must be >= 1")
+    out = writable_folder(args.out or run)
+    model = PhotonicSNNTD3.load(run / f"{summary['env']}.zip")
+    steps, rewards = episodes(run)
+    split = mapped_at(run, summary)
+    states = collect_states(model, summary["env"], args.states, seed=args.seed, deployed=True)
+    with chip_in_slot(model, "live"):
+        err = layer_output_error(model, states)
+    cal = model.calibration
+    figures = {
+        "run": str(run),
+        "mapped_at_step": split,
+        "episodes": len(rewards),
+        "pretraining_last_average": float(moving_average(rewards[steps <= split], args.window)[-1]),
+        "cotraining_last_average": float(moving_average(rewards[steps > split], args.window)[-1])
+        if np.any(steps > split)
+        else None,
+        "calibration_cosine": cal.cosine,
+        "calibration_measurements": cal.n_measurements,
+        "error_values": int(err["errors"].size),
+        "error_mean": err["mean"],
+        "error_std": err["std"],
+    }
+    plots.figure4(
+        (steps, rewards, moving_average(rewards, args.window), split),
+        (cal.measurements_history, cal.cosine_history, cal.cosine),
+        (err["errors"], err["mean"], err["std"]),
+        (err["software"], err["hardware"]),
+        out / "fig4.png",
+        f"{summary['env']}: Fig. 4 ({run.name})",
+    )
+    (out / "fig4.json").write_text(json.dumps(figures, indent=1))
+    return figures
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    code, figures = run_cli(figure4, args)
+    if figures is not None:
+        print(
+            f"fig4: {Path(args.out or args.run) / 'fig4.png'}; L2 error over {figures['error_values']} "
+            f"values: mean {figures['error_mean']:.4f}, std {figures['error_std']:.4f}"
+        )
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
