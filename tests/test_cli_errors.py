@@ -202,3 +202,11 @@ def test_an_atomic_save_leaves_no_broken_zip(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space left"):
         model.save(tmp_path / "m.zip")
     assert (tmp_path / "m.zip").read_bytes() == before and list(tmp_path.iterdir()) == [tmp_path / "m.zip"]
+
+
+def test_overrides_read_yaml_booleans_and_null():
+    from sb3_photonic_snn.cli.config import apply_overrides, parse_value
+
+    assert [parse_value(w) for w in ("true", "False", "null", "ideal")] == [True, False, None, "ideal"]
+    entry = apply_overrides({"hardware": {}}, ["hardware.read_noise:false", "hardware.hardware_aware:true"])
+    assert entry["hardware"] == {"read_noise": False, "hardware_aware": True}

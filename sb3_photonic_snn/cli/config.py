@@ -100,10 +100,17 @@ def _literal(node: ast.AST, text: str) -> Any:
     )
 
 
+YAML_WORDS = {"true": True, "false": False, "null": None}
+
+
 def parse_value(text: str) -> Any:
-    """A Python-literal-like string to a value, without eval; a bare word is a string (``preset:ideal``)."""
-    if text.strip().isidentifier() and text.strip() not in NAMES:
-        return text.strip()
+    """A Python-literal-like string to a value, without eval; ``true``/``false``/``null`` as in yaml, and
+    another bare word is a string (``preset:ideal``)."""
+    word = text.strip()
+    if word.lower() in YAML_WORDS:
+        return YAML_WORDS[word.lower()]
+    if word.isidentifier() and word not in NAMES:
+        return word
     try:
         tree = ast.parse(text.strip(), mode="eval")
     except SyntaxError as err:

@@ -1,0 +1,115 @@
+"""Ship a finished hybrid run as a zoo agent, and write the zoo's benchmark table.
+
+    python tools/zoo.py add RUN_FOLDER --name HalfCheetah-v4_best [--seed-folder seed_0] [--episodes 10]
+    python tools/zoo.py table
+
+``add`` copies the run's small files (model zip, calibration/, config, args, command, summary,
+evaluations, monitor) into ``zoo/photonic_snn_td3/NAME/seed_k/`` (never a replay buffer or a
+checkpoint), writes the evaluate report into ``report/`` and Fig. 4, and stores ``reference_actions.npz``
+(the deterministic actions on a few states, chip path and software path) for ``tests/test_zoo.py``.
+``table`` prints one row per agent folder: mean +- std over its seeds and their evaluation episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+ZOO = ROOT / "zoo" / "photonic_snn_td3"
+FILES = ("config.yml", "args.yml", "command.txt", "summary.json", "evaluations.npz", "0.monitor.csv")
+
+
+def add(run: Path, name: str, seed_folder: str, episodes: int) -> Path:
+    from sb3_photonic_snn import PhotonicSNNTD3
+    from sb3_photonic_snn.evaluation import collect_states
+
+    summary = json.loads((run / "summary.json").read_text())
+    env_id = summary["env"]
+    dest = ZOO / name / seed_folder
+    dest.mkdir(parents=True, exist_ok=True)
+    for f in (*FILES, f"{env_id}.zip"):
+        shutil.copy2(run / f, dest / f)
+    shutil.copytree(run / "calibration", dest / "calibration", dirs_exist_ok=True)
+    model_zip = dest / f"{env_id}.zip"
+    py = [sys.executable, "-m"]
+    evaluate = ["sb3_photonic_snn.evaluate", "--model", str(model_zip), "--episodes", str(episodes)]
+    subprocess.run([*py, *evaluate, "--out", str(dest / "report")], check=True)
+    subprocess.run([*py, "sb3_photonic_snn.figures", "--run", str(run), "--out", str(dest)], check=True)
+    model = PhotonicSNNTD3.load(model_zip)
+    states = collect_states(model, env_id, 8, seed=123, deployed=True)
+    actions = model.predict(states, deterministic=True)[0]
+    with model.software_path():
+        software = model.predict(states, deterministic=True)[0]
+    np.savez(
+        dest / "reference_actions.npz",
+        model=np.array(model_zip.name),
+        states=states,
+        actions=actions,
+        software_actions=software,
+    )
+    return dest
+
+
+def _agent_rows() -> list[str]:
+    rows = []
+    for agent in sorted(p for p in ZOO.iterdir() if p.is_dir()):
+        runs = []
+        for summary in sorted(agent.glob("seed_*/summary.json")):
+            report = json.loads((summary.parent / "report" / "report.json").read_text())
+            command = (summary.parent / "command.txt").read_text().strip()
+            runs.append((json.loads(summary.read_text()), report, command))
+        if runs:
+            rows.append(_row(agent.name, runs))
+    return rows
+
+
+def _row(name: str, runs: list[tuple[dict, dict, str]]) -> str:
+    live = np.concatenate([r["hardware"]["live"]["reward"]["episodes"] for _, r, _ in runs])
+    before = [s["rewards"]["software_before_mapping"]["mean"] for s, _, _ in runs]
+    twin = [r["hardware_vs_twin"]["mean_pct"] for _, r, _ in runs]
+    cosine = [s["calibration_cosine"] for s, _, _ in runs]
+    wall = [s["wall_s"] for s, _, _ in runs]
+    first = runs[0][0]
+    return (
+        f"| {first['env']} | {name.split('_', 1)[-1]} | {first['steps']:,} | {np.mean(before):.0f} | "
+        f"**{live.mean():.0f} +- {live.std():.0f}** ({len(runs)} seeds x {len(live) // len(runs)}) | "
+        f"{np.mean(twin):.2f} % | {np.mean(cosine):.4f} | {np.mean(wall) / 3600:.1f} h | `{runs[0][2]}` |"
+    )
+
+
+def table() -> str:
+    head = (
+        "| env | preset | steps | software reward before mapping | hardware reward (live chip) | "
+        "hw vs twin (paper's metric) | mapping cosine | wall per seed | command (first seed) |"
+    )
+    return "\n".join([head, "|" + "---|" * 9, *_agent_rows()])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    a = sub.add_parser("add")
+    a.add_argument("run", type=Path)
+    a.add_argument("--name", required=True, help="agent folder, e.g. HalfCheetah-v4_best")
+    a.add_argument("--seed-folder", default=None, help="default: seed_<the run's seed>")
+    a.add_argument("--episodes", type=int, default=10)
+    sub.add_parser("table")
+    args = p.parse_args()
+    if args.command == "add":
+        import yaml
+
+        seed = yaml.safe_load((args.run / "args.yml").read_text())["seed"]
+        print(add(args.run, args.name, args.seed_folder or f"seed_{seed}", args.episodes))
+    else:
+        print(table())
+
+
+if __name__ == "__main__":
+    main()
