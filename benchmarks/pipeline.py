@@ -21,12 +21,16 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+import torch as th
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli import train
-from sb3_photonic_snn.evaluation import collect_states, hardware_vs_twin
+from sb3_photonic_snn.evaluation import chip_in_slot, collect_states, hardware_vs_twin
 from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
 VARIANTS = {
@@ -42,26 +46,44 @@ def run_one(env_id: str, seed: int, variant: str, args: argparse.Namespace) -> d
     argv = ["--env", env_id, "--pipeline", "hybrid", "--seed", str(seed), "-f", args.log_folder]
     argv += [*shlex.split(args.extra), "--verbose", "0", *(["-params", *params] if params else [])]
     summary = train.run(train.parse_args(argv))
-    run_dir = Path(summary["run_dir"])
+    return {"variant": variant, "argv": argv, **measure(Path(summary["run_dir"]), args.states, t0)}
+
+
+def measure(run_dir: Path, n_states: int, t0: float | None = None) -> dict:
+    """The figures of one finished hybrid run folder (``--measure RUN_DIR`` redoes them)."""
+    summary = json.loads((run_dir / "summary.json").read_text())
+    env_id, seed = summary["env"], int(yaml.safe_load((run_dir / "args.yml").read_text())["seed"])
     model = PhotonicSNNTD3.load(run_dir / f"{env_id}.zip")
     pretrained = PhotonicSNNTD3.load(run_dir / f"{env_id}_pretrained.zip")
-    own = collect_states(model, env_id, args.states, seed=seed + 5000, deployed=True)
-    theirs = collect_states(pretrained, env_id, args.states, seed=seed + 5000)
+    own = collect_states(model, env_id, n_states, seed=seed + 5000, deployed=True)
+    theirs = collect_states(pretrained, env_id, n_states, seed=seed + 5000)
     chip = model.backend
     return {
-        "variant": variant,
         "seed": seed,
-        "argv": argv,
         "run_folder": str(run_dir),
         "mapping": summary["mapping"],
         "calibration_cosine": model.calibration.cosine,
         "rewards": summary["rewards"],
         "hardware_vs_twin_own_states": hardware_vs_twin(model, own),
         "hardware_vs_twin_pretrained_states": hardware_vs_twin(model, theirs),
+        "near_threshold": near_threshold(model, own),
         "heater_power_w": chip.heater_power_w(),
         "naive_heater_power_w": naive_heater_power_w(chip.config, chip.n_controls),
-        "wall_s": time.perf_counter() - t0,
+        "wall_s": summary["wall_s"] if t0 is None else time.perf_counter() - t0,
     }
+
+
+def near_threshold(model: PhotonicSNNTD3, states: np.ndarray) -> dict | None:
+    """T=1 only, where LIF2's membrane is L2's output: the fraction of those values within one read-noise
+    std of the threshold (where one reading can flip the spike), and of states with any such value."""
+    actor = model.spiking_policy.actor
+    if actor.time_steps != 1 or model.calibration.read_noise_std is None:
+        return None
+    x = th.as_tensor(model.mzi_layer_inputs(states), dtype=th.float32)
+    with chip_in_slot(model, "static"), th.no_grad():
+        y = actor.mzi_layer.eval()(x).numpy()
+    close = np.abs(y - actor.neurons[1].config.v_threshold) < np.asarray(model.calibration.read_noise_std)
+    return {"values_within_1_std": float(close.mean()), "states_with_any": float(close.any(1).mean())}
 
 
 def table(results: list[dict]) -> str:
@@ -102,7 +124,13 @@ def main() -> None:
     p.add_argument("--extra", default="", help="other train flags for every run, e.g. --extra='-n 20000'")
     p.add_argument("--log-folder", default="benchmarks/out/runs")
     p.add_argument("--tag", default="")
+    p.add_argument("--measure", nargs=2, metavar=("VARIANT", "RUN_DIR"), help="only measure a finished run")
     args = p.parse_args()
+    if args.measure:
+        r = {"variant": args.measure[0], **measure(Path(args.measure[1]), args.states)}
+        write_json(f"pipeline_{args.env}{args.tag}.json", {"command": " ".join(sys.argv), "results": [r]})
+        print(table([r]))
+        return
     out = f"pipeline_{args.env}{args.tag}.json"
     results: list[dict] = []
     for seed in args.seeds:

@@ -210,3 +210,10 @@ def test_overrides_read_yaml_booleans_and_null():
     assert [parse_value(w) for w in ("true", "False", "null", "ideal")] == [True, False, None, "ideal"]
     entry = apply_overrides({"hardware": {}}, ["hardware.read_noise:false", "hardware.hardware_aware:true"])
     assert entry["hardware"] == {"read_noise": False, "hardware_aware": True}
+
+
+def test_command_txt_records_the_given_arguments_not_the_callers():
+    from sb3_photonic_snn.cli.train import parse_args
+
+    argv = ["--env", "Pendulum-v1", "-params", "hardware.calibration:dict(iterations=5)"]
+    assert parse_args(argv).command_line == argv  # an in-process call (a benchmark) records its own

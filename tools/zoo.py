@@ -20,6 +20,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 ZOO = ROOT / "zoo" / "photonic_snn_td3"
@@ -64,32 +65,37 @@ def _agent_rows() -> list[str]:
         for summary in sorted(agent.glob("seed_*/summary.json")):
             report = json.loads((summary.parent / "report" / "report.json").read_text())
             command = (summary.parent / "command.txt").read_text().strip()
-            runs.append((json.loads(summary.read_text()), report, command))
+            config = yaml.safe_load((summary.parent / "config.yml").read_text())
+            runs.append((json.loads(summary.read_text()), report, command, config))
         if runs:
             rows.append(_row(agent.name, runs))
     return rows
 
 
-def _row(name: str, runs: list[tuple[dict, dict, str]]) -> str:
-    live = np.concatenate([r["hardware"]["live"]["reward"]["episodes"] for _, r, _ in runs])
-    before = [s["rewards"]["software_before_mapping"]["mean"] for s, _, _ in runs]
-    twin = [r["hardware_vs_twin"]["mean_pct"] for _, r, _ in runs]
-    cosine = [s["calibration_cosine"] for s, _, _ in runs]
-    wall = [s["wall_s"] for s, _, _ in runs]
-    first = runs[0][0]
+def _row(name: str, runs: list[tuple[dict, dict, str, dict]]) -> str:
+    live = np.concatenate([r[1]["hardware"]["live"]["reward"]["episodes"] for r in runs])
+    before = [r[0]["rewards"]["software_before_mapping"]["mean"] for r in runs]
+    twin = [r[1]["hardware_vs_twin"]["mean_pct"] for r in runs]
+    cosine = [r[0]["calibration_cosine"] for r in runs]
+    wall = [r[0]["wall_s"] for r in runs]
+    first, config = runs[0][0], runs[0][3]
+    kw = config["policy_kwargs"]
+    arch = kw.get("net_arch", {})
+    sizes = f"actor {arch.get('pi')}, critic {arch.get('qf')}"
     return (
-        f"| {first['env']} | {name.split('_', 1)[-1]} | {first['steps']:,} | {np.mean(before):.0f} | "
+        f"| {first['env']} | {name.split('_', 1)[-1]} | {kw.get('time_steps', 1)} | {sizes} | "
+        f"{first['steps']:,} (mapped at {first.get('mapped_at_step', '?')}) | {np.mean(before):.0f} | "
         f"**{live.mean():.0f} +- {live.std():.0f}** ({len(runs)} seeds x {len(live) // len(runs)}) | "
-        f"{np.mean(twin):.2f} % | {np.mean(cosine):.4f} | {np.mean(wall) / 3600:.1f} h | `{runs[0][2]}` |"
+        f"{np.mean(twin):.2f} % | {np.mean(cosine):.4f} | {np.mean(wall) / 3600:.2f} h | `{runs[0][2]}` |"
     )
 
 
 def table() -> str:
     head = (
-        "| env | preset | steps | software reward before mapping | hardware reward (live chip) | "
+        "| env | preset | T | sizes | steps | software reward before mapping | hardware reward (live chip) | "
         "hw vs twin (paper's metric) | mapping cosine | wall per seed | command (first seed) |"
     )
-    return "\n".join([head, "|" + "---|" * 9, *_agent_rows()])
+    return "\n".join([head, "|" + "---|" * 11, *_agent_rows()])
 
 
 def main() -> None:
@@ -103,8 +109,6 @@ def main() -> None:
     sub.add_parser("table")
     args = p.parse_args()
     if args.command == "add":
-        import yaml
-
         seed = yaml.safe_load((args.run / "args.yml").read_text())["seed"]
         print(add(args.run, args.name, args.seed_folder or f"seed_{seed}", args.episodes))
     else:

@@ -75,7 +75,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="torch threads (default 1: the paper's sizes run fastest on one; -1 keeps torch's default)",
     )
     p.add_argument("--verbose", type=int, default=1)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    args.command_line = list(sys.argv[1:] if argv is None else argv)  # for command.txt
+    return args
 
 
 def next_run_dir(log_folder: str, env_id: str) -> Path:
@@ -181,7 +183,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def _train(args: argparse.Namespace, entry: dict[str, Any], run_dir: Path) -> dict[str, Any]:
     (run_dir / "command.txt").write_text(
-        shlex.join(["python", "-m", "sb3_photonic_snn.train", *sys.argv[1:]]) + "\n"
+        shlex.join(["python", "-m", "sb3_photonic_snn.train", *args.command_line]) + "\n"
     )
     (run_dir / "args.yml").write_text(yaml.safe_dump(vars(args), sort_keys=True))
     (run_dir / "config.yml").write_text(yaml.safe_dump(_plain(entry), sort_keys=True))
