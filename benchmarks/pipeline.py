@@ -4,8 +4,8 @@ metric measured on the chip policy's own states and on the pretrained policy's s
     python benchmarks/pipeline.py [--env Pendulum-v1] [--seeds 0 1 2] [--variants best exact paper]
 
 Variants (each one ``python -m sb3_photonic_snn.train --env ENV --pipeline hybrid --seed S`` plus):
-``best`` (the defaults: hardware-aware training, characterized mapping, read-noise fine-tuning),
-``exact`` (the same, fine-tuned without read noise: ``hardware.read_noise:false``) and ``paper`` (the
+``best`` (the defaults: hardware-aware training, characterized mapping, exact fine-tuning), ``noise``
+(the same, fine-tuned with the chip's read noise: ``hardware.read_noise:true``) and ``paper`` (the
 paper's procedure: ``hardware.mapping:paper``).  ``--params`` adds ``-params`` to every run and
 ``--extra`` other flags (e.g. ``--extra='-n 20000'``).  Runs go to ``--log-folder`` (default
 ``benchmarks/out/runs``, not committed).
@@ -35,7 +35,7 @@ from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
 VARIANTS = {
     "best": [],
-    "exact": ["hardware.read_noise:false"],
+    "noise": ["hardware.read_noise:true"],
     "paper": ["hardware.mapping:paper"],
 }
 

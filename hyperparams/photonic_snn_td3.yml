@@ -56,8 +56,8 @@ Pendulum-v1:
     mode: static
     mapping: best  # or paper; see docs/cli.md
 
-# best: the same chip-side actor, a 256x256 critic (never on the chip), 400k + 100k steps
-# (docs/benchmarks/halfcheetah.md says how it was chosen).
+# best: the same chip-side actor, a 128x128 critic (never on the chip), 400k + 100k steps; chosen over
+# 256x256 by measurement (zoo/README.md): better at equal steps to 75k, and 1.7x the steps per second.
 "HalfCheetah-v4:best": &best
   <<: *mujoco
   n_timesteps: 500000
@@ -65,7 +65,7 @@ Pendulum-v1:
     time_steps: 4
     net_arch:
       pi: [16, 16]
-      qf: [256, 256]
+      qf: [128, 128]
   hardware:
     topology: paper
     preset: typical

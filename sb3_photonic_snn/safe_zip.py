@@ -55,6 +55,7 @@ def describe(model: Any) -> dict[str, Any] | None:
             "num_timesteps": int(model.num_timesteps),
             "env_id": model.env_id,
             "fast": bool(model.fast),
+            "train_with_read_noise": bool(model.train_with_read_noise),
             "hardware_mode": model.hardware_mode,
         }
     except UnsafeContent:
@@ -84,6 +85,7 @@ def load_safe(cls: type, path: pathlib.Path, env: Any = None, device: str = "aut
         train_freq=(int(d["train_freq"][0]), str(d["train_freq"][1])),
         device=device,
         fast=bool(d.get("fast", True)),
+        train_with_read_noise=bool(d.get("train_with_read_noise", False)),
         _init_setup_model=False,
         **hyper,
     )

@@ -51,9 +51,9 @@ class PhotonicSNNTD3(TD3):
 
     ``"SpikingMlpPolicy"`` selects :class:`SpikingTD3Policy`; ``"MlpPolicy"`` is SB3's ANN ``TD3Policy``,
     so ANN baselines run through the same class.  ``fast=True`` (the default) trains on the fast path,
-    ``fast=False`` with SB3's code.  ``train_with_read_noise=True`` (the default): the actor's updates
-    with a static chip layer add the chip's measured read noise to that layer's output (noise-aware
-    fine-tuning; rollouts and evaluation stay exact).
+    ``fast=False`` with SB3's code.  ``train_with_read_noise=True``: the actor's updates with a static
+    chip layer add the chip's measured read noise to that layer's output (noise-aware fine-tuning;
+    rollouts and evaluation stay exact); off by default, as it measured worse on the paper's metric.
 
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
@@ -74,7 +74,7 @@ class PhotonicSNNTD3(TD3):
         env: Any,
         *args: Any,
         fast: bool = True,
-        train_with_read_noise: bool = True,
+        train_with_read_noise: bool = False,
         **kwargs: Any,
     ) -> None:
         self.fast = fast

@@ -312,7 +312,7 @@ def test_static_layer_adds_the_measured_read_noise_only_in_training():
 def test_fast_path_adds_read_noise_to_the_actor_update_not_the_target():
     from sb3_photonic_snn.fast.layers import LinearStep
 
-    m = model()  # a typical chip: 16 reads of the final setting give a nonzero std per output
+    m = model(train_with_read_noise=True)  # a typical chip: 16 reads give a nonzero std per output
     m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), iterations=5)
     cal = m.calibration
     assert cal.read_noise_std is not None and min(cal.read_noise_std) > 0

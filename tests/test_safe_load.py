@@ -11,6 +11,7 @@ import zipfile
 
 import numpy as np
 import pytest
+import torch as th
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.photonics import SimulatedChip
@@ -42,7 +43,14 @@ def _craft(src: pathlib.Path, dst: pathlib.Path, marker: pathlib.Path) -> None:
 
 
 def test_a_crafted_zip_runs_nothing_on_the_safe_path(tmp_path):
-    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy",
+        "Pendulum-v1",
+        learning_starts=50,
+        policy_kwargs=KW,
+        seed=0,
+        train_with_read_noise=True,
+    )
     model.learn(60)
     model.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), install="static", iterations=3)
     model.save(tmp_path / "good.zip")
@@ -59,6 +67,10 @@ def test_a_crafted_zip_runs_nothing_on_the_safe_path(tmp_path):
     assert safe.hardware_mode == "static" and safe.observation_space == model.observation_space
     np.testing.assert_array_equal(safe.calibration.voltages, model.calibration.voltages)
     assert safe.gamma == model.gamma and safe.batch_size == model.batch_size and safe.num_timesteps == 60
+    assert safe.train_with_read_noise  # the static layer comes back with the measured read noise
+    assert th.equal(
+        safe.spiking_policy.actor.mzi_layer.read_noise, th.tensor(model.calibration.read_noise_std)
+    )
 
 
 def test_the_safe_path_refuses_what_it_cannot_rebuild(tmp_path):

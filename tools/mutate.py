@@ -353,14 +353,14 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "fast/critic.py",
         "self.target_flat.lerp_(self.flat, tau)",
         "self.target_flat.lerp_(self.flat, 1 - tau)",
-        ["tests/test_manual.py"],
+        ["tests/test_manual.py", "tests/test_td3.py::test_fast_gradient_steps_match_sb3_td3"],
     ),
     (
         "target Q from the online critic",
         "fast/critic.py",
         "zip(self.twt, self.tbu, self.relu, strict=True)",
         "zip(self.wt, self.bu, self.relu, strict=True)",
-        ["tests/test_manual.py"],
+        ["tests/test_manual.py", "tests/test_td3.py::test_fast_gradient_steps_match_sb3_td3"],
     ),
     # --- fast/layers.py ---------------------------------------------------------------------------------
     (
@@ -488,10 +488,10 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         ["tests/test_photonics.py::test_clements_reconstructs_orthogonal"],
     ),
     (
-        "clements placement min column",
+        "clements output signs: left angles not negated",
         "photonics/clements.py",
-        "col = max(free[k], free[k + 1])",
-        "col = min(free[k], free[k + 1])",
+        "[(k, -t * signs[k] * signs[k + 1] if flip_out else -t)",
+        "[(k, t * signs[k] * signs[k + 1] if flip_out else -t)",
         ["tests/test_photonics.py::test_clements_reconstructs_orthogonal"],
     ),
     # --- photonics/programming.py -----------------------------------------------------------------------

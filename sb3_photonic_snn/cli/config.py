@@ -41,11 +41,11 @@ HARDWARE_KEYS = {
 # How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
 MAPPINGS: dict[str, dict[str, Any]] = {
     # the project's best: L2 trained in the chip's phases, programmed with an offset table measured in
-    # situ, then Newton steps and a short SPGD refinement; fine-tuned with the chip's measured read
-    # noise on L2 (docs/benchmarks/pipeline.md)
+    # situ, then Newton steps and a short SPGD refinement; exact fine-tuning (read noise in fine-tuning
+    # measured worse: docs/benchmarks/pipeline.md)
     "best": {
         "hardware_aware": True,
-        "read_noise": True,
+        "read_noise": False,
         "calibration": {"offsets": "characterize", "iterations": 500},
     },
     # the paper's procedure: a software-trained L2, SPGD from random voltages, exact fine-tuning

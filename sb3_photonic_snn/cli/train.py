@@ -222,7 +222,7 @@ def _map_and_finetune(
     n, seed = max(args.eval_episodes, 1), args.seed + 3000
     stages = {"before_mapping": episode_rewards(model, args.env, n, seed)}
     stages["pre_mapping_actions"] = model.predict(states, deterministic=True)[0]
-    model.train_with_read_noise = bool(hw.get("read_noise", True))
+    model.train_with_read_noise = bool(hw.get("read_noise", False))
     result = model.map_to_chip(chip, install=hw.get("mode", "static"), **dict(hw["calibration"]))
     if args.verbose:
         print(f"mapped the MZI layer: cosine {result.cosine:.4f}, {result.n_measurements} measurements")
