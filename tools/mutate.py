@@ -382,7 +382,10 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "fast/layers.py",
         "self.bias.grad = bias_grad if self.bias.grad is None else self.bias.grad.add_(bias_grad)",
         "self.bias.grad = bias_grad",
-        ["tests/test_manual.py", "tests/test_td3.py::test_hardware_aware_training_on_the_fast_path_matches_sb3s_train"],
+        [
+            "tests/test_manual.py",
+            "tests/test_td3.py::test_hardware_aware_training_on_the_fast_path_matches_sb3s_train",
+        ],
     ),
     # --- fast/kernels.py --------------------------------------------------------------------------------
     (
@@ -434,7 +437,9 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "photonics/chip.py",
         "np.mod(np.asarray(phase) - offset, 4 * math.pi)",
         "np.mod(np.asarray(phase) + offset, 4 * math.pi)",
-        ["tests/test_hardware.py::test_hardware_aware_mapping_programs_the_trained_phases_with_a_characterized_table"],
+        [
+            "tests/test_hardware.py::test_hardware_aware_mapping_programs_the_trained_phases_with_a_characterized_table"
+        ],
     ),
     (
         "dac step v_max / 2^bits",
@@ -526,14 +531,20 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "photonics/energy.py",
         "spec.laser_optical_mw * 1e-3 / spec.laser_wall_plug_efficiency",
         "spec.laser_optical_mw * 1e-3 * spec.laser_wall_plug_efficiency",
-        ["tests/test_reference_values.py", "tests/test_photonics.py::test_energy_preset_reproduces_the_paper_chip"],
+        [
+            "tests/test_reference_values.py",
+            "tests/test_photonics.py::test_energy_preset_reproduces_the_paper_chip",
+        ],
     ),
     (
         "latency without group index",
         "photonics/energy.py",
         "spec.optical_path_mm * 1e-3 * spec.group_index / C_M_PER_S * 1e12",
         "spec.optical_path_mm * 1e-3 / C_M_PER_S * 1e12",
-        ["tests/test_reference_values.py", "tests/test_photonics.py::test_energy_preset_reproduces_the_paper_chip"],
+        [
+            "tests/test_reference_values.py",
+            "tests/test_photonics.py::test_energy_preset_reproduces_the_paper_chip",
+        ],
     ),
     # --- photonics/heater_power.py ----------------------------------------------------------------------
     (
@@ -631,7 +642,9 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "calibration/settings.py",
         'refine = self.init in ("model", "explicit") and has_table',
         'refine = self.init == "model" and has_table',
-        ["tests/test_hardware.py::test_hardware_aware_mapping_programs_the_trained_phases_with_a_characterized_table"],
+        [
+            "tests/test_hardware.py::test_hardware_aware_mapping_programs_the_trained_phases_with_a_characterized_table"
+        ],
     ),
     (
         "nmse loss unsigned",
