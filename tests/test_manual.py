@@ -118,11 +118,13 @@ def test_twin_critic_matches_autograd_and_keeps_sb3_parameters():
         th.testing.assert_close(t, e)
 
 
-def test_adam_step_is_adam():
+@pytest.mark.parametrize("weight_decay", [0.0, 1e-2])
+def test_adam_step_is_adam(weight_decay):
     th.manual_seed(6)
     ps = [th.nn.Parameter(th.randn(5, 3)) for _ in range(3)]
     qs = [th.nn.Parameter(p.detach().clone()) for p in ps]
-    ref, ours = th.optim.Adam(ps, lr=1e-2, fused=True), th.optim.Adam(qs, lr=1e-2, fused=True)
+    kw = dict(lr=1e-2, fused=True, weight_decay=weight_decay)
+    ref, ours = th.optim.Adam(ps, **kw), th.optim.Adam(qs, **kw)
     for i in range(6):
         grads = [th.randn(5, 3) for _ in ps]
         for p, q, g in zip(ps, qs, grads, strict=True):

@@ -12,6 +12,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3 import TD3
 from stable_baselines3.common.logger import configure
+from stable_baselines3.common.noise import NormalActionNoise
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_photonic_snn import PhotonicSNNTD3, SpaceError, SpikingTD3Policy
@@ -113,11 +114,16 @@ def test_multi_dimensional_box_actions(policy):
     model.learn(40)
     assert model.replay_buffer.actions.shape[1:] == (1, 4)
     model._last_obs = np.random.default_rng(0).uniform(-1, 1, (1, 3)).astype(np.float32)
-    ours = model._sample_action(0, None)
-    reference = TD3._sample_action(model, 0, None)  # SB3's own: predict, scale, unscale
-    for a, b in zip(ours, reference, strict=True):
-        assert a.shape == b.shape == (1, 2, 2)
-        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    noise = NormalActionNoise(np.zeros((2, 2)), np.full((2, 2), 5.0))  # pushes actions past the bounds
+    for action_noise in (None, noise):
+        np.random.seed(4)
+        ours = model._sample_action(0, action_noise)
+        np.random.seed(4)
+        reference = TD3._sample_action(model, 0, action_noise)  # SB3's own: predict, scale, clip, unscale
+        for a, b in zip(ours, reference, strict=True):
+            assert a.shape == b.shape == (1, 2, 2)
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+    assert np.abs(ours[0]).max() == pytest.approx(2.0)  # clipped to the [-2, 2] box
 
 
 def test_dict_observations_need_the_multi_input_policy():

@@ -94,9 +94,11 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
     from sb3_photonic_snn.fast import kernels
 
     kwargs = dict(net_arch=dict(pi=[16, 16], qf=[32, 32]))
-    ours = PhotonicSNNTD3(policy, "HalfCheetah-v4", policy_kwargs=kwargs, seed=0, learning_starts=0)
+    # large target-policy noise: many noisy target actions leave [-1, 1], so the clamp matters
+    td3 = dict(seed=0, learning_starts=0, target_policy_noise=1.0, target_noise_clip=1.0)
+    ours = PhotonicSNNTD3(policy, "HalfCheetah-v4", policy_kwargs=kwargs, **td3)
     ref_policy = SpikingTD3Policy if policy == "SpikingMlpPolicy" else "MlpPolicy"
-    ref = TD3(ref_policy, "HalfCheetah-v4", policy_kwargs=kwargs, seed=0, learning_starts=0)
+    ref = TD3(ref_policy, "HalfCheetah-v4", policy_kwargs=kwargs, **td3)
     ref.policy.load_state_dict(ours.policy.state_dict())
     assert ours._fast.ok
     batch = _fixed_batch(ours)
@@ -106,6 +108,8 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
         model.set_logger(configure(str(tmp_path), []))
         th.manual_seed(123)  # the target-policy noise
         model.train(gradient_steps=4, batch_size=64)  # two critic-only steps, two with actor + Polyak
+    for key in ("train/actor_loss", "train/critic_loss"):  # the logged losses are SB3's, sign included
+        assert ours.logger.name_to_value[key] == pytest.approx(ref.logger.name_to_value[key], rel=1e-5)
     for (name, p), (_, q) in zip(
         ours.policy.state_dict().items(), ref.policy.state_dict().items(), strict=True
     ):
@@ -164,8 +168,8 @@ def test_hardware_aware_training_on_the_fast_path_matches_sb3s_train(tmp_path, m
         model.replay_buffer.sample = lambda *a, **k: batch
         model.set_logger(configure(str(tmp_path), []))
         th.manual_seed(11)
-        for _ in range(4):  # one gradient step per call, the phase optimizer steps after each
-            model.train(gradient_steps=1, batch_size=64)
+        for steps in (1, 1, 2):  # the phase optimizer steps after each call, on the gradients it summed
+            model.train(gradient_steps=steps, batch_size=64)
     assert (fast.policy.actor.mzi_layer.phases - start).abs().max() > 1e-4  # the phases did train
     pairs = zip(fast.policy.state_dict().items(), slow.policy.state_dict().items(), strict=True)
     for (name, p), (_, q) in pairs:

@@ -223,7 +223,12 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "policies.py",
         'pop_range=sk["pop_range"],',
         'pop_range=sk["pop_size"],',
-        ["tests/test_policy.py", "tests/test_manual.py", "tests/test_td3.py::test_save_load_round_trip"],
+        [
+            "tests/test_policy.py",
+            "tests/test_manual.py",
+            "tests/test_td3.py::test_save_load_round_trip",
+            "tests/test_contracts.py",
+        ],
     ),
     (
         "LIFConfig tau and threshold swapped",
@@ -237,7 +242,12 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "policies.py",
         "return sizes[idx + 1], sizes[idx]",
         "return sizes[idx], sizes[idx + 1]",
-        ["tests/test_policy.py", "tests/test_safe_load.py", "tests/test_hardware.py"],
+        [
+            "tests/test_policy.py",
+            "tests/test_safe_load.py",
+            "tests/test_hardware.py",
+            "tests/test_contracts.py",
+        ],
     ),
     # --- td3.py -----------------------------------------------------------------------------------------
     (
@@ -624,6 +634,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         [
             "tests/test_calibration.py::test_equivalent_averages_its_reads_to_cut_the_twins_noise",
             "tests/test_hardware.py::test_fast_path_adds_read_noise_to_the_actor_update_not_the_target",
+            "tests/test_contracts.py",
         ],
     ),
     (
@@ -634,6 +645,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         [
             "tests/test_calibration.py::test_spgd_works_with_any_conforming_backend",
             "tests/test_calibration.py::test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold",
+            "tests/test_contracts.py",
         ],
     ),
     # --- calibration/settings.py ------------------------------------------------------------------------
@@ -651,7 +663,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "calibration/settings.py",
         "else 1.0 - cos * abs(cos)",
         "else 1.0 - cos * cos",
-        ["tests/test_calibration.py::test_data_probe_and_nmse_objective"],
+        ["tests/test_calibration.py::test_data_probe_and_nmse_objective", "tests/test_contracts.py"],
     ),
     (
         "characterize allowed with explicit voltages",
@@ -662,6 +674,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
             "tests/test_calibration.py::test_bad_input_raises_value_error",
             "tests/test_calibration.py::test_characterized_model_start_reaches_099_on_a_typical_svd_chip",
             "tests/test_cli_errors.py",
+            "tests/test_contracts.py",
         ],
     ),
     # --- calibration/characterization.py ----------------------------------------------------------------
@@ -685,7 +698,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "calibration/result.py",
         "not self.cosine > min_cosine:",
         "not self.cosine >= min_cosine:",
-        ["tests/test_failures.py"],
+        ["tests/test_failures.py", "tests/test_contracts.py"],
     ),
     (
         "read noise not loaded",
@@ -699,7 +712,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "calibration/result.py",
         "if not np.any(self.equivalent):",
         "if not np.all(self.equivalent):",
-        ["tests/test_failures.py"],
+        ["tests/test_failures.py", "tests/test_contracts.py"],
     ),
     # --- callbacks.py -----------------------------------------------------------------------------------
     (
@@ -714,7 +727,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "callbacks.py",
         "self._start_timesteps = self.num_timesteps",
         "self._start_timesteps = 0",
-        ["tests/test_hardware.py::test_callbacks_fire_at_the_right_step"],
+        ["tests/test_hardware.py::test_callbacks_fire_at_the_right_step", "tests/test_contracts.py"],
     ),
     (
         "recalibration compares the transposed reading",
@@ -724,6 +737,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         [
             "tests/test_hardware.py::test_recalibration_on_drift",
             "tests/test_hardware.py::test_recalibration_counts_environment_steps_and_reinstalls_the_new_matrix",
+            "tests/test_contracts.py",
         ],
     ),
     # --- mzi_layers.py ----------------------------------------------------------------------------------
@@ -732,7 +746,11 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "mzi_layers.py",
         "return linear + (chip - linear).detach() + self.bias",
         "return chip + self.bias",
-        ["tests/test_reference_values.py", "tests/test_hardware.py::test_live_mode_calls_the_backend"],
+        [
+            "tests/test_reference_values.py",
+            "tests/test_hardware.py::test_live_mode_calls_the_backend",
+            "tests/test_contracts.py",
+        ],
     ),
     (
         "static read noise in eval mode too",
@@ -750,6 +768,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
             "tests/test_manual.py",
             "tests/test_hardware.py::test_phase_mode_trains_phases_and_round_trips",
             "tests/test_td3.py::test_hardware_aware_training_on_the_fast_path_matches_sb3s_train",
+            "tests/test_contracts.py",
         ],
     ),
     # --- evaluation.py ----------------------------------------------------------------------------------
@@ -765,14 +784,14 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "evaluation.py",
         "span = y_sw.max(0) - y_sw.min(0)",
         "span = y_sw.max() - y_sw.min()",
-        ["tests/test_hardware.py::test_evaluation_metrics"],
+        ["tests/test_hardware.py::test_evaluation_metrics", "tests/test_contracts.py"],
     ),
     (
         "deployed flag inverted",
         "evaluation.py",
         "with contextlib.nullcontext() if deployed else model.software_path():",
         "with model.software_path() if deployed else contextlib.nullcontext():",
-        ["tests/test_hardware.py::test_evaluation_metrics"],
+        ["tests/test_hardware.py::test_evaluation_metrics", "tests/test_contracts.py"],
     ),
     # --- cli/config.py ----------------------------------------------------------------------------------
     (
@@ -780,14 +799,14 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "cli/config.py",
         "return -value if isinstance(node.op, ast.USub) else value",
         "return value",
-        ["tests/test_cli_errors.py"],
+        ["tests/test_contracts.py"],
     ),
     (
         "default mapping paper",
         "cli/config.py",
         'name = hw.get("mapping", "best")',
         'name = hw.get("mapping", "paper")',
-        ["tests/test_cli_errors.py"],
+        ["tests/test_contracts.py"],
     ),
     # --- cli/checks.py ----------------------------------------------------------------------------------
     (
@@ -795,14 +814,14 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "cli/checks.py",
         "and not isinstance(value, bool) and math.isfinite(value)",
         "and not isinstance(value, bool)",
-        ["tests/test_cli_errors.py"],
+        ["tests/test_contracts.py"],
     ),
     (
         "gamma 0 accepted",
         "cli/checks.py",
         "return _number(value) and 0 < value <= 1",
         "return _number(value) and 0 <= value <= 1",
-        ["tests/test_cli_errors.py"],
+        ["tests/test_contracts.py"],
     ),
 ]
 

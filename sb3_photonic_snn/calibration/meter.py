@@ -110,11 +110,13 @@ class Coordinates:
             return PERIOD * (np.asarray(v, dtype=np.float64) - self.v_lo) / self.v_span
         return self.law.phase(v)
 
-    def keep_inside(self, u: np.ndarray, margin: float) -> np.ndarray:
+    def keep_inside(self, u: np.ndarray, margin: float, exact: bool = False) -> np.ndarray:
         """Fold by the 4 pi period what lies outside the range (where the range allows it), then clip,
         so u +- margin stays in bounds.  A point inside the range but within ``margin`` of an end is
-        clipped (moved by at most ``margin``), not folded: folding would add a period of heater drive."""
+        clipped (moved by at most ``margin``): folding would add a period of heater drive.  ``exact``
+        (a programmed start, which must land on its phases) folds those points too."""
+        lo, hi = (self.lo + margin, self.hi - margin) if exact else (self.lo, self.hi)
         if self.periodic:
-            u = np.where(u < self.lo, u + PERIOD, u)
-            u = np.where(u > self.hi, u - PERIOD, u)
+            u = np.where(u < lo, u + PERIOD, u)
+            u = np.where(u > hi, u - PERIOD, u)
         return np.clip(u, self.lo + margin, self.hi - margin)

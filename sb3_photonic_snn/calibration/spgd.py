@@ -103,7 +103,8 @@ def spgd_calibrate(
         meter.count = found.n_measurements
         if not explicit:  # explicit voltages were programmed with the table by the caller: only counted
             offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, settings)
-    u = coords.keep_inside(_initial(init, backend, target, coords, rng, topology, offsets), settings.delta)
+    start = _initial(init, backend, target, coords, rng, topology, offsets)
+    u = coords.keep_inside(start, settings.delta, exact=True)
     run = _Run(meter, coords, settings, rng, target, u, progress)
     error, spread = None, None
     try:
@@ -324,7 +325,7 @@ def _pick_table(
     scores = []
     for table in tables:
         start = _initial("model", backend, target, coords, rng, topology, table)
-        scores.append(meter.cosine(coords.voltages(coords.keep_inside(start, settings.delta)))[0])
+        scores.append(meter.cosine(coords.voltages(coords.keep_inside(start, settings.delta, exact=True)))[0])
     return tables[int(np.argmax(scores))]
 
 

@@ -1,0 +1,178 @@
+"""Small contracts of each module, each against a value worked out by hand or a formula (the holes that
+``tools/mutate.py`` found: a test per plausible one-line bug that nothing else caught)."""
+
+from __future__ import annotations
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
+from sb3_photonic_snn.calibration.settings import CalibrationSettings
+from sb3_photonic_snn.callbacks import MZIMappingCallback, RecalibrationCallback
+from sb3_photonic_snn.cli.checks import check_entry
+from sb3_photonic_snn.cli.config import ConfigError, parse_value, resolve_hardware
+from sb3_photonic_snn.evaluation import collect_states, layer_output_error
+from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
+from sb3_photonic_snn.photonics import SimulatedChip, Topology, cosine_similarity
+
+SMALL = dict(net_arch=dict(pi=[8, 8], qf=[16, 16]))
+
+
+class NoisyBackend:
+    """Identity 3x3 'chip' with a different read-noise std on each output; bounds [1, 6] V."""
+
+    n_inputs = n_outputs = n_controls = 3
+    voltage_bounds = (np.ones(3), np.full(3, 6.0))
+
+    def __init__(self, noise=(0.01, 0.1, 0.5)) -> None:
+        self.noise, self.rng, self.v = np.asarray(noise), np.random.default_rng(0), np.ones(3)
+
+    def set_voltages(self, v):
+        self.v = np.asarray(v, dtype=float)
+
+    def get_voltages(self):
+        return self.v.copy()
+
+    def measure(self, x):
+        x = np.asarray(x, dtype=float)
+        return x + self.rng.normal(size=x.shape) * self.noise
+
+
+def _result(cosine: float, equivalent: np.ndarray) -> CalibrationResult:
+    return CalibrationResult(
+        np.zeros(3), equivalent, 1.0, cosine, [cosine], [0.0], [3], 3, 0.0, 0, {"backend": "x"}
+    )
+
+
+# --- calibration -------------------------------------------------------------------------------------
+
+
+def test_read_noise_is_measured_per_output():
+    y, spread = Meter(NoisyBackend()).repeated(np.ones(3), reads=400)
+    np.testing.assert_allclose(y, np.eye(3), atol=0.1)
+    assert spread == pytest.approx([0.01, 0.1, 0.5], rel=0.1)  # std / sqrt(2 * 1200) ~ 2 %
+
+
+def test_range_scaled_coordinates_start_at_the_lower_bound():
+    coords = Coordinates(NoisyBackend(), None, 0.05)  # no phase law: [1, 6] V scaled to [0, 4 pi)
+    np.testing.assert_allclose(coords.voltages(np.array([0.0, PERIOD / 2, PERIOD])), [1.0, 3.5, 6.0])
+    np.testing.assert_allclose(coords.from_voltages(np.array([1.0, 3.5, 6.0])), [0.0, PERIOD / 2, PERIOD])
+
+
+def test_nmse_objective_keeps_the_sign_of_the_cosine():
+    nmse = CalibrationSettings(objective="nmse")
+    assert nmse.loss(0.5) == pytest.approx(0.75) and nmse.loss(-0.5) == pytest.approx(1.25)
+    assert CalibrationSettings().loss(-0.5) == pytest.approx(1.5)
+
+
+def test_characterize_needs_a_model_start():
+    backend = SimulatedChip("paper", 3, "ideal")
+    with pytest.raises(ValueError, match="init='model'"):
+        spgd_calibrate(backend, np.eye(3), init=np.full(backend.n_controls, 1.0), offsets="characterize")
+
+
+def test_a_result_must_beat_min_cosine_and_may_have_zeros():
+    assert "not above" in _result(0.9, np.eye(3)).problem(0.9)  # equal is not above
+    assert _result(0.9001, np.eye(3)).problem(0.9) is None
+    assert _result(0.9, np.diag([1.0, 2.0, 0.0])).problem() is None  # some zeros: a matrix all the same
+    assert "all-zero" in _result(0.9, np.zeros((3, 3))).problem()
+
+
+# --- layers --------------------------------------------------------------------------------------------
+
+
+def test_live_layer_gradient_is_that_of_the_equivalent():
+    eq = np.array([[1.0, 2.0], [-1.0, 0.5]])
+    layer = LiveMZILayer(SimulatedChip("paper", 2, "ideal"), 1.0, eq, np.zeros(2))
+    x = th.tensor([[1.0, 0.0], [0.0, 1.0]], requires_grad=True)
+    layer(x).sum().backward()  # d(sum)/dx = 1^T W_eq for every row (straight-through)
+    np.testing.assert_allclose(x.grad.numpy(), np.tile(eq.sum(0), (2, 1)), rtol=1e-6)
+
+
+def test_phase_layer_from_a_weight_is_that_weight():
+    w = np.random.default_rng(1).normal(size=(4, 4))
+    layer = PhaseMZILayer.from_weight(Topology.build("svd", 4), w, np.zeros(4))
+    np.testing.assert_allclose(layer.weight().detach().numpy(), w, atol=1e-5)  # svd is exact
+
+
+# --- policy --------------------------------------------------------------------------------------------
+
+
+def test_population_encoder_takes_its_range_and_the_layer_shape_is_out_by_in():
+    kw = dict(net_arch=dict(pi=[16, 8], qf=[16]), encoding="population", pop_size=5, pop_range=2.0)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=kw, seed=0)
+    actor = model.policy.actor
+    np.testing.assert_allclose(actor.encoder.centres[0].numpy(), [-2, -1, 0, 1, 2])
+    assert actor.encoder.sigma == pytest.approx(2 * 2.0 / 4)
+    assert actor.mzi_shape == (8, 16)  # (out, in) of the 16 -> 8 hidden-to-hidden layer
+
+
+# --- callbacks -------------------------------------------------------------------------------------------
+
+
+def test_at_step_counts_from_the_start_of_each_learn():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0, learning_starts=50)
+    model.learn(120)
+    mapping = MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), at_step=40, iterations=2)
+    model.learn(60, callback=mapping, reset_num_timesteps=False)
+    assert mapping.fired_at == 160
+
+
+def test_recalibration_reads_the_matrix_out_by_in():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0, learning_starts=50)
+    chip = SimulatedChip("paper", 8, "ideal")
+    model.map_to_chip(chip, install="static", iterations=30, init="model")
+    check = RecalibrationCallback(every=10, threshold=-1.0)  # never recalibrates: only measures
+    model.learn(20, callback=check, reset_num_timesteps=False)
+    chip.set_voltages(model.calibration.voltages)
+    expected = cosine_similarity(chip.measure(np.eye(8)).T, model.mzi_target_weight())
+    assert check.last_cosine == pytest.approx(expected, abs=1e-9) and check.recalibrations == 0
+    assert not np.allclose(model.mzi_target_weight(), model.mzi_target_weight().T)  # the check can tell
+
+
+# --- evaluation -----------------------------------------------------------------------------------------
+
+
+def test_layer_error_is_normalized_per_channel():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0)
+    states = np.random.default_rng(0).uniform(-1, 1, (50, 3)).astype(np.float32)
+    weight, bias = (t.detach().double().numpy() for t in model.spiking_policy.mzi_layer_weight())
+    shift = np.zeros_like(weight)
+    shift[0, :] = 0.3  # channel 0 off by 0.3 per active input spike, the rest exact
+    model.install_hardware(StaticMZILayer(weight + shift, bias))
+    x = model.mzi_layer_inputs(states).astype(np.float64)
+    y_sw = x @ weight.T + bias
+    expected = (x @ shift.T) / np.where(np.ptp(y_sw, 0) > 0, np.ptp(y_sw, 0), 1.0)
+    np.testing.assert_allclose(layer_output_error(model, states)["errors"], expected, atol=1e-5)
+
+
+def test_deployed_states_follow_the_installed_chip():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0)
+    n = model.policy.actor.mzi_shape[0]
+    model.install_hardware(StaticMZILayer(np.zeros((n, n)), np.full(n, 5.0)))  # every LIF2 spikes
+    env, expected = gym.make("Pendulum-v1"), []
+    obs, _ = env.reset(seed=3)
+    for _ in range(30):  # a rollout written out with the installed layer
+        expected.append(obs)
+        obs, *_ = env.step(model.predict(obs, deterministic=True)[0])
+    deployed = collect_states(model, "Pendulum-v1", 30, seed=3, deployed=True)
+    np.testing.assert_allclose(deployed, np.asarray(expected, dtype=np.float32))
+    assert not np.allclose(collect_states(model, "Pendulum-v1", 30, seed=3), deployed)
+
+
+# --- the command line's config ---------------------------------------------------------------------------
+
+
+def test_config_defaults_and_domains():
+    assert resolve_hardware({})["mapping"] == "best" and resolve_hardware({})["hardware_aware"] is True
+    assert parse_value("-3") == -3 and parse_value("-2.5e-3") == -2.5e-3
+    for bad in ({"gamma": 0}, {"gamma": 1.5}, {"learning_rate": math.inf}, {"learning_rate": -1e-3}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            check_entry(bad, "test")
+    check_entry({"gamma": 1.0, "learning_rate": 1e-3}, "test")  # the ends that are allowed
