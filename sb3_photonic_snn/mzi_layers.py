@@ -23,7 +23,8 @@ HARDWARE_MODES = ("static", "live", "phase")
 
 
 class StaticMZILayer(nn.Module):
-    """The hardware-equivalent matrix measured once after calibration, frozen, plus the software bias.
+    """The hardware-equivalent matrix measured after calibration (the mean of its final readings), frozen,
+    plus the software bias.
 
     With ``read_noise`` (the chip's measured std of one reading, per output), forwards in training mode
     add that noise, so that fine-tuning sees what the live chip does to the layer's output; in eval mode
