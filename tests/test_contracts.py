@@ -176,3 +176,35 @@ def test_config_defaults_and_domains():
         with pytest.raises(ConfigError, match=next(iter(bad))):
             check_entry(bad, "test")
     check_entry({"gamma": 1.0, "learning_rate": 1e-3}, "test")  # the ends that are allowed
+
+
+class RecordingBackend(NoisyBackend):
+    """A noiseless 3x3 'chip' W(v) = diag(cos v) (bounds [1, 6] V, no phase law) that records every
+    setting it is given."""
+
+    def __init__(self) -> None:
+        super().__init__(noise=(0.0, 0.0, 0.0))
+        self.settings: list[np.ndarray] = []
+
+    def set_voltages(self, v):
+        lo, hi = self.voltage_bounds
+        if np.any(np.asarray(v) < lo) or np.any(np.asarray(v) > hi):
+            raise ValueError("outside the bounds")
+        super().set_voltages(v)
+        self.settings.append(self.v.copy())
+
+    def measure(self, x):
+        return np.asarray(x, dtype=float) * np.cos(self.v)
+
+
+def test_the_first_adam_step_of_spgd_moves_every_control_by_the_gain():
+    # Adam's bias-corrected first step is lr * g / |g|: exactly `gain` per control (the anneal starts at
+    # 100 %), in range-scaled units: gain * 5 V / (4 pi) in volts
+    backend, start = RecordingBackend(), np.array([2.0, 3.0, 4.0])
+    target = np.diag([0.2, -0.5, 0.9])
+    spgd_calibrate(backend, target, iterations=3, init=start, delta=0.05, gain=0.1, reads=1)
+    # after the protocol check: the start, then two settings per iteration, u +- delta * sign; those of
+    # iteration 2 are centred on u1 = u0 - step
+    i = next(k for k, v in enumerate(backend.settings) if np.array_equal(v, start))
+    u1 = 0.5 * (backend.settings[i + 3] + backend.settings[i + 4])
+    np.testing.assert_allclose(np.abs(u1 - start), 0.1 * 5.0 / PERIOD, rtol=1e-5)

@@ -168,7 +168,9 @@ def test_hardware_aware_training_on_the_fast_path_matches_sb3s_train(tmp_path, m
         model.replay_buffer.sample = lambda *a, **k: batch
         model.set_logger(configure(str(tmp_path), []))
         th.manual_seed(11)
-        for steps in (1, 1, 2):  # the phase optimizer steps after each call, on the gradients it summed
+        # the phase optimizer steps after each call, on the gradients of its actor updates summed (policy
+        # delay 2: one actor update in the first call, two in the second)
+        for steps in (2, 4):
             model.train(gradient_steps=steps, batch_size=64)
     assert (fast.policy.actor.mzi_layer.phases - start).abs().max() > 1e-4  # the phases did train
     pairs = zip(fast.policy.state_dict().items(), slow.policy.state_dict().items(), strict=True)

@@ -595,6 +595,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
             "tests/test_calibration.py::test_spgd_works_with_any_conforming_backend",
             "tests/test_calibration.py::test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold",
             "tests/test_calibration.py::test_newton_steps_from_an_offset_table_beat_spgd_alone",
+            "tests/test_contracts.py",
         ],
     ),
     (
