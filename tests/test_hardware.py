@@ -91,6 +91,15 @@ def test_live_mode_calls_the_backend():
     assert chip.measure_calls == before + 2
     m.learn(110, reset_num_timesteps=False)  # training goes through the chip too (actor and target)
     assert chip.measure_calls > before + 2 + 100
+    # and it computes what the chip computes: gain * M x + bias, within the read noise (std 0.002 of the
+    # full scale sqrt(8) * max|x| = sqrt(8) for spikes) and the ADC step
+    layer, cal = m.policy.actor.mzi_layer, m.calibration
+    x = th.as_tensor(np.random.default_rng(0).integers(0, 2, (400, 8)), dtype=th.float32)
+    truth = cal.gain * x.double() @ chip.field_matrix().real.T + layer.bias.double()
+    with th.no_grad():
+        diff = (layer(x).double() - truth).numpy()
+    sigma = abs(cal.gain) * 0.002 * np.sqrt(8)
+    assert diff.std() == pytest.approx(sigma, rel=0.15) and np.abs(diff).max() < 6 * sigma
 
 
 def test_static_save_load_round_trip(tmp_path):

@@ -86,7 +86,9 @@ def test_set_mzi_layer_with_fixed_matrix():
     # the same matrix as a fixed module gives the same actions
     policy.set_mzi_layer(FixedMatrix(weight, bias))
     np.testing.assert_allclose(policy.actor(obs).detach(), before, atol=1e-6)
-    np.testing.assert_allclose(policy.actor_target(obs).detach(), policy.actor_target(obs).detach())
+    # the target got the same module (which="both") and started as a copy of the actor
+    assert policy.actor_target.mzi_layer is policy.actor.mzi_layer
+    np.testing.assert_allclose(policy.actor_target(obs).detach(), before, atol=1e-6)
     # an L2 that drives every neuron above threshold: L2 spikes all the time, the action is tanh(head(1))
     policy.set_mzi_layer(FixedMatrix(th.zeros(16, 16), th.full((16,), 5.0)), which="actor")
     head = policy.actor.head

@@ -19,11 +19,13 @@ def test_learn_2000_steps_no_nan(env_id, T):
         "SpikingMlpPolicy", env_id, learning_starts=500, policy_kwargs=dict(time_steps=T), seed=0
     )
     model.learn(2000)
-    assert model.num_timesteps == 2000
-    assert params_finite(model)
+    # one gradient step per env step after learning_starts (the first at step 501), 2000 transitions
+    assert model.num_timesteps == 2000 and model._n_updates == 1500
+    assert model.replay_buffer.pos == 2000 and params_finite(model)
     obs = model.env.reset()
     action, _ = model.predict(obs, deterministic=True)
-    assert np.isfinite(action).all()
+    space = model.action_space
+    assert np.all((action >= space.low) & (action <= space.high))
 
 
 def test_mlp_policy_alias_is_sb3_ann():
