@@ -245,7 +245,7 @@ class PhotonicSNNTD3(TD3):
         """A static or live module built from ``self.calibration`` (and ``self.backend`` for live)."""
         if self.calibration is None:
             raise ValueError("no calibration yet: map the MZI layer onto a chip first (map_to_chip)")
-        bias = self.spiking_policy.mzi_layer_weight()[1].cpu().numpy()
+        bias = self.mzi_target_bias()
         cal = self.calibration
         if mode == "static":
             noise = cal.read_noise_std if self.train_with_read_noise else None
@@ -274,6 +274,14 @@ class PhotonicSNNTD3(TD3):
         if isinstance(layer, PhaseMZILayer):
             return layer.weight().detach().double().cpu().numpy()
         return self.spiking_policy.mzi_layer_weight()[0].double().cpu().numpy()
+
+    def mzi_target_bias(self) -> np.ndarray:
+        """The bias that goes with :meth:`mzi_target_weight`: the trained phase layer's while it is
+        installed (the software layer's is then stale), else the software layer's."""
+        layer = self.spiking_policy.actor.mzi_layer
+        if isinstance(layer, PhaseMZILayer):
+            return layer.bias.detach().cpu().numpy().copy()
+        return self.spiking_policy.mzi_layer_weight()[1].cpu().numpy()
 
     # --- persistence --------------------------------------------------------------------------------------
 

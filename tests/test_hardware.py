@@ -337,3 +337,21 @@ def test_fast_path_adds_read_noise_to_the_actor_update_not_the_target():
     m.train_with_read_noise = False  # the opt-out: an exact static layer
     assert m.hardware_layer("static").read_noise is None
     assert LinearStep(m.hardware_layer("static"), read_noise=True).noise is None
+
+
+def test_mapping_a_trained_phase_layer_keeps_its_bias_and_the_file_acts_the_same(tmp_path):
+    # after hardware-aware training the software layer's bias is the one from before training: the chip
+    # layer must take the trained phase layer's, so that the model on the chip is the trained network and
+    # the saved file (whose software layer gets the phase layer's values) acts the same
+    m = model()
+    m.enable_hardware_aware("paper")
+    m.learn(300)
+    trained_bias = m.policy.actor.mzi_layer.bias.detach().clone()
+    stale = m.spiking_policy.mzi_layer_weight()[1]
+    assert (trained_bias - stale).abs().max() > 1e-3  # training moved it
+    m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), install="static", **FAST)
+    np.testing.assert_allclose(m.policy.actor.mzi_layer.bias.numpy(), trained_bias.numpy(), rtol=1e-6)
+    m.save(tmp_path / "m.zip")
+    states = np.random.default_rng(0).uniform(-1, 1, (64, 3)).astype(np.float32)
+    loaded = PhotonicSNNTD3.load(tmp_path / "m.zip")
+    np.testing.assert_array_equal(loaded.predict(states, True)[0], m.predict(states, True)[0])

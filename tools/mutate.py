@@ -21,6 +21,15 @@ PKG = "sb3_photonic_snn"
 # (name, file, original, mutated, test files)
 MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
+        "static bias from the stale software layer",
+        "td3.py",
+        "bias = self.mzi_target_bias()",
+        "bias = self.spiking_policy.mzi_layer_weight()[1].cpu().numpy()",
+        [
+            "tests/test_hardware.py::test_mapping_a_trained_phase_layer_keeps_its_bias_and_the_file_acts_the_same"
+        ],
+    ),
+    (
         "lif threshold >= to > (hard reset)",
         "snn.py",
         "(np.less if hard else np.greater_equal)(m, v_th, out=gate)",
