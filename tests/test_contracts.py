@@ -19,7 +19,7 @@ from sb3_photonic_snn.cli.checks import check_entry
 from sb3_photonic_snn.cli.config import ConfigError, parse_value, resolve_hardware
 from sb3_photonic_snn.evaluation import collect_states, layer_output_error
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
-from sb3_photonic_snn.photonics import SimulatedChip, Topology, cosine_similarity
+from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, Topology, cosine_similarity
 
 SMALL = dict(net_arch=dict(pi=[8, 8], qf=[16, 16]))
 
@@ -208,3 +208,51 @@ def test_the_first_adam_step_of_spgd_moves_every_control_by_the_gain():
     i = next(k for k, v in enumerate(backend.settings) if np.array_equal(v, start))
     u1 = 0.5 * (backend.settings[i + 3] + backend.settings[i + 4])
     np.testing.assert_allclose(np.abs(u1 - start), 0.1 * 5.0 / PERIOD, rtol=1e-5)
+
+
+class OneKnobBackend(RecordingBackend):
+    """One control, one input, two outputs: y = x [cos t + 0.4 sin t, 0.5 + 0.3 sin t], t = 2 pi (V - 1) / 5
+    (half the range-scaled coordinate u, as an MZI's half-phase); |y|^2 has both second harmonics."""
+
+    n_inputs, n_outputs, n_controls = 1, 2, 1
+    voltage_bounds = (np.ones(1), np.full(1, 6.0))
+
+    def measure(self, x):
+        t = 2 * np.pi * (self.v[0] - 1.0) / 5.0
+        return np.asarray(x, dtype=float) @ np.array([[np.cos(t) + 0.4 * np.sin(t), 0.5 + 0.3 * np.sin(t)]])
+
+
+def test_a_coordinate_sweep_lands_on_the_analytic_best_of_its_control():
+    from sb3_photonic_snn.calibration.spgd import _sweep_control
+
+    backend, target = OneKnobBackend(), np.array([[0.3], [-0.8]])
+    t = np.linspace(0, 2 * np.pi, 200_001)  # the cosine of y(t) with the target, on a fine grid
+    y = np.stack([np.cos(t) + 0.4 * np.sin(t), 0.5 + 0.3 * np.sin(t)])
+    best = t[np.argmax((target[:, 0] @ y) / np.linalg.norm(y, axis=0))]
+    new, seen = _sweep_control(Meter(backend, target), Coordinates(backend, None, 0.05), np.zeros(1), 0, 5)
+    assert len(seen) == 5  # five settings spread over one period
+    assert np.mod(new[0] / 2, 2 * np.pi) == pytest.approx(best, abs=0.01)  # grid step 2 pi / 720
+
+
+def test_characterization_keeps_the_table_that_best_explains_the_base_matrix():
+    from sb3_photonic_snn.calibration import characterize_offsets
+
+    class Recording(SimulatedChip):
+        def set_voltages(self, v):
+            super().set_voltages(v)
+            self.settings = [*getattr(self, "settings", []), np.array(v, dtype=float)]
+
+    config = ChipConfig(phase_offsets=True, split_error_std=0.05)  # noiseless reads, an imperfect model
+    chip = Recording("paper", 3, config, seed=2)
+    found = characterize_offsets(chip, seed=5)
+    # the base setting is the one after the 3 readings per attenuator: read it again (no noise)
+    volts = chip.settings[3 * 3]
+    chip.set_voltages(volts)
+    base = chip.measure(np.eye(3)).T
+    drive = chip.phase_law.phase(volts)
+    residuals = []
+    for table in found.candidates:
+        model = chip.topology.ideal_matrix(th.as_tensor(table + drive)).numpy()
+        residuals.append(1 - abs(cosine_similarity(model, base)))
+    assert found.residual == pytest.approx(residuals[0], rel=1e-6)
+    assert residuals == sorted(residuals) and residuals[-1] > residuals[0]  # best first, and they differ

@@ -612,7 +612,10 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "calibration/spgd.py",
         "steps = base + PERIOD * np.arange(points) / points",
         "steps = base + PERIOD * np.arange(points) / (points - 1)",
-        ["tests/test_calibration.py::test_sweeps_improve_a_typical_chip_and_offsets_table_helps"],
+        [
+            "tests/test_calibration.py::test_sweeps_improve_a_typical_chip_and_offsets_table_helps",
+            "tests/test_contracts.py",
+        ],
     ),
     (
         "one newton trial",
@@ -700,7 +703,10 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "calibration/characterization.py",
         "found.sort(key=lambda f: f[0])",
         "found.sort(key=lambda f: -f[0])",
-        ["tests/test_calibration.py::test_characterization_uses_only_the_protocol"],
+        [
+            "tests/test_calibration.py::test_characterization_uses_only_the_protocol",
+            "tests/test_contracts.py",
+        ],
     ),
     # --- calibration/result.py --------------------------------------------------------------------------
     (
