@@ -1,9 +1,10 @@
 """What makes live inference differ from static: each chip effect switched off in turn.
 
-    python benchmarks/live_noise.py [--model benchmarks/out/tmp/pipeline_Pendulum-v1_paper_0.zip]
+    python benchmarks/live_noise.py [--model zoo/photonic_snn_td3/Pendulum-v1_best/seed_0/Pendulum-v1.zip]
 
-Takes a fine-tuned model in static mode (``benchmarks/pipeline.py`` leaves one per variant and seed in
-``benchmarks/out/tmp/``), collects states with that chip policy, and measures the static-vs-live action
+Takes a fine-tuned model in static mode (any hybrid run's model zip; the figures in
+docs/benchmarks/live_noise.md came from the earlier pipeline script's ``benchmarks/out/tmp/`` models),
+collects states with that chip policy, and measures the static-vs-live action
 deviation with the model's own chip as simulated, then with read noise, ADC quantization and drift off
 (one at a time and all together), and with 4 and 16 reads averaged per forward.  Writes
 ``benchmarks/out/live_noise.json``.
@@ -65,7 +66,7 @@ def live_copy(path: Path, changes: dict, reads: int) -> PhotonicSNNTD3:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default="benchmarks/out/tmp/pipeline_Pendulum-v1_paper_0.zip")
+    p.add_argument("--model", default="zoo/photonic_snn_td3/Pendulum-v1_best/seed_0/Pendulum-v1.zip")
     p.add_argument("--env", default=None, help="default: the model's own")
     p.add_argument("--states", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0)
