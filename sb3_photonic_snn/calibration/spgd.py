@@ -122,10 +122,7 @@ def spgd_calibrate(
         error = f"{type(err).__name__}: {err}"
         final_u, y_final, cos_final = run.best_u, run.best_y, run.best_cos
     record = settings.record(coords.units, 0 if found is None else found.n_measurements)
-    result = _result(run, final_u, y_final, cos_final, record, error, time.perf_counter() - t_start)
-    if spread is not None:
-        result.read_noise_std = (abs(result.gain) * spread).tolist()
-    return result
+    return _result(run, final_u, y_final, spread, cos_final, record, error, time.perf_counter() - t_start)
 
 
 class _Run:
@@ -235,6 +232,7 @@ def _result(
     run: _Run,
     final_u: np.ndarray,
     y_final: np.ndarray | None,
+    spread: np.ndarray | None,
     cos_final: float,
     settings: dict[str, Any],
     error: str | None,
@@ -259,6 +257,7 @@ def _result(
         backend=describe_backend(meter.backend),
         settings=settings,
         error=error,
+        read_noise_std=None if spread is None else (abs(g) * spread).tolist(),
     )
 
 

@@ -129,16 +129,16 @@ def _energy(model: PhotonicSNNTD3, out: Path) -> dict[str, Any]:
     if not hasattr(chip, "heater_powers_w"):
         return {"energy_estimate": estimate(spec)}
     per_control = chip.heater_powers_w()
-    naive = naive_heater_power_w(chip.config, chip.n_controls)
+    programmed, naive = float(per_control.sum()), naive_heater_power_w(chip.config, chip.n_controls)
     heaters = {
-        "programmed_w": float(per_control.sum()),
+        "programmed_w": programmed,
         "naive_expectation_w": naive,
-        "below_naive_pct": 100 * (1 - float(per_control.sum()) / naive),
+        "below_naive_pct": 100 * (1 - programmed / naive),
         "p_pi_mw": chip.config.p_pi_mw,
         "per_control_mw": (1e3 * per_control).tolist(),
     }
     plots.heater_histogram(per_control * 1e3, naive * 1e3 / chip.n_controls, out / "heaters.png")
-    return {"energy_estimate": estimate(spec, heaters["programmed_w"]), "heaters": heaters}
+    return {"energy_estimate": estimate(spec, programmed), "heaters": heaters}
 
 
 def _on_chip(
