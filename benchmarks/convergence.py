@@ -21,16 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
 
-from sb3_photonic_snn.cli.figures import episodes, moving_average
-
-
-def steps_to(run: Path, threshold: float, window: int) -> int | None:
-    """The end step of the first episode at which the moving average of ``window`` episodes reaches
-    ``threshold`` (only once ``window`` episodes exist), or None."""
-    steps, rewards = episodes(run)
-    average = moving_average(rewards, window)
-    reached = np.flatnonzero((average >= threshold) & (np.arange(len(average)) >= window - 1))
-    return int(steps[reached[0]]) if reached.size else None
+from sb3_photonic_snn.cli.figures import steps_to
 
 
 def group(runs: list[Path], threshold: float, window: int) -> dict:

@@ -30,6 +30,7 @@ from _common import write_json
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli import train
+from sb3_photonic_snn.cli.common import run_file
 from sb3_photonic_snn.evaluation import chip_in_slot, collect_states, hardware_vs_twin
 from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
@@ -52,7 +53,7 @@ def run_one(env_id: str, seed: int, variant: str, args: argparse.Namespace) -> d
 def measure(run_dir: Path, n_states: int, t0: float | None = None) -> dict:
     """The figures of one finished hybrid run folder (``--measure RUN_DIR`` redoes them)."""
     summary = json.loads((run_dir / "summary.json").read_text())
-    env_id, seed = summary["env"], int(yaml.safe_load((run_dir / "args.yml").read_text())["seed"])
+    env_id, seed = summary["env"], int(yaml.safe_load(run_file(run_dir, "args.yml").read_text())["seed"])
     model = PhotonicSNNTD3.load(run_dir / f"{env_id}.zip")
     pretrained = PhotonicSNNTD3.load(run_dir / f"{env_id}_pretrained.zip")
     own = collect_states(model, env_id, n_states, seed=seed + 5000, deployed=True)

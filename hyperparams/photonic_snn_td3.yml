@@ -1,13 +1,14 @@
 # rl-zoo style hyperparameters for PhotonicSNNTD3 (python -m sb3_photonic_snn.train --env ENV).
 # TD3 fields follow the zoo's td3.yml; the actor is the paper's spiking 16x16, the critics 32x32.
 # policy_kwargs may be a mapping or a "dict(...)" string; both are parsed without eval.
-# hardware: used by --pipeline hybrid (pretrain map_step steps, map L2 onto the chip, fine-tune
-# finetune_steps more with L2 on the chip).  mapping: best (default: L2 trained in the chip's phases,
-# mapped with an offset table characterized in situ) or paper (a software L2, SPGD from random voltages);
-# hardware_aware and calibration, when given, override the preset.
+# hardware: used by --pipeline hybrid, which trains n_timesteps (or -n) steps in all: the last
+# finetune_steps of them with L2 mapped onto the chip, the rest in software before it.
+# mapping: best (default: L2 trained in the chip's phases, mapped with an offset table characterized in
+# situ) or paper (a software L2, SPGD from random voltages); hardware_aware and calibration, when given,
+# override the preset.
 
 Pendulum-v1:
-  n_timesteps: 30000
+  n_timesteps: 40000  # 30k in software, then 10k with L2 on the chip (hybrid)
   policy: SpikingMlpPolicy
   policy_kwargs: "dict(time_steps=1, net_arch=dict(pi=[16, 16], qf=[32, 32]))"
   learning_starts: 10000
@@ -23,7 +24,6 @@ Pendulum-v1:
     topology: paper
     preset: typical
     chip_seed: 0
-    map_step: 30000
     finetune_steps: 10000
     mode: static
     mapping: best  # or paper; see docs/cli.md
@@ -51,7 +51,6 @@ Pendulum-v1:
     topology: paper
     preset: typical
     chip_seed: 0
-    map_step: 750000
     finetune_steps: 250000
     mode: static
     mapping: best  # or paper; see docs/cli.md
@@ -70,7 +69,6 @@ Pendulum-v1:
     topology: paper
     preset: typical
     chip_seed: 0
-    map_step: 400000
     finetune_steps: 100000
     mode: static
     mapping: best
@@ -91,7 +89,6 @@ default:
   hardware:
     topology: paper
     preset: typical
-    map_step: 750000
     finetune_steps: 250000
     mode: static
     mapping: best

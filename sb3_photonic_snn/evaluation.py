@@ -17,6 +17,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -108,7 +109,10 @@ def episode_rewards(
 ) -> dict[str, Any]:
     """Return of the installed path: mean and std over ``n_episodes`` deterministic episodes."""
     e = Monitor(gym.make(env)) if isinstance(env, str) else env
-    e.reset(seed=seed)
+    if isinstance(e, VecEnv):
+        e.seed(seed)
+    else:
+        e.reset(seed=seed)
     rewards, _ = evaluate_policy(model, e, n_episodes, deterministic=True, return_episode_rewards=True)
     return {
         "mean": float(np.mean(rewards)),

@@ -19,7 +19,7 @@ TINY = [
     "hardware.calibration:dict(iterations=20)",
     "policy_kwargs:dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16]))",  # the best mapping, fast
     "--eval-freq",
-    "400",
+    "500",  # once before the mapping at 400 would not show the chip's metrics: once after it
     "--eval-episodes",
     "1",
     "--verbose",
@@ -57,6 +57,8 @@ def trained(tmp_path_factory) -> Path:
         "--save-replay-buffer",
         "--tensorboard-log",
         str(logs / "tb"),
+        "--log-interval",
+        "1",
         *TINY,
     )
     assert done.returncode == 0, done.stderr[-3000:]
@@ -69,9 +71,10 @@ def test_train_writes_the_zoo_layout(trained):
         "Pendulum-v1.zip",
         "best_model.zip",
         "evaluations.npz",
-        "config.yml",
-        "args.yml",
-        "command.txt",
+        "Pendulum-v1/config.yml",
+        "Pendulum-v1/args.yml",
+        "Pendulum-v1/command.txt",
+        "learning_curve.png",
         "0.monitor.csv",
         "calibration/voltages.csv",
         "calibration/result.json",
@@ -83,19 +86,19 @@ def test_train_writes_the_zoo_layout(trained):
     assert set(evaluations.files) >= {"timesteps", "results", "ep_lengths"}
     assert np.isfinite(evaluations["results"]).all()
     summary = json.loads((trained / "summary.json").read_text())
-    assert summary["steps"] == 800
+    assert summary["steps"] == 600 and summary["mapped_at_step"] == 400  # -n counts both stages
     stages = ("software_before_mapping", "chip_right_after_mapping", "chip_after_finetuning_")
     assert set(summary["rewards"]) == {*stages[:2], stages[2] + "twin", stages[2] + "live"}
     twin = summary["hardware_vs_twin"]
     assert 0 <= twin["mean_pct"] <= twin["max_pct"] and 0 <= twin["spike_flip_fraction"] <= 1
-    config = yaml.safe_load((trained / "config.yml").read_text())
+    config = yaml.safe_load((trained / "Pendulum-v1" / "config.yml").read_text())
     assert config["policy_kwargs"]["time_steps"] == 1 and config["hardware"]["finetune_steps"] == 200
     assert list(trained.glob("rl_model_*_steps.zip")) and list(trained.glob("*replay_buffer*.pkl"))
     assert summary["status"] == "complete" and (trained / "Pendulum-v1_pretrained.zip").is_file()
     assert summary["mapping"] == "best" and summary["calibration_cosine"] > 0.9  # aware + characterized
     result = json.loads((trained / "calibration" / "result.json").read_text())
     assert result["settings"]["characterization_measurements"] == (8 * 3 + 1 + 36) * 8
-    command = (trained / "command.txt").read_text()
+    command = (trained / "Pendulum-v1" / "command.txt").read_text()
     assert shlex.split(command)[:3] == ["python", "-m", "sb3_photonic_snn.train"]
     assert "hardware.calibration:dict(iterations=20)" in shlex.split(command)  # quoted, pastes back
     tb = list((trained.parent.parent / "tb").rglob("events.out.tfevents*"))
@@ -168,7 +171,7 @@ def test_evaluate_report(trained, tmp_path):
     text = (out / "report.md").read_text()
     assert "hardware (live)" in text and "estimates" in text and "naive expectation" in text
     pngs = ("rewards.png", "action_deviation.png", "layer_error.png", "channels.png", "similarity.png")
-    for png in (*pngs, "heaters.png"):
+    for png in (*pngs, "heaters.png", "training_curve.png"):
         assert (out / png).stat().st_size > 5000, png
 
 
@@ -286,11 +289,11 @@ def test_figure4_of_a_hybrid_run(trained, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     fig = json.loads((tmp_path / "fig4.json").read_text())
     summary = json.loads((trained / "summary.json").read_text())
-    assert fig["mapped_at_step"] == summary["mapped_at_step"] == 600  # -n 600 of pretraining
+    assert fig["mapped_at_step"] == summary["mapped_at_step"] == 400  # -n 600, the last 200 on the chip
     monitor = np.genfromtxt(trained / "0.monitor.csv", delimiter=",", skip_header=2)
     ends = np.cumsum(monitor[:, 1])
     assert fig["episodes"] == len(monitor)
-    assert fig["pretraining_last_average"] == pytest.approx(monitor[ends <= 600, 0][-3:].mean())
+    assert fig["pretraining_last_average"] == pytest.approx(monitor[ends <= 400, 0][-3:].mean())
     assert fig["error_values"] == 40 * 1 * 8  # states x T x the 8 channels of L2
     assert fig["calibration_cosine"] == pytest.approx(summary["calibration_cosine"])
     assert (tmp_path / "fig4.png").stat().st_size > 20_000

@@ -76,9 +76,15 @@ def test_bad_policy_settings_fail_before_training(capsys, tmp_path, kwargs, mess
 
 
 def test_a_failed_mapping_keeps_the_pretrained_model(capsys, tmp_path):
-    argv = ["--env", "Pendulum-v1", "--pipeline", "hybrid", "-n", "150", "-f", str(tmp_path), *QUIET]
+    argv = ["--env", "Pendulum-v1", "--pipeline", "hybrid", "-n", "200", "-f", str(tmp_path), *QUIET]
     calibration = "hardware.calibration:dict(iterations=2, min_cosine=0.9999)"
-    params = ["-params", "learning_starts:100", "hardware.mapping:paper", calibration]
+    params = [
+        "-params",
+        "learning_starts:100",
+        "hardware.mapping:paper",
+        calibration,
+        "hardware.finetune_steps:50",
+    ]
     line = _error(capsys, train.main, [*argv, *params])
     assert "the calibration reached cosine" in line and "not above the required 0.9999" in line
     run = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
@@ -93,7 +99,7 @@ def test_run_folders_are_taken_one_at_a_time(tmp_path, monkeypatch):
     (base / "Pendulum-v1_1").mkdir(parents=True)
     (base / "Pendulum-v1_2").mkdir()
     monkeypatch.setattr(Path, "iterdir", lambda self: iter([]))  # a listing taken before the others started
-    assert train.next_run_dir(str(tmp_path), "Pendulum-v1") == base / "Pendulum-v1_3"
+    assert train.next_run_dir(str(tmp_path), "photonic_snn_td3", "Pendulum-v1") == base / "Pendulum-v1_3"
 
 
 def test_resume_loads_only_the_checkpoints_own_buffer(capsys, tmp_path):

@@ -22,9 +22,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from sb3_photonic_snn.cli.common import run_file
+
 ROOT = Path(__file__).resolve().parents[1]
 ZOO = ROOT / "zoo" / "photonic_snn_td3"
-FILES = ("config.yml", "args.yml", "command.txt", "summary.json", "evaluations.npz", "0.monitor.csv")
+PARAMS = ("config.yml", "args.yml", "command.txt")  # in the run's ENV/ folder (the zoo's layout) or beside
+FILES = ("summary.json", "evaluations.npz", "0.monitor.csv")
 
 
 def add(run: Path, name: str, seed_folder: str, episodes: int) -> Path:
@@ -37,6 +40,8 @@ def add(run: Path, name: str, seed_folder: str, episodes: int) -> Path:
     dest.mkdir(parents=True, exist_ok=True)
     for f in (*FILES, f"{env_id}.zip"):
         shutil.copy2(run / f, dest / f)
+    for f in PARAMS:
+        shutil.copy2(run_file(run, f), dest / f)
     shutil.copytree(run / "calibration", dest / "calibration", dirs_exist_ok=True)
     model_zip = dest / f"{env_id}.zip"
     py = [sys.executable, "-m"]
@@ -109,7 +114,7 @@ def main() -> None:
     sub.add_parser("table")
     args = p.parse_args()
     if args.command == "add":
-        seed = yaml.safe_load((args.run / "args.yml").read_text())["seed"]
+        seed = yaml.safe_load(run_file(args.run, "args.yml").read_text())["seed"]
         print(add(args.run, args.name, args.seed_folder or f"seed_{seed}", args.episodes))
     else:
         print(table())

@@ -8,7 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sb3_photonic_snn.calibration import check_calibration_kwargs
-from sb3_photonic_snn.cli.config import ConfigError, resolve_hardware
+from sb3_photonic_snn.cli.config import SCHEDULE, ConfigError, resolve_hardware
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES
 
 POLICIES = ("SpikingMlpPolicy", "SpikingMultiInputPolicy", "MlpPolicy", "MultiInputPolicy", "CnnPolicy")
@@ -40,7 +40,10 @@ def _train_freq(value: Any) -> bool:
 
 TD3_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "n_timesteps": (_at_least(1), "a whole number >= 1"),
-    "learning_rate": (lambda v: _number(v) and v > 0, "a finite number > 0"),
+    "learning_rate": (
+        lambda v: (_number(v) and v > 0) or (isinstance(v, str) and SCHEDULE.fullmatch(v) is not None),
+        "a finite number > 0 or a schedule lin_<value>",
+    ),
     "gamma": (_in_unit, "a number in (0, 1]"),
     "tau": (_in_unit, "a number in (0, 1]"),
     "buffer_size": (_at_least(1), "a whole number >= 1"),

@@ -43,3 +43,10 @@ def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) 
     except USER_ERRORS as err:
         print(f"error: {err}", file=sys.stderr)
         return 2, None
+
+
+def run_file(run: Path, name: str) -> Path:
+    """A run's ``config.yml``, ``args.yml`` or ``command.txt``: in its ``ENV/`` folder (the zoo's layout)
+    or, in runs made before we ran on the zoo, beside the model."""
+    found = [p for p in sorted(Path(run).glob(f"*/{name}")) if p.parent.name != "calibration"]
+    return found[0] if found else Path(run) / name

@@ -9,10 +9,13 @@ from __future__ import annotations
 import ast
 import copy
 import importlib.resources
+import inspect
+import re
 from pathlib import Path
 from typing import Any
 
 import yaml
+from stable_baselines3 import TD3
 from torch import nn
 
 # shipped inside the package (a link to the top-level hyperparams/ in a checkout), so that a plain
@@ -29,11 +32,18 @@ NAMES: dict[str, Any] = {
     "nn.ELU": nn.ELU,
     "nn.LeakyReLU": nn.LeakyReLU,
 }
+# what an entry may hold: TD3's own constructor arguments (the rest come from flags), the zoo's keys
+# that shape the env and the run, and our hardware block
 TD3_KEYS = {
-    "n_timesteps", "policy", "policy_kwargs", "learning_starts", "noise_type", "noise_std", "gamma",
-    "buffer_size", "batch_size", "learning_rate", "train_freq", "gradient_steps", "tau", "policy_delay",
-    "target_policy_noise", "target_noise_clip", "hardware",
+    name for name in inspect.signature(TD3.__init__).parameters
+    if name not in {"self", "env", "verbose", "seed", "device", "_init_setup_model", "tensorboard_log"}
+} | {"n_timesteps", "noise_type", "noise_std", "fast", "train_with_read_noise", "hardware"}  # fmt: skip
+ZOO_KEYS = {
+    "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback", "monitor_kwargs",
+    "env_kwargs",
 }  # fmt: skip
+# keys whose value may be a "dict(...)" string, parsed without eval (the zoo eval()s them)
+DICT_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs", "env_kwargs", "normalize")
 HARDWARE_KEYS = {
     "topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware", "calibration",
     "mapping", "read_noise",
@@ -101,12 +111,15 @@ def _literal(node: ast.AST, text: str) -> Any:
 
 
 YAML_WORDS = {"true": True, "false": False, "null": None}
+SCHEDULE = re.compile(r"lin_[0-9.]+(e[-+]?[0-9]+)?", re.IGNORECASE)
 
 
 def parse_value(text: str) -> Any:
     """A Python-literal-like string to a value, without eval; ``true``/``false``/``null`` as in yaml, and
     another bare word is a string (``preset:ideal``)."""
     word = text.strip()
+    if SCHEDULE.fullmatch(word):  # the zoo's linear schedule, lin_<initial value>
+        return word
     if word.lower() in YAML_WORDS:
         return YAML_WORDS[word.lower()]
     if word.isidentifier() and word not in NAMES:
@@ -118,14 +131,21 @@ def parse_value(text: str) -> Any:
     return _literal(tree.body, text)
 
 
-def parse_policy_kwargs(value: Any) -> dict[str, Any]:
-    if value is None:
-        return {}
+def parse_dict_string(key: str, value: Any) -> Any:
+    """A ``dict(...)`` string of one of the ``DICT_KEYS`` to its dict (``normalize`` may also be a bool)."""
     if isinstance(value, str):
         value = parse_value(value)
-    if not isinstance(value, dict):
-        raise ConfigError(f"policy_kwargs must be a mapping or a dict(...) string, got {value!r}")
-    return value
+    if value is None or isinstance(value, dict) or (key == "normalize" and isinstance(value, bool)):
+        return value
+    raise ConfigError(f"{key} must be a mapping or a dict(...) string, got {value!r}")
+
+
+def parse_dict_strings(entry: dict[str, Any]) -> dict[str, Any]:
+    for key in DICT_KEYS:
+        if key in entry:
+            entry[key] = parse_dict_string(key, entry[key])
+    entry["policy_kwargs"] = entry.get("policy_kwargs") or {}
+    return entry
 
 
 def load_hyperparams(
@@ -134,6 +154,8 @@ def load_hyperparams(
     """The entry for ``env_id`` (``ENV:PRESET`` with a preset, else ``ENV`` or the ``default`` entry)
     and a note saying which was used."""
     path = Path(path) if path is not None else DEFAULT_YAML
+    if path.suffix not in (".yml", ".yaml"):
+        raise ConfigError(f"{path}: hyperparameters come from a .yml file (a python config would be run)")
     if not path.is_file():
         raise ConfigError(f"hyperparameter file not found: {path}")
     try:
@@ -158,12 +180,11 @@ def load_hyperparams(
         raise ConfigError(f"malformed yaml in {path}: the entry for {key} is not a mapping")
     entry = copy.deepcopy(entry)
     validate(entry, str(path))
-    entry["policy_kwargs"] = parse_policy_kwargs(entry.get("policy_kwargs"))
-    return entry, note
+    return parse_dict_strings(entry), note
 
 
 def validate(entry: dict[str, Any], where: str) -> None:
-    unknown = set(entry) - TD3_KEYS
+    unknown = set(entry) - TD3_KEYS - ZOO_KEYS
     if unknown:
         raise ConfigError(f"unknown hyperparameter(s) {sorted(unknown)} in {where}")
     hw = entry.get("hardware", {}) or {}
@@ -175,19 +196,21 @@ def validate(entry: dict[str, Any], where: str) -> None:
 
 
 def apply_overrides(entry: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
-    """``key:value`` overrides (``-params``); ``hardware.key:value`` reaches into the hardware block."""
+    """``key:value`` overrides (``-params``); ``hardware.key:value`` and ``policy_kwargs.key:value``
+    reach into those blocks."""
     entry = copy.deepcopy(entry)
     for item in overrides:
         key, sep, raw = item.partition(":")
         if not sep or not key:
             raise ConfigError(f"bad override {item!r}: expected key:value")
         value = parse_value(raw) if raw.strip() else raw
-        if key == "policy_kwargs":
-            value = parse_policy_kwargs(value)
+        if key in DICT_KEYS:
+            value = parse_dict_string(key, value)
         target, leaf = entry, key
-        if key.startswith("hardware."):
-            target = entry.setdefault("hardware", {})
-            leaf = key.split(".", 1)[1]
+        block, dot, inner = key.partition(".")
+        if dot and block in ("hardware", "policy_kwargs"):  # reach into a block: hardware.mode:live
+            target = entry.setdefault(block, {}) or {}
+            entry[block], leaf = target, inner
         target[leaf] = value
     validate(entry, "the overrides")
     return entry

@@ -111,10 +111,21 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if args.compare:
         report["compare"] = _compare(model, args.compare, env_id, states, args)
     report.update(_energy(model, out))
+    report["training_curve"] = _training_curve(Path(args.model).parent, out)
     _summary_plots(report, model, out)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
     (out / "report.md").write_text(markdown(report))
     return report
+
+
+def _training_curve(run: Path, out: Path) -> str | None:
+    """The training reward of the run the model came from (its folder's monitor files), if any."""
+    from sb3_photonic_snn.cli.figures import training_curve
+
+    try:
+        return str(training_curve(run, out / "training_curve.png"))
+    except ConfigError:  # a model file outside a run folder
+        return None
 
 
 def _energy(model: PhotonicSNNTD3, out: Path) -> dict[str, Any]:

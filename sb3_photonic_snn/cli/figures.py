@@ -15,13 +15,14 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import yaml
 
-from sb3_photonic_snn.cli.common import run_cli, writable_folder
+from sb3_photonic_snn.cli.common import run_cli, run_file, writable_folder
 from sb3_photonic_snn.cli.config import ConfigError
 
 
@@ -42,7 +43,9 @@ def episodes(run: Path) -> tuple[np.ndarray, np.ndarray]:
     steps, rewards, offset = [], [], 0
     for folder, until in _chain(run):
         for monitor in sorted(folder.glob("*monitor.csv")):
-            data = np.genfromtxt(monitor, delimiter=",", skip_header=2, usecols=(0, 1), ndmin=2)
+            with warnings.catch_warnings():  # a run stopped before its first episode: an empty file
+                warnings.simplefilter("ignore", UserWarning)
+                data = np.genfromtxt(monitor, delimiter=",", skip_header=2, usecols=(0, 1), ndmin=2)
             if data.size:
                 ends = offset + np.cumsum(data[:, 1])
                 rewards.append(data[ends <= until, 0])
@@ -60,7 +63,7 @@ def _chain(run: Path) -> list[tuple[Path, float]]:
     chain: list[tuple[Path, float]] = [(run, np.inf)]
     seen = {run.resolve()}
     while True:
-        args_file = chain[0][0] / "args.yml"
+        args_file = run_file(chain[0][0], "args.yml")
         found = yaml.safe_load(args_file.read_text()) if args_file.is_file() else None
         agent = str((found or {}).get("trained_agent") or "")
         parent = Path(agent).parent
@@ -75,8 +78,8 @@ def mapped_at(run: Path, summary: dict[str, Any]) -> int:
     """The step at which L2 went onto the chip."""
     if "mapped_at_step" in summary:
         return int(summary["mapped_at_step"])
-    config = yaml.safe_load((run / "config.yml").read_text())
-    args = yaml.safe_load((run / "args.yml").read_text())
+    config = yaml.safe_load(run_file(run, "config.yml").read_text())
+    args = yaml.safe_load(run_file(run, "args.yml").read_text())
     hw = config.get("hardware") or {}
     n = int(args.get("n_timesteps", -1))
     return n if n > 0 else int(hw.get("map_step", config["n_timesteps"]))
@@ -87,6 +90,31 @@ def moving_average(values: np.ndarray, window: int) -> np.ndarray:
     c = np.cumsum(np.insert(np.asarray(values, dtype=np.float64), 0, 0.0))
     k = np.minimum(np.arange(1, len(values) + 1), window)
     return (c[1:] - c[np.arange(1, len(values) + 1) - k]) / k
+
+
+def steps_to(run: Path, threshold: float, window: int) -> int | None:
+    """The end step of the first training episode at which the moving average of ``window`` episodes
+    reaches ``threshold`` (only once ``window`` episodes exist), or None."""
+    steps, rewards = episodes(run)
+    average = moving_average(rewards, window)
+    reached = np.flatnonzero((average >= threshold) & (np.arange(len(average)) >= window - 1))
+    return int(steps[reached[0]]) if reached.size else None
+
+
+def training_curve(run: Path, path: Path, split: int | None = None, window: int = 10) -> Path:
+    """The run's learning curve: every training episode's return and its moving average, the
+    evaluations (mean and std) and, for a hybrid run, the step of the mapping."""
+    from sb3_photonic_snn.cli import plots
+
+    steps, rewards = episodes(run)
+    evaluations = None
+    if (run / "evaluations.npz").is_file():
+        data = np.load(run / "evaluations.npz")
+        evaluations = (data["timesteps"], data["results"].mean(axis=1), data["results"].std(axis=1))
+    if split is None and (run / "summary.json").is_file():
+        split = json.loads((run / "summary.json").read_text()).get("mapped_at_step")
+    curve = (steps, rewards, moving_average(rewards, window), window)
+    return plots.learning_curve(curve, evaluations, split, path, f"{run.parent.name}: {run.name}")
 
 
 def figure4(args: argparse.Namespace) -> dict[str, Any]:

@@ -197,3 +197,46 @@ def _traces(ax, target, chip, channels: int, samples: int = 240, zoom: int = 30)
         title=f"(e) chip vs target, {min(channels, target.shape[1])} channels (offset)", xlabel="input vector"
     )
     ax.legend(fontsize=8, loc="upper left")
+
+
+def learning_curve(curve, evaluations, split: int | None, path: str | Path, title: str) -> Path:
+    """Training episodes (``curve``: steps, returns, moving average, window) against steps, with the
+    evaluations (``evaluations``: steps, mean, std; or None) and the mapping step (``split``)."""
+    steps, rewards, average, window = curve
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    ax.plot(steps, rewards, ".", ms=2.5, color="0.6", label="training episode")
+    ax.plot(steps, average, lw=1.6, label=f"moving average ({window} episodes)")
+    if evaluations is not None and len(evaluations[0]):
+        t, mean, std = evaluations
+        ax.errorbar(t, mean, yerr=std, fmt="o-", ms=3.5, lw=1.2, capsize=2, label="evaluation (mean, std)")
+    if split is not None:
+        ax.axvline(split, color="k", ls="--", lw=1, label="L2 mapped onto the chip")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def band_panels(panels: dict, axis: str, path: str | Path, title: str) -> Path:
+    """``panels``: {panel title: {line label: (steps, mean, std)}}, side by side, a band of +- std."""
+    n = max(len(panels), 1)
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n + 1, 3.8), squeeze=False, sharey=True)
+    for ax, (name, lines) in zip(axes[0], panels.items(), strict=False):
+        for label, (steps, mean, std) in lines.items():
+            ax.plot(steps, mean, lw=1.5, label=f"{axis}={label}")
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("environment steps")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    axes[0][0].set_ylabel("evaluation reward")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

@@ -8,7 +8,7 @@ PAPER_TOPS_PER_W = 1.39
 
 
 def markdown(r: dict[str, Any]) -> str:
-    sections = [_header, _rewards, _deviations, _layer_error, _mapping, _compared, _energy]
+    sections = [_header, _rewards, _deviations, _layer_error, _mapping, _training, _compared, _energy]
     return "\n".join(line for section in sections for line in section(r))
 
 
@@ -76,6 +76,19 @@ def _mapping(r: dict[str, Any]) -> list[str]:
         f"Cosine similarity {c['cosine']:.4f} after {c['n_measurements']} measurements.",
         "",
         "![similarity](similarity.png)",
+        "",
+    ]
+
+
+def _training(r: dict[str, Any]) -> list[str]:
+    if not r.get("training_curve"):
+        return []
+    return [
+        "## Training",
+        "",
+        "The run's training episodes and evaluations:",
+        "",
+        "![training](training_curve.png)",
         "",
     ]
 

@@ -12,45 +12,41 @@ import json
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.policies import SpikingTD3Policy
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
-def summarize(
-    model: PhotonicSNNTD3,
-    args,
-    run_dir: Path,
-    states: np.ndarray,
-    wall: float,
-    mapping: str | None,
-    stages: dict[str, Any],
-) -> dict:
+def summarize(manager, model) -> dict:
+    """``summary.json`` of a finished run of ``manager`` (a PhotonicExperimentManager), printed, and the
+    run's learning curve (``learning_curve.png``)."""
+    from sb3_photonic_snn.cli.figures import training_curve
     from sb3_photonic_snn.evaluation import deviation_stats, episode_rewards, hardware_vs_twin
 
+    args, run_dir, hybrid = manager.args, Path(manager.save_path), manager.hybrid_callback
     n, seed = max(args.eval_episodes, 1), args.seed + 3000
     summary: dict[str, Any] = {
         "status": "complete",
         "env": args.env,
+        "algo": args.algo,
         "pipeline": args.pipeline,
-        "mapping": mapping,
+        "mapping": manager.hardware["mapping"] if hybrid else None,
         "steps": int(model.num_timesteps),
-        "wall_s": wall,
+        "wall_s": manager.wall_s,
         "run_dir": str(run_dir),
         "model": str(run_dir / f"{args.env}.zip"),
     }
-    if model.calibration is not None:
+    if getattr(model, "calibration", None) is not None:
         summary.update(_calibration_files(model, args, run_dir))
-    if mapping is None or model.hardware_mode is None:
-        with (
-            model.software_path() if isinstance(model.policy, SpikingTD3Policy) else contextlib.nullcontext()
-        ):
-            summary["software_reward"] = episode_rewards(model, args.env, n, seed)
+    if hybrid is None or model.hardware_mode is None:
+        spiking = isinstance(model.policy, SpikingTD3Policy)
+        with model.software_path() if spiking else contextlib.nullcontext():
+            summary["software_reward"] = episode_rewards(model, manager.summary_env(model), n, seed)
     else:
+        stages = hybrid.stages
         summary["mapped_at_step"] = stages["mapped_at_step"]
-        summary["hardware_vs_twin"] = hardware_vs_twin(model, states)  # the paper's metric
-        twin = model.predict(states, deterministic=True)[0]
+        summary["hardware_vs_twin"] = hardware_vs_twin(model, manager.states)  # the paper's metric
+        twin = model.predict(manager.states, deterministic=True)[0]
         summary["change_from_mapping_and_finetuning"] = deviation_stats(
             twin, stages["pre_mapping_actions"], model.action_space
         )
@@ -60,6 +56,10 @@ def summarize(
             "chip_after_finetuning_twin": episode_rewards(model, args.env, n, seed),
             "chip_after_finetuning_live": _live_rewards(model, args.env, n, seed),
         }
+    with contextlib.suppress(ConfigError):  # a run too short for one finished episode has no curve
+        summary["learning_curve"] = str(
+            training_curve(run_dir, run_dir / "learning_curve.png", summary.get("mapped_at_step"))
+        )
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     print_summary(summary)
     return summary

@@ -1,0 +1,128 @@
+"""Watch or record a trained agent, the zoo's ``enjoy`` and ``record_video`` for our runs.
+
+    python -m sb3_photonic_snn.enjoy --env HalfCheetah-v4 -f logs [--exp-id K] [--load-best]
+        [--load-checkpoint N] [--record VIDEO_FOLDER --video-length STEPS] [--no-render]
+
+The env comes from the zoo's ``create_test_env`` (wrappers, saved ``VecNormalize`` statistics), the video
+from SB3's ``VecVideoRecorder`` (what the zoo's ``record_video`` uses).  The run's ``config.yml`` is read
+with our safe parser: the zoo's enjoy reads it with ``yaml.UnsafeLoader`` and ``eval``s ``normalize``.
+Headless machines render MuJoCo with ``MUJOCO_GL=egl`` (or ``osmesa``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sb3_photonic_snn.cli.common import run_cli, run_file
+from sb3_photonic_snn.cli.config import ConfigError, parse_dict_strings
+from sb3_photonic_snn.cli.experiment import ALGO, register
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.enjoy", description=__doc__.split("\n")[0])
+    add = p.add_argument
+    add("--env", required=True)
+    add("--algo", default=ALGO)
+    add("-f", "--log-folder", default="logs", help="the train command's log folder")
+    add("--exp-id", type=int, default=0, help="run number ENV_K (0: the latest)")
+    add("--model", default=None, help="a model zip (instead of -f/--exp-id)")
+    add("--load-best", action="store_true", help="the run's best_model.zip")
+    add("--load-checkpoint", type=int, default=None, help="the run's rl_model_N_steps.zip")
+    add("-n", "--n-timesteps", type=int, default=1000, help="steps to play")
+    add("--seed", type=int, default=0)
+    add("--stochastic", action="store_true", help="sample actions (default: deterministic)")
+    add("--no-render", action="store_true", help="play without a window (prints the returns)")
+    add("--record", default=None, metavar="FOLDER", help="record an mp4 into FOLDER instead of a window")
+    add("--video-length", type=int, default=200, help="steps to record")
+    return p.parse_args(argv)
+
+
+def find_model(args: argparse.Namespace) -> Path:
+    """The model file the flags name, in the zoo's run layout."""
+    from rl_zoo3.utils import get_latest_run_id
+
+    if args.model:
+        path = Path(args.model)
+    else:
+        base = Path(args.log_folder) / args.algo
+        k = args.exp_id or get_latest_run_id(str(base), args.env)
+        run = base / f"{args.env}_{k}"
+        if not run.is_dir():
+            raise ConfigError(f"no run folder {run} (train one, or give --model)")
+        name = f"{args.env}.zip"
+        if args.load_best:
+            name = "best_model.zip"
+        elif args.load_checkpoint is not None:
+            name = f"rl_model_{args.load_checkpoint}_steps.zip"
+        path = run / name
+    if not path.is_file():
+        raise ConfigError(f"model not found: {path}")
+    return path
+
+
+def _hyperparams(run: Path) -> dict[str, Any]:
+    config = run_file(run, "config.yml")
+    entry = yaml.safe_load(config.read_text()) if config.is_file() else {}
+    entry = parse_dict_strings(dict(entry or {}))
+    return {"normalize": bool(entry.get("normalize")), "env_wrapper": entry.get("env_wrapper")} | (
+        {"frame_stack": entry["frame_stack"]} if entry.get("frame_stack") else {}
+    )
+
+
+def make_env(args: argparse.Namespace, run: Path):
+    from rl_zoo3.utils import create_test_env
+    from stable_baselines3.common.vec_env import VecVideoRecorder
+
+    hyperparams = {k: v for k, v in _hyperparams(run).items() if v is not None}
+    stats = run_file(run, "config.yml").parent
+    mode = "rgb_array" if args.record else (None if args.no_render else "human")
+    env_kwargs = {"render_mode": mode} if mode else {}
+    env = create_test_env(
+        args.env, 1, str(stats), args.seed, None, mode is not None, hyperparams, env_kwargs
+    )  # fmt: skip
+    if args.record:
+        Path(args.record).mkdir(parents=True, exist_ok=True)
+        prefix = f"{args.algo}-{args.env}"
+        env = VecVideoRecorder(env, args.record, lambda step: step == 0, args.video_length, prefix)
+    return env
+
+
+def enjoy(args: argparse.Namespace) -> dict[str, Any]:
+    from rl_zoo3 import ALGOS
+
+    register()
+    if args.algo not in ALGOS:
+        raise ConfigError(f"unknown --algo {args.algo!r}")
+    path = find_model(args)
+    env = make_env(args, path.parent)
+    model = ALGOS[args.algo].load(path, env=env, device="cpu")
+    steps = args.video_length if args.record else args.n_timesteps
+    obs, returns, total = env.reset(), [], 0.0
+    for _ in range(steps):
+        action, _ = model.predict(obs, deterministic=not args.stochastic)
+        obs, reward, done, _ = env.step(action)
+        total += float(reward[0])
+        if done[0]:
+            returns.append(total)
+            total = 0.0
+    env.close()
+    videos = sorted(Path(args.record).glob("*.mp4")) if args.record else []
+    print(f"{path}: {steps} steps, {len(returns)} finished episodes" + (
+        f", mean return {np.mean(returns):.1f}" if returns else f", return so far {total:.1f}"
+    ))  # fmt: skip
+    for video in videos:
+        print(f"video: {video}")
+    return {"model": str(path), "returns": returns, "videos": [str(v) for v in videos]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_cli(enjoy, parse_args(argv))[0]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

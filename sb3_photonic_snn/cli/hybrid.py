@@ -1,0 +1,108 @@
+"""The hybrid pipeline inside the zoo's single ``learn()`` call: pretrain, map the MZI layer onto the
+simulated chip at the split step (an SB3 callback), fine-tune with it there.
+
+``-n`` (or the yaml's ``n_timesteps``) counts every step; ``hardware.finetune_steps`` of them run with
+the layer on the chip, the rest before.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_photonic_snn.callbacks import MZIMappingCallback
+from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.photonics import SimulatedChip
+from sb3_photonic_snn.td3 import PhotonicSNNTD3
+
+
+def split_steps(total: int, hw: dict[str, Any]) -> tuple[int, int]:
+    """``(pretraining, fine-tuning)`` steps of a hybrid run of ``total`` steps.  Fine-tuning takes
+    ``hardware.finetune_steps``; without it, every step after ``hardware.map_step``."""
+    if "finetune_steps" in hw:
+        finetune = int(hw["finetune_steps"])
+        if "map_step" in hw and int(hw["map_step"]) + finetune != total:
+            raise ConfigError(
+                f"hardware.map_step ({hw['map_step']}) + hardware.finetune_steps ({finetune}) is not the "
+                f"run's {total} steps (-n and n_timesteps count both stages): give only finetune_steps"
+            )
+    elif "map_step" in hw:
+        finetune = total - int(hw["map_step"])
+    else:
+        raise ConfigError("--pipeline hybrid needs hardware.finetune_steps (the steps on the chip)")
+    if not 0 <= finetune < total:
+        raise ConfigError(
+            f"hardware.finetune_steps ({finetune}) must be below the run's {total} steps "
+            "(-n counts pretraining and fine-tuning together)"
+        )
+    return total - finetune, finetune
+
+
+def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> SimulatedChip:
+    """The simulated chip of the hybrid pipeline (hardware-aware training, if asked, starts here)."""
+    if not getattr(model.policy, "has_mzi_layer", False):
+        raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
+    topology = hw.get("topology", "paper")
+    if hw.get("hardware_aware") and model.hardware_mode is None:
+        model.enable_hardware_aware(topology)
+    n = model.policy.actor.mzi_shape[0]
+    return SimulatedChip(topology, n, hw.get("preset", "typical"), seed=int(hw.get("chip_seed", 0)))
+
+
+class HybridPipelineCallback(MZIMappingCallback):
+    """Maps and installs the chip at ``at_step`` and keeps what the summary reports of the stages:
+    ``stages['before_mapping']`` and ``['after_mapping']`` (deterministic episode rewards),
+    ``['pre_mapping_actions']`` on ``states``, ``['mapped_at_step']``.  Saves the pretrained model to
+    ``pretrained_path`` first, so a failed mapping loses nothing."""
+
+    def __init__(
+        self,
+        backend: SimulatedChip,
+        hw: dict[str, Any],
+        at_step: int,
+        env_id: str,
+        states: np.ndarray,
+        pretrained_path: Path,
+        episodes: int = 5,
+        seed: int = 0,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(backend, at_step=at_step, verbose=verbose, **dict(hw["calibration"]))
+        self.mode, self.read_noise = hw.get("mode", "static"), bool(hw.get("read_noise", False))
+        self.env_id, self.states, self.pretrained_path = env_id, states, pretrained_path
+        self.episodes, self.seed = max(episodes, 1), seed
+        self.stages: dict[str, Any] = {}
+
+    def _act(self) -> None:
+        from sb3_photonic_snn.evaluation import episode_rewards
+
+        model = self.photonic
+        model.save(self.pretrained_path)
+        self.stages["before_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
+        self.stages["pre_mapping_actions"] = model.predict(self.states, deterministic=True)[0]
+        model.train_with_read_noise = self.read_noise
+        self.result = model.map_to_chip(
+            self.backend, install=self.mode, probe_states=self.probe_states, **self.calibration_kwargs
+        )
+        if self.verbose:
+            r = self.result
+            print(f"mapped the MZI layer: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
+        self.stages["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
+        self.stages["mapped_at_step"] = model.num_timesteps
+        self.logger.dump(model.num_timesteps)  # the calibration's figures, at the step of the mapping
+
+
+def probe_states(env_id: str, seed: int, n: int, env_kwargs: dict | None = None) -> np.ndarray:
+    """``n`` states of a random-action walk: the fixed states the hardware metrics are measured on."""
+    env = gym.make(env_id, **(env_kwargs or {}))
+    obs, _ = env.reset(seed=seed + 2000)
+    out = []
+    for _ in range(n):
+        out.append(obs)
+        obs, _, term, trunc, _ = env.step(env.action_space.sample())
+        if term or trunc:
+            obs, _ = env.reset()
+    return np.asarray(out, dtype=np.float32)

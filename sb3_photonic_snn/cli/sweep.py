@@ -1,0 +1,207 @@
+"""Sweeps and searches on Ray Tune: every trial is one run of the train command.
+
+    python -m sb3_photonic_snn.sweep --config sweeps/fig5_pendulum.yml [--address ray://HOST:10001]
+
+The sweep yaml names the env, the pipeline, the budget, the seeds and a ``grid``: each key is a
+``-params`` key (a hyperparameter, ``policy_kwargs.X`` or ``hardware.X``) with a list of values, or a
+mapping of label to value.  ``search: grid`` (default) runs every combination for every seed; ``random``
+and ``optuna`` (Ray Tune's ``OptunaSearch``) draw ``num_samples`` configurations from the same lists.
+
+Ray runs on this machine's cores unless ``--address`` joins a cluster; each trial takes one CPU, so
+trials run side by side.  Trials write normal run folders under ``--log-folder`` (``evaluate``,
+``figures`` and the plots work on each).  The sweep's state lives in ``--storage/NAME``; running the same
+command again after a kill restores it (Ray's ``Tuner.restore``): finished trials are kept, the others
+run again.  Results: ``results.csv``, ``results.md`` (one row per configuration: mean +- std over seeds
+of the final and the best evaluation, the steps to the threshold, the wall time) and one Fig. 5-style
+plot per grid key (``curves_<name>.png``: evaluation reward against steps, a line per value and a band
+over the seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from sb3_photonic_snn.cli.common import run_cli, writable_folder
+from sb3_photonic_snn.cli.config import ConfigError
+
+SEARCHES = ("grid", "random", "optuna")
+
+
+@dataclasses.dataclass
+class Sweep:
+    name: str
+    env: str
+    grid: dict[str, dict[str, Any]]  # key -> {label: value}
+    seeds: list[int]
+    n_timesteps: int
+    pipeline: str = "software"
+    params: list[str] = dataclasses.field(default_factory=list)  # fixed -params for every trial
+    names: dict[str, str] = dataclasses.field(default_factory=dict)  # short axis names for the plots
+    threshold: float | None = None
+    window: int = 10
+    eval_freq: int = 2000
+    eval_episodes: int = 5
+    search: str = "grid"
+    num_samples: int = 10
+
+    def axis(self, key: str) -> str:
+        return self.names.get(key, key.rsplit(".", 1)[-1])
+
+
+def load_sweep(path: str | Path) -> Sweep:
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"sweep file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"malformed yaml in {path}: {str(err).splitlines()[0]}") from err
+    if not isinstance(data, dict) or not isinstance(data.get("grid"), dict) or not data["grid"]:
+        raise ConfigError(f"{path}: a sweep needs env, n_timesteps, seeds and a non-empty grid mapping")
+    fields = {f.name for f in dataclasses.fields(Sweep)}
+    unknown = set(data) - fields
+    if unknown:
+        raise ConfigError(f"unknown sweep key(s) {sorted(unknown)} in {path}; known: {sorted(fields)}")
+    data.setdefault("name", path.stem)
+    data["grid"] = {k: _labelled(k, v) for k, v in data["grid"].items()}
+    try:
+        sweep = Sweep(**data)
+    except TypeError as err:
+        raise ConfigError(f"{path}: {err}") from err
+    if sweep.search not in SEARCHES:
+        raise ConfigError(f"search must be one of {SEARCHES}, got {sweep.search!r}")
+    if not sweep.seeds or sweep.n_timesteps < 1:
+        raise ConfigError(f"{path}: seeds must list at least one seed and n_timesteps be >= 1")
+    return sweep
+
+
+def _labelled(key: str, values: Any) -> dict[str, Any]:
+    if isinstance(values, dict):
+        return {str(k): v for k, v in values.items()}
+    if isinstance(values, list) and values:
+        return {str(v): v for v in values}
+    raise ConfigError(f"grid.{key} must be a non-empty list or a mapping of label to value")
+
+
+def trial_argv(sweep: Sweep, config: dict[str, Any], log_folder: str) -> list[str]:
+    """The train command's arguments for one trial (``config``: grid labels and the seed)."""
+    params = [f"{key}:{sweep.grid[key][config[key]]!r}" for key in sweep.grid]
+    argv = ["--env", sweep.env, "--pipeline", sweep.pipeline, "--seed", str(config["seed"])]
+    argv += ["-n", str(sweep.n_timesteps), "-f", log_folder, "--eval-freq", str(sweep.eval_freq)]
+    argv += ["--eval-episodes", str(sweep.eval_episodes), "--verbose", "0"]
+    return [*argv, "-params", *sweep.params, *params]
+
+
+def trial_metrics(run_dir: Path, sweep: Sweep) -> dict[str, Any]:
+    """What a finished trial reports: its evaluation curve, final and best mean evaluation reward,
+    the steps to the threshold (training episodes' moving average) and the wall time."""
+    from sb3_photonic_snn.cli.figures import steps_to
+
+    evaluations = np.load(run_dir / "evaluations.npz")
+    means = evaluations["results"].mean(axis=1)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    return {
+        "final_reward": float(means[-1]),
+        "best_reward": float(means.max()),
+        "steps_to_threshold": steps_to(run_dir, sweep.threshold, sweep.window)
+        if sweep.threshold is not None
+        else None,
+        "wall_s": float(summary["wall_s"]),
+        "eval_steps": evaluations["timesteps"].tolist(),
+        "eval_means": means.tolist(),
+        "run_dir": str(run_dir),
+    }
+
+
+def run_trial(config: dict[str, Any]) -> None:
+    """Ray Tune's function trainable: one train command in this worker, then one report."""
+    from ray import tune
+
+    from sb3_photonic_snn.cli import train
+
+    sweep, log_folder = Sweep(**config["__sweep"]), config["__log_folder"]
+    t0 = time.perf_counter()
+    summary = train.run(train.parse_args(trial_argv(sweep, config, log_folder)))
+    metrics = trial_metrics(Path(summary["run_dir"]), sweep)
+    tune.report({**metrics, "trial_wall_s": time.perf_counter() - t0})
+
+
+def param_space(sweep: Sweep, log_folder: str) -> dict[str, Any]:
+    from ray import tune
+
+    pick = tune.grid_search if sweep.search == "grid" else tune.choice
+    space: dict[str, Any] = {key: pick(list(values)) for key, values in sweep.grid.items()}
+    space["seed"] = pick(list(sweep.seeds))
+    return {**space, "__sweep": dataclasses.asdict(sweep), "__log_folder": log_folder}
+
+
+def make_tuner(sweep: Sweep, args: argparse.Namespace):
+    """A new Tuner, or the stored one restored (a rerun after a kill continues the sweep)."""
+    from ray import tune
+
+    storage = str(Path(args.storage).resolve())
+    path = os.path.join(storage, sweep.name)
+    trainable = tune.with_resources(run_trial, {"cpu": 1})
+    if tune.Tuner.can_restore(path):
+        print(f"restoring the sweep stored in {path}")
+        return tune.Tuner.restore(path, trainable, resume_unfinished=True, resume_errored=True)
+    search_alg = None
+    if sweep.search == "optuna":
+        from ray.tune.search.optuna import OptunaSearch
+
+        search_alg = OptunaSearch(metric="best_reward", mode="max", seed=0)
+    samples = 1 if sweep.search == "grid" else sweep.num_samples
+    return tune.Tuner(
+        trainable,
+        param_space=param_space(sweep, str(Path(args.log_folder).resolve())),
+        tune_config=tune.TuneConfig(search_alg=search_alg, num_samples=samples),
+        run_config=tune.RunConfig(name=sweep.name, storage_path=storage, verbose=1),
+    )
+
+
+def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
+    import ray
+
+    from sb3_photonic_snn.cli.sweep_results import write_results
+
+    sweep = load_sweep(args.config)
+    out = writable_folder(args.out or Path(args.storage) / sweep.name)
+    writable_folder(args.log_folder)
+    ray.init(address=args.address, num_cpus=None if args.address else args.cpus, include_dashboard=False)
+    try:
+        t0 = time.perf_counter()
+        grid = make_tuner(sweep, args).fit()
+        wall = time.perf_counter() - t0
+    finally:
+        ray.shutdown()
+    trials = [{**r.config, **r.metrics} for r in grid if r.error is None and "final_reward" in r.metrics]
+    failed = sum(1 for r in grid if r.error is not None)
+    return write_results(sweep, trials, failed, wall, out)
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.sweep", description=__doc__.split("\n")[0])
+    p.add_argument("--config", required=True, help="the sweep yaml")
+    p.add_argument("-f", "--log-folder", default="logs", help="where the trials' run folders go")
+    p.add_argument("--storage", default="sweeps_out", help="Ray Tune's experiment storage (resume state)")
+    p.add_argument("--out", default=None, help="folder for the table and plots (default: STORAGE/NAME)")
+    p.add_argument("--address", default=None, help="a running Ray cluster (default: start one here)")
+    p.add_argument("--cpus", type=int, default=os.cpu_count(), help="local cores for trials")
+    return p.parse_args(argv)
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_cli(sweep_command, parse_args(argv))[0]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,114 @@
+"""A finished sweep's table (``results.csv``, ``results.md``, ``results.json``) and its Fig. 5-style plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def configurations(sweep, trials: list[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
+    """The trials grouped by their grid labels (one group per configuration, its seeds inside)."""
+    groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
+    for t in trials:
+        groups[tuple(t[key] for key in sweep.grid)].append(t)
+    return dict(sorted(groups.items()))
+
+
+def _mean_std(values: list[float]) -> tuple[float, float] | None:
+    return (float(np.mean(values)), float(np.std(values))) if values else None
+
+
+def rows(sweep, trials: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    out = []
+    for labels, group in configurations(sweep, trials).items():
+        reached = [t["steps_to_threshold"] for t in group if t.get("steps_to_threshold") is not None]
+        out.append(
+            {
+                **{sweep.axis(k): v for k, v in zip(sweep.grid, labels, strict=True)},
+                "seeds": sorted(t["seed"] for t in group),
+                "final_reward": _mean_std([t["final_reward"] for t in group]),
+                "best_reward": _mean_std([t["best_reward"] for t in group]),
+                "steps_to_threshold": _mean_std(reached),
+                "reached_threshold": f"{len(reached)} of {len(group)}",
+                "wall_s": _mean_std([t["wall_s"] for t in group]),
+            }
+        )
+    return out
+
+
+def _fmt(value: Any, digits: int = 0) -> str:
+    if isinstance(value, tuple):
+        return f"{value[0]:.{digits}f} +- {value[1]:.{digits}f}"
+    return "-" if value is None else str(value)
+
+
+def write_results(sweep, trials: list[dict[str, Any]], failed: int, wall: float, out: Path) -> dict[str, Any]:
+    table = rows(sweep, trials)
+    axes = [sweep.axis(k) for k in sweep.grid]
+    cols = [
+        *axes,
+        "seeds",
+        "final_reward",
+        "best_reward",
+        "steps_to_threshold",
+        "reached_threshold",
+        "wall_s",
+    ]
+    with open(out / "results.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for r in table:
+            w.writerow([_fmt(r[c], 1) if isinstance(r[c], tuple) else r[c] for c in cols])
+    thr = (
+        f" (threshold {sweep.threshold:g}, moving average of {sweep.window} episodes)"
+        if sweep.threshold is not None
+        else ""
+    )
+    head = [
+        f"# Sweep {sweep.name}: {sweep.env}, {sweep.pipeline}, {sweep.n_timesteps:,} steps, "
+        f"seeds {sweep.seeds}",
+        "",
+        f"{len(trials)} trials finished, {failed} failed; sweep wall time {wall:.0f} s. Rewards: mean +- std "
+        f"over seeds of the deterministic evaluation every {sweep.eval_freq} steps; steps to threshold{thr}.",
+        "",
+        "| " + " | ".join(cols) + " |",
+        "|" + "---|" * len(cols),
+    ]
+    body = ["| " + " | ".join(_fmt(r[c]) for c in cols) + " |" for r in table]
+    plots = [str(curves(sweep, trials, key, out)) for key in sweep.grid]
+    md = [*head, *body, "", *(f"![{Path(p).stem}]({Path(p).name})" for p in plots), ""]
+    (out / "results.md").write_text("\n".join(md))
+    result = {"sweep": sweep.name, "trials": len(trials), "failed": failed, "wall_s": wall, "rows": table}
+    (out / "results.json").write_text(json.dumps({**result, "runs": trials}, indent=1, default=str))
+    print("\n".join([*head[4:], *body]))
+    print(f"table and plots: {out}")
+    return {**result, "plots": plots}
+
+
+def curves(sweep, trials: list[dict[str, Any]], key: str, out: Path) -> Path:
+    """Evaluation reward against steps, a line per value of ``key`` (mean over seeds, band: +- std),
+    one panel per combination of the other grid keys."""
+    from sb3_photonic_snn.cli import plots
+
+    others = [k for k in sweep.grid if k != key]
+    panels: dict[tuple, dict[str, list]] = defaultdict(lambda: defaultdict(list))
+    for t in trials:
+        panels[tuple(t[k] for k in others)][t[key]].append(t)
+    data = {}
+    for panel, lines in sorted(panels.items()):
+        title = ", ".join(f"{sweep.axis(k)}={v}" for k, v in zip(others, panel, strict=True)) or sweep.env
+        data[title] = {label: _band(lines[label]) for label in sweep.grid[key] if label in lines}
+    path = out / f"curves_{sweep.axis(key)}.png"
+    return plots.band_panels(data, sweep.axis(key), path, f"{sweep.env}: reward per {sweep.axis(key)}")
+
+
+def _band(group: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = min(len(t["eval_steps"]) for t in group)
+    steps = np.asarray(group[0]["eval_steps"][:n])
+    values = np.asarray([t["eval_means"][:n] for t in group])
+    return steps, values.mean(axis=0), values.std(axis=0)
