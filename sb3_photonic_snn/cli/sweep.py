@@ -176,7 +176,12 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
     sweep = load_sweep(args.config)
     out = writable_folder(args.out or Path(args.storage) / sweep.name)
     writable_folder(args.log_folder)
-    ray.init(address=args.address, num_cpus=None if args.address else args.cpus, include_dashboard=False)
+    local = args.address is None  # "local": always a new instance here, never a stale one
+    ray.init(
+        address="local" if local else args.address,
+        num_cpus=args.cpus if local else None,
+        include_dashboard=False,
+    )
     try:
         t0 = time.perf_counter()
         grid = make_tuner(sweep, args).fit()

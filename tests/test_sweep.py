@@ -1,0 +1,99 @@
+"""Sweeps on Ray Tune: the sweep file, the table against hand-computed values, and a real 2-trial grid
+that is killed after its first trial and resumed."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.cli.sweep import load_sweep, trial_argv
+from sb3_photonic_snn.cli.sweep_results import rows
+
+TINY = Path(__file__).resolve().parents[1] / "sweeps" / "tiny.yml"
+
+
+def test_a_trial_is_the_train_command_with_its_grid_values(tmp_path):
+    sweep = load_sweep(TINY)
+    argv = trial_argv(sweep, {"policy_kwargs.time_steps": "2", "seed": 0}, str(tmp_path))
+    assert argv[argv.index("--seed") + 1] == "0" and argv[argv.index("-n") + 1] == "400"
+    assert argv[-1] == "policy_kwargs.time_steps:2" and "learning_starts:100" in argv
+    from sb3_photonic_snn.cli import train
+    from sb3_photonic_snn.cli.config import apply_overrides
+
+    args = train.parse_args(argv)
+    entry = apply_overrides({"policy_kwargs": {"time_steps": 1}}, args.hyperparams)
+    assert entry["policy_kwargs"] == {"time_steps": 2, "net_arch": {"pi": [8, 8], "qf": [16, 16]}}
+    bad = tmp_path / "bad.yml"
+    bad.write_text("env: Pendulum-v1\nn_timesteps: 10\nseeds: [0]\ngrid: {gamma: []}\n")
+    with pytest.raises(ConfigError, match="non-empty list"):
+        load_sweep(bad)
+    bad.write_text("env: Pendulum-v1\nn_timesteps: 10\nseeds: [0]\ngrid: {gamma: [0.9]}\nbogus: 1\n")
+    with pytest.raises(ConfigError, match=r"unknown sweep key\(s\) \['bogus'\]"):
+        load_sweep(bad)
+
+
+def test_the_table_has_one_row_per_configuration_over_its_seeds():
+    sweep = load_sweep(TINY)
+    trials = [
+        {"policy_kwargs.time_steps": "1", "seed": 0, "final_reward": -300.0, "best_reward": -250.0,
+         "steps_to_threshold": 1000, "wall_s": 10.0},
+        {"policy_kwargs.time_steps": "1", "seed": 1, "final_reward": -100.0, "best_reward": -50.0,
+         "steps_to_threshold": None, "wall_s": 14.0},
+        {"policy_kwargs.time_steps": "2", "seed": 0, "final_reward": -200.0, "best_reward": -200.0,
+         "steps_to_threshold": 3000, "wall_s": 20.0},
+    ]  # fmt: skip
+    one, two = rows(sweep, trials)
+    assert one["T"] == "1" and one["seeds"] == [0, 1]
+    assert one["final_reward"] == (-200.0, 100.0) and one["best_reward"] == (-150.0, 100.0)
+    assert one["steps_to_threshold"] == (1000.0, 0.0) and one["reached_threshold"] == "1 of 2"
+    assert one["wall_s"] == (12.0, 2.0) and two["final_reward"] == (-200.0, 0.0)
+
+
+def _finished_runs(logs: Path) -> list[str]:
+    done = []
+    for summary in logs.glob("photonic_snn_td3/*/summary.json"):
+        if json.loads(summary.read_text()).get("status") == "complete":
+            done.append(str(summary.parent))
+    return done
+
+
+def test_a_killed_sweep_resumes_and_keeps_its_finished_trial(tmp_path):
+    logs, store = tmp_path / "logs", tmp_path / "store"
+    cmd = [sys.executable, "-m", "sb3_photonic_snn.sweep", "--config", str(TINY), "-f", str(logs)]
+    cmd += ["--storage", str(store), "--cpus", "1"]  # one trial at a time
+    first = subprocess.Popen(
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+    )
+    deadline = time.time() + 600
+    while time.time() < deadline and first.poll() is None:
+        states = list((store / "tiny").glob("experiment_state-*.json"))
+        if states and "TERMINATED" in states[0].read_text():  # Ray has stored the first trial as done
+            break
+        time.sleep(0.5)
+    os.killpg(first.pid, signal.SIGKILL)
+    first.wait()
+    kept = _finished_runs(logs)
+    assert len(kept) == 1, "the sweep was not killed between its two trials"
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "restoring the sweep" in done.stdout
+    results = json.loads((store / "tiny" / "results.json").read_text())
+    assert results["trials"] == 2 and results["failed"] == 0
+    assert kept[0] in {r["run_dir"] for r in results["runs"]}  # restored, not trained again
+    assert len(_finished_runs(logs)) == 2
+    for r in results["runs"]:  # the table's numbers are the runs' own evaluations
+        means = np.load(Path(r["run_dir"]) / "evaluations.npz")["results"].mean(axis=1)
+        assert r["final_reward"] == pytest.approx(means[-1]) and r["best_reward"] == pytest.approx(
+            means.max()
+        )
+    assert (store / "tiny" / "curves_T.png").stat().st_size > 10_000
+    assert "| T | seeds | final_reward |" in (store / "tiny" / "results.md").read_text()
