@@ -129,6 +129,8 @@ def test_continue_training_from_checkpoint(trained, tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     steps = ckpt.name.split("_")[2]
     assert f"with its replay buffer rl_model_replay_buffer_{steps}_steps.pkl" in done.stdout
+    summary = json.loads(next(tmp_path.glob("photonic_snn_td3/*/summary.json")).read_text())
+    assert summary["steps"] == int(steps) + 300  # the step count goes on (the zoo restarts it)
 
 
 def test_evaluate_report(trained, tmp_path):

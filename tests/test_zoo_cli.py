@@ -105,6 +105,19 @@ def test_zoo_flags_refuse_a_hybrid_run_without_our_algorithm(capsys, tmp_path):
     hw = ["--algo", "td3", "--env", "Pendulum-v1", "-conf", ZOO_TD3, "-params", "hardware.mode:live"]
     assert train.main([*hw, "-f", str(tmp_path), *QUIET]) == 2
     assert "the 'hardware' block is for --algo photonic_snn_td3" in capsys.readouterr().err
+    stacked = [
+        "--env",
+        "Pendulum-v1",
+        "--pipeline",
+        "hybrid",
+        "-params",
+        "frame_stack:2",
+        "-f",
+        str(tmp_path),
+    ]
+    assert train.main([*stacked, *QUIET]) == 2
+    assert "['frame_stack'] cannot be used with --pipeline hybrid" in capsys.readouterr().err
+    assert not (tmp_path / "photonic_snn_td3").exists()  # refused before any run folder
 
 
 def test_a_two_trial_optuna_study_samples_the_spiking_and_chip_settings(tmp_path):
@@ -150,3 +163,26 @@ def test_enjoy_records_a_one_second_video(tmp_path):
 
     frames = sum(1 for _ in imageio_ffmpeg.read_frames(str(video))) - 1  # the first item is metadata
     assert frames >= 20  # 20 steps at HalfCheetah's 20 frames per second: one second
+
+
+def test_enjoy_finds_the_model_the_zoo_flags_name(tmp_path):
+    from sb3_photonic_snn.cli.config import ConfigError
+    from sb3_photonic_snn.cli.enjoy import find_model, parse_args
+
+    for k in (1, 2):
+        run = tmp_path / "photonic_snn_td3" / f"Pendulum-v1_{k}"
+        run.mkdir(parents=True)
+        for name in ("Pendulum-v1.zip", "best_model.zip", "rl_model_500_steps.zip"):
+            (run / name).write_bytes(b"")
+    base = ["--env", "Pendulum-v1", "-f", str(tmp_path)]
+    found = {
+        find_model(parse_args(base)).relative_to(tmp_path).as_posix(),  # the latest run
+        find_model(parse_args([*base, "--exp-id", "1", "--load-best"])).relative_to(tmp_path).as_posix(),
+        find_model(parse_args([*base, "--load-checkpoint", "500"])).name,
+    }
+    assert found == {"photonic_snn_td3/Pendulum-v1_2/Pendulum-v1.zip",
+                     "photonic_snn_td3/Pendulum-v1_1/best_model.zip", "rl_model_500_steps.zip"}  # fmt: skip
+    with pytest.raises(ConfigError, match="model not found"):
+        find_model(parse_args([*base, "--load-checkpoint", "7"]))
+    with pytest.raises(ConfigError, match="no run folder"):
+        find_model(parse_args([*base, "--exp-id", "9"]))

@@ -824,6 +824,56 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         'name = hw.get("mapping", "paper")',
         ["tests/test_contracts.py"],
     ),
+    # --- the zoo front-end and sweeps ------------------------------------------------------------------
+    (
+        "hybrid: -n counts pretraining only",
+        "cli/hybrid.py",
+        "return total - finetune, finetune",
+        "return total, finetune",
+        ["tests/test_cli.py::test_train_writes_the_zoo_layout"],
+    ),
+    (
+        "resume restarts the step count",
+        "cli/experiment.py",
+        "reset_num_timesteps=not self.continue_training",
+        "reset_num_timesteps=True",
+        ["tests/test_cli.py::test_continue_training_from_checkpoint"],
+    ),
+    (
+        "hybrid accepts observation wrappers",
+        "cli/experiment.py",
+        'if self.pipeline == "hybrid" and wrapping:',
+        "if False:",
+        ["tests/test_zoo_cli.py::test_zoo_flags_refuse_a_hybrid_run_without_our_algorithm"],
+    ),
+    (
+        "zoo schedule string not recognized",
+        "cli/config.py",
+        "if SCHEDULE.fullmatch(word):",
+        "if False:",
+        ["tests/test_zoo_cli.py::test_zoo_keys_n_envs_normalize_wrapper_callback_and_schedules"],
+    ),
+    (
+        "sweep table: variance for std",
+        "cli/sweep_results.py",
+        "(float(np.mean(values)), float(np.std(values)))",
+        "(float(np.mean(values)), float(np.var(values)))",
+        ["tests/test_sweep.py::test_the_table_has_one_row_per_configuration_over_its_seeds"],
+    ),
+    (
+        "sweep: final reward from the first evaluation",
+        "cli/sweep.py",
+        '"final_reward": float(means[-1]),',
+        '"final_reward": float(means[0]),',
+        ["tests/test_sweep.py::test_a_killed_sweep_resumes_and_keeps_its_finished_trial"],
+    ),
+    (
+        "the zoo's fast path not switched off by fast:false",
+        "cli/config.py",
+        '} | {"n_timesteps", "noise_type", "noise_std", "fast", "train_with_read_noise", "hardware"}',
+        '} | {"n_timesteps", "noise_type", "noise_std", "train_with_read_noise", "hardware"}',
+        ["tests/test_zoo_cli.py::test_the_zoos_td3_entry_trains_the_same_network_under_both_algos"],
+    ),
     # --- cli/checks.py ----------------------------------------------------------------------------------
     (
         "inf accepted as a number",

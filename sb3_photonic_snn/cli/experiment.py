@@ -228,7 +228,7 @@ class PhotonicExperimentManager(ExperimentManager):
             print(f"continuing from {path} with an empty replay buffer ({buffer.name} not found)")
             return model
         try:  # SB3's replay buffer format, its own pickle: see the README's security note
-            model.load_replay_buffer(buffer)
+            model.load_replay_buffer(buffer, truncate_last_traj=self.truncate_last_trajectory)
         except Exception as err:
             raise ConfigError(f"cannot read the replay buffer {buffer}: {type(err).__name__}: {err}") from err
         print(f"continuing from {path} with its replay buffer {buffer.name}")
