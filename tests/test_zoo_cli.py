@@ -71,7 +71,7 @@ def test_zoo_keys_n_envs_normalize_wrapper_callback_and_schedules(tmp_path):
         "learning_starts:50",
         "n_envs:2",
         "normalize:dict(norm_obs=True, norm_reward=False)",
-        "env_wrapper:[{'gymnasium.wrappers.TimeLimit': dict(max_episode_steps=100)}]",
+        "env_wrapper:[{'gymnasium.wrappers.RescaleAction': dict(min_action=-1.0, max_action=1.0)}]",
         "callback:[{'stable_baselines3.common.callbacks.StopTrainingOnMaxEpisodes': dict(max_episodes=2)}]",
         "learning_rate:lin_1e-3",
     ]
@@ -79,13 +79,14 @@ def test_zoo_keys_n_envs_normalize_wrapper_callback_and_schedules(tmp_path):
     assert train.main(argv) == 0
     run = _run_dir(tmp_path, "photonic_snn_td3")
     summary = json.loads((run / "summary.json").read_text())
-    assert summary["steps"] == 400  # 2 envs x 2 episodes x 100 steps: the callback stopped it, not -n
-    assert summary["software_reward"]["mean"] > -100 * 16.3  # 100-step episodes (at most 16.27 a step)
+    assert summary["steps"] == 800  # 2 envs x 2 episodes x 200 steps: the callback stopped it, not -n
+    assert -200 * 16.3 < summary["software_reward"]["mean"] <= 0  # Pendulum: at most 16.27 a step
     lengths = [
         np.genfromtxt(m, delimiter=",", skip_header=2)[:, 1] for m in sorted(run.glob("*.monitor.csv"))
     ]
-    assert len(lengths) == 2 and all(list(x) == [100, 100] for x in lengths)  # the wrapper's limit
+    assert len(lengths) == 2 and all(list(x) == [200, 200] for x in lengths)  # one monitor per env
     model = PhotonicSNNTD3.load(run / "Pendulum-v1.zip")
+    assert model.action_space.high.tolist() == [1.0]  # the wrapper's rescaled actions (Pendulum's: 2)
     assert model.lr_schedule(1.0) == pytest.approx(1e-3) and model.lr_schedule(0.5) == pytest.approx(5e-4)
     assert (run / "Pendulum-v1" / "vecnormalize.pkl").is_file()
 

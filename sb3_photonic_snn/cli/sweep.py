@@ -122,26 +122,27 @@ def trial_metrics(run_dir: Path, sweep: Sweep) -> dict[str, Any]:
     }
 
 
-def run_trial(config: dict[str, Any]) -> None:
-    """Ray Tune's function trainable: one train command in this worker, then one report."""
+def run_trial(config: dict[str, Any], spec: dict[str, Any], log_folder: str) -> None:
+    """Ray Tune's function trainable: one train command in this worker, then one report.  ``config``
+    holds the trial's grid labels and seed; ``spec`` the sweep file (``tune.with_parameters``)."""
     from ray import tune
 
     from sb3_photonic_snn.cli import train
 
-    sweep, log_folder = Sweep(**config["__sweep"]), config["__log_folder"]
+    sweep = Sweep(**spec)
     t0 = time.perf_counter()
     summary = train.run(train.parse_args(trial_argv(sweep, config, log_folder)))
     metrics = trial_metrics(Path(summary["run_dir"]), sweep)
     tune.report({**metrics, "trial_wall_s": time.perf_counter() - t0})
 
 
-def param_space(sweep: Sweep, log_folder: str) -> dict[str, Any]:
+def param_space(sweep: Sweep) -> dict[str, Any]:
     from ray import tune
 
     pick = tune.grid_search if sweep.search == "grid" else tune.choice
     space: dict[str, Any] = {key: pick(list(values)) for key, values in sweep.grid.items()}
     space["seed"] = pick(list(sweep.seeds))
-    return {**space, "__sweep": dataclasses.asdict(sweep), "__log_folder": log_folder}
+    return space
 
 
 def make_tuner(sweep: Sweep, args: argparse.Namespace):
@@ -150,7 +151,9 @@ def make_tuner(sweep: Sweep, args: argparse.Namespace):
 
     storage = str(Path(args.storage).resolve())
     path = os.path.join(storage, sweep.name)
-    trainable = tune.with_resources(run_trial, {"cpu": 1})
+    log_folder = str(Path(args.log_folder).resolve())
+    trainable = tune.with_parameters(run_trial, spec=dataclasses.asdict(sweep), log_folder=log_folder)
+    trainable = tune.with_resources(trainable, {"cpu": 1})
     if tune.Tuner.can_restore(path):
         print(f"restoring the sweep stored in {path}")
         return tune.Tuner.restore(path, trainable, resume_unfinished=True, resume_errored=True)
@@ -162,7 +165,7 @@ def make_tuner(sweep: Sweep, args: argparse.Namespace):
     samples = 1 if sweep.search == "grid" else sweep.num_samples
     return tune.Tuner(
         trainable,
-        param_space=param_space(sweep, str(Path(args.log_folder).resolve())),
+        param_space=param_space(sweep),
         tune_config=tune.TuneConfig(search_alg=search_alg, num_samples=samples),
         run_config=tune.RunConfig(name=sweep.name, storage_path=storage, verbose=1),
     )
