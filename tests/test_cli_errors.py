@@ -29,8 +29,14 @@ def _error(capsys, main, argv: list[str]) -> str:
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("learning_rate:abc", "learning_rate must be a finite number > 0, got 'abc'"),
-        ("learning_rate:1e999", "learning_rate must be a finite number > 0, got inf"),
+        (
+            "learning_rate:abc",
+            "learning_rate must be a finite number > 0 or a schedule lin_<value>, got 'abc'",
+        ),
+        (
+            "learning_rate:1e999",
+            "learning_rate must be a finite number > 0 or a schedule lin_<value>, got inf",
+        ),
         ("gamma:abc", "gamma must be a number in (0, 1], got 'abc'"),
         ("batch_size:0", "batch_size must be a whole number >= 1, got 0"),
         ("buffer_size:-5", "buffer_size must be a whole number >= 1, got -5"),
