@@ -179,6 +179,9 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
     sweep = load_sweep(args.config)
     out = writable_folder(args.out or Path(args.storage) / sweep.name)
     writable_folder(args.log_folder)
+    # Ray starts its workers at niceness 15, so trials beside other work on the same machine get only
+    # its leftovers; 0 gives each trial its one core (a cluster's own setting, if any, wins)
+    os.environ.setdefault("RAY_worker_niceness", "0")
     local = args.address is None  # "local": always a new instance here, never a stale one
     ray.init(
         address="local" if local else args.address,
