@@ -16,7 +16,10 @@ def configurations(sweep, trials: list[dict[str, Any]]) -> dict[tuple, list[dict
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for t in trials:
         groups[tuple(t[key] for key in sweep.grid)].append(t)
-    return dict(sorted(groups.items()))
+    order = [list(values) for values in sweep.grid.values()]
+    return dict(
+        sorted(groups.items(), key=lambda item: [o.index(v) for o, v in zip(order, item[0], strict=True)])
+    )
 
 
 def _mean_std(values: list[float]) -> tuple[float, float] | None:
@@ -100,7 +103,10 @@ def curves(sweep, trials: list[dict[str, Any]], key: str, out: Path) -> Path:
     for t in trials:
         panels[tuple(t[k] for k in others)][t[key]].append(t)
     data = {}
-    for panel, lines in sorted(panels.items()):
+    order = {k: list(sweep.grid[k]) for k in others}  # the sweep file's order, not the labels' text order
+    for panel, lines in sorted(
+        panels.items(), key=lambda item: [order[k].index(v) for k, v in zip(others, item[0], strict=True)]
+    ):
         title = ", ".join(f"{sweep.axis(k)}={v}" for k, v in zip(others, panel, strict=True)) or sweep.env
         data[title] = {label: _band(lines[label]) for label in sweep.grid[key] if label in lines}
     path = out / f"curves_{sweep.axis(key)}.png"
