@@ -148,6 +148,16 @@ def parse_dict_strings(entry: dict[str, Any]) -> dict[str, Any]:
     return entry
 
 
+def read_yaml(path: Path, what: str) -> Any:
+    """A yaml file's content by ``yaml.safe_load``; a missing or malformed file is a ConfigError."""
+    if not path.is_file():
+        raise ConfigError(f"{what} not found: {path}")
+    try:
+        return yaml.safe_load(path.read_text())
+    except yaml.YAMLError as err:
+        raise ConfigError(f"malformed yaml in {path}: {str(err).splitlines()[0]}") from err
+
+
 def load_hyperparams(
     env_id: str, path: str | Path | None = None, preset: str | None = None
 ) -> tuple[dict[str, Any], str]:
@@ -156,12 +166,7 @@ def load_hyperparams(
     path = Path(path) if path is not None else DEFAULT_YAML
     if path.suffix not in (".yml", ".yaml"):
         raise ConfigError(f"{path}: hyperparameters come from a .yml file (a python config would be run)")
-    if not path.is_file():
-        raise ConfigError(f"hyperparameter file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError(f"malformed yaml in {path}: {str(err).splitlines()[0]}") from err
+    data = read_yaml(path, "hyperparameter file")
     if not isinstance(data, dict):
         raise ConfigError(f"malformed yaml in {path}: expected a mapping of env ids")
     key = f"{env_id}:{preset}" if preset else env_id

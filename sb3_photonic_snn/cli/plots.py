@@ -10,6 +10,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 
+def _save(fig, path: str | Path, dpi: int = 120) -> Path:
+    """Lay out, write and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return Path(path)
+
+
 def similarity_curve(
     curves: dict[str, tuple[list[int], list[float]]], path: str | Path, xlabel: str, title: str
 ) -> Path:
@@ -23,10 +31,7 @@ def similarity_curve(
     ax.grid(alpha=0.3)
     if len(curves) > 1:
         ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def reward_bars(rows: dict[str, tuple[float, float]], path: str | Path, title: str) -> Path:
@@ -45,10 +50,7 @@ def reward_bars(rows: dict[str, tuple[float, float]], path: str | Path, title: s
     ax.set_ylabel("episode return (mean +- std)")
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def deviation_bars(rows: dict[str, dict[str, float]], path: str | Path) -> Path:
@@ -65,10 +67,7 @@ def deviation_bars(rows: dict[str, dict[str, float]], path: str | Path) -> Path:
     ax.set_ylabel("action deviation (% of action range)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def error_histogram(errors, mean: float, std: float, path: str | Path, title: str) -> Path:
@@ -90,10 +89,7 @@ def error_histogram(errors, mean: float, std: float, path: str | Path, title: st
     ax.set_ylabel("density")
     ax.set_title(title)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def channel_traces(software, hardware, path: str | Path, channels: int = 4, samples: int = 200) -> Path:
@@ -111,10 +107,7 @@ def channel_traces(software, hardware, path: str | Path, channels: int = 4, samp
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8, loc="upper right")
     axes[-1].set_xlabel("input vector (state x time step)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, dpi=110)
 
 
 def heater_histogram(per_control_mw, naive_mean_mw: float, path: str | Path) -> Path:
@@ -130,10 +123,7 @@ def heater_histogram(per_control_mw, naive_mean_mw: float, path: str | Path) -> 
     ax.set_title(f"Heaters: {np.sum(per_control_mw) / 1e3:.3f} W in all")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def figure4(curve, mapping, errors, traces, path: str | Path, title: str, channels: int = 3) -> Path:
@@ -174,10 +164,7 @@ def figure4(curve, mapping, errors, traces, path: str | Path, title: str, channe
     ax.set(title=f"(d) L2 output error, {flat.size} values", xlabel="(chip - target) / channel range")
     _traces(fig.add_subplot(grid[1, 1:]), *traces, channels)
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, dpi=110)
 
 
 def _traces(ax, target, chip, channels: int, samples: int = 240, zoom: int = 30) -> None:
@@ -216,10 +203,7 @@ def learning_curve(curve, evaluations, split: int | None, path: str | Path, titl
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def band_panels(panels: dict, axis: str, path: str | Path, title: str) -> Path:
@@ -236,7 +220,4 @@ def band_panels(panels: dict, axis: str, path: str | Path, title: str) -> Path:
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("evaluation reward")
     fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)

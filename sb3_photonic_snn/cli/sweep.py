@@ -28,10 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 
 from sb3_photonic_snn.cli.common import run_cli, writable_folder
-from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.cli.config import ConfigError, read_yaml
 
 SEARCHES = ("grid", "random", "optuna")
 
@@ -59,12 +58,7 @@ class Sweep:
 
 def load_sweep(path: str | Path) -> Sweep:
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"sweep file not found: {path}")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as err:
-        raise ConfigError(f"malformed yaml in {path}: {str(err).splitlines()[0]}") from err
+    data = read_yaml(path, "sweep file")
     if not isinstance(data, dict) or not isinstance(data.get("grid"), dict) or not data["grid"]:
         raise ConfigError(f"{path}: a sweep needs env, n_timesteps, seeds and a non-empty grid mapping")
     fields = {f.name for f in dataclasses.fields(Sweep)}

@@ -10,7 +10,6 @@ layer mapped onto the simulated chip.  Runs go to ``LOG_FOLDER/ALGO/ENV_k/`` in 
 from __future__ import annotations
 
 import argparse
-import difflib
 import importlib
 import json
 import sys
@@ -18,11 +17,10 @@ import uuid
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 import torch as th
 
-from sb3_photonic_snn.cli.common import run_cli
+from sb3_photonic_snn.cli.common import check_env_id, run_cli
 from sb3_photonic_snn.cli.config import ConfigError, parse_value
 from sb3_photonic_snn.cli.experiment import ALGO, PhotonicExperimentManager, next_run_dir, register
 from sb3_photonic_snn.cli.summary import summarize
@@ -111,9 +109,7 @@ def _wandb_flags(add) -> None:
 def _check_env(args: argparse.Namespace) -> None:
     for module in args.gym_packages:
         importlib.import_module(module)
-    if args.env not in gym.envs.registry:
-        close = difflib.get_close_matches(args.env, gym.envs.registry.keys(), n=1)
-        raise ConfigError(f"unknown env id {args.env!r}" + (f"; did you mean {close[0]}?" if close else ""))
+    check_env_id(args.env)  # gymnasium's own message suggests a near miss
 
 
 def manager_for(args: argparse.Namespace) -> PhotonicExperimentManager:
