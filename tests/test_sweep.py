@@ -76,13 +76,17 @@ def test_a_killed_sweep_resumes_and_keeps_its_finished_trial(tmp_path):
     deadline = time.time() + 600
     while time.time() < deadline and first.poll() is None:
         states = list((store / "tiny").glob("experiment_state-*.json"))
-        if states and "TERMINATED" in states[0].read_text():  # Ray has stored the first trial as done
+        stored = states and "TERMINATED" in states[0].read_text()  # Ray holds the first trial as done
+        if stored and len(list(logs.glob("photonic_snn_td3/*/*/config.yml"))) == 2:  # the second began
             break
-        time.sleep(0.5)
+        time.sleep(0.2)
+    # the sweep's own process group: the driver and Ray's head; the trial worker has its own group and
+    # must end by itself, not train on beside the restored sweep
     os.killpg(first.pid, signal.SIGKILL)
     first.wait()
+    time.sleep(3)
     kept = _finished_runs(logs)
-    assert len(kept) == 1, "the sweep was not killed between its two trials"
+    assert len(kept) == 1, "the sweep was not killed during its second trial"
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "restoring the sweep" in done.stdout

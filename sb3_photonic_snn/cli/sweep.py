@@ -23,6 +23,7 @@ import argparse
 import dataclasses
 import json
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -116,6 +117,21 @@ def trial_metrics(run_dir: Path, sweep: Sweep) -> dict[str, Any]:
     }
 
 
+def exit_with_parent(poll_s: float = 1.0) -> None:
+    """End this process once its parent is gone.  A trial worker's parent is Ray's raylet; when the
+    sweep is killed (SIGKILL, a machine's session ending) the worker only notices at its next Ray call,
+    after training, so it would finish a run the restored sweep never counts, beside the rerun."""
+    parent = os.getppid()
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    if not any(t.name == "exit-with-parent" for t in threading.enumerate()):
+        threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 def run_trial(config: dict[str, Any], spec: dict[str, Any], log_folder: str) -> None:
     """Ray Tune's function trainable: one train command in this worker, then one report.  ``config``
     holds the trial's grid labels and seed; ``spec`` the sweep file (``tune.with_parameters``)."""
@@ -123,6 +139,7 @@ def run_trial(config: dict[str, Any], spec: dict[str, Any], log_folder: str) -> 
 
     from sb3_photonic_snn.cli import train
 
+    exit_with_parent()
     sweep = Sweep(**spec)
     t0 = time.perf_counter()
     summary = train.run(train.parse_args(trial_argv(sweep, config, log_folder)))
