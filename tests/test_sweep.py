@@ -101,3 +101,18 @@ def test_a_killed_sweep_resumes_and_keeps_its_finished_trial(tmp_path):
         )
     assert (store / "tiny" / "curves_T.png").stat().st_size > 10_000
     assert "| T | seeds | final_reward |" in (store / "tiny" / "results.md").read_text()
+
+
+@pytest.mark.parametrize("path", sorted(TINY.parent.glob("*.yml")), ids=lambda p: p.name)
+def test_every_shipped_sweep_file_gives_train_commands_that_parse(path):
+    from sb3_photonic_snn.cli import train
+    from sb3_photonic_snn.cli.config import apply_overrides
+
+    sweep = load_sweep(path)
+    first = {key: next(iter(values)) for key, values in sweep.grid.items()}
+    args = train.parse_args(trial_argv(sweep, {**first, "seed": sweep.seeds[0]}, "logs"))
+    assert args.env == sweep.env and args.n_timesteps == sweep.n_timesteps
+    entry = apply_overrides({}, args.hyperparams)
+    for key, label in first.items():  # each grid key lands where its dotted name points
+        block, _, name = key.rpartition(".")
+        assert (entry[block] if block else entry)[name] == sweep.grid[key][label]
