@@ -56,6 +56,7 @@ def describe(model: Any) -> dict[str, Any] | None:
             "env_id": model.env_id,
             "fast": bool(model.fast),
             "train_with_read_noise": bool(model.train_with_read_noise),
+            "threshold_margin": float(model.threshold_margin),
             "hardware_mode": model.hardware_mode,
         }
     except UnsafeContent:
@@ -86,6 +87,7 @@ def load_safe(cls: type, path: pathlib.Path, env: Any = None, device: str = "aut
         device=device,
         fast=bool(d.get("fast", True)),
         train_with_read_noise=bool(d.get("train_with_read_noise", False)),
+        threshold_margin=float(d.get("threshold_margin", 0.0)),
         _init_setup_model=False,
         **hyper,
     )

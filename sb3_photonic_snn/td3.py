@@ -54,6 +54,9 @@ class PhotonicSNNTD3(TD3):
     ``fast=False`` with SB3's code.  ``train_with_read_noise=True``: the actor's updates with a static
     chip layer add the chip's measured read noise to that layer's output (noise-aware fine-tuning;
     rollouts and evaluation stay exact); off by default, as it measured worse on the paper's metric.
+    ``threshold_margin=w`` (> 0): the actor's updates with a static chip layer add ``w`` times a hinge
+    that pushes the membranes that layer feeds out of a band of three read-noise stds around the threshold,
+    where the live chip's noise flips spikes (fast path only; :class:`~sb3_photonic_snn.fast.passes.Margin`).
 
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
@@ -75,6 +78,7 @@ class PhotonicSNNTD3(TD3):
         *args: Any,
         fast: bool = True,
         train_with_read_noise: bool = False,
+        threshold_margin: float = 0.0,
         **kwargs: Any,
     ) -> None:
         self.fast = fast
@@ -85,6 +89,9 @@ class PhotonicSNNTD3(TD3):
         self.mzi_optimizers: list[th.optim.Optimizer] = []  # a phase layer's own, one per dtype
         # fine-tuning with a static chip layer adds the chip's measured read noise to its output
         self.train_with_read_noise = train_with_read_noise
+        # fine-tuning with a static chip layer adds a hinge that keeps the chip-fed membranes away from
+        # the threshold by a few read-noise stds (fast path only: FastPath.margin)
+        self.threshold_margin = float(threshold_margin)
         self.env_id: str | None = env if isinstance(env, str) else _spec_id(env)
         try:
             super().__init__(policy, env, *args, **kwargs)
@@ -103,7 +110,17 @@ class PhotonicSNNTD3(TD3):
         self._fast = FastPath(self)
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
-        if self._fast is not None and self._fast.ok:
+        fast = self._fast is not None and self._fast.ok
+        if (
+            self.threshold_margin
+            and self.hardware_mode == "static"
+            and not (fast and self._fast.actor_passes()[0])
+        ):
+            raise ValueError(
+                "threshold_margin is computed by the fast path's hand-written spiking-actor pass: "
+                "train with fast=True and a SpikingActor it covers, or set threshold_margin=0"
+            )
+        if fast:
             self._fast.train(gradient_steps, batch_size)
         elif not self.mzi_optimizers:
             super().train(gradient_steps, batch_size)

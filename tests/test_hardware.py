@@ -339,6 +339,31 @@ def test_fast_path_adds_read_noise_to_the_actor_update_not_the_target():
     assert LinearStep(m.hardware_layer("static"), read_noise=True).noise is None
 
 
+def test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise(tmp_path):
+    m = model(threshold_margin=0.5)
+    m.learn(300)  # software: no chip layer, no hinge
+    assert m._fast.actor_passes()[0].margin is None
+    m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), iterations=5)
+    m.install_hardware(m.hardware_layer("static"))
+    margin = m._fast.actor_passes()[0].margin
+    actor = m.spiking_policy.actor
+    beta, T = actor.neurons[actor.mzi_index].config.beta, actor.time_steps
+    growth = np.sqrt(np.cumsum([beta ** (2 * k) for k in range(T)]))  # noise summed in the membrane
+    expected = 3 * growth[:, None] * np.asarray(m.calibration.read_noise_std)[None, :]
+    assert margin.layer == actor.mzi_index and margin.weight == 0.5
+    np.testing.assert_allclose(margin.width[:, 0, :], expected, rtol=1e-6)
+    m.learn(200, reset_num_timesteps=False)
+    assert 0 <= m.logger.name_to_value.get("train/margin_band_fraction", -1) <= 1
+    m.save(tmp_path / "m.zip")
+    assert PhotonicSNNTD3.load(tmp_path / "m.zip").threshold_margin == 0.5
+    m.threshold_margin = 0.0  # switched off: the pass is rebuilt without it
+    assert m._fast.actor_passes()[0].margin is None
+    slow = model(threshold_margin=0.5, fast=False)
+    slow.calibration, slow.hardware_mode = m.calibration, "static"
+    with pytest.raises(ValueError, match="threshold_margin is computed by the fast path"):
+        slow.train(1, 8)
+
+
 def test_mapping_a_trained_phase_layer_keeps_its_bias_and_the_file_acts_the_same(tmp_path):
     # after hardware-aware training the software layer's bias is the one from before training: the chip
     # layer must take the trained phase layer's, so that the model on the chip is the trained network and

@@ -11,6 +11,7 @@ from sb3_photonic_snn import SpikingTD3Policy
 from sb3_photonic_snn.fast import kernels, passes
 from sb3_photonic_snn.fast.critic import TwinCritic
 from sb3_photonic_snn.mzi_layers import StaticMZILayer
+from sb3_photonic_snn.snn import lif_unroll
 
 OBS = spaces.Box(-5.0, 5.0, (7,), np.float32)
 ACT = spaces.Box(-1.0, 1.0, (3,), np.float32)
@@ -22,12 +23,14 @@ def _batch(n=64, seed=0):
     return th.randn(n, 7, generator=g) * 2, th.rand(n, 3, generator=g) * 2 - 1
 
 
-def _compare_actor(actor):
+def _compare_actor(actor, margin=None, extra_loss=None):
+    """The pass against autograd of ``<actions, grad_action>`` (plus ``extra_loss(obs)`` when given)."""
     obs, grad_action = _batch()
-    ours = passes.actor_pass(actor)
+    ours = passes.actor_pass(actor, margin=margin)
     assert ours is not None
     actions = actor(obs)
-    (actions * grad_action).sum().backward()
+    loss = (actions * grad_action).sum()
+    (loss if extra_loss is None else loss + extra_loss(obs)).backward()
     expected = {n: p.grad.clone() for n, p in actor.named_parameters() if p.grad is not None}
     for p in actor.parameters():
         p.grad = None
@@ -65,6 +68,32 @@ def test_spiking_actor_pass_with_a_static_chip_layer_leaves_it_frozen():
     weight, bias = policy.actor.mzi_layer_weight()
     policy.actor.set_mzi_layer(StaticMZILayer(weight.numpy() * 0.9, bias.numpy()))
     _compare_actor(policy.actor)
+
+
+@pytest.mark.parametrize("T", [1, 4])
+def test_the_membrane_margin_adds_its_hinge_to_the_actor_gradient(T):
+    th.manual_seed(3)
+    policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=T)
+    actor = policy.actor
+    weight, bias = actor.mzi_layer_weight()
+    actor.set_mzi_layer(StaticMZILayer(weight.numpy(), bias.numpy()))
+    config = actor.neurons[1].config
+    width = passes.margin_widths(np.linspace(0.1, 0.4, 16), 3.0, config.beta, T)
+    # the widths by hand: 3 sigma, times sqrt(1 + beta^2 + ...) at each step
+    assert width[-1, 0, 0] == pytest.approx(0.3 * np.sqrt(sum(config.beta ** (2 * k) for k in range(T))))
+    margin = passes.Margin(1, width, weight=2.0)
+    membranes = []
+
+    def hinge(obs):  # the chip-fed membranes rebuilt in the graph, the hinge written out
+        spikes = actor.neurons[0](actor.linears[0](obs), time_steps=T)
+        current = actor.linears[1](spikes.reshape(T * len(obs), -1)).reshape(T, len(obs), -1)
+        v = lif_unroll(current, None, config)[1]
+        membranes.append(v.detach())
+        return 2.0 * th.relu(1 - (v - config.v_threshold).abs() / th.from_numpy(width)).mean()
+
+    _compare_actor(actor, margin, hinge)
+    inside = ((membranes[0] - config.v_threshold).abs() < th.from_numpy(width)).float().mean().item()
+    assert 0.05 < margin.band_fraction == pytest.approx(inside)  # the hinge was active on this batch
 
 
 def test_mlp_actor_pass_matches_autograd():

@@ -67,6 +67,7 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "mode": (lambda v: v in ("static", "live"), "'static' or 'live'"),
     "hardware_aware": (lambda v: isinstance(v, bool), "true or false"),
     "read_noise": (lambda v: isinstance(v, bool), "true or false"),
+    "margin": (_at_least(0, whole=False), "a finite number >= 0"),
 }
 
 

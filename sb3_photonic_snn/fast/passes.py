@@ -19,6 +19,8 @@ not cover (other activations, live or phase-parametrized chip layers, frozen par
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch as th
 from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -99,15 +101,50 @@ class MlpActor:
                 g = relu_backward(g, keep[i])
 
 
-def _lif_backward(grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale: float = 1.0) -> Tensor:
-    """``dL/dI_t`` from ``scale * dL/ds_t``: the surrogate at each step plus the membrane carried to the
-    next through the detached reset (soft: passed on; hard: blocked where the neuron fired).
+@dataclass
+class Margin:
+    """A hinge on the membranes of one LIF population (the one the chip layer feeds), added to the actor's
+    loss: ``weight * mean(relu(1 - |v - v_th| / width))`` over steps, batch and neurons.  ``width``
+    (``(T, 1, n)``) is a few read-noise stds of each chip output, grown over the steps as the noise
+    integrates in the membrane; the term pushes membranes out of the band where one reading flips a spike.
+    ``band_fraction``: the share of membranes inside the band at the last backward."""
+
+    layer: int
+    width: np.ndarray
+    weight: float
+    band_fraction: float = 0.0
+
+    def grad(self, membranes: np.ndarray, v_threshold: float) -> np.ndarray:
+        """``d loss / d v`` on arrays of the membranes' shape."""
+        d = membranes - v_threshold
+        inside = np.abs(d) < self.width
+        self.band_fraction = float(inside.mean())
+        return np.where(inside, -np.sign(d) / self.width, 0.0).astype(d.dtype) * (self.weight / d.size)
+
+
+def margin_widths(read_noise_std: np.ndarray, sigmas: float, beta: float, T: int) -> np.ndarray:
+    """``sigmas`` times the std of the read noise integrated in a membrane at each step (no reset:
+    ``sqrt(sum_k<=t beta^2k)`` readings' worth), ``(T, 1, n)``."""
+    growth = np.sqrt(np.cumsum(beta ** (2 * np.arange(T))))
+    return (sigmas * growth[:, None, None] * np.asarray(read_noise_std)[None, None, :]).astype(np.float32)
+
+
+def _lif_backward(
+    grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale: float = 1.0, margin: Margin | None = None
+) -> Tensor:
+    """``dL/dI_t`` from ``scale * dL/ds_t`` (plus ``margin``'s term on the membranes): the surrogate at
+    each step plus the membrane carried to the next through the detached reset (soft: passed on; hard:
+    blocked where the neuron fired).
 
     On arrays, like the forward kernel (:func:`sb3_photonic_snn.snn.lif_unroll`): these are a dozen
     small elementwise ops, where numpy's per-call cost is a fraction of torch's."""
     _, membranes, gates = unrolled
-    g = surrogate_derivative(membranes.cpu().numpy() - config.v_threshold, config, scale)
+    v = membranes.cpu().numpy()
+    extra = None if margin is None else margin.grad(v, config.v_threshold)
+    g = surrogate_derivative(v - config.v_threshold, config, scale)
     g *= grad_spikes.cpu().numpy()
+    if extra is not None:
+        g += extra
     beta = config.beta
     carry = None if config.v_reset is None else gates.cpu().numpy()  # hard reset: 1 where quiet
     for t in range(g.shape[0] - 2, -1, -1):
@@ -121,8 +158,8 @@ def _lif_backward(grad_spikes: Tensor, unrolled: tuple, config: LIFConfig, scale
 class SpikingActorPass:
     """:class:`SpikingActor` forward and backward, layer-major as the module computes it."""
 
-    def __init__(self, actor: SpikingActor, read_noise: bool = False) -> None:
-        self.actor = actor
+    def __init__(self, actor: SpikingActor, read_noise: bool = False, margin: Margin | None = None) -> None:
+        self.actor, self.margin = actor, margin
         self._container, self._modules = actor.linears._modules, list(actor.linears)
         self.steps = [make_step(m, read_noise) for m in actor.linears]
         self.head = LinearStep(actor.head)
@@ -194,21 +231,30 @@ class SpikingActorPass:
         grad_spikes = g.unsqueeze(0).expand(T, -1, -1)
         scale = 1 / T  # d count/T / d s_t, folded into the surrogate
         for i in range(len(self.steps) - 1, 0, -1):
-            g_current = _lif_backward(grad_spikes, recorded[i], self.configs[i], scale).reshape(T * batch, -1)
+            g_current = _lif_backward(grad_spikes, recorded[i], self.configs[i], scale, self._margin(i))
             below = recorded[i - 1][0].reshape(T * batch, -1)
-            grad_spikes = self.steps[i].backward(g_current, below, need_input_grad=True).reshape(T, batch, -1)
+            grad_spikes = self.steps[i].backward(
+                g_current.reshape(T * batch, -1), below, need_input_grad=True
+            )
+            grad_spikes = grad_spikes.reshape(T, batch, -1)
             scale = 1.0
-        g_current = _lif_backward(grad_spikes, recorded[0], self.configs[0], scale).sum(0)
+        g_current = _lif_backward(grad_spikes, recorded[0], self.configs[0], scale, self._margin(0)).sum(0)
         self.steps[0].backward(g_current, x, need_input_grad=False)
         for step in self.steps:
             step.finish()
 
+    def _margin(self, layer: int) -> Margin | None:
+        return self.margin if self.margin is not None and self.margin.layer == layer else None
 
-def actor_pass(actor: nn.Module, read_noise: bool = False) -> MlpActor | SpikingActorPass | None:
+
+def actor_pass(
+    actor: nn.Module, read_noise: bool = False, margin: Margin | None = None
+) -> MlpActor | SpikingActorPass | None:
     """The hand-written pass for ``actor``, or None when autograd has to do it; ``read_noise``: a static
-    chip layer adds its read noise (the actor being updated, not its target)."""
+    chip layer adds its read noise (the actor being updated, not its target); ``margin``: the membrane
+    hinge of a spiking actor's update."""
     if MlpActor.supports(actor):
         return MlpActor(actor)  # type: ignore[arg-type]
     if SpikingActorPass.supports(actor):
-        return SpikingActorPass(actor, read_noise)  # type: ignore[arg-type]
+        return SpikingActorPass(actor, read_noise, margin)  # type: ignore[arg-type]
     return None

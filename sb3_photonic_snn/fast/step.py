@@ -16,6 +16,8 @@ from stable_baselines3.common.preprocessing import is_image_space
 
 from sb3_photonic_snn.fast import critic, kernels, passes
 
+MARGIN_SIGMAS = 3.0  # the hinge's half-width, in stds of the read noise integrated in a membrane
+
 
 class FastPath:
     """SB3's TD3 update on ``model`` (a ``TD3`` subclass), written with fewer ops."""
@@ -28,6 +30,7 @@ class FastPath:
         self.plain_observations = _box(model.observation_space)  # fixed once the model is set up
         self.critic: critic.TwinCritic | None = None
         self.actors: tuple[Any, Any] | None = None
+        self.margin_key: tuple | None = None  # what the actor pass's margin was built from
         self.polyak_lists: tuple[list, list] | None = None
         self.action_scale: tuple[np.ndarray, np.ndarray] | None = None
         if model.fast and self.mode_free:
@@ -63,6 +66,9 @@ class FastPath:
         if actor_losses:
             model.logger.record("train/actor_loss", sum(x.item() for x in actor_losses) / len(actor_losses))
         model.logger.record("train/critic_loss", sum(x.item() for x in critic_losses) / len(critic_losses))
+        margin = self.actors[0].margin if self.actors and hasattr(self.actors[0], "margin") else None
+        if margin is not None and actor_losses:  # the membranes in the hinge's band at the last update
+            model.logger.record("train/margin_band_fraction", margin.band_fraction)
 
     def sample_batch(self, batch_size: int) -> kernels.Batch:
         model = self.model
@@ -89,11 +95,12 @@ class FastPath:
 
     def actor_passes(self) -> tuple[Any, Any]:
         """Hand-written passes for actor and target actor, or None each where autograd has to run."""
-        found = self.actors
-        if found is None or not all(p is None or p.valid() for p in found):
-            model = self.model
+        found, model = self.actors, self.model
+        margin_key = (model.threshold_margin, id(model.calibration), model.hardware_mode)
+        if found is None or margin_key != self.margin_key or not all(p is None or p.valid() for p in found):
+            self.margin_key = margin_key
             found = self.actors = (
-                passes.actor_pass(model.actor, read_noise=True),
+                passes.actor_pass(model.actor, read_noise=True, margin=self.margin()),
                 passes.actor_pass(model.actor_target),
             )
             if found[0] is not None:  # a parameter the pass does not write must not keep a stale gradient
@@ -102,6 +109,19 @@ class FastPath:
                     if id(p) not in written:
                         p.grad = None
         return found
+
+    def margin(self) -> passes.Margin | None:
+        """The membrane hinge of the actor's updates: ``model.threshold_margin`` > 0 with a static chip
+        layer whose calibration measured read noise (what the live chip adds); otherwise none."""
+        model = self.model
+        calibration, actor = model.calibration, model.actor
+        if not model.threshold_margin or model.hardware_mode != "static" or calibration is None:
+            return None
+        if calibration.read_noise_std is None or getattr(actor, "mzi_index", None) is None:
+            return None
+        config = actor.neurons[actor.mzi_index].config
+        width = passes.margin_widths(calibration.read_noise_std, MARGIN_SIGMAS, config.beta, actor.time_steps)
+        return passes.Margin(actor.mzi_index, width, float(model.threshold_margin))
 
     def gradient_step(self, batch: kernels.Batch, update_actor: bool) -> tuple[th.Tensor, th.Tensor | None]:
         """One TD3 update on ``batch``: clipped double-Q critic step; when ``update_actor``, an actor step
