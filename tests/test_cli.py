@@ -30,12 +30,13 @@ TINY = [
 QUIET = ("--eval-freq", "-1", "--verbose", "0")
 
 
-def run(module: str, *args: str, timeout: int = 300) -> subprocess.CompletedProcess:
+def run(module: str, *args: str, timeout: int = 300, cwd: Path | None = None) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", f"sb3_photonic_snn.{module}", *args],
         capture_output=True,
         text=True,
         timeout=timeout,
+        cwd=cwd,
     )
 
 
@@ -119,14 +120,17 @@ def test_continue_training_from_checkpoint(trained, tmp_path):
         "--env",
         "Pendulum-v1",
         "-i",
-        str(ckpt),
+        ckpt.name,  # relative to the folder the command runs in
         "-f",
         str(tmp_path),
         "-n",
         "300",
         *QUIET,
+        cwd=ckpt.parent,
     )
     assert done.returncode == 0, done.stderr[-3000:]
+    args = yaml.safe_load(next(tmp_path.glob("photonic_snn_td3/*/Pendulum-v1/args.yml")).read_text())
+    assert args["trained_agent"] == str(ckpt.resolve())  # figures follow it from any folder
     steps = ckpt.name.split("_")[2]
     assert f"with its replay buffer rl_model_replay_buffer_{steps}_steps.pkl" in done.stdout
     summary = json.loads(next(tmp_path.glob("photonic_snn_td3/*/summary.json")).read_text())
@@ -282,6 +286,9 @@ def test_figure_curves_follow_a_resumed_run_back_to_its_checkpoint(tmp_path):
     steps, rewards = episodes(second)
     assert steps.tolist() == [200, 400, 600, 800] and rewards.tolist() == [-5, -4, -2, -1]
     assert episodes(first)[0].tolist() == [200, 400, 600]
+    (first / "rl_model_400_steps.zip").touch()  # an older run's -i, relative to where its command ran
+    (second / "args.yml").write_text("trained_agent: ENV_1/rl_model_400_steps.zip\n")
+    assert episodes(second)[0].tolist() == [200, 400, 600, 800]  # found from the folders above the run
     # the mean of the last (up to) 2 values at each point
     assert moving_average(np.array([1.0, 3.0, 5.0, 9.0]), 2).tolist() == [1.0, 2.0, 4.0, 7.0]
 

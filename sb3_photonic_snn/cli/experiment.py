@@ -135,7 +135,8 @@ class PhotonicExperimentManager(ExperimentManager):
     def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
         params = Path(self.params_path)
         (params / "config.yml").write_text(yaml.safe_dump(plain(saved_hyperparams), sort_keys=True))
-        (params / "args.yml").write_text(yaml.safe_dump(plain(vars(self.args)), sort_keys=True))
+        args = vars(self.args) | {"trained_agent": _absolute(self.args.trained_agent)}  # the resume chain
+        (params / "args.yml").write_text(yaml.safe_dump(plain(args), sort_keys=True))
         command = shlex.join(["python", "-m", "sb3_photonic_snn.train", *self.args.command_line])
         (params / "command.txt").write_text(command + "\n")
         print(f"Log path: {self.save_path}")
@@ -285,3 +286,8 @@ def plain(value: Any) -> Any:
     if value is None or isinstance(value, str | int | float | bool):
         return value
     return repr(value)
+
+
+def _absolute(path: str) -> str:
+    """``-i``'s path made absolute (figures follow it from any folder), or empty."""
+    return str(Path(path).resolve()) if path else ""

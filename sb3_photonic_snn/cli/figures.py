@@ -66,12 +66,20 @@ def _chain(run: Path) -> list[tuple[Path, float]]:
         args_file = run_file(chain[0][0], "args.yml")
         found = yaml.safe_load(args_file.read_text()) if args_file.is_file() else None
         agent = str((found or {}).get("trained_agent") or "")
-        parent = Path(agent).parent
+        parent = _resolved(Path(agent), chain[0][0]).parent
         if not agent or not parent.is_dir() or parent.resolve() in seen:
             return chain
         seen.add(parent.resolve())
         step = re.fullmatch(r".+_(\d+)_steps\.zip", Path(agent).name)
         chain.insert(0, (parent, float(step.group(1)) if step else np.inf))
+
+
+def _resolved(agent: Path, run: Path) -> Path:
+    """``-i``'s path as the run recorded it: absolute, or relative to where the command ran, which is the
+    current folder or (when the command gave ``-f`` an absolute folder) one of the folders above the run."""
+    if agent.is_absolute() or agent.exists():
+        return agent
+    return next((up / agent for up in run.resolve().parents if (up / agent).exists()), agent)
 
 
 def mapped_at(run: Path, summary: dict[str, Any]) -> int:

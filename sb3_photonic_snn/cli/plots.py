@@ -10,6 +10,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 
+def _steps_axis(ax, label: str = "environment steps") -> None:
+    """An x axis of counts (environment steps), ticks as 150k, 1M (full numbers run into each other)."""
+    from matplotlib.ticker import EngFormatter
+
+    ax.set_xlabel(label)
+    ax.xaxis.set_major_formatter(EngFormatter(sep=""))
+
+
 def _save(fig, path: str | Path, dpi: int = 120) -> Path:
     """Lay out, write and close a figure."""
     fig.tight_layout()
@@ -144,13 +152,15 @@ def figure4(curve, mapping, errors, traces, path: str | Path, title: str, channe
         dots = "." if mask.sum() < 50 else None
         ax.plot(steps[mask], rewards[mask], color="0.7", lw=0.8, marker=dots, label="episode return")
         ax.plot(steps[mask], average[mask], color="tab:blue", lw=1.6, label="moving average")
-        ax.set(title=label, xlabel="environment steps", ylabel="episode return")
+        ax.set(title=label, ylabel="episode return")
+        _steps_axis(ax)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     ax = fig.add_subplot(grid[0, 1])
     measurements, cosines, final = mapping
     ax.plot(measurements, cosines, color="tab:green", lw=1.4)
-    ax.set(title=f"(b) mapping: final cosine {final:.4f}", xlabel="measurements", ylabel="cosine")
+    ax.set(title=f"(b) mapping: final cosine {final:.4f}", ylabel="cosine")
+    _steps_axis(ax, "measurements")
     ax.grid(alpha=0.3)
     values, mean, std = errors
     flat = np.asarray(values).ravel()
@@ -198,7 +208,7 @@ def learning_curve(curve, evaluations, split: int | None, path: str | Path, titl
         ax.errorbar(t, mean, yerr=std, fmt="o-", ms=3.5, lw=1.2, capsize=2, label="evaluation (mean, std)")
     if split is not None:
         ax.axvline(split, color="k", ls="--", lw=1, label="L2 mapped onto the chip")
-    ax.set_xlabel("environment steps")
+    _steps_axis(ax)
     ax.set_ylabel("episode return")
     ax.set_title(title)
     ax.grid(alpha=0.3)
@@ -215,7 +225,7 @@ def band_panels(panels: dict, axis: str, path: str | Path, title: str) -> Path:
             ax.plot(steps, mean, lw=1.5, label=f"{axis}={label}")
             ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         ax.set_title(name, fontsize=9)
-        ax.set_xlabel("environment steps")
+        _steps_axis(ax)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     axes[0][0].set_ylabel("evaluation reward")
