@@ -52,6 +52,8 @@ def _error(capsys, main, argv: list[str]) -> str:
         ("hardware.mode:lve", "hardware.mode must be 'static' or 'live', got 'lve'"),
         ("hardware.topology:mesh", "hardware.topology must be one of"),
         ("hardware.mapping:fast", "hardware.mapping must be one of ['best', 'paper']"),
+        ("hardware.margin:-1", "hardware.margin must be a finite number >= 0, got -1"),
+        ("hardware:dict(mode='live', margin=2)", "hardware.margin works in static fine-tuning"),
     ],
 )
 def test_bad_settings_fail_before_any_run_folder(capsys, tmp_path, override, message):
