@@ -58,6 +58,35 @@ def test_the_table_has_one_row_per_configuration_over_its_seeds():
     assert one["wall_s"] == (12.0, 2.0) and two["final_reward"] == (-200.0, 0.0)
 
 
+def _alive(pid: int) -> bool:
+    """The process exists and is not a zombie (an orphan's new parent may be slow to reap it)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_a_trial_process_ends_when_its_parent_is_killed():
+    child = (
+        "from sb3_photonic_snn.cli.sweep import exit_with_parent; import time; "
+        "exit_with_parent(0.05); print('ready', flush=True); time.sleep(60)"
+    )
+    parent = (
+        "import subprocess, sys, time; "
+        f"p = subprocess.Popen([sys.executable, '-c', {child!r}]); print(p.pid, flush=True); time.sleep(60)"
+    )
+    middle = subprocess.Popen([sys.executable, "-c", parent], stdout=subprocess.PIPE, text=True)
+    worker = int(middle.stdout.readline())
+    assert middle.stdout.readline().strip() == "ready" and _alive(worker)
+    middle.kill()  # SIGKILL: nothing of the parent runs, as when Ray's raylet is killed
+    middle.wait()
+    deadline = time.time() + 10
+    while _alive(worker) and time.time() < deadline:
+        time.sleep(0.05)
+    assert not _alive(worker), "the worker outlived its parent"
+
+
 def _finished_runs(logs: Path) -> list[str]:
     done = []
     for summary in logs.glob("photonic_snn_td3/*/summary.json"):

@@ -865,7 +865,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "cli/sweep.py",
         '"final_reward": float(means[-1]),',
         '"final_reward": float(means[0]),',
-        ["tests/test_sweep.py::test_a_killed_sweep_resumes_and_keeps_its_finished_trial"],
+        ["tests/test_sweep.py::test_a_trial_process_ends_when_its_parent_is_killed"],
     ),
     (
         "the zoo's fast path not switched off by fast:false",
@@ -888,6 +888,45 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "return _number(value) and 0 < value <= 1",
         "return _number(value) and 0 <= value <= 1",
         ["tests/test_contracts.py"],
+    ),
+    # --- the membrane margin ----------------------------------------------------------------------------
+    (
+        "margin hinge pulls membranes toward the threshold",
+        "fast/passes.py",
+        "np.where(inside, -np.sign(d) / self.width, 0.0)",
+        "np.where(inside, np.sign(d) / self.width, 0.0)",
+        ["tests/test_manual.py"],
+    ),
+    (
+        "margin width not grown over the time steps",
+        "fast/passes.py",
+        "growth = np.sqrt(np.cumsum(beta ** (2 * np.arange(T))))",
+        "growth = np.ones(T)",
+        [
+            "tests/test_manual.py",
+            "tests/test_hardware.py::test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise",
+        ],
+    ),
+    (
+        "margin kept after it is switched off",
+        "fast/step.py",
+        "margin_key = (model.threshold_margin, id(model.calibration), model.hardware_mode)",
+        "margin_key = (id(model.calibration), model.hardware_mode)",
+        ["tests/test_hardware.py::test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise"],
+    ),
+    (
+        "a sweep's trial outlives its killed driver",
+        "cli/sweep.py",
+        "        os._exit(1)",
+        "        pass",
+        ["tests/test_sweep.py::test_a_trial_process_ends_when_its_parent_is_killed"],
+    ),
+    (
+        "resume chain from a relative -i path lost",
+        "cli/figures.py",
+        "return next((up / agent for up in run.resolve().parents if (up / agent).exists()), agent)",
+        "return agent",
+        ["tests/test_cli.py::test_figure_curves_follow_a_resumed_run_back_to_its_checkpoint"],
     ),
 ]
 
