@@ -116,6 +116,11 @@ def test_a_killed_sweep_resumes_and_keeps_its_finished_trial(tmp_path):
     time.sleep(3)
     kept = _finished_runs(logs)
     assert len(kept) == 1, "the sweep was not killed during its second trial"
+    partial = subprocess.run([*cmd, "--results-only"], capture_output=True, text=True, timeout=300)
+    assert partial.returncode == 0, partial.stderr[-3000:]
+    stored = json.loads((store / "tiny" / "results.json").read_text())  # the table so far: 1 of 2
+    assert (stored["trials"], stored["of"]) == (1, 2) and [r["run_dir"] for r in stored["runs"]] == kept
+    assert "1 of 2 trials finished" in (store / "tiny" / "results.md").read_text()
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "restoring the sweep" in done.stdout

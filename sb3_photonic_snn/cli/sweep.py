@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import threading
 import time
@@ -52,6 +53,15 @@ class Sweep:
     eval_episodes: int = 5
     search: str = "grid"
     num_samples: int = 10
+
+    @property
+    def total_trials(self) -> int:
+        """Every combination for every seed (grid), else the number of draws."""
+        return (
+            math.prod(len(v) for v in self.grid.values()) * len(self.seeds)
+            if self.search == "grid"
+            else self.num_samples
+        )
 
     def axis(self, key: str) -> str:
         return self.names.get(key, key.rsplit(".", 1)[-1])
@@ -189,6 +199,15 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
 
     sweep = load_sweep(args.config)
     out = writable_folder(args.out or Path(args.storage) / sweep.name)
+    if args.results_only:  # no Ray: the table of what is stored so far
+        from sb3_photonic_snn.cli.sweep_results import stored_trials
+
+        stored = Path(args.storage) / sweep.name
+        if not stored.is_dir():
+            raise ConfigError(f"no stored sweep in {stored}: run the sweep first (or give its --storage)")
+        trials, failed, span = stored_trials(stored, [*sweep.grid, "seed"])
+        label = "stored results so far; first trial's start to last trial's end"
+        return write_results(sweep, trials, failed, span, out, wall_label=label)
     writable_folder(args.log_folder)
     # Ray starts its workers at niceness 15, so trials beside other work on the same machine get only
     # its leftovers; 0 gives each trial its one core (a cluster's own setting, if any, wins)
@@ -218,6 +237,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="folder for the table and plots (default: STORAGE/NAME)")
     p.add_argument("--address", default=None, help="a running Ray cluster (default: start one here)")
     p.add_argument("--cpus", type=int, default=os.cpu_count(), help="local cores for trials")
+    p.add_argument(
+        "--results-only", action="store_true", help="write the table and plots of the trials stored so far"
+    )
     return p.parse_args(argv)
 
 

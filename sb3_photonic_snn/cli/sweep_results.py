@@ -50,7 +50,14 @@ def _fmt(value: Any, digits: int = 0) -> str:
     return "-" if value is None else str(value)
 
 
-def write_results(sweep, trials: list[dict[str, Any]], failed: int, wall: float, out: Path) -> dict[str, Any]:
+def write_results(
+    sweep,
+    trials: list[dict[str, Any]],
+    failed: int,
+    wall: float,
+    out: Path,
+    wall_label: str = "sweep wall time",
+) -> dict[str, Any]:
     table = rows(sweep, trials)
     axes = [sweep.axis(k) for k in sweep.grid]
     cols = [
@@ -76,7 +83,8 @@ def write_results(sweep, trials: list[dict[str, Any]], failed: int, wall: float,
         f"# Sweep {sweep.name}: {sweep.env}, {sweep.pipeline}, {sweep.n_timesteps:,} steps, "
         f"seeds {sweep.seeds}",
         "",
-        f"{len(trials)} trials finished, {failed} failed; sweep wall time {wall:.0f} s. Rewards: mean +- std "
+        f"{len(trials)} of {sweep.total_trials} trials finished, {failed} failed; {wall_label} {wall:.0f} s. "
+        "Rewards: mean +- std "
         f"over seeds of the deterministic evaluation every {sweep.eval_freq} steps; steps to threshold{thr}.",
         "",
         "| " + " | ".join(cols) + " |",
@@ -86,7 +94,8 @@ def write_results(sweep, trials: list[dict[str, Any]], failed: int, wall: float,
     plots = [str(curves(sweep, trials, key, out)) for key in sweep.grid]
     md = [*head, *body, "", *(f"![{Path(p).stem}]({Path(p).name})" for p in plots), ""]
     (out / "results.md").write_text("\n".join(md))
-    result = {"sweep": sweep.name, "trials": len(trials), "failed": failed, "wall_s": wall, "rows": table}
+    result = {"sweep": sweep.name, "trials": len(trials), "of": sweep.total_trials, "failed": failed}
+    result |= {"wall_s": wall, "rows": table}
     (out / "results.json").write_text(json.dumps({**result, "runs": trials}, indent=1, default=str))
     print("\n".join([*head[4:], *body]))
     print(f"table and plots: {out}")
@@ -118,3 +127,22 @@ def _band(group: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarr
     steps = np.asarray(group[0]["eval_steps"][:n])
     values = np.asarray([t["eval_means"][:n] for t in group])
     return steps, values.mean(axis=0), values.std(axis=0)
+
+
+def stored_trials(path: Path, keys: list[str]) -> tuple[list[dict[str, Any]], int, float]:
+    """The finished trials Ray has stored in an experiment folder (each trial folder's last reported
+    result and its parameters), the number that failed, and the time from the first one's start to the
+    last one's end: the table of a sweep that is still running, or was killed."""
+    trials, failed, spans = [], 0, []
+    for folder in sorted(p for p in Path(path).iterdir() if p.is_dir()):
+        failed += (folder / "error.txt").is_file()
+        lines = (
+            (folder / "result.json").read_text().splitlines() if (folder / "result.json").is_file() else []
+        )
+        if not lines or not (folder / "params.json").is_file():
+            continue
+        metrics = json.loads(lines[-1])
+        params = json.loads((folder / "params.json").read_text())
+        trials.append({**{k: params[k] for k in keys}, **metrics})
+        spans += [metrics["timestamp"] - metrics["time_total_s"], metrics["timestamp"]]
+    return trials, failed, (max(spans) - min(spans)) if spans else 0.0
