@@ -56,7 +56,8 @@ class PhotonicSNNTD3(TD3):
     rollouts and evaluation stay exact); off by default, as it measured worse on the paper's metric.
     ``threshold_margin=w`` (> 0): the actor's updates with a static chip layer add ``w`` times a hinge
     that pushes the membranes that layer feeds out of a band of three read-noise stds around the threshold,
-    where the live chip's noise flips spikes (fast path only; :class:`~sb3_photonic_snn.fast.passes.Margin`).
+    where the live chip's noise flips spikes (fast path only; :class:`~sb3_photonic_snn.fast.passes.Margin`);
+    off by default: at weights 2 and 10 it measured no gain on the paper's metric (benchmarks/pipeline.md).
 
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
