@@ -5,9 +5,9 @@ metric measured on the chip policy's own states and on the pretrained policy's s
 
 Variants (each one ``python -m sb3_photonic_snn.train --env ENV --pipeline hybrid --seed S`` plus):
 ``best`` (the defaults: hardware-aware training, characterized mapping, exact fine-tuning), ``noise``
-(the same, fine-tuned with the chip's read noise: ``hardware.read_noise:true``), ``nomargin`` and
-``margin10`` (the membrane margin off, or at weight 10: ``hardware.margin``) and ``paper`` (the paper's
-procedure: ``hardware.mapping:paper``).  ``--params`` adds ``-params`` to every run and
+(the same, fine-tuned with the chip's read noise: ``hardware.read_noise:true``) and ``paper`` (the
+paper's procedure: ``hardware.mapping:paper``); other settings through ``--params`` (e.g. the membrane
+margin, ``--params hardware.margin:2``).  ``--params`` adds ``-params`` to every run and
 ``--extra`` other flags (e.g. ``--extra='-n 20000'``).  Runs go to ``--log-folder`` (default
 ``benchmarks/out/runs``, not committed).
 Writes ``benchmarks/out/pipeline_<env><tag>.json`` and prints a markdown table.
@@ -38,8 +38,6 @@ from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 VARIANTS = {
     "best": [],
     "noise": ["hardware.read_noise:true"],
-    "nomargin": ["hardware.margin:0"],
-    "margin10": ["hardware.margin:10"],
     "paper": ["hardware.mapping:paper"],
 }
 
