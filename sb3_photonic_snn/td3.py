@@ -55,9 +55,10 @@ class PhotonicSNNTD3(TD3):
     chip layer add the chip's measured read noise to that layer's output (noise-aware fine-tuning;
     rollouts and evaluation stay exact); off by default, as it measured worse on the paper's metric.
     ``threshold_margin=w`` (> 0): the actor's updates with a static chip layer add ``w`` times a hinge
-    that pushes the membranes that layer feeds out of a band of three read-noise stds around the threshold,
-    where the live chip's noise flips spikes (fast path only; :class:`~sb3_photonic_snn.fast.passes.Margin`);
-    off by default: at weights 2 and 10 it measured no gain on the paper's metric (benchmarks/pipeline.md).
+    that pushes the membranes that layer feeds out of a band around the threshold where the live chip's
+    noise flips spikes (three stds of that noise as summed in the membrane; fast path only;
+    :class:`~sb3_photonic_snn.fast.passes.Margin`); off by default: at weights 2 and 10 it measured no
+    gain on the paper's metric (``docs/benchmarks/pipeline.md``).
 
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
@@ -112,15 +113,8 @@ class PhotonicSNNTD3(TD3):
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         fast = self._fast is not None and self._fast.ok
-        if (
-            self.threshold_margin
-            and self.hardware_mode == "static"
-            and not (fast and self._fast.actor_passes()[0])
-        ):
-            raise ValueError(
-                "threshold_margin is computed by the fast path's hand-written spiking-actor pass: "
-                "train with fast=True and a SpikingActor it covers, or set threshold_margin=0"
-            )
+        if self.threshold_margin and self.hardware_mode == "static":
+            self._check_margin(fast)
         if fast:
             self._fast.train(gradient_steps, batch_size)
         elif not self.mzi_optimizers:
@@ -134,6 +128,20 @@ class PhotonicSNNTD3(TD3):
                 kernels.adam_step(optimizer)
                 for p in params:
                     p.grad = None
+
+    def _check_margin(self, fast: bool) -> None:
+        """ValueError where an asked-for margin would silently not apply."""
+        actor_pass = self._fast.actor_passes()[0] if fast else None
+        if actor_pass is None:
+            raise ValueError(
+                "threshold_margin is computed by the fast path's hand-written spiking-actor pass: "
+                "train with fast=True and a SpikingActor it covers, or set threshold_margin=0"
+            )
+        if getattr(actor_pass, "margin", None) is None:
+            raise ValueError(
+                "threshold_margin needs the chip's read-noise std, which the calibration measures only "
+                "when it reads the final setting more than once (calibration reads > 1)"
+            )
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1

@@ -1,5 +1,6 @@
 """Hardware in the loop: callbacks, frozen chip layer, live mode, persistence, evaluation."""
 
+import dataclasses
 import re
 import zipfile
 
@@ -358,6 +359,10 @@ def test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise(tm
     assert PhotonicSNNTD3.load(tmp_path / "m.zip").threshold_margin == 0.5
     m.threshold_margin = 0.0  # switched off: the pass is rebuilt without it
     assert m._fast.actor_passes()[0].margin is None
+    m.threshold_margin = 0.5
+    m.calibration = dataclasses.replace(m.calibration, read_noise_std=None)  # one reading: no std
+    with pytest.raises(ValueError, match="calibration reads > 1"):
+        m.train(1, 8)
     slow = model(threshold_margin=0.5, fast=False)
     slow.calibration, slow.hardware_mode = m.calibration, "static"
     with pytest.raises(ValueError, match="threshold_margin is computed by the fast path"):

@@ -87,6 +87,31 @@ def test_a_trial_process_ends_when_its_parent_is_killed():
     assert not _alive(worker), "the worker outlived its parent"
 
 
+def test_stored_trials_are_the_finished_ones_with_their_grid_values(tmp_path):
+    from sb3_photonic_snn.cli.sweep_results import stored_trials
+
+    def trial(name, result=None, error=False, params=None):
+        folder = tmp_path / name
+        folder.mkdir()
+        (folder / "params.json").write_text(json.dumps(params or {"T": "1", "seed": 0}))
+        if result is not None:  # Ray appends one json line per report; the last one counts
+            (folder / "result.json").write_text(
+                json.dumps({"final_reward": -1.0}) + "\n" + json.dumps(result)
+            )
+        if error:
+            (folder / "error.txt").write_text("Traceback ...")
+
+    trial("run_trial_0", {"final_reward": -100.0, "timestamp": 1000.0, "time_total_s": 50.0})
+    trial("run_trial_1", {"final_reward": -50.0, "timestamp": 1300.0, "time_total_s": 100.0}, error=True)
+    trial("run_trial_2", error=True)  # failed before reporting
+    trial("run_trial_3")  # still running
+    trials, failed, span = stored_trials(tmp_path, ["T", "seed"])
+    assert [t["final_reward"] for t in trials] == [-100.0, -50.0] and trials[0]["T"] == "1"
+    assert failed == 1 and span == 1300.0 - 950.0  # first start (1000 - 50) to last end
+    with pytest.raises(ConfigError, match=r"has no \['hidden'\]"):
+        stored_trials(tmp_path, ["T", "hidden", "seed"])
+
+
 def _finished_runs(logs: Path) -> list[str]:
     done = []
     for summary in logs.glob("photonic_snn_td3/*/summary.json"):
@@ -110,10 +135,9 @@ def test_a_killed_sweep_resumes_and_keeps_its_finished_trial(tmp_path):
             break
         time.sleep(0.2)
     # the sweep's own process group: the driver and Ray's head; the trial worker has its own group and
-    # must end by itself, not train on beside the restored sweep
+    # must end by itself (its watchdog: the test below), not train on beside the restored sweep
     os.killpg(first.pid, signal.SIGKILL)
     first.wait()
-    time.sleep(3)
     kept = _finished_runs(logs)
     assert len(kept) == 1, "the sweep was not killed during its second trial"
     partial = subprocess.run([*cmd, "--results-only"], capture_output=True, text=True, timeout=300)
@@ -148,5 +172,8 @@ def test_every_shipped_sweep_file_gives_train_commands_that_parse(path):
     assert args.env == sweep.env and args.n_timesteps == sweep.n_timesteps
     entry = apply_overrides({}, args.hyperparams)
     for key, label in first.items():  # each grid key lands where its dotted name points
-        block, _, name = key.rpartition(".")
-        assert (entry[block] if block else entry)[name] == sweep.grid[key][label]
+        *blocks, name = key.split(".")
+        for block in blocks:
+            entry = entry[block]
+        assert entry[name] == sweep.grid[key][label]
+        entry = apply_overrides({}, args.hyperparams)

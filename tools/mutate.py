@@ -865,7 +865,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "cli/sweep.py",
         '"final_reward": float(means[-1]),',
         '"final_reward": float(means[0]),',
-        ["tests/test_sweep.py::test_a_trial_process_ends_when_its_parent_is_killed"],
+        ["tests/test_sweep.py::test_a_killed_sweep_resumes_and_keeps_its_finished_trial"],
     ),
     (
         "the zoo's fast path not switched off by fast:false",
@@ -924,7 +924,7 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "resume chain from a relative -i path lost",
         "cli/figures.py",
-        "return next((up / agent for up in run.resolve().parents if (up / agent).exists()), agent)",
+        "return next((up / agent for up in run.resolve().parents if (up / agent).parent.is_dir()), agent)",
         "return agent",
         ["tests/test_cli.py::test_figure_curves_follow_a_resumed_run_back_to_its_checkpoint"],
     ),

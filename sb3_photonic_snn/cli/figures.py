@@ -75,11 +75,12 @@ def _chain(run: Path) -> list[tuple[Path, float]]:
 
 
 def _resolved(agent: Path, run: Path) -> Path:
-    """``-i``'s path as the run recorded it: absolute, or relative to where the command ran, which is the
-    current folder or (when the command gave ``-f`` an absolute folder) one of the folders above the run."""
-    if agent.is_absolute() or agent.exists():
+    """``-i``'s path as the run recorded it: absolute, or relative to the folder the command ran in,
+    which is the current folder or, for a run under it, one of the folders above the run (the checkpoint
+    itself may have been deleted since: its folder is enough)."""
+    if agent.is_absolute() or agent.parent.is_dir():
         return agent
-    return next((up / agent for up in run.resolve().parents if (up / agent).exists()), agent)
+    return next((up / agent for up in run.resolve().parents if (up / agent).parent.is_dir()), agent)
 
 
 def mapped_at(run: Path, summary: dict[str, Any]) -> int:

@@ -192,22 +192,28 @@ def make_tuner(sweep: Sweep, args: argparse.Namespace):
     )
 
 
+def results_only(sweep: Sweep, args: argparse.Namespace) -> dict[str, Any]:
+    """The table and plots of the trials Ray has stored so far (no Ray started)."""
+    from sb3_photonic_snn.cli.sweep_results import stored_trials, write_results
+
+    stored = Path(args.storage) / sweep.name
+    if not any(stored.glob("experiment_state-*.json")):
+        raise ConfigError(f"no stored sweep in {stored}: run the sweep first (or give its --storage)")
+    trials, failed, span = stored_trials(stored, [*sweep.grid, "seed"])
+    out = writable_folder(args.out or stored)
+    label = "stored results so far; first trial's start to last trial's end"
+    return write_results(sweep, trials, failed, span, out, wall_label=label)
+
+
 def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
+    sweep = load_sweep(args.config)
+    if args.results_only:
+        return results_only(sweep, args)
     import ray
 
     from sb3_photonic_snn.cli.sweep_results import write_results
 
-    sweep = load_sweep(args.config)
     out = writable_folder(args.out or Path(args.storage) / sweep.name)
-    if args.results_only:  # no Ray: the table of what is stored so far
-        from sb3_photonic_snn.cli.sweep_results import stored_trials
-
-        stored = Path(args.storage) / sweep.name
-        if not stored.is_dir():
-            raise ConfigError(f"no stored sweep in {stored}: run the sweep first (or give its --storage)")
-        trials, failed, span = stored_trials(stored, [*sweep.grid, "seed"])
-        label = "stored results so far; first trial's start to last trial's end"
-        return write_results(sweep, trials, failed, span, out, wall_label=label)
     writable_folder(args.log_folder)
     # Ray starts its workers at niceness 15, so trials beside other work on the same machine get only
     # its leftovers; 0 gives each trial its one core (a cluster's own setting, if any, wins)

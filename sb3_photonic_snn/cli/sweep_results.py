@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_photonic_snn.cli.config import ConfigError
+
 
 def configurations(sweep, trials: list[dict[str, Any]]) -> dict[tuple, list[dict[str, Any]]]:
     """The trials grouped by their grid labels (one group per configuration, its seeds inside)."""
@@ -135,14 +137,15 @@ def stored_trials(path: Path, keys: list[str]) -> tuple[list[dict[str, Any]], in
     last one's end: the table of a sweep that is still running, or was killed."""
     trials, failed, spans = [], 0, []
     for folder in sorted(p for p in Path(path).iterdir() if p.is_dir()):
-        failed += (folder / "error.txt").is_file()
-        lines = (
-            (folder / "result.json").read_text().splitlines() if (folder / "result.json").is_file() else []
-        )
-        if not lines or not (folder / "params.json").is_file():
+        result, params_file = folder / "result.json", folder / "params.json"
+        lines = result.read_text().splitlines() if result.is_file() else []
+        if not lines or not params_file.is_file():  # running, pending, or failed (Ray's error.txt)
+            failed += (folder / "error.txt").is_file()
             continue
-        metrics = json.loads(lines[-1])
-        params = json.loads((folder / "params.json").read_text())
+        metrics, params = json.loads(lines[-1]), json.loads(params_file.read_text())
+        missing = [k for k in keys if k not in params]
+        if missing:
+            raise ConfigError(f"trial {folder.name} has no {missing}: was the sweep file's grid changed?")
         trials.append({**{k: params[k] for k in keys}, **metrics})
         spans += [metrics["timestamp"] - metrics["time_total_s"], metrics["timestamp"]]
     return trials, failed, (max(spans) - min(spans)) if spans else 0.0

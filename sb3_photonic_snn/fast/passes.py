@@ -119,7 +119,8 @@ class Margin:
         d = membranes - v_threshold
         inside = np.abs(d) < self.width
         self.band_fraction = float(inside.mean())
-        return np.where(inside, -np.sign(d) / self.width, 0.0).astype(d.dtype) * (self.weight / d.size)
+        grad = np.divide(-np.sign(d), self.width, out=np.zeros_like(d), where=inside)
+        return grad * (self.weight / d.size)
 
 
 def margin_widths(read_noise_std: np.ndarray, sigmas: float, beta: float, T: int) -> np.ndarray:

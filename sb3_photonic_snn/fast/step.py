@@ -96,8 +96,10 @@ class FastPath:
     def actor_passes(self) -> tuple[Any, Any]:
         """Hand-written passes for actor and target actor, or None each where autograd has to run."""
         found, model = self.actors, self.model
-        margin_key = (model.threshold_margin, id(model.calibration), model.hardware_mode)
-        if found is None or margin_key != self.margin_key or not all(p is None or p.valid() for p in found):
+        margin_key = (model.threshold_margin, model.calibration, model.hardware_mode)
+        known = self.margin_key
+        stale = known is None or any(a is not b for a, b in zip(margin_key, known, strict=True))
+        if found is None or stale or not all(p is None or p.valid() for p in found):
             self.margin_key = margin_key
             found = self.actors = (
                 passes.actor_pass(model.actor, read_noise=True, margin=self.margin()),
