@@ -893,8 +893,8 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "margin hinge pulls membranes toward the threshold",
         "fast/passes.py",
-        "np.where(inside, -np.sign(d) / self.width, 0.0)",
-        "np.where(inside, np.sign(d) / self.width, 0.0)",
+        "grad = np.divide(-np.sign(d), self.width",
+        "grad = np.divide(np.sign(d), self.width",
         ["tests/test_manual.py"],
     ),
     (
