@@ -85,6 +85,11 @@ def test_a_trial_process_ends_when_its_parent_is_killed():
     while _alive(worker) and time.time() < deadline:
         time.sleep(0.05)
     assert not _alive(worker), "the worker outlived its parent"
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()  # a pid that no longer runs: a raylet that is gone while the worker's parent lives
+    orphan = subprocess.Popen([sys.executable, "-c", child], stdout=subprocess.DEVNULL,
+                              env={**os.environ, "RAY_RAYLET_PID": str(dead.pid)})  # fmt: skip
+    assert orphan.wait(timeout=30) == 1  # the watchdog's exit code, long before the 60 s sleep ends
 
 
 def test_stored_trials_are_the_finished_ones_with_their_grid_values(tmp_path):

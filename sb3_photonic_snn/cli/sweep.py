@@ -128,13 +128,26 @@ def trial_metrics(run_dir: Path, sweep: Sweep) -> dict[str, Any]:
 
 
 def exit_with_parent(poll_s: float = 1.0) -> None:
-    """End this process once its parent is gone.  A trial worker's parent is Ray's raylet; when the
-    sweep is killed (SIGKILL, a machine's session ending) the worker only notices at its next Ray call,
-    after training, so it would finish a run the restored sweep never counts, beside the rerun."""
-    parent = os.getppid()
+    """End this process once its parent, or Ray's raylet (``RAY_RAYLET_PID``, which Ray sets in its
+    workers), is gone.  A trial worker's parent is the raylet; when the sweep is killed (SIGKILL, a
+    machine's session ending) the worker only notices at its next Ray call, after training, so it would
+    finish a run the restored sweep never counts, beside the rerun."""
+    parent, raylet = os.getppid(), os.environ.get("RAY_RAYLET_PID", "")
+
+    def gone() -> bool:
+        if os.getppid() != parent:
+            return True
+        try:
+            if raylet.isdigit():
+                os.kill(int(raylet), 0)  # signal 0: only asks whether the process exists
+        except ProcessLookupError:
+            return True
+        except PermissionError:  # exists, under another user
+            pass
+        return False
 
     def watch() -> None:
-        while os.getppid() == parent:
+        while not gone():
             time.sleep(poll_s)
         os._exit(1)
 
