@@ -18,7 +18,13 @@ def configurations(sweep, trials: list[dict[str, Any]]) -> dict[tuple, list[dict
     groups: dict[tuple, list[dict[str, Any]]] = defaultdict(list)
     for t in trials:
         groups[tuple(t[key] for key in sweep.grid)].append(t)
-    order = [list(values) for values in sweep.grid.values()]
+    return in_file_order(sweep, list(sweep.grid), groups)
+
+
+def in_file_order(sweep, keys: list[str], groups: dict[tuple, Any]) -> dict[tuple, Any]:
+    """``groups`` keyed by the labels of grid ``keys``, sorted as the sweep file lists the labels (not
+    by their text: "128" after "16" and "64")."""
+    order = [list(sweep.grid[k]) for k in keys]
     return dict(
         sorted(groups.items(), key=lambda item: [o.index(v) for o, v in zip(order, item[0], strict=True)])
     )
@@ -114,10 +120,7 @@ def curves(sweep, trials: list[dict[str, Any]], key: str, out: Path) -> Path:
     for t in trials:
         panels[tuple(t[k] for k in others)][t[key]].append(t)
     data = {}
-    order = {k: list(sweep.grid[k]) for k in others}  # the sweep file's order, not the labels' text order
-    for panel, lines in sorted(
-        panels.items(), key=lambda item: [order[k].index(v) for k, v in zip(others, item[0], strict=True)]
-    ):
+    for panel, lines in in_file_order(sweep, others, panels).items():
         title = ", ".join(f"{sweep.axis(k)}={v}" for k, v in zip(others, panel, strict=True)) or sweep.env
         data[title] = {label: _band(lines[label]) for label in sweep.grid[key] if label in lines}
     path = out / f"curves_{sweep.axis(key)}.png"
