@@ -26,6 +26,7 @@ from torch import nn
 from sb3_photonic_snn import persistence, safe_zip
 from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, spgd_calibrate
 from sb3_photonic_snn.fast import FastPath, kernels
+from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer, phase_start
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -113,8 +114,8 @@ class PhotonicSNNTD3(TD3):
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         fast = self._fast is not None and self._fast.ok
-        if self.threshold_margin and self.hardware_mode == "static":
-            self._check_margin(fast)
+        if not fast and self.threshold_margin and self.hardware_mode == "static":
+            raise ValueError(MARGIN_NEEDS_FAST_PATH)  # the fast path checks its own when it builds the pass
         if fast:
             self._fast.train(gradient_steps, batch_size)
         elif not self.mzi_optimizers:
@@ -128,20 +129,6 @@ class PhotonicSNNTD3(TD3):
                 kernels.adam_step(optimizer)
                 for p in params:
                     p.grad = None
-
-    def _check_margin(self, fast: bool) -> None:
-        """ValueError where an asked-for margin would silently not apply."""
-        actor_pass = self._fast.actor_passes()[0] if fast else None
-        if actor_pass is None:
-            raise ValueError(
-                "threshold_margin is computed by the fast path's hand-written spiking-actor pass: "
-                "train with fast=True and a SpikingActor it covers, or set threshold_margin=0"
-            )
-        if getattr(actor_pass, "margin", None) is None:
-            raise ValueError(
-                "threshold_margin needs the chip's read-noise std, which the calibration measures only "
-                "when it reads the final setting more than once (calibration reads > 1)"
-            )
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1

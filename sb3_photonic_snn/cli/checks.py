@@ -76,8 +76,7 @@ def check_entry(entry: dict[str, Any], where: str) -> None:
     _check_all(entry, TD3_CHECKS, "", where)
     hardware = resolve_hardware(entry.get("hardware") or {})
     _check_all(hardware, HARDWARE_CHECKS, "hardware.", where)
-    asked = (entry.get("hardware") or {}).get("margin")  # set in the entry (a mapping preset's would lapse)
-    if asked and (hardware.get("mode", "static") != "static" or entry.get("fast") is False):
+    if hardware.get("margin") and (hardware.get("mode", "static") != "static" or entry.get("fast") is False):
         raise ConfigError(
             f"hardware.margin works in static fine-tuning on the fast path (mode: static, fast: true), "
             f"got mode {hardware.get('mode', 'static')!r}, fast {entry.get('fast', True)!r} (in {where})"

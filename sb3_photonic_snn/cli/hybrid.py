@@ -72,7 +72,7 @@ class HybridPipelineCallback(MZIMappingCallback):
     ) -> None:
         super().__init__(backend, at_step=at_step, verbose=verbose, **dict(hw["calibration"]))
         self.mode, self.read_noise = hw.get("mode", "static"), bool(hw.get("read_noise", False))
-        self.margin = float(hw.get("margin", 0.0)) if self.mode == "static" else 0.0
+        self.margin = float(hw.get("margin", 0.0))  # applies in static mode only (check_entry)
         self.env_id, self.states, self.pretrained_path = env_id, states, pretrained_path
         self.episodes, self.seed = max(episodes, 1), seed
         self.stages: dict[str, Any] = {}
@@ -84,8 +84,7 @@ class HybridPipelineCallback(MZIMappingCallback):
         model.save(self.pretrained_path)
         self.stages["before_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
         self.stages["pre_mapping_actions"] = model.predict(self.states, deterministic=True)[0]
-        model.train_with_read_noise = self.read_noise
-        model.threshold_margin = self.margin if model.fast else 0.0  # the hinge is the fast path's
+        model.train_with_read_noise, model.threshold_margin = self.read_noise, self.margin
         self.result = model.map_to_chip(
             self.backend, install=self.mode, probe_states=self.probe_states, **self.calibration_kwargs
         )

@@ -17,6 +17,10 @@ from stable_baselines3.common.preprocessing import is_image_space
 from sb3_photonic_snn.fast import critic, kernels, passes
 
 MARGIN_SIGMAS = 3.0  # the hinge's half-width, in stds of the read noise integrated in a membrane
+MARGIN_NEEDS_FAST_PATH = (
+    "threshold_margin is computed by the fast path's hand-written spiking-actor pass: "
+    "train with fast=True and a SpikingActor it covers, or set threshold_margin=0"
+)
 
 
 class FastPath:
@@ -100,11 +104,14 @@ class FastPath:
         known = self.margin_key
         stale = known is None or any(a is not b for a, b in zip(margin_key, known, strict=True))
         if found is None or stale or not all(p is None or p.valid() for p in found):
-            self.margin_key = margin_key
-            found = self.actors = (
-                passes.actor_pass(model.actor, read_noise=True, margin=self.margin()),
+            margin = self.margin()
+            found = (
+                passes.actor_pass(model.actor, read_noise=True, margin=margin),
                 passes.actor_pass(model.actor_target),
             )
+            if margin is not None and found[0] is None:
+                raise ValueError(MARGIN_NEEDS_FAST_PATH)
+            self.actors, self.margin_key = found, margin_key
             if found[0] is not None:  # a parameter the pass does not write must not keep a stale gradient
                 written = {id(p) for p in found[0].parameters_written()}
                 for p in model.actor.parameters():
@@ -113,14 +120,19 @@ class FastPath:
         return found
 
     def margin(self) -> passes.Margin | None:
-        """The membrane hinge of the actor's updates: ``model.threshold_margin`` > 0 with a static chip
-        layer whose calibration measured read noise (what the live chip adds); otherwise none."""
+        """The membrane hinge of the actor's updates when ``model.threshold_margin`` > 0 and a static chip
+        layer is installed (else none); ValueError when it cannot be built."""
         model = self.model
         calibration, actor = model.calibration, model.actor
-        if not model.threshold_margin or model.hardware_mode != "static" or calibration is None:
+        if not model.threshold_margin or model.hardware_mode != "static":
             return None
-        if calibration.read_noise_std is None or getattr(actor, "mzi_index", None) is None:
-            return None
+        if getattr(actor, "mzi_index", None) is None:
+            raise ValueError(MARGIN_NEEDS_FAST_PATH)
+        if calibration is None or calibration.read_noise_std is None:
+            raise ValueError(
+                "threshold_margin needs the chip's read-noise std, which the calibration measures only "
+                "when it reads the final setting more than once (calibration reads > 1)"
+            )
         config = actor.neurons[actor.mzi_index].config
         width = passes.margin_widths(calibration.read_noise_std, MARGIN_SIGMAS, config.beta, actor.time_steps)
         return passes.Margin(actor.mzi_index, width, float(model.threshold_margin))
