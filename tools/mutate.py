@@ -910,8 +910,8 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "margin kept after it is switched off",
         "fast/step.py",
-        "margin_key = (model.threshold_margin, id(model.calibration), model.hardware_mode)",
-        "margin_key = (id(model.calibration), model.hardware_mode)",
+        "margin_key = (model.threshold_margin, model.calibration, model.hardware_mode)",
+        "margin_key = (model.calibration, model.hardware_mode)",
         ["tests/test_hardware.py::test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise"],
     ),
     (
