@@ -117,6 +117,49 @@ def test_stored_trials_are_the_finished_ones_with_their_grid_values(tmp_path):
         stored_trials(tmp_path, ["T", "hidden", "seed"])
 
 
+def test_an_included_results_json_joins_the_stored_trials_once(tmp_path):
+    from sb3_photonic_snn.cli.sweep import parse_args, sweep_command
+    from sb3_photonic_snn.cli.sweep_results import write_results
+
+    sweep = load_sweep(TINY)
+    curve = {"steps_to_threshold": 200, "wall_s": 10.0, "eval_steps": [200, 400]}
+    one = {"policy_kwargs.time_steps": "1", "seed": 0, "final_reward": -300.0, "best_reward": -250.0}
+    earlier = tmp_path / "earlier"
+    earlier.mkdir()
+    write_results(sweep, [{**one, **curve, "eval_means": [-250.0, -300.0]}], 0, 10.0, earlier)
+    store = tmp_path / "store" / sweep.name  # the other slice (T=2), as Ray stores it
+    (store / "run_trial_0").mkdir(parents=True)
+    (store / "experiment_state-2026.json").write_text("{}")
+    (store / "run_trial_0" / "params.json").write_text(
+        json.dumps({"policy_kwargs.time_steps": "2", "seed": 0})
+    )
+    two = {"final_reward": -100.0, "best_reward": -100.0, "eval_means": [-150.0, -100.0], **curve}
+    (store / "run_trial_0" / "result.json").write_text(
+        json.dumps({**two, "timestamp": 50, "time_total_s": 10})
+    )
+    argv = ["--config", str(TINY), "--storage", str(tmp_path / "store"), "--results-only"]
+    include = ["--include", str(earlier / "results.json")]
+    result = sweep_command(parse_args([*argv, *include, "--out", str(tmp_path / "out")]))
+    assert (result["trials"], result["of"]) == (2, 2)
+    assert [(r["T"], r["final_reward"]) for r in result["rows"]] == [
+        ("1", (-300.0, 0.0)),
+        ("2", (-100.0, 0.0)),
+    ]
+    assert (
+        "2 of 2 trials finished, 0 failed; 1 of them from --include"
+        in (tmp_path / "out" / "results.md").read_text()
+    )
+    with pytest.raises(ConfigError, match=r"'policy_kwargs.time_steps': '1', 'seed': 0\} is there twice"):
+        sweep_command(parse_args([*argv, *include, *include, "--out", str(tmp_path / "out")]))
+    other = json.loads((earlier / "results.json").read_text())
+    other["runs"][0]["policy_kwargs.time_steps"] = "8"
+    (earlier / "results.json").write_text(json.dumps(other))
+    with pytest.raises(
+        ConfigError, match=r"not in the grid of tiny \(grid key\(s\) \['policy_kwargs.time_steps'\]\)"
+    ):
+        sweep_command(parse_args([*argv, *include]))
+
+
 def _finished_runs(logs: Path) -> list[str]:
     done = []
     for summary in logs.glob("photonic_snn_td3/*/summary.json"):

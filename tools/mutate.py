@@ -868,6 +868,20 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         ["tests/test_sweep.py::test_a_killed_sweep_resumes_and_keeps_its_finished_trial"],
     ),
     (
+        "an included trial counted twice",
+        "cli/sweep_results.py",
+        "        if point in seen:",
+        "        if False:",
+        ["tests/test_sweep.py::test_an_included_results_json_joins_the_stored_trials_once"],
+    ),
+    (
+        "an included run from another grid accepted",
+        "cli/sweep_results.py",
+        'if unknown or labels["seed"] not in sweep.seeds:',
+        "if False:",
+        ["tests/test_sweep.py::test_an_included_results_json_joins_the_stored_trials_once"],
+    ),
+    (
         "the zoo's fast path not switched off by fast:false",
         "cli/config.py",
         '} | {"n_timesteps", "noise_type", "noise_std", "fast", "train_with_read_noise", "hardware"}',

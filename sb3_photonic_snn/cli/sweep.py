@@ -14,7 +14,8 @@ command again after a kill restores it (Ray's ``Tuner.restore``): finished trial
 run again.  Results: ``results.csv``, ``results.md`` (one row per configuration: mean +- std over seeds
 of the final and the best evaluation, the steps to the threshold, the wall time) and one Fig. 5-style
 plot per grid key (``curves_<name>.png``: evaluation reward against steps, a line per value and a band
-over the seeds).
+over the seeds).  ``--include`` adds the trials of an earlier sweep of the same grid (its
+``results.json``) to the table and plots: a grid run in slices, on several machines or sessions.
 """
 
 from __future__ import annotations
@@ -210,12 +211,27 @@ def results_only(sweep: Sweep, args: argparse.Namespace) -> dict[str, Any]:
     from sb3_photonic_snn.cli.sweep_results import stored_trials, write_results
 
     stored = Path(args.storage) / sweep.name
-    if not any(stored.glob("experiment_state-*.json")):
+    trials, failed, span = [], 0, 0.0
+    if any(stored.glob("experiment_state-*.json")):
+        trials, failed, span = stored_trials(stored, [*sweep.grid, "seed"])
+    elif not args.include:
         raise ConfigError(f"no stored sweep in {stored}: run the sweep first (or give its --storage)")
-    trials, failed, span = stored_trials(stored, [*sweep.grid, "seed"])
     out = writable_folder(args.out or stored)
     label = "stored results so far; first trial's start to last trial's end"
+    trials, failed, span, label = _with_included(sweep, args, trials, failed, span, label)
     return write_results(sweep, trials, failed, span, out, wall_label=label)
+
+
+def _with_included(sweep, args, trials, failed, wall, label) -> tuple:
+    """The trials, failures, wall time and its label for ``write_results``, the ``--include`` trials
+    added."""
+    from sb3_photonic_snn.cli.sweep_results import included_trials, merged
+
+    if not args.include:
+        return trials, failed, wall, label
+    extra, files = included_trials(sweep, args.include), ", ".join(args.include)
+    label = f"{len(extra)} of them from --include {files}; " + (f"the others: {label}" if trials else "wall")
+    return merged(sweep, trials, extra), failed, wall, label
 
 
 def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
@@ -245,7 +261,8 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
         ray.shutdown()
     trials = [{**r.config, **r.metrics} for r in grid if r.error is None and "final_reward" in r.metrics]
     failed = sum(1 for r in grid if r.error is not None)
-    return write_results(sweep, trials, failed, wall, out)
+    trials, failed, wall, label = _with_included(sweep, args, trials, failed, wall, "sweep wall time")
+    return write_results(sweep, trials, failed, wall, out, wall_label=label)
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -256,6 +273,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default=None, help="folder for the table and plots (default: STORAGE/NAME)")
     p.add_argument("--address", default=None, help="a running Ray cluster (default: start one here)")
     p.add_argument("--cpus", type=int, default=os.cpu_count(), help="local cores for trials")
+    p.add_argument(
+        "--include",
+        action="append",
+        default=[],
+        metavar="RESULTS_JSON",
+        help="count the trials of an earlier sweep of this grid (its results.json) in the table and plots; "
+        "repeatable",
+    )
     p.add_argument(
         "--results-only", action="store_true", help="write the table and plots of the trials stored so far"
     )

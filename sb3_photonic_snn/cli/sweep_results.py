@@ -134,6 +134,40 @@ def _band(group: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarr
     return steps, values.mean(axis=0), values.std(axis=0)
 
 
+def included_trials(sweep, paths: list[str]) -> list[dict[str, Any]]:
+    """The trials of earlier sweeps of this grid, read from their ``results.json`` (``runs``): slices of
+    the grid run apart (another machine, another session, a store that is gone).  Every run must carry
+    grid labels and a seed this sweep file knows."""
+    keys, trials = [*sweep.grid, "seed"], []
+    for path in paths:
+        try:
+            runs = json.loads(Path(path).read_text())["runs"]
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ConfigError(f"--include {path}: not a sweep's results.json ({err})") from err
+        for run in runs:
+            labels = {k: run.get(k) for k in keys}
+            unknown = [k for k in sweep.grid if labels[k] not in sweep.grid[k]]
+            if unknown or labels["seed"] not in sweep.seeds:
+                raise ConfigError(
+                    f"--include {path}: a run with {labels} is not in the grid of {sweep.name} "
+                    f"(grid key(s) {unknown or ['seed']}): was it a different sweep?"
+                )
+            trials.append(run)
+    return trials
+
+
+def merged(sweep, trials: list[dict[str, Any]], included: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """This sweep's trials and the included ones; a configuration and seed found twice is an error."""
+    keys = [*sweep.grid, "seed"]
+    seen: set[tuple] = set()
+    for t in [*trials, *included]:
+        point = tuple(t[k] for k in keys)
+        if point in seen:
+            raise ConfigError(f"the trial {dict(zip(keys, point, strict=True))} is there twice (--include)")
+        seen.add(point)
+    return [*trials, *included]
+
+
 def stored_trials(path: Path, keys: list[str]) -> tuple[list[dict[str, Any]], int, float]:
     """The finished trials Ray has stored in an experiment folder (each trial folder's last reported
     result and its parameters), the number that failed, and the time from the first one's start to the
