@@ -1,10 +1,12 @@
 """The paper topology's ideal model ``W = g * diag(cos(a / 2)) * O(theta)[:N, :N]`` and its reverse pass,
 written out on arrays for hardware-aware training.
 
-Autograd through ``Topology.ideal_matrix`` costs a graph of ~50 small matrix products per build; here
-the mesh is applied column by column to the N input columns (each column of MZIs rotates pairs of
-rows) and the reverse pass walks the columns back, so one build and one gradient cost a few hundred
-array ops.  ``tests/test_manual.py`` checks both against autograd on the torch model.
+Autograd through ``Topology.ideal_matrix`` costs a graph of ~50 small matrix products per build.  Here
+every column of MZIs becomes one ``modes x modes`` matrix (the identity with each MZI's rotation block on
+its two modes, all columns filled by four scatters), the forward is the chain of column products on the N
+input columns, and the reverse pass walks the chain back and reads each block's gradient out of one
+batched product: about 2 x 17 matrix products at N=16 instead of a loop of per-column array ops.
+``tests/test_manual.py`` checks both against autograd on the torch model.
 """
 
 from __future__ import annotations
@@ -21,60 +23,59 @@ class Built:
     """A forward pass: the weight and what the reverse pass needs."""
 
     weight: np.ndarray  # (N, N)
-    before: np.ndarray  # (n_mzis, 2, N): the two rows entering each MZI
-    blocks: np.ndarray  # (n_mzis, 2, 2) rotations R(theta / 2)
+    fields: np.ndarray  # (columns + 1, modes, N): the field entering each column, then the output
+    columns: np.ndarray  # (columns, modes, modes): each column's matrix
+    cos: np.ndarray  # (n_mzis,) cos(theta / 2); an MZI's block R(theta / 2) = [[c, -s], [s, c]]
+    sin: np.ndarray  # (n_mzis,)
     mesh: np.ndarray  # O(theta)[:N, :N]
     atten: np.ndarray  # cos(a / 2)
     gain: float
 
 
 class PaperMeshModel:
-    """Forward and reverse pass of one paper-topology layout.  The MZIs of a column sit on contiguous
-    mode pairs, so a column acts on a (pairs, 2, N) view of rows ``first .. first + 2 pairs``."""
+    """Forward and reverse pass of one paper-topology layout."""
 
     def __init__(self, topology: Topology) -> None:
         if topology.name != "paper":
             raise ValueError("the array model is written for the paper topology")
-        self.n, self.layout = topology.n, topology.meshes[0]
-        self.columns = [
-            (start, stop, int(self.layout.top[start]), int(self.layout.top[start]) + 2 * (stop - start))
-            for start, stop in self.layout.column_slices
-        ]
+        layout = topology.meshes[0]
+        self.n, self.n_mzi, modes = topology.n, layout.n_mzis, layout.modes
+        column = np.concatenate([np.full(b - a, c) for c, (a, b) in enumerate(layout.column_slices)])
+        self.blocks = (column, layout.top, layout.top + 1)  # MZI k: column, its top and bottom mode
+        self.identity = np.tile(np.eye(modes), (len(layout.column_slices), 1, 1))
+        self.input = np.eye(modes, self.n)
 
     def forward(self, phases: np.ndarray, log_gain: float) -> Built:
-        n, n_mzi = self.n, self.layout.n_mzis
-        half = phases[:n_mzi] / 2
+        n = self.n
+        half = phases[: self.n_mzi] / 2
         cos, sin = np.cos(half), np.sin(half)
-        blocks = np.stack([np.stack([cos, -sin], -1), np.stack([sin, cos], -1)], -2)  # R(theta / 2)
-        field = np.eye(self.layout.modes, n)
-        before = np.empty((n_mzi, 2, n))  # each MZI's two input rows, for the reverse pass
-        for start, stop, first, last in self.columns:
-            pairs = field[first:last].reshape(-1, 2, n)
-            before[start:stop] = pairs
-            field[first:last] = np.matmul(blocks[start:stop], pairs).reshape(-1, n)
-        mesh = field[:n]
-        atten = np.cos(phases[n_mzi:] / 2)
+        columns, (k, top, bottom) = self.identity.copy(), self.blocks
+        columns[k, top, top], columns[k, top, bottom] = cos, -sin
+        columns[k, bottom, top], columns[k, bottom, bottom] = sin, cos
+        fields = np.empty((len(columns) + 1, *self.input.shape))
+        fields[0] = self.input
+        for c, matrix in enumerate(columns):
+            np.matmul(matrix, fields[c], out=fields[c + 1])
+        mesh = fields[-1, :n]
+        atten = np.cos(phases[self.n_mzi :] / 2)
         gain = float(np.exp(log_gain))
-        return Built(gain * atten[:, None] * mesh, before, blocks, mesh, atten, gain)
+        return Built(gain * atten[:, None] * mesh, fields, columns, cos, sin, mesh, atten, gain)
 
     def backward(self, built: Built, grad_weight: np.ndarray, phases: np.ndarray) -> tuple[np.ndarray, float]:
         """dL/dphases and dL/dlog_gain for ``grad_weight`` = dL/dW."""
-        n, n_mzi = self.n, self.layout.n_mzis
+        n, n_mzi = self.n, self.n_mzi
         grad = np.empty(len(phases))
         grad_log_gain = float(np.sum(grad_weight * built.weight))
         g_x = built.gain * grad_weight
         grad[n_mzi:] = np.sum(g_x * built.mesh, 1) * (-0.5 * np.sin(phases[n_mzi:] / 2))
-        g_field = np.zeros((self.layout.modes, n))
-        g_field[:n] = g_x * built.atten[:, None]
-        blocks_t = built.blocks.transpose(0, 2, 1)
-        g_out = np.empty((n_mzi, 2, n))  # dL/d each MZI's two output rows
-        for start, stop, first, last in reversed(self.columns):
-            g_pairs = g_field[first:last].reshape(-1, 2, n)
-            g_out[start:stop] = g_pairs
-            g_field[first:last] = np.matmul(blocks_t[start:stop], g_pairs).reshape(-1, n)
-        # dL/dR per block = G_out @ E_in^T, with R = [[c, -s], [s, c]] of theta / 2
-        d_block = np.matmul(g_out, built.before.transpose(0, 2, 1))
-        d_cos = d_block[:, 0, 0] + d_block[:, 1, 1]
-        d_sin = d_block[:, 1, 0] - d_block[:, 0, 1]
-        grad[:n_mzi] = 0.5 * (built.blocks[:, 0, 0] * d_sin - built.blocks[:, 1, 0] * d_cos)
+        g_fields = np.zeros_like(built.fields)  # dL/d the field entering each column (then the output)
+        g_fields[-1, :n] = g_x * built.atten[:, None]
+        for c in range(len(built.columns) - 1, 0, -1):
+            np.matmul(built.columns[c].T, g_fields[c + 1], out=g_fields[c])
+        # dL/d each column's matrix = (dL/d its output) (its input)^T; an MZI's entries sit in its block
+        d_columns = np.matmul(g_fields[1:], built.fields[:-1].transpose(0, 2, 1))
+        k, top, bottom = self.blocks
+        d_cos = d_columns[k, top, top] + d_columns[k, bottom, bottom]
+        d_sin = d_columns[k, bottom, top] - d_columns[k, top, bottom]
+        grad[:n_mzi] = 0.5 * (built.cos * d_sin - built.sin * d_cos)
         return grad, grad_log_gain
