@@ -1,9 +1,7 @@
+# A slice of sweeps/fig5_halfcheetah.yml (same settings, a narrower grid or other seeds), run in session 8
+# because the session-7 sweep's Ray store was lost with its machine; see docs/benchmarks/sweeps.md.
+#   python -m sb3_photonic_snn.sweep --config docs/benchmarks/fig5_halfcheetah/slices/fig5_halfcheetah_T4.yml
 name: fig5_halfcheetah_T4
-# The paper's Fig. 5 grid (T and hidden size) on HalfCheetah-v4 at a budget that fits a 2-core machine:
-# 100k steps (the paper trains 1M), 2 seeds, software pipeline.  Hidden size h: actor h x h, critic
-# h x h x h (one layer deeper, as in the paper).  The rest is the HalfCheetah-v4 entry of
-# hyperparams/photonic_snn_td3.yml (learning_starts 10000, normal noise 0.1, the zoo's TD3 settings).
-#   python -m sb3_photonic_snn.sweep --config sweeps/fig5_halfcheetah.yml
 env: HalfCheetah-v4
 pipeline: software
 n_timesteps: 100000
