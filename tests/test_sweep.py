@@ -158,6 +158,10 @@ def test_an_included_results_json_joins_the_stored_trials_once(tmp_path):
         ConfigError, match=r"not in the grid of tiny \(grid key\(s\) \['policy_kwargs.time_steps'\]\)"
     ):
         sweep_command(parse_args([*argv, *include]))
+    run = ["--config", str(TINY), "--storage", str(tmp_path / "new"), "-f", str(tmp_path / "logs"), *include]
+    with pytest.raises(ConfigError, match="not in the grid"):  # refused before Ray starts or a folder is made
+        sweep_command(parse_args(run))
+    assert not (tmp_path / "new").exists() and not (tmp_path / "logs").exists()
 
 
 def _finished_runs(logs: Path) -> list[str]:

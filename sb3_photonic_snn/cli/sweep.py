@@ -240,8 +240,9 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
         return results_only(sweep, args)
     import ray
 
-    from sb3_photonic_snn.cli.sweep_results import write_results
+    from sb3_photonic_snn.cli.sweep_results import included_trials, write_results
 
+    included_trials(sweep, args.include)  # a bad --include fails now, not after the sweep
     out = writable_folder(args.out or Path(args.storage) / sweep.name)
     writable_folder(args.log_folder)
     # Ray starts its workers at niceness 15, so trials beside other work on the same machine get only
