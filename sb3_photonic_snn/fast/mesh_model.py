@@ -40,8 +40,7 @@ class PaperMeshModel:
             raise ValueError("the array model is written for the paper topology")
         layout = topology.meshes[0]
         self.n, self.n_mzi, modes = topology.n, layout.n_mzis, layout.modes
-        column = np.concatenate([np.full(b - a, c) for c, (a, b) in enumerate(layout.column_slices)])
-        self.blocks = (column, layout.top, layout.top + 1)  # MZI k: column, its top and bottom mode
+        self.blocks = (layout.column_of, layout.top, layout.top + 1)  # each MZI's column, top and bottom mode
         self.identity = np.tile(np.eye(modes), (len(layout.column_slices), 1, 1))
         self.input = np.eye(modes, self.n)
 

@@ -44,9 +44,14 @@ class MeshLayout:
         return len(self.top)
 
     @cached_property
+    def column_of(self) -> np.ndarray:
+        """The column of each MZI."""
+        return np.concatenate([np.full(b - a, c) for c, (a, b) in enumerate(self.column_slices)])
+
+    @cached_property
     def scatter_index(self) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
         """(column, row, col) indices that place every MZI's 4 entries into per-column matrices."""
-        cols = np.concatenate([np.full(b - a, c) for c, (a, b) in enumerate(self.column_slices)])
+        cols = self.column_of
         r = np.stack([self.top, self.top, self.top + 1, self.top + 1], 1)
         k = np.stack([self.top, self.top + 1, self.top, self.top + 1], 1)
         return th.as_tensor(np.repeat(cols, 4)), th.as_tensor(r.ravel()), th.as_tensor(k.ravel())
