@@ -4,11 +4,11 @@ metric measured on the chip policy's own states and on the pretrained policy's s
     python benchmarks/pipeline.py [--env Pendulum-v1] [--seeds 0 1 2] [--variants best exact paper]
 
 Variants (each one ``python -m sb3_photonic_snn.train --env ENV --pipeline hybrid --seed S`` plus):
-``best`` (the defaults: hardware-aware training, characterized mapping, exact fine-tuning), ``noise``
-(the same, fine-tuned with the chip's read noise: ``hardware.read_noise:true``) and ``paper`` (the
-paper's procedure: ``hardware.mapping:paper``); other settings through ``--params`` (e.g. the membrane
-margin, ``--params hardware.margin:2``).  ``--params`` adds ``-params`` to every run and
-``--extra`` other flags (e.g. ``--extra='-n 20000'``).  Runs go to ``--log-folder`` (default
+``best`` (the defaults: hardware-aware training, characterized mapping, fine-tuning with the chip's read
+noise), ``exact`` (the same with exact fine-tuning: ``hardware.read_noise:false``; the default before
+session 8) and ``paper`` (the paper's procedure: ``hardware.mapping:paper``); other settings through
+``--params`` (e.g. the membrane margin, ``--params hardware.margin:2``).  ``--params`` adds ``-params``
+to every run and ``--extra`` other flags (e.g. ``--extra='-n 20000'``).  Runs go to ``--log-folder`` (default
 ``benchmarks/out/runs``, not committed).
 Writes ``benchmarks/out/pipeline_<env><tag>.json`` and prints a markdown table.
 """
@@ -37,7 +37,7 @@ from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
 VARIANTS = {
     "best": [],
-    "noise": ["hardware.read_noise:true"],
+    "exact": ["hardware.read_noise:false"],
     "paper": ["hardware.mapping:paper"],
 }
 

@@ -54,6 +54,7 @@ Pendulum-v1:
     finetune_steps: 250000
     mode: static
     mapping: best  # or paper; see docs/cli.md
+    read_noise: false  # exact fine-tuning: what the HalfCheetah-v4 agents in zoo/ were measured with
 
 # best: the same chip-side actor, a 128x128 critic (never on the chip), 400k + 100k steps; chosen over
 # 256x256 by measurement (zoo/README.md): better at equal steps to 75k, and 1.7x the steps per second.
@@ -72,6 +73,7 @@ Pendulum-v1:
     finetune_steps: 100000
     mode: static
     mapping: best
+    read_noise: false
 
 HalfCheetah-v4: *best
 HalfCheetah-v5: *mujoco

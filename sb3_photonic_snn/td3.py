@@ -54,7 +54,8 @@ class PhotonicSNNTD3(TD3):
     so ANN baselines run through the same class.  ``fast=True`` (the default) trains on the fast path,
     ``fast=False`` with SB3's code.  ``train_with_read_noise=True``: the actor's updates with a static
     chip layer add the chip's measured read noise to that layer's output (noise-aware fine-tuning;
-    rollouts and evaluation stay exact); off by default, as it measured worse on the paper's metric.
+    rollouts and evaluation stay exact); off by default here, on in the train command's ``best`` mapping
+    (it made the paper's metric four times smaller on Pendulum-v1: ``docs/benchmarks/pipeline.md``).
     ``threshold_margin=w`` (> 0): the actor's updates with a static chip layer add ``w`` times a hinge
     that pushes the membranes that layer feeds out of a band around the threshold where the live chip's
     noise flips spikes (three stds of that noise as summed in the membrane; fast path only;

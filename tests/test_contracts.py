@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -171,6 +172,16 @@ def test_deployed_states_follow_the_installed_chip():
 
 def test_config_defaults_and_domains():
     assert resolve_hardware({})["mapping"] == "best" and resolve_hardware({})["hardware_aware"] is True
+    # best fine-tunes against the chip's read noise (measured better); the paper's procedure stays exact,
+    # and so do the HalfCheetah-v4 presets (their zoo agents were measured with exact fine-tuning)
+    assert resolve_hardware({})["read_noise"] is True
+    assert resolve_hardware({"mapping": "paper"})["read_noise"] is False
+    from sb3_photonic_snn.cli.config import read_yaml
+
+    entries = read_yaml(Path(__file__).resolve().parents[1] / "hyperparams" / "photonic_snn_td3.yml", "test")
+    assert resolve_hardware(entries["Pendulum-v1"]["hardware"])["read_noise"] is True
+    for name in ("HalfCheetah-v4:paper", "HalfCheetah-v4:best", "HalfCheetah-v4"):
+        assert resolve_hardware(entries[name]["hardware"])["read_noise"] is False
     assert parse_value("-3") == -3 and parse_value("-2.5e-3") == -2.5e-3
     for bad in ({"gamma": 0}, {"gamma": 1.5}, {"learning_rate": math.inf}, {"learning_rate": -1e-3}):
         with pytest.raises(ConfigError, match=next(iter(bad))):

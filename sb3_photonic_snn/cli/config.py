@@ -51,11 +51,12 @@ HARDWARE_KEYS = {
 # How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
 MAPPINGS: dict[str, dict[str, Any]] = {
     # the project's best: L2 trained in the chip's phases, programmed with an offset table measured in
-    # situ, then Newton steps and a short SPGD refinement; exact fine-tuning (read noise in fine-tuning
-    # measured worse: docs/benchmarks/pipeline.md)
+    # situ, then Newton steps and a short SPGD refinement; fine-tuning against the chip's measured read
+    # noise (the paper's metric 0.34 % against 1.27 % for exact fine-tuning, 6 paired Pendulum-v1 seeds:
+    # docs/benchmarks/pipeline.md; the MuJoCo entries keep exact fine-tuning, as measured there)
     "best": {
         "hardware_aware": True,
-        "read_noise": False,
+        "read_noise": True,
         "calibration": {"offsets": "characterize", "iterations": 500},
     },
     # the paper's procedure: a software-trained L2, SPGD from random voltages, exact fine-tuning

@@ -31,6 +31,9 @@ def summarize(manager, model) -> dict:
         "algo": args.algo,
         "pipeline": args.pipeline,
         "mapping": manager.hardware["mapping"] if hybrid else None,
+        "fine_tuning": ("with the chip's read noise" if manager.hardware["read_noise"] else "exact")
+        if hybrid
+        else None,
         "steps": int(model.num_timesteps),
         "wall_s": manager.wall_s,
         "run_dir": str(run_dir),
@@ -95,9 +98,10 @@ def _deviation(d: dict[str, Any]) -> str:
 
 
 def print_summary(s: dict[str, Any]) -> None:
+    how = f" (mapping: {s['mapping']}; fine-tuning {s['fine_tuning']})" if s.get("mapping") else ""
     rows = [
         ("env", s["env"]),
-        ("pipeline", s["pipeline"] + (f" (mapping: {s['mapping']})" if s.get("mapping") else "")),
+        ("pipeline", s["pipeline"] + how),
         ("steps", f"{s['steps']} in {s['wall_s']:.0f} s"),
     ]
     if "software_reward" in s:
