@@ -27,7 +27,13 @@ def test_zoo_agent_reproduces_its_stored_actions(reference):
     stored = np.load(reference, allow_pickle=False)
     model = PhotonicSNNTD3.load(reference.parent / str(stored["model"]))
     assert model.hardware_mode is not None  # the agents ship on the chip
-    np.testing.assert_array_equal(model.predict(stored["states"], deterministic=True)[0], stored["actions"])
+    # float32 actions: CPUs with other SIMD widths sum in another order, so the last bits move (up to
+    # 4.8e-7 on an AMD EPYC without AVX-512 against the machine that recorded them); a broken zip, a
+    # changed forward or a flipped spike moves an action by orders of magnitude more
+    exact = dict(rtol=0, atol=2e-6)
+    np.testing.assert_allclose(
+        model.predict(stored["states"], deterministic=True)[0], stored["actions"], **exact
+    )
     with model.software_path():
         software = model.predict(stored["states"], deterministic=True)[0]
-    np.testing.assert_array_equal(software, stored["software_actions"])
+    np.testing.assert_allclose(software, stored["software_actions"], **exact)
