@@ -90,7 +90,8 @@ def _row(name: str, runs: list[tuple[dict, dict, str, dict]]) -> str:
     return (
         f"| {first['env']} | {name.split('_', 1)[-1]} | {kw.get('time_steps', 1)} | {sizes} | "
         f"{first['steps']:,} (mapped at {first.get('mapped_at_step', '?')}) | {np.mean(before):.0f} | "
-        f"**{live.mean():.0f} +- {live.std():.0f}** ({len(runs)} seed{'s' if len(runs) > 1 else ''} x {len(live) // len(runs)}) | "
+        f"**{live.mean():.0f} +- {live.std():.0f}** ({len(runs)} seed{'s' * (len(runs) > 1)} x "
+        f"{len(live) // len(runs)}) | "
         f"{np.mean(twin):.2f} % | {np.mean(cosine):.4f} | {np.mean(wall) / 3600:.2f} h | `{runs[0][2]}` |"
     )
 
