@@ -149,6 +149,13 @@ def test_an_included_results_json_joins_the_stored_trials_once(tmp_path):
         "2 of 2 trials finished, 0 failed; 1 of them from --include"
         in (tmp_path / "out" / "results.md").read_text()
     )
+    alone = ["--config", str(TINY), "--storage", str(tmp_path / "none"), "--results-only", *include]
+    sweep_command(
+        parse_args([*alone, "--out", str(tmp_path / "alone")])
+    )  # no store: the included trials only
+    head = (tmp_path / "alone" / "results.md").read_text().splitlines()[2]
+    assert head.startswith("1 of 2 trials finished, 0 failed; 1 of them from --include ")
+    assert head.endswith("their training walls add up to 10 s. " + head.split(" s. ", 1)[1])
     with pytest.raises(ConfigError, match=r"'policy_kwargs.time_steps': '1', 'seed': 0\} is there twice"):
         sweep_command(parse_args([*argv, *include, *include, "--out", str(tmp_path / "out")]))
     other = json.loads((earlier / "results.json").read_text())

@@ -230,8 +230,11 @@ def _with_included(sweep, args, trials, failed, wall, label) -> tuple:
     if not args.include:
         return trials, failed, wall, label
     extra, files = included_trials(sweep, args.include), ", ".join(args.include)
-    label = f"{len(extra)} of them from --include {files}; " + (f"the others: {label}" if trials else "wall")
-    return merged(sweep, trials, extra), failed, wall, label
+    head = f"{len(extra)} of them from --include {files}; "
+    if trials:
+        return merged(sweep, trials, extra), failed, wall, head + f"the others: {label}"
+    walls = sum(float(t.get("wall_s", 0.0)) for t in extra)  # no sweep of its own: the trials' own walls
+    return merged(sweep, trials, extra), failed, walls, head + "their training walls add up to"
 
 
 def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
