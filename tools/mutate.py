@@ -172,8 +172,8 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "phase grad sign",
         "fast/mesh_model.py",
-        "0.5 * (built.blocks[:, 0, 0] * d_sin - built.blocks[:, 1, 0] * d_cos)",
-        "0.5 * (built.blocks[:, 0, 0] * d_sin + built.blocks[:, 1, 0] * d_cos)",
+        "0.5 * (built.cos * d_sin - built.sin * d_cos)",
+        "0.5 * (built.cos * d_sin + built.sin * d_cos)",
         ["tests/test_manual.py"],
     ),
     (
@@ -439,8 +439,8 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "array model attenuator full angle",
         "fast/mesh_model.py",
-        "atten = np.cos(phases[n_mzi:] / 2)",
-        "atten = np.cos(phases[n_mzi:])",
+        "atten = np.cos(phases[self.n_mzi :] / 2)",
+        "atten = np.cos(phases[self.n_mzi :])",
         ["tests/test_manual.py"],
     ),
     (
@@ -627,8 +627,8 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
     (
         "read noise std without the gain",
         "calibration/spgd.py",
-        "result.read_noise_std = (abs(result.gain) * spread).tolist()",
-        "result.read_noise_std = spread.tolist()",
+        "read_noise_std=None if spread is None else (abs(g) * spread).tolist(),",
+        "read_noise_std=None if spread is None else spread.tolist(),",
         ["tests/test_calibration.py::test_equivalent_averages_its_reads_to_cut_the_twins_noise"],
     ),
     # --- calibration/meter.py ---------------------------------------------------------------------------
