@@ -208,8 +208,9 @@ def make_tuner(sweep: Sweep, args: argparse.Namespace):
 
 def results_only(sweep: Sweep, args: argparse.Namespace) -> dict[str, Any]:
     """The table and plots of the trials Ray has stored so far (no Ray started)."""
-    from sb3_photonic_snn.cli.sweep_results import stored_trials, write_results
+    from sb3_photonic_snn.cli.sweep_results import included_trials, stored_trials, write_results
 
+    extra = included_trials(sweep, args.include)
     stored = Path(args.storage) / sweep.name
     trials, failed, span = [], 0, 0.0
     if any(stored.glob("experiment_state-*.json")):
@@ -218,19 +219,18 @@ def results_only(sweep: Sweep, args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"no stored sweep in {stored}: run the sweep first (or give its --storage)")
     out = writable_folder(args.out or stored)
     label = "stored results so far; first trial's start to last trial's end"
-    trials, failed, span, label = _with_included(sweep, args, trials, failed, span, label)
+    trials, failed, span, label = _with_included(sweep, extra, args.include, trials, failed, span, label)
     return write_results(sweep, trials, failed, span, out, wall_label=label)
 
 
-def _with_included(sweep, args, trials, failed, wall, label) -> tuple:
-    """The trials, failures, wall time and its label for ``write_results``, the ``--include`` trials
-    added."""
-    from sb3_photonic_snn.cli.sweep_results import included_trials, merged
+def _with_included(sweep, extra, files, trials, failed, wall, label) -> tuple:
+    """The trials, failures, wall time and its label for ``write_results``, with ``extra`` (the runs
+    read from the ``--include`` ``files``) added."""
+    from sb3_photonic_snn.cli.sweep_results import merged
 
-    if not args.include:
+    if not files:
         return trials, failed, wall, label
-    extra, files = included_trials(sweep, args.include), ", ".join(args.include)
-    head = f"{len(extra)} of them from --include {files}; "
+    head = f"{len(extra)} of them from --include {', '.join(files)}; "
     if trials:
         return merged(sweep, trials, extra), failed, wall, head + f"the others: {label}"
     walls = sum(float(t.get("wall_s", 0.0)) for t in extra)  # no sweep of its own: the trials' own walls
@@ -245,7 +245,7 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
 
     from sb3_photonic_snn.cli.sweep_results import included_trials, write_results
 
-    included_trials(sweep, args.include)  # a bad --include fails now, not after the sweep
+    extra = included_trials(sweep, args.include)  # read now: a bad --include fails before the sweep
     out = writable_folder(args.out or Path(args.storage) / sweep.name)
     writable_folder(args.log_folder)
     # Ray starts its workers at niceness 15, so trials beside other work on the same machine get only
@@ -265,7 +265,9 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
         ray.shutdown()
     trials = [{**r.config, **r.metrics} for r in grid if r.error is None and "final_reward" in r.metrics]
     failed = sum(1 for r in grid if r.error is not None)
-    trials, failed, wall, label = _with_included(sweep, args, trials, failed, wall, "sweep wall time")
+    trials, failed, wall, label = _with_included(
+        sweep, extra, args.include, trials, failed, wall, "sweep wall time"
+    )
     return write_results(sweep, trials, failed, wall, out, wall_label=label)
 
 
