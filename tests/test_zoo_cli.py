@@ -140,30 +140,52 @@ def test_a_two_trial_optuna_study_samples_the_spiking_and_chip_settings(tmp_path
     assert entry["policy_kwargs"]["time_steps"] == trials[0].params["time_steps"]
     assert entry["batch_size"] == 2 ** trials[0].params["batch_size_pow"]
     assert entry["gamma"] == pytest.approx(1 - trials[0].params["one_minus_gamma"])
+    algo = tmp_path / "photonic_snn_td3"  # the zoo's report; no run folder holding only a monitor file
+    assert sorted(p.suffix for p in algo.iterdir()) == [".csv", ".pkl"]
 
 
-def test_enjoy_records_a_one_second_video(tmp_path):
-    model = PhotonicSNNTD3("SpikingMlpPolicy", "HalfCheetah-v4", seed=0)
-    model.save(tmp_path / "agent.zip")
+def _cheetah_pixels(frame: np.ndarray) -> int:
+    """Pixels of the cheetah's tan body (red well above blue); the floor is grey-green and black."""
+    rgb = frame.astype(int)
+    return int(((rgb[..., 0] - rgb[..., 2] > 60) & (rgb[..., 0] > 120)).sum())
+
+
+def test_enjoy_records_two_seconds_that_follow_the_running_cheetah(tmp_path):
+    agent = Path(__file__).parents[1] / "zoo/photonic_snn_td3/HalfCheetah-v4_paper/seed_0/HalfCheetah-v4.zip"
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    argv = [
-        "--env",
-        "HalfCheetah-v4",
-        "--model",
-        str(tmp_path / "agent.zip"),
-        "--record",
-        str(tmp_path / "v"),
-    ]
+    argv = ["--env", "HalfCheetah-v4", "--model", str(agent), "--record", str(tmp_path / "v")]
     done = subprocess.run(
-        [sys.executable, "-m", "sb3_photonic_snn.enjoy", *argv, "--video-length", "20"],
+        [sys.executable, "-m", "sb3_photonic_snn.enjoy", *argv, "--video-length", "40"],
         capture_output=True, text=True, timeout=300, env=env,
     )  # fmt: skip
     assert done.returncode == 0, done.stderr[-2000:]
     (video,) = (tmp_path / "v").glob("*.mp4")
     import imageio_ffmpeg
 
-    frames = sum(1 for _ in imageio_ffmpeg.read_frames(str(video))) - 1  # the first item is metadata
-    assert frames >= 20  # 20 steps at HalfCheetah's 20 frames per second: one second
+    reader = imageio_ffmpeg.read_frames(str(video))
+    size = next(reader)["size"]  # the first item is metadata
+    frames = [np.frombuffer(f, np.uint8).reshape(size[1], size[0], 3) for f in reader]
+    assert len(frames) >= 40  # 40 steps at HalfCheetah's 20 frames per second: two seconds
+    # The agent runs about 4 m/s: gymnasium's fixed free camera loses it after about 1.5 s (0 such
+    # pixels from frame 40 on, measured); the model's tracking camera keeps it in the picture.
+    assert _cheetah_pixels(frames[0]) > 1000
+    assert _cheetah_pixels(frames[-1]) > 1000
+
+
+def test_enjoy_keeps_a_named_camera_and_the_runs_env_kwargs(tmp_path):
+    from sb3_photonic_snn.cli.enjoy import env_kwargs, parse_args
+
+    run = tmp_path / "run"
+    (run / "Pendulum-v1").mkdir(parents=True)
+    (run / "Pendulum-v1" / "args.yml").write_text(yaml.safe_dump({"env_kwargs": {"g": 9.0}}))
+    args = parse_args(["--env", "Pendulum-v1", "--no-render", "--env-kwargs", "g:5.0"])
+    assert env_kwargs(args, run) == {"g": 5.0}
+    args = parse_args(["--env", "Pendulum-v1", "--record", str(tmp_path)])
+    assert env_kwargs(args, run) == {"g": 9.0, "render_mode": "rgb_array"}  # no MuJoCo model, no camera
+    args = parse_args(["--env", "HalfCheetah-v4", "--record", str(tmp_path)])
+    assert env_kwargs(args, run / "none")["camera_name"] == "track"
+    args = parse_args(["--env", "HalfCheetah-v4", "--record", str(tmp_path), "--env-kwargs", "camera_id:-1"])
+    assert env_kwargs(args, run / "none") == {"camera_id": -1, "render_mode": "rgb_array"}
 
 
 def test_enjoy_finds_the_model_the_zoo_flags_name(tmp_path):

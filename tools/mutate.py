@@ -942,6 +942,13 @@ MUTATIONS: list[tuple[str, str, str, str, list[str]]] = [
         "return agent",
         ["tests/test_cli.py::test_figure_curves_follow_a_resumed_run_back_to_its_checkpoint"],
     ),
+    (
+        "enjoy records from gymnasium's fixed camera",
+        "cli/enjoy.py",
+        'return {"camera_name": "track"}',
+        "return {}",
+        ["tests/test_zoo_cli.py::test_enjoy_records_two_seconds_that_follow_the_running_cheetah"],
+    ),
 ]
 
 

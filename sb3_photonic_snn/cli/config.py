@@ -132,6 +132,20 @@ def parse_value(text: str) -> Any:
     return _literal(tree.body, text)
 
 
+def parse_kwargs(items: list[str] | None, flag: str) -> dict[str, Any] | None:
+    """``key:value ...`` to a dict, each value read by our literal parser (the zoo's ``StoreDict``
+    ``eval``s them)."""
+    if items is None:
+        return None
+    out = {}
+    for item in items:
+        key, sep, raw = item.partition(":")
+        if not sep or not key:
+            raise ConfigError(f"{flag}: expected key:value, got {item!r}")
+        out[key] = parse_value(raw)
+    return out
+
+
 def parse_dict_string(key: str, value: Any) -> Any:
     """A ``dict(...)`` string of one of the ``DICT_KEYS`` to its dict (``normalize`` may also be a bool)."""
     if isinstance(value, str):

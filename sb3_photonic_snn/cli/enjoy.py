@@ -6,7 +6,9 @@
 The env comes from the zoo's ``create_test_env`` (wrappers, saved ``VecNormalize`` statistics), the video
 from SB3's ``VecVideoRecorder`` (what the zoo's ``record_video`` uses).  The run's ``config.yml`` is read
 with our safe parser: the zoo's enjoy reads it with ``yaml.UnsafeLoader`` and ``eval``s ``normalize``.
-Headless machines render MuJoCo with ``MUJOCO_GL=egl`` (or ``osmesa``).
+Headless machines render MuJoCo with ``MUJOCO_GL=egl`` (or ``osmesa``).  Gymnasium's HalfCheetah and
+Ant look from a fixed free camera, so the agent runs out of the picture within two seconds; where the
+env's model has a ``track`` camera and no camera is named, the picture comes from that one.
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ import numpy as np
 import yaml
 
 from sb3_photonic_snn.cli.common import run_cli, run_file
-from sb3_photonic_snn.cli.config import ConfigError, parse_dict_strings
+from sb3_photonic_snn.cli.config import ConfigError, parse_dict_strings, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, register
 
 
@@ -39,6 +41,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add("--no-render", action="store_true", help="play without a window (prints the returns)")
     add("--record", default=None, metavar="FOLDER", help="record an mp4 into FOLDER instead of a window")
     add("--video-length", type=int, default=200, help="steps to record")
+    add("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="env constructor arguments (over the run's)")
     return p.parse_args(argv)
 
 
@@ -74,16 +77,47 @@ def _hyperparams(run: Path) -> dict[str, Any]:
     )
 
 
+def env_kwargs(args: argparse.Namespace, run: Path) -> dict[str, Any]:
+    """The run's ``--env-kwargs`` (its ``args.yml``), then this command's, then the render mode and,
+    where the model has one and nothing else is named, its tracking camera."""
+    saved = run_file(run, "args.yml")
+    recorded = (yaml.safe_load(saved.read_text()) or {}) if saved.is_file() else {}
+    kwargs = dict(recorded.get("env_kwargs") or {})
+    kwargs |= parse_kwargs(args.env_kwargs, "--env-kwargs") or {}
+    mode = "rgb_array" if args.record else (None if args.no_render else "human")
+    if mode is None:
+        return kwargs
+    camera = {} if {"camera_id", "camera_name"} & kwargs.keys() else tracking_camera(args.env, kwargs)
+    return kwargs | {"render_mode": mode} | camera
+
+
+def tracking_camera(env_id: str, kwargs: dict[str, Any]) -> dict[str, str]:
+    """``{"camera_name": "track"}`` for a MuJoCo env whose model has a camera of that name, else ``{}``."""
+    import gymnasium as gym
+
+    env = gym.make(env_id, **kwargs)
+    try:
+        model = getattr(env.unwrapped, "model", None)
+        if model is None or not hasattr(model, "camera"):
+            return {}
+        try:
+            model.camera("track")
+        except KeyError:
+            return {}
+        return {"camera_name": "track"}
+    finally:
+        env.close()
+
+
 def make_env(args: argparse.Namespace, run: Path):
     from rl_zoo3.utils import create_test_env
     from stable_baselines3.common.vec_env import VecVideoRecorder
 
     hyperparams = {k: v for k, v in _hyperparams(run).items() if v is not None}
     stats = run_file(run, "config.yml").parent
-    mode = "rgb_array" if args.record else (None if args.no_render else "human")
-    env_kwargs = {"render_mode": mode} if mode else {}
+    kwargs = env_kwargs(args, run)
     env = create_test_env(
-        args.env, 1, str(stats), args.seed, None, mode is not None, hyperparams, env_kwargs
+        args.env, 1, str(stats), args.seed, None, "render_mode" in kwargs, hyperparams, kwargs
     )  # fmt: skip
     if args.record:
         Path(args.record).mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ import argparse
 import itertools
 import re
 import shlex
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -182,9 +183,17 @@ class PhotonicExperimentManager(ExperimentManager):
             results = super().setup_experiment()
         except TypeError as err:  # an unknown policy_kwargs key reaches a constructor
             raise ConfigError(f"bad policy_kwargs or hyperparameter: {err}") from err
-        if results is not None and self.pipeline == "hybrid":
+        if results is None:  # --optimize: the trials log elsewhere; the run folder only got a monitor file
+            self._drop_unused_run_folder()
+        elif self.pipeline == "hybrid":
             self._add_hybrid(results[0])
         return results
+
+    def _drop_unused_run_folder(self) -> None:
+        run = Path(self.save_path)
+        files = [p for p in run.rglob("*") if p.is_file()]
+        if all(p.name.endswith("monitor.csv") for p in files):
+            shutil.rmtree(run)
 
     def _add_hybrid(self, model: PhotonicSNNTD3) -> None:
         pretrain, finetune = self.split

@@ -21,25 +21,11 @@ import numpy as np
 import torch as th
 
 from sb3_photonic_snn.cli.common import check_env_id, run_cli
-from sb3_photonic_snn.cli.config import ConfigError, parse_value
+from sb3_photonic_snn.cli.config import ConfigError, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, PhotonicExperimentManager, next_run_dir, register
 from sb3_photonic_snn.cli.summary import summarize
 
 __all__ = ["main", "next_run_dir", "parse_args", "run"]
-
-
-def parse_kwargs(items: list[str] | None, flag: str) -> dict[str, Any] | None:
-    """``key:value ...`` to a dict, each value read by our literal parser (the zoo's ``StoreDict``
-    ``eval``s them)."""
-    if items is None:
-        return None
-    out = {}
-    for item in items:
-        key, sep, raw = item.partition(":")
-        if not sep or not key:
-            raise ConfigError(f"{flag}: expected key:value, got {item!r}")
-        out[key] = parse_value(raw)
-    return out
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
