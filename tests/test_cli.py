@@ -97,6 +97,9 @@ def test_train_writes_the_zoo_layout(trained):
     assert list(trained.glob("rl_model_*_steps.zip")) and list(trained.glob("*replay_buffer*.pkl"))
     assert summary["status"] == "complete" and (trained / "Pendulum-v1_pretrained.zip").is_file()
     assert summary["mapping"] == "best" and summary["calibration_cosine"] > 0.9  # aware + characterized
+    hardware = summary["hardware"]  # what "best" meant for this run: the preset under the yaml's own keys
+    assert hardware["hardware_aware"] is True and hardware["read_noise"] is True
+    assert hardware["calibration"] == {"offsets": "characterize", "iterations": 20}  # -params over the preset
     result = json.loads((trained / "calibration" / "result.json").read_text())
     assert result["settings"]["characterization_measurements"] == (8 * 3 + 1 + 36) * 8
     command = (trained / "Pendulum-v1" / "command.txt").read_text()

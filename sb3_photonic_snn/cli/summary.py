@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.cli.experiment import plain
 from sb3_photonic_snn.policies import SpikingTD3Policy
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -34,6 +35,7 @@ def summarize(manager, model) -> dict:
         "fine_tuning": ("with the chip's read noise" if manager.hardware["read_noise"] else "exact")
         if hybrid
         else None,
+        "hardware": plain(manager.hardware) if hybrid else None,  # with its mapping preset filled in
         "steps": int(model.num_timesteps),
         "wall_s": manager.wall_s,
         "run_dir": str(run_dir),
