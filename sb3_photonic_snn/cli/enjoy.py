@@ -68,10 +68,14 @@ def find_model(args: argparse.Namespace) -> Path:
     return path
 
 
+def _recorded(run: Path, name: str) -> dict[str, Any]:
+    """A run's ``config.yml`` or ``args.yml`` as a dict (empty where the run has none)."""
+    path = run_file(run, name)
+    return dict((yaml.safe_load(path.read_text()) or {}) if path.is_file() else {})
+
+
 def _hyperparams(run: Path) -> dict[str, Any]:
-    config = run_file(run, "config.yml")
-    entry = yaml.safe_load(config.read_text()) if config.is_file() else {}
-    entry = parse_dict_strings(dict(entry or {}))
+    entry = parse_dict_strings(_recorded(run, "config.yml"))
     return {"normalize": bool(entry.get("normalize")), "env_wrapper": entry.get("env_wrapper")} | (
         {"frame_stack": entry["frame_stack"]} if entry.get("frame_stack") else {}
     )
@@ -80,9 +84,7 @@ def _hyperparams(run: Path) -> dict[str, Any]:
 def env_kwargs(args: argparse.Namespace, run: Path) -> dict[str, Any]:
     """The run's ``--env-kwargs`` (its ``args.yml``), then this command's, then the render mode and,
     where the model has one and nothing else is named, its tracking camera."""
-    saved = run_file(run, "args.yml")
-    recorded = (yaml.safe_load(saved.read_text()) or {}) if saved.is_file() else {}
-    kwargs = dict(recorded.get("env_kwargs") or {})
+    kwargs = dict(_recorded(run, "args.yml").get("env_kwargs") or {})
     kwargs |= parse_kwargs(args.env_kwargs, "--env-kwargs") or {}
     mode = "rgb_array" if args.record else (None if args.no_render else "human")
     if mode is None:
