@@ -56,16 +56,15 @@ Pendulum-v1:
     mapping: best  # or paper; see docs/cli.md
     read_noise: false  # exact fine-tuning: what the HalfCheetah-v4 agents in zoo/ were measured with
 
-# best: the same chip-side actor, a 128x128 critic (never on the chip), 400k + 100k steps; chosen over
-# 256x256 by measurement (zoo/README.md): better at equal steps to 75k, and 1.7x the steps per second.
+# best: the same chip-side actor, a 64x64 critic (never on the chip), 900k + 100k steps; the highest
+# hybrid reward measured (zoo/README.md: against a 128x128 critic at 500k steps and the paper preset).
 "HalfCheetah-v4:best": &best
   <<: *mujoco
-  n_timesteps: 500000
   policy_kwargs:
     time_steps: 4
     net_arch:
       pi: [16, 16]
-      qf: [128, 128]
+      qf: [64, 64]
   hardware:
     topology: paper
     preset: typical

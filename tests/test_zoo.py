@@ -37,3 +37,34 @@ def test_zoo_agent_reproduces_its_stored_actions(reference):
     with model.software_path():
         software = model.predict(stored["states"], deterministic=True)[0]
     np.testing.assert_allclose(software, stored["software_actions"], **exact)
+
+
+def _preset_agents():
+    """Agent folders named ENV_PRESET whose preset is an entry ``ENV:PRESET`` of our yaml."""
+    from sb3_photonic_snn.cli.config import read_yaml
+
+    entries = read_yaml(ZOO.parent / "hyperparams" / "photonic_snn_td3.yml", "test")
+    pairs = []
+    for folder in sorted(ZOO.glob("photonic_snn_td3/*_*/seed_*")):
+        name = ":".join(folder.parent.name.rsplit("_", 1))
+        if name in entries:
+            pairs.append((folder, entries[name]))
+    return pairs
+
+
+@pytest.mark.parametrize("pair", _preset_agents(), ids=lambda p: str(p[0].relative_to(ZOO)))
+def test_a_named_preset_trains_what_its_zoo_agents_ran(pair):
+    """``--preset best`` (or ``paper``) must still be the run that made the shipped agents of that name:
+    same hyperparameters and hardware block, and as many steps in all."""
+    import yaml
+
+    folder, entry = pair
+    config = yaml.safe_load((folder / "config.yml").read_text())
+    config["hardware"].setdefault("read_noise", False)  # runs from before the key fine-tuned exactly
+    steps = yaml.safe_load((folder / "args.yml").read_text())["n_timesteps"]
+    ran = int(steps) if steps > 0 else int(config["n_timesteps"])
+    assert ran == int(entry["n_timesteps"]) and ran >= 1_000_000  # both HalfCheetah presets: 1M in all
+    drop = ("n_timesteps",)
+    assert {k: v for k, v in config.items() if k not in drop} == {
+        k: v for k, v in entry.items() if k not in drop
+    }

@@ -5,10 +5,10 @@ gradient_steps: 1
 hardware:
   chip_seed: 0
   finetune_steps: 100000
-  map_step: 400000
   mapping: best
   mode: static
   preset: typical
+  read_noise: false
   topology: paper
 learning_rate: 0.001
 learning_starts: 10000
@@ -22,7 +22,7 @@ policy_kwargs:
     - 16
     - 16
     qf:
-    - 128
-    - 128
+    - 64
+    - 64
   time_steps: 4
 train_freq: 1

@@ -1,0 +1,28 @@
+batch_size: 256
+buffer_size: 1000000
+gamma: 0.99
+gradient_steps: 1
+hardware:
+  chip_seed: 0
+  finetune_steps: 100000
+  map_step: 400000
+  mapping: best
+  mode: static
+  preset: typical
+  topology: paper
+learning_rate: 0.001
+learning_starts: 10000
+n_timesteps: 500000
+noise_std: 0.1
+noise_type: normal
+policy: SpikingMlpPolicy
+policy_kwargs:
+  net_arch:
+    pi:
+    - 16
+    - 16
+    qf:
+    - 128
+    - 128
+  time_steps: 4
+train_freq: 1
