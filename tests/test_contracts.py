@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -176,9 +175,9 @@ def test_config_defaults_and_domains():
     # and so do the HalfCheetah-v4 presets (their zoo agents were measured with exact fine-tuning)
     assert resolve_hardware({})["read_noise"] is True
     assert resolve_hardware({"mapping": "paper"})["read_noise"] is False
-    from sb3_photonic_snn.cli.config import read_yaml
+    from sb3_photonic_snn.cli.config import DEFAULT_YAML, read_yaml
 
-    entries = read_yaml(Path(__file__).resolve().parents[1] / "hyperparams" / "photonic_snn_td3.yml", "test")
+    entries = read_yaml(DEFAULT_YAML, "test")
     assert resolve_hardware(entries["Pendulum-v1"]["hardware"])["read_noise"] is True
     for name in ("HalfCheetah-v4:paper", "HalfCheetah-v4:best", "HalfCheetah-v4"):
         assert resolve_hardware(entries[name]["hardware"])["read_noise"] is False

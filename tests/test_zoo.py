@@ -41,9 +41,9 @@ def test_zoo_agent_reproduces_its_stored_actions(reference):
 
 def _preset_agents():
     """Agent folders named ENV_PRESET whose preset is an entry ``ENV:PRESET`` of our yaml."""
-    from sb3_photonic_snn.cli.config import read_yaml
+    from sb3_photonic_snn.cli.config import DEFAULT_YAML, read_yaml
 
-    entries = read_yaml(ZOO.parent / "hyperparams" / "photonic_snn_td3.yml", "test")
+    entries = read_yaml(DEFAULT_YAML, "test")
     pairs = []
     for folder in sorted(ZOO.glob("photonic_snn_td3/*_*/seed_*")):
         name = ":".join(folder.parent.name.rsplit("_", 1))
