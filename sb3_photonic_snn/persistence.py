@@ -115,6 +115,13 @@ def read(path: pathlib.Path) -> tuple[dict[str, Any], dict[str, np.ndarray]] | N
     return state, arrays
 
 
+def is_mapped(path: pathlib.Path) -> bool:
+    """Whether the model file at ``path`` was saved with its MZI layer mapped and installed on a chip
+    (a calibration and a static or live mode), as a checkpoint of the fine-tuning stage is."""
+    found = read(path)
+    return found is not None and "calibration" in found[0] and found[0].get("mode") in ("static", "live")
+
+
 def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """The chip state of ``model`` as JSON plus arrays: its calibration, its backend's description and,
     when ``layer`` (the installed hardware module) is given, the mode and a phase layer's parameters."""

@@ -2,6 +2,7 @@
 
 import json
 import shlex
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -138,6 +139,26 @@ def test_continue_training_from_checkpoint(trained, tmp_path):
     assert f"with its replay buffer rl_model_replay_buffer_{steps}_steps.pkl" in done.stdout
     summary = json.loads(next(tmp_path.glob("photonic_snn_td3/*/summary.json")).read_text())
     assert summary["steps"] == int(steps) + 300  # the step count goes on (the zoo restarts it)
+
+
+def test_hybrid_resume_after_the_mapping_fine_tunes_on_without_mapping_again(trained, tmp_path):
+    ckpt = trained / "rl_model_500_steps.zip"  # saved on the chip: the fixture mapped at step 400
+    args = ["--env", "Pendulum-v1", "--pipeline", "hybrid", "-i", str(ckpt), "-f", str(tmp_path)]
+    done = run("train", *args, "-n", "300", *TINY[2:])  # 300 < finetune_steps: fine-tuning only
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "is already on the chip (mapped at step 400): 300 more steps of fine-tuning" in done.stdout
+    resumed = next(tmp_path.glob("photonic_snn_td3/Pendulum-v1_*"))
+    first, summary = (json.loads((d / "summary.json").read_text()) for d in (trained, resumed))
+    assert summary["steps"] == 800 and summary["mapped_at_step"] == 400
+    for stage in ("software_before_mapping", "chip_right_after_mapping"):  # the first run's record
+        assert summary["rewards"][stage] == first["rewards"][stage]
+    voltages = [(d / "calibration" / "voltages.csv").read_text() for d in (trained, resumed)]
+    assert voltages[0] == voltages[1]  # the calibration of step 400, not a new one
+    assert (resumed / "hybrid_stages.json").read_text() == (trained / "hybrid_stages.json").read_text()
+    (tmp_path / "alone").mkdir()
+    lone = Path(shutil.copy(ckpt, tmp_path / "alone"))  # without its run folder's record
+    done = run("train", *args[:5], str(lone), "-f", str(tmp_path / "alone"), "-n", "300", *TINY[2:])
+    assert done.returncode == 2 and "has no hybrid_stages.json" in done.stderr
 
 
 def test_evaluate_report(trained, tmp_path):

@@ -43,7 +43,14 @@ from sb3_photonic_snn.cli.config import (
     load_hyperparams,
     resolve_hardware,
 )
-from sb3_photonic_snn.cli.hybrid import HybridPipelineCallback, make_chip, probe_states, split_steps
+from sb3_photonic_snn.cli.hybrid import (
+    HybridPipelineCallback,
+    make_chip,
+    probe_states,
+    save_stages,
+    split_steps,
+    stages_of_mapped_checkpoint,
+)
 from sb3_photonic_snn.cli.optimize import convert_photonic_params, sample_photonic_params, trial_model
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -72,6 +79,7 @@ class PhotonicExperimentManager(ExperimentManager):
         self.pipeline, self.preset, self.overrides = pipeline, preset, list(args.hyperparams or [])
         self.hardware: dict[str, Any] = {}
         self.hybrid_callback: HybridPipelineCallback | None = None
+        self.resumed_stages: dict[str, Any] | None = None  # -i on a checkpoint already on the chip
         self.split = (0, 0)
         self.states = None
         self.wall_s = 0.0
@@ -128,8 +136,10 @@ class PhotonicExperimentManager(ExperimentManager):
             raise ConfigError(f"{wrapping} cannot be used with --pipeline hybrid: the hardware metrics "
                               "and the mapping are measured on the env's own observations")  # fmt: skip
         processed = super()._preprocess_hyperparams(hyperparams)
-        if self.pipeline == "hybrid":
-            self.split = split_steps(self.n_timesteps, self.hardware)  # before any folder is made
+        if self.pipeline == "hybrid":  # before any folder is made
+            self.resumed_stages = stages_of_mapped_checkpoint(self.trained_agent)
+            on_chip = self.resumed_stages is not None
+            self.split = (0, self.n_timesteps) if on_chip else split_steps(self.n_timesteps, self.hardware)
         return processed
 
     # --- files: yaml-safe, command shell-quoted ---
@@ -195,8 +205,23 @@ class PhotonicExperimentManager(ExperimentManager):
         if all(p.name.endswith("monitor.csv") for p in files):
             shutil.rmtree(run)
 
+    @property
+    def hybrid_stages(self) -> dict[str, Any] | None:
+        """What the summary reports of the mapping: this run's, or that of the run it continues."""
+        if self.resumed_stages is not None:
+            return self.resumed_stages
+        return self.hybrid_callback.stages if self.hybrid_callback is not None else None
+
     def _add_hybrid(self, model: PhotonicSNNTD3) -> None:
         pretrain, finetune = self.split
+        if self.resumed_stages is not None:
+            at = self.resumed_stages["mapped_at_step"]
+            print(f"hybrid pipeline: {self.trained_agent} is already on the chip (mapped at step {at}): "
+                  f"{finetune} more steps of fine-tuning")  # fmt: skip
+            model.train_with_read_noise = bool(self.hardware.get("read_noise", False))
+            model.threshold_margin = float(self.hardware.get("margin", 0.0))
+            save_stages(self.resumed_stages, Path(self.save_path))  # a later -i on this run finds it
+            return
         print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")
         self.hybrid_callback = HybridPipelineCallback(
             make_chip(model, self.hardware),

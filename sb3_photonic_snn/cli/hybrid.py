@@ -2,17 +2,21 @@
 simulated chip at the split step (an SB3 callback), fine-tune with it there.
 
 ``-n`` (or the yaml's ``n_timesteps``) counts every step; ``hardware.finetune_steps`` of them run with
-the layer on the chip, the rest before.
+the layer on the chip, the rest before.  The mapping's record (the stages the summary reports) is
+written to ``hybrid_stages.json`` in the run folder, so that ``-i`` on a checkpoint taken after the
+mapping goes on fine-tuning on the chip instead of mapping again.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from sb3_photonic_snn import persistence
 from sb3_photonic_snn.callbacks import MZIMappingCallback
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.photonics import SimulatedChip
@@ -39,6 +43,37 @@ def split_steps(total: int, hw: dict[str, Any]) -> tuple[int, int]:
             "(-n counts pretraining and fine-tuning together)"
         )
     return total - finetune, finetune
+
+
+STAGES_FILE = "hybrid_stages.json"
+
+
+def save_stages(stages: dict[str, Any], run_dir: Path) -> None:
+    """The mapping's record (``HybridPipelineCallback.stages``) as JSON in ``run_dir``."""
+    data = {**stages, "pre_mapping_actions": np.asarray(stages["pre_mapping_actions"]).tolist()}
+    (run_dir / STAGES_FILE).write_text(json.dumps(data))
+
+
+def stages_of_mapped_checkpoint(path: str) -> dict[str, Any] | None:
+    """The mapping's record of the run that saved ``path``, when that model is already on the chip
+    (a checkpoint of the fine-tuning stage); None for any other model, or no ``path``."""
+    if not path:
+        return None
+    try:
+        mapped = persistence.is_mapped(Path(path))
+    except (ValueError, *persistence.FILE_ERRORS):
+        return None  # not readable: the load that follows names the problem
+    if not mapped:
+        return None
+    record = Path(path).parent / STAGES_FILE
+    if not record.is_file():
+        raise ConfigError(
+            f"{path} is already on the chip, but its run folder has no {STAGES_FILE} (the mapping's "
+            "record, written when the pipeline maps): continue it with --pipeline software"
+        )
+    data = json.loads(record.read_text())
+    data["pre_mapping_actions"] = np.asarray(data["pre_mapping_actions"], dtype=np.float32)
+    return data
 
 
 def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> SimulatedChip:
@@ -93,6 +128,7 @@ class HybridPipelineCallback(MZIMappingCallback):
             print(f"mapped the MZI layer: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
         self.stages["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
         self.stages["mapped_at_step"] = model.num_timesteps
+        save_stages(self.stages, self.pretrained_path.parent)
         self.logger.dump(model.num_timesteps)  # the calibration's figures, at the step of the mapping
 
 

@@ -24,7 +24,8 @@ def summarize(manager, model) -> dict:
     from sb3_photonic_snn.cli.figures import training_curve
     from sb3_photonic_snn.evaluation import deviation_stats, episode_rewards, hardware_vs_twin
 
-    args, run_dir, hybrid = manager.args, Path(manager.save_path), manager.hybrid_callback
+    args, run_dir, hybrid = manager.args, Path(manager.save_path), manager.pipeline == "hybrid"
+    stages = manager.hybrid_stages
     n, seed = max(args.eval_episodes, 1), args.seed + 3000
     summary: dict[str, Any] = {
         "status": "complete",
@@ -43,12 +44,11 @@ def summarize(manager, model) -> dict:
     }
     if getattr(model, "calibration", None) is not None:
         summary.update(_calibration_files(model, args, run_dir))
-    if hybrid is None or model.hardware_mode is None:
+    if not stages or model.hardware_mode is None:
         spiking = isinstance(model.policy, SpikingTD3Policy)
         with model.software_path() if spiking else contextlib.nullcontext():
             summary["software_reward"] = episode_rewards(model, manager.summary_env(model), n, seed)
     else:
-        stages = hybrid.stages
         summary["mapped_at_step"] = stages["mapped_at_step"]
         summary["hardware_vs_twin"] = hardware_vs_twin(model, manager.states)  # the paper's metric
         twin = model.predict(manager.states, deterministic=True)[0]
