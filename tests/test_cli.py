@@ -161,6 +161,21 @@ def test_hybrid_resume_after_the_mapping_fine_tunes_on_without_mapping_again(tra
     assert done.returncode == 2 and "has no hybrid_stages.json" in done.stderr
 
 
+def test_hybrid_resume_from_the_mapping_step_maps_at_the_start(trained, tmp_path):
+    pretrained = trained / "Pendulum-v1_pretrained.zip"  # saved in software at step 400, then mapped
+    args = ["--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path), "-n", "200", *TINY[2:]]
+    fresh = run("train", *args)  # -n equal to finetune_steps leaves nothing to pre-train
+    assert fresh.returncode == 2 and "must be below the run's 200 steps" in fresh.stderr
+    done = run("train", *args, "-i", str(pretrained))  # a resume may spend every step on the chip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "hybrid pipeline: 0 steps in software, then the chip for the last 200" in done.stdout
+    resumed = next(tmp_path.glob("photonic_snn_td3/Pendulum-v1_*"))
+    summary = json.loads((resumed / "summary.json").read_text())
+    assert summary["steps"] == 600 and summary["mapped_at_step"] == 400
+    stages = json.loads((resumed / "hybrid_stages.json").read_text())
+    assert stages["mapped_at_step"] == 400 and (resumed / "calibration" / "voltages.csv").is_file()
+
+
 def test_evaluate_report(trained, tmp_path):
     out = tmp_path / "report"
     done = run(

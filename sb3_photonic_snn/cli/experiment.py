@@ -138,8 +138,10 @@ class PhotonicExperimentManager(ExperimentManager):
         processed = super()._preprocess_hyperparams(hyperparams)
         if self.pipeline == "hybrid":  # before any folder is made
             self.resumed_stages = stages_of_mapped_checkpoint(self.trained_agent)
-            on_chip = self.resumed_stages is not None
-            self.split = (0, self.n_timesteps) if on_chip else split_steps(self.n_timesteps, self.hardware)
+            if self.resumed_stages is not None:  # already on the chip: fine-tuning only
+                self.split = (0, self.n_timesteps)
+            else:
+                self.split = split_steps(self.n_timesteps, self.hardware, bool(self.trained_agent))
         return processed
 
     # --- files: yaml-safe, command shell-quoted ---

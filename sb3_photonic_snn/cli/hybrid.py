@@ -23,9 +23,10 @@ from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
-def split_steps(total: int, hw: dict[str, Any]) -> tuple[int, int]:
+def split_steps(total: int, hw: dict[str, Any], resumed: bool = False) -> tuple[int, int]:
     """``(pretraining, fine-tuning)`` steps of a hybrid run of ``total`` steps.  Fine-tuning takes
-    ``hardware.finetune_steps``; without it, every step after ``hardware.map_step``."""
+    ``hardware.finetune_steps``; without it, every step after ``hardware.map_step``.  A ``resumed``
+    run (``-i``) may spend all of them on the chip: it maps its pre-trained model at the start."""
     if "finetune_steps" in hw:
         finetune = int(hw["finetune_steps"])
         if "map_step" in hw and int(hw["map_step"]) + finetune != total:
@@ -37,9 +38,10 @@ def split_steps(total: int, hw: dict[str, Any]) -> tuple[int, int]:
         finetune = total - int(hw["map_step"])
     else:
         raise ConfigError("--pipeline hybrid needs hardware.finetune_steps (the steps on the chip)")
-    if not 0 <= finetune < total:
+    if not 0 <= finetune <= total or (finetune == total and not resumed):
+        limit = "at most" if resumed else "below"
         raise ConfigError(
-            f"hardware.finetune_steps ({finetune}) must be below the run's {total} steps "
+            f"hardware.finetune_steps ({finetune}) must be {limit} the run's {total} steps "
             "(-n counts pretraining and fine-tuning together)"
         )
     return total - finetune, finetune
