@@ -11,6 +11,10 @@ import numpy as np
 import pytest
 import yaml
 
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.cli.common import run_file
+from sb3_photonic_snn.cli.figures import episodes
+
 TINY = [
     "-n",
     "600",
@@ -155,6 +159,9 @@ def test_hybrid_resume_after_the_mapping_fine_tunes_on_without_mapping_again(tra
     voltages = [(d / "calibration" / "voltages.csv").read_text() for d in (trained, resumed)]
     assert voltages[0] == voltages[1]  # the calibration of step 400, not a new one
     assert (resumed / "hybrid_stages.json").read_text() == (trained / "hybrid_stages.json").read_text()
+    # the change since the mapping is measured on the states of the first run (--seed 3), not this one's
+    assert yaml.safe_load(run_file(resumed, "args.yml").read_text())["seed"] == 0
+    assert summary["probe_seed"] == first["probe_seed"] == 3
     (tmp_path / "alone").mkdir()
     lone = Path(shutil.copy(ckpt, tmp_path / "alone"))  # without its run folder's record
     done = run("train", *args[:5], str(lone), "-f", str(tmp_path / "alone"), "-n", "300", *TINY[2:])
@@ -174,6 +181,8 @@ def test_hybrid_resume_from_the_mapping_step_maps_at_the_start(trained, tmp_path
     assert summary["steps"] == 600 and summary["mapped_at_step"] == 400
     stages = json.loads((resumed / "hybrid_stages.json").read_text())
     assert stages["mapped_at_step"] == 400 and (resumed / "calibration" / "voltages.csv").is_file()
+    assert "empty replay buffer (Pendulum-v1_pretrained_replay_buffer.pkl not found)" in done.stdout
+    assert episodes(resumed)[0].tolist() == [200, 400, 600]  # the first run up to its mapping, then this one
 
 
 def test_evaluate_report(trained, tmp_path):
@@ -221,8 +230,6 @@ def test_evaluate_report(trained, tmp_path):
 
 
 def test_evaluate_plain_saved_model(tmp_path):
-    from sb3_photonic_snn import PhotonicSNNTD3
-
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0)
     model.save(tmp_path / "plain.zip")
     done = run(
@@ -315,7 +322,7 @@ def _monitor(folder, rows):
 
 
 def test_figure_curves_follow_a_resumed_run_back_to_its_checkpoint(tmp_path):
-    from sb3_photonic_snn.cli.figures import episodes, moving_average
+    from sb3_photonic_snn.cli.figures import moving_average
 
     first, second = tmp_path / "ENV_1", tmp_path / "ENV_2"
     _monitor(first, [(-5, 200), (-4, 200), (-3, 200)])  # episodes end at 200, 400, 600

@@ -81,7 +81,7 @@ class PhotonicExperimentManager(ExperimentManager):
         self.hybrid_callback: HybridPipelineCallback | None = None
         self.resumed_stages: dict[str, Any] | None = None  # -i on a checkpoint already on the chip
         self.split = (0, 0)
-        self.states = None
+        self.states, self.probe_seed = None, None  # the hardware metrics' fixed states, and their seed
         self.wall_s = 0.0
         self.uuid_str = kwargs.get("uuid_str", "")
         super().__init__(args, hyperparams=None, **kwargs)
@@ -169,8 +169,9 @@ class PhotonicExperimentManager(ExperimentManager):
             self.callbacks.append(
                 CheckpointCallback(every, self.save_path, "rl_model", save_replay_buffer=buffers)
             )
-        if self.photonic:
-            self.states = probe_states(self.env_name.gym_id, self.seed, 200, self.env_kwargs)
+        if self.photonic:  # a run resumed on the chip measures on the states its mapping recorded
+            self.probe_seed = (self.resumed_stages or {}).get("probe_seed", self.seed)
+            self.states = probe_states(self.env_name.gym_id, self.probe_seed, 200, self.env_kwargs)
         if self.eval_freq > 0 and not self.optimize_hyperparameters:
             self.callbacks.append(self._eval_callback())
 
@@ -236,6 +237,7 @@ class PhotonicExperimentManager(ExperimentManager):
             seed=self.seed + 3000,
             verbose=self.verbose,
         )
+        self.hybrid_callback.stages["probe_seed"] = self.probe_seed  # the states of pre_mapping_actions
         self.callbacks.append(self.hybrid_callback)
 
     # --- training: one learn(), steps keep counting on a resume ---
@@ -304,10 +306,13 @@ def next_run_dir(log_folder: str, algo: str, env_id: str, suffix: str = "") -> P
 
 def replay_buffer_for(model_path: Path) -> Path:
     """The replay buffer saved with a model: ``rl_model_replay_buffer_N_steps.pkl`` for the checkpoint
-    ``rl_model_N_steps.zip``, else ``replay_buffer.pkl`` beside the model (the zoo's name)."""
+    ``rl_model_N_steps.zip``, ``ENV_pretrained_replay_buffer.pkl`` for the hybrid pipeline's model at the
+    mapping (which saves none), else ``replay_buffer.pkl`` beside the model (the zoo's name)."""
     m = re.fullmatch(r"(.+)_(\d+)_steps\.zip", model_path.name)
     if m:
         return model_path.with_name(f"{m.group(1)}_replay_buffer_{m.group(2)}_steps.pkl")
+    if model_path.name.endswith("_pretrained.zip"):  # the run's replay_buffer.pkl is from after it
+        return model_path.with_name(model_path.name.removesuffix(".zip") + "_replay_buffer.pkl")
     return model_path.parent / "replay_buffer.pkl"
 
 

@@ -70,8 +70,19 @@ def _chain(run: Path) -> list[tuple[Path, float]]:
         if not agent or not parent.is_dir() or parent.resolve() in seen:
             return chain
         seen.add(parent.resolve())
-        step = re.fullmatch(r".+_(\d+)_steps\.zip", Path(agent).name)
-        chain.insert(0, (parent, float(step.group(1)) if step else np.inf))
+        chain.insert(0, (parent, _last_step(parent, Path(agent).name)))
+
+
+def _last_step(run: Path, model_name: str) -> float:
+    """The last step of ``run`` that a run resumed from its model ``model_name`` continues: the
+    checkpoint's step, the mapping's for the model saved just before it, else all of them."""
+    step = re.fullmatch(r".+_(\d+)_steps\.zip", model_name)
+    if step:
+        return float(step.group(1))
+    summary = run_file(run, "summary.json")
+    if model_name.endswith("_pretrained.zip") and summary.is_file():
+        return float(mapped_at(run, json.loads(summary.read_text())))
+    return np.inf
 
 
 def _resolved(agent: Path, run: Path) -> Path:

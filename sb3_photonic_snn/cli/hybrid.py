@@ -74,7 +74,7 @@ def stages_of_mapped_checkpoint(path: str) -> dict[str, Any] | None:
             "record, written when the pipeline maps): continue it with --pipeline software"
         )
     data = json.loads(record.read_text())
-    data["pre_mapping_actions"] = np.asarray(data["pre_mapping_actions"], dtype=np.float32)
+    data["pre_mapping_actions"] = np.asarray(data["pre_mapping_actions"])
     return data
 
 

@@ -50,6 +50,7 @@ def summarize(manager, model) -> dict:
             summary["software_reward"] = episode_rewards(model, manager.summary_env(model), n, seed)
     else:
         summary["mapped_at_step"] = stages["mapped_at_step"]
+        summary["probe_seed"] = manager.probe_seed  # probe_states(env, seed, 200): the metrics' states
         summary["hardware_vs_twin"] = hardware_vs_twin(model, manager.states)  # the paper's metric
         twin = model.predict(manager.states, deterministic=True)[0]
         summary["change_from_mapping_and_finetuning"] = deviation_stats(
