@@ -13,7 +13,9 @@ import yaml
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli.common import run_file
+from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.figures import episodes
+from sb3_photonic_snn.cli.hybrid import stages_of_mapped_checkpoint
 
 TINY = [
     "-n",
@@ -166,6 +168,9 @@ def test_hybrid_resume_after_the_mapping_fine_tunes_on_without_mapping_again(tra
     lone = Path(shutil.copy(ckpt, tmp_path / "alone"))  # without its run folder's record
     done = run("train", *args[:5], str(lone), "-f", str(tmp_path / "alone"), "-n", "300", *TINY[2:])
     assert done.returncode == 2 and "has no hybrid_stages.json" in done.stderr
+    (tmp_path / "alone" / "hybrid_stages.json").write_text('{"mapped_at_step": 4')  # cut short
+    with pytest.raises(ConfigError, match=r"cannot read .*hybrid_stages\.json"):
+        stages_of_mapped_checkpoint(str(lone))
 
 
 def test_hybrid_resume_from_the_mapping_step_maps_at_the_start(trained, tmp_path):

@@ -63,7 +63,7 @@ def stages_of_mapped_checkpoint(path: str) -> dict[str, Any] | None:
         return None
     try:
         mapped = persistence.is_mapped(Path(path))
-    except (ValueError, *persistence.FILE_ERRORS):
+    except (ValueError, OSError, *persistence.FILE_ERRORS):
         return None  # not readable: the load that follows names the problem
     if not mapped:
         return None
@@ -73,7 +73,10 @@ def stages_of_mapped_checkpoint(path: str) -> dict[str, Any] | None:
             f"{path} is already on the chip, but its run folder has no {STAGES_FILE} (the mapping's "
             "record, written when the pipeline maps): continue it with --pipeline software"
         )
-    data = json.loads(record.read_text())
+    try:
+        data = json.loads(record.read_text())
+    except (OSError, ValueError) as err:
+        raise ConfigError(f"cannot read {record}: {err}") from err
     data["pre_mapping_actions"] = np.asarray(data["pre_mapping_actions"])
     return data
 
