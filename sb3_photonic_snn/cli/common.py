@@ -14,6 +14,8 @@ import gymnasium as gym
 from sb3_photonic_snn.cli.config import ConfigError
 
 USER_ERRORS = (ConfigError, FileNotFoundError, ValueError)
+PRETRAINED_SUFFIX = "_pretrained.zip"  # ENV_pretrained.zip: the hybrid model just before the mapping
+STAGES_FILE = "hybrid_stages.json"  # the mapping's record, in the run folder of the run that mapped
 
 
 def check_env_id(env_id: str) -> None:

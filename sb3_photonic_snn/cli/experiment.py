@@ -36,6 +36,7 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_photonic_snn.callbacks import HardwareEvalCallback
 from sb3_photonic_snn.cli.checks import check_entry
+from sb3_photonic_snn.cli.common import PRETRAINED_SUFFIX
 from sb3_photonic_snn.cli.config import (
     DEFAULT_YAML,
     ConfigError,
@@ -232,7 +233,7 @@ class PhotonicExperimentManager(ExperimentManager):
             at_step=pretrain,
             env_id=self.env_name.gym_id,
             states=self.states,
-            pretrained_path=Path(self.save_path) / f"{self.env_name}_pretrained.zip",
+            pretrained_path=Path(self.save_path) / f"{self.env_name}{PRETRAINED_SUFFIX}",
             episodes=self.n_eval_episodes,
             seed=self.seed + 3000,
             verbose=self.verbose,
@@ -311,7 +312,7 @@ def replay_buffer_for(model_path: Path) -> Path:
     m = re.fullmatch(r"(.+)_(\d+)_steps\.zip", model_path.name)
     if m:
         return model_path.with_name(f"{m.group(1)}_replay_buffer_{m.group(2)}_steps.pkl")
-    if model_path.name.endswith("_pretrained.zip"):  # the run's replay_buffer.pkl is from after it
+    if model_path.name.endswith(PRETRAINED_SUFFIX):  # the run's replay_buffer.pkl is from after it
         return model_path.with_name(model_path.name.removesuffix(".zip") + "_replay_buffer.pkl")
     return model_path.parent / "replay_buffer.pkl"
 

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_photonic_snn.cli.common import run_cli, run_file, writable_folder
+from sb3_photonic_snn.cli.common import PRETRAINED_SUFFIX, run_cli, run_file, writable_folder
 from sb3_photonic_snn.cli.config import ConfigError
 
 
@@ -80,7 +80,7 @@ def _last_step(run: Path, model_name: str) -> float:
     if step:
         return float(step.group(1))
     summary = run_file(run, "summary.json")
-    if model_name.endswith("_pretrained.zip") and summary.is_file():
+    if model_name.endswith(PRETRAINED_SUFFIX) and summary.is_file():
         return float(mapped_at(run, json.loads(summary.read_text())))
     return np.inf
 

@@ -18,6 +18,7 @@ import numpy as np
 
 from sb3_photonic_snn import persistence
 from sb3_photonic_snn.callbacks import MZIMappingCallback
+from sb3_photonic_snn.cli.common import STAGES_FILE
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
@@ -45,9 +46,6 @@ def split_steps(total: int, hw: dict[str, Any], resumed: bool = False) -> tuple[
             "(-n counts pretraining and fine-tuning together)"
         )
     return total - finetune, finetune
-
-
-STAGES_FILE = "hybrid_stages.json"
 
 
 def save_stages(stages: dict[str, Any], run_dir: Path) -> None:
