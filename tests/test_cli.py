@@ -340,6 +340,10 @@ def test_figure_curves_follow_a_resumed_run_back_to_its_checkpoint(tmp_path):
     (first / "rl_model_400_steps.zip").touch()  # an older run's -i, relative to where its command ran
     (second / "args.yml").write_text("trained_agent: ENV_1/rl_model_400_steps.zip\n")
     assert episodes(second)[0].tolist() == [200, 400, 600, 800]  # found from the folders above the run
+    # resumed from the model saved at the mapping, by a first run stopped during fine-tuning (no summary)
+    (first / "hybrid_stages.json").write_text('{"mapped_at_step": 400}')
+    (second / "args.yml").write_text(f"trained_agent: {first / 'ENV_pretrained.zip'}\n")
+    assert episodes(second)[0].tolist() == [200, 400, 600, 800]
     # the mean of the last (up to) 2 values at each point
     assert moving_average(np.array([1.0, 3.0, 5.0, 9.0]), 2).tolist() == [1.0, 2.0, 4.0, 7.0]
 

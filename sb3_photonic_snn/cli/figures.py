@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_photonic_snn.cli.common import PRETRAINED_SUFFIX, run_cli, run_file, writable_folder
+from sb3_photonic_snn.cli.common import PRETRAINED_SUFFIX, STAGES_FILE, run_cli, run_file, writable_folder
 from sb3_photonic_snn.cli.config import ConfigError
 
 
@@ -75,13 +75,15 @@ def _chain(run: Path) -> list[tuple[Path, float]]:
 
 def _last_step(run: Path, model_name: str) -> float:
     """The last step of ``run`` that a run resumed from its model ``model_name`` continues: the
-    checkpoint's step, the mapping's for the model saved just before it, else all of them."""
+    checkpoint's step, the mapping's for the model saved just before it (from the mapping's record,
+    which a run stopped during fine-tuning has, or its summary), else all of them."""
     step = re.fullmatch(r".+_(\d+)_steps\.zip", model_name)
     if step:
         return float(step.group(1))
-    summary = run_file(run, "summary.json")
-    if model_name.endswith(PRETRAINED_SUFFIX) and summary.is_file():
-        return float(mapped_at(run, json.loads(summary.read_text())))
+    if model_name.endswith(PRETRAINED_SUFFIX):
+        for name in (STAGES_FILE, "summary.json"):
+            if (found := run_file(run, name)).is_file():
+                return float(mapped_at(run, json.loads(found.read_text())))
     return np.inf
 
 
