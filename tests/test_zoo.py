@@ -55,16 +55,18 @@ def _preset_agents():
 @pytest.mark.parametrize("pair", _preset_agents(), ids=lambda p: str(p[0].relative_to(ZOO)))
 def test_a_named_preset_trains_what_its_zoo_agents_ran(pair):
     """``--preset best`` (or ``paper``) must still be the run that made the shipped agents of that name:
-    same hyperparameters and hardware block, and as many steps in all."""
+    same hyperparameters and hardware block in every run of a resume chain, and as many steps in all."""
+    import json
+
     import yaml
 
     folder, entry = pair
-    config = yaml.safe_load((folder / "config.yml").read_text())
-    config["hardware"].setdefault("read_noise", False)  # runs from before the key fine-tuned exactly
-    steps = yaml.safe_load((folder / "args.yml").read_text())["n_timesteps"]
-    ran = int(steps) if steps > 0 else int(config["n_timesteps"])
-    assert ran == int(entry["n_timesteps"]) and ran >= 1_000_000  # both HalfCheetah presets: 1M in all
+    ran = json.loads((folder / "summary.json").read_text())["steps"]  # the model's count: the whole chain
+    assert ran == int(entry["n_timesteps"]) and ran >= 1_000_000  # both HalfCheetah presets: 1M or more
     drop = ("n_timesteps",)
-    assert {k: v for k, v in config.items() if k not in drop} == {
-        k: v for k, v in entry.items() if k not in drop
-    }
+    for link in [folder, *sorted(folder.glob("resumed_from/*"))]:
+        config = yaml.safe_load((link / "config.yml").read_text())
+        config["hardware"].setdefault("read_noise", False)  # runs from before the key fine-tuned exactly
+        assert {k: v for k, v in config.items() if k not in drop} == {
+            k: v for k, v in entry.items() if k not in drop
+        }, link

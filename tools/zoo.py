@@ -7,7 +7,11 @@
 evaluations, monitor) into ``zoo/photonic_snn_td3/NAME/seed_k/`` (never a replay buffer or a
 checkpoint), writes the evaluate report into ``report/`` and Fig. 4, and stores ``reference_actions.npz``
 (the deterministic actions on a few states, chip path and software path) for ``tests/test_zoo.py``.
-``table`` prints one row per agent folder: mean +- std over its seeds and their evaluation episodes.
+A run resumed with ``-i`` brings the runs it continues: their small files go into ``resumed_from/K/``
+(oldest first) and ``chain.json`` lists each one's folder, command, the last step it gave and its wall
+time to there (from its monitor: the whole process, evaluations included).
+``table`` prints one row per agent folder: mean +- std over its seeds and their evaluation episodes; a
+resumed agent's row shows the command its chain started with and the wall time of the whole chain.
 """
 
 from __future__ import annotations
@@ -43,6 +47,7 @@ def add(run: Path, name: str, seed_folder: str, episodes: int) -> Path:
     for f in PARAMS:
         shutil.copy2(run_file(run, f), dest / f)
     shutil.copytree(run / "calibration", dest / "calibration", dirs_exist_ok=True)
+    _copy_chain(run, dest)
     model_zip = dest / f"{env_id}.zip"
     py = [sys.executable, "-m"]
     evaluate = ["sb3_photonic_snn.evaluate", "--model", str(model_zip), "--episodes", str(episodes)]
@@ -63,6 +68,38 @@ def add(run: Path, name: str, seed_folder: str, episodes: int) -> Path:
     return dest
 
 
+def _copy_chain(run: Path, dest: Path) -> None:
+    """The runs that ``run`` was resumed from, if any: their small files and ``chain.json``."""
+    from sb3_photonic_snn.cli.figures import resume_chain
+
+    links = []
+    for k, (folder, until) in enumerate(resume_chain(run)[:-1]):
+        keep = dest / "resumed_from" / str(k)
+        keep.mkdir(parents=True, exist_ok=True)
+        for f in PARAMS:
+            shutil.copy2(run_file(folder, f), keep / f)
+        for f in FILES[1:]:
+            if (folder / f).is_file():
+                shutil.copy2(folder / f, keep / f)
+        links.append(
+            {
+                "folder": str(folder),
+                "until_step": int(until),
+                "command": (keep / "command.txt").read_text().strip(),
+                "wall_s": monitor_wall(folder / FILES[2], until),
+            }
+        )
+    if links:
+        (dest / "chain.json").write_text(json.dumps(links, indent=2) + "\n")
+
+
+def monitor_wall(monitor: Path, until: float) -> float:
+    """Seconds from a monitor's start to the end of its last episode that ends by step ``until``."""
+    data = np.genfromtxt(monitor, delimiter=",", skip_header=2, usecols=(1, 2), ndmin=2)
+    done = np.cumsum(data[:, 0]) <= until
+    return float(data[done, 1][-1]) if done.any() else 0.0
+
+
 def _agent_rows() -> list[str]:
     rows = []
     for agent in sorted(p for p in ZOO.iterdir() if p.is_dir()):
@@ -71,7 +108,12 @@ def _agent_rows() -> list[str]:
             report = json.loads((summary.parent / "report" / "report.json").read_text())
             command = (summary.parent / "command.txt").read_text().strip()
             config = yaml.safe_load((summary.parent / "config.yml").read_text())
-            runs.append((json.loads(summary.read_text()), report, command, config))
+            stats = json.loads(summary.read_text())
+            if (chain := summary.parent / "chain.json").is_file():  # resumed: from where it started
+                links = json.loads(chain.read_text())
+                command = links[0]["command"]
+                stats["wall_s"] += sum(link["wall_s"] for link in links)
+            runs.append((stats, report, command, config))
         if runs:
             rows.append(_row(agent.name, runs))
     return rows

@@ -41,7 +41,7 @@ def episodes(run: Path) -> tuple[np.ndarray, np.ndarray]:
     preceded by those of the runs it was resumed from (``-i``, recorded in args.yml), each up to the
     checkpoint it was resumed from."""
     steps, rewards, offset = [], [], 0
-    for folder, until in _chain(run):
+    for folder, until in resume_chain(run):
         for monitor in sorted(folder.glob("*monitor.csv")):
             with warnings.catch_warnings():  # a run stopped before its first episode: an empty file
                 warnings.simplefilter("ignore", UserWarning)
@@ -57,7 +57,7 @@ def episodes(run: Path) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(steps), np.concatenate(rewards)
 
 
-def _chain(run: Path) -> list[tuple[Path, float]]:
+def resume_chain(run: Path) -> list[tuple[Path, float]]:
     """The run and the runs it was resumed from, oldest first, each with the last step it contributes:
     the step of the checkpoint the next run started from (``rl_model_N_steps.zip``), else all."""
     chain: list[tuple[Path, float]] = [(run, np.inf)]
