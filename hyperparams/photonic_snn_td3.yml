@@ -76,9 +76,13 @@ Pendulum-v1:
 
 HalfCheetah-v4: *best
 HalfCheetah-v5: *mujoco
-Hopper-v4: *mujoco
-Walker2d-v4: *mujoco
-Ant-v4: *mujoco
+
+# The rest of the MuJoCo suite: the paper's actor and chip, rl-zoo's TD3 settings for these envs (td3.yml's
+# mujoco defaults: 1M steps, learning_starts 10000, normal noise 0.1, lr 1e-3, batch 256, gamma 0.99, which
+# the best preset already holds), and the best preset's 64x64 critic with its last 100k steps on the chip.
+Hopper-v4: *best
+Walker2d-v4: *best
+Ant-v4: *best
 
 default:
   n_timesteps: !!float 1e6

@@ -11,6 +11,7 @@ import io
 import json
 import pathlib
 import pickle
+import warnings
 import zipfile
 from collections.abc import Callable
 from typing import Any
@@ -22,7 +23,7 @@ from torch import nn
 from sb3_photonic_snn import safe_zip
 from sb3_photonic_snn.calibration import CalibrationResult
 from sb3_photonic_snn.mzi_layers import PhaseMZILayer
-from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend, same_chip
 from sb3_photonic_snn.photonics.chip import SimulatedChip
 from sb3_photonic_snn.photonics.mesh import Topology
 
@@ -185,6 +186,29 @@ def attach_hardware(model: Any, path: pathlib.Path, backend: PhotonicBackend | N
         raise ValueError(f"{path}: {err}") from err
 
 
+def _check_reattached(model: Any, saved: dict[str, Any], backend: PhotonicBackend) -> None:
+    """Refuse a backend whose sizes do not fit the saved calibration; warn when its description (class,
+    serial, topology, preset, seed) differs from the chip the model was saved on."""
+    cal = model.calibration
+    if cal is not None:
+        want = (*cal.equivalent.shape, len(cal.voltages))
+        have = (backend.n_outputs, backend.n_inputs, backend.n_controls)
+        if tuple(want) != tuple(have):
+            raise ValueError(
+                f"the backend has (n_outputs, n_inputs, n_controls) = {have}, but the model was calibrated "
+                f"on a chip with {want}: it is not the chip the model was mapped on"
+            )
+    differences = same_chip(saved, backend)
+    if differences:
+        warnings.warn(
+            "the backend passed to load differs from the chip the model was saved on ("
+            + "; ".join(differences)
+            + "): the saved voltages may not realize the saved matrix on it; map again if in doubt",
+            UserWarning,
+            stacklevel=5,
+        )
+
+
 def restore_hardware(
     model: Any, state: dict[str, Any], arrays: dict[str, np.ndarray], backend: PhotonicBackend | None
 ) -> None:
@@ -195,16 +219,27 @@ def restore_hardware(
         model.calibration = CalibrationResult.from_json(
             state["calibration"], arrays["voltages"], arrays["equivalent"]
         )
+    saved = dict(state.get("backend") or {})
+    mode = state.get("mode")
     if backend is not None:
+        _check_reattached(model, saved, backend)
         model.backend = backend
-    elif dict(state.get("backend") or {}).get("backend") == "SimulatedChip":
-        model.backend = SimulatedChip.from_description(state["backend"])
+    elif saved.get("backend") == "SimulatedChip":
+        model.backend = SimulatedChip.from_description(saved)
+    elif saved:
+        then = " in static mode (the saved hardware-equivalent matrix)" if mode == "live" else ""
+        warnings.warn(
+            f"the model was saved on a {saved.get('backend', 'custom')!r} backend, which load cannot "
+            f"rebuild: it comes back without its chip{then}; pass backend= to reattach it",
+            UserWarning,
+            stacklevel=4,
+        )
+        mode = "static" if mode == "live" else mode
     if model.backend is not None and model.calibration is not None:
         try:
             model.backend.set_voltages(model.calibration.voltages)
         except ValueError as err:
             raise ValueError(f"hardware entry '{PREFIX}voltages.npy' does not fit the chip: {err}") from err
-    mode = state.get("mode")
     if mode is None:
         return
     if mode == "phase":

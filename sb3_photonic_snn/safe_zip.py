@@ -41,7 +41,8 @@ class UnsafeContent(ValueError):
 def describe(model: Any) -> dict[str, Any] | None:
     """The JSON description of ``model``, or None when part of it has no JSON form (then only the
     unsafe load can read the file)."""
-    alias = next((k for k, v in model.policy_aliases.items() if v is type(model.policy)), None)
+    policy = getattr(model.policy, "_orig_mod", model.policy)  # th.compile's wrapper: the policy inside
+    alias = next((k for k, v in model.policy_aliases.items() if v is type(policy)), None)
     try:
         return {
             "format": FORMAT,

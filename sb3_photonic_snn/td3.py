@@ -47,6 +47,11 @@ def _polyak_of_distinct(params: Any, target_params: Any, tau: float) -> None:
     polyak_update([p for p, _ in pairs], [t for _, t in pairs], tau)
 
 
+def _uncompiled(policy: Any) -> Any:
+    """The policy itself when ``th.compile`` wrapped it (SB3 saves ``_orig_mod`` too: its GH#2137)."""
+    return getattr(policy, "_orig_mod", policy)
+
+
 class PhotonicSNNTD3(TD3):
     """TD3 whose actor may be a spiking network with one layer computed on a photonic chip.
 
@@ -139,7 +144,8 @@ class PhotonicSNNTD3(TD3):
         return super()._sample_action(learning_starts, action_noise, n_envs)
 
     def dump_logs(self) -> None:
-        if isinstance(self.policy, SpikingTD3Policy):  # at each dump, not each step: reading costs a sync
+        # at each dump, not each step: reading costs a sync
+        if isinstance(_uncompiled(self.policy), SpikingTD3Policy):
             for i, rate in enumerate(self.policy.firing_rates()):
                 self.logger.record(f"snn/firing_rate_lif{i + 1}", rate)
         super().dump_logs()
@@ -148,9 +154,10 @@ class PhotonicSNNTD3(TD3):
 
     @property
     def spiking_policy(self) -> SpikingTD3Policy:
-        if not isinstance(self.policy, SpikingTD3Policy):
+        policy = _uncompiled(self.policy)
+        if not isinstance(policy, SpikingTD3Policy):
             raise ValueError("hardware features need the spiking policy ('SpikingMlpPolicy')")
-        return self.policy
+        return policy
 
     def map_to_chip(
         self,
@@ -301,7 +308,7 @@ class PhotonicSNNTD3(TD3):
 
     def get_parameters(self) -> dict[str, dict]:
         """SB3's parameters of the software network (what ``save`` writes), chip module or not."""
-        if not isinstance(self.policy, SpikingTD3Policy):
+        if not isinstance(_uncompiled(self.policy), SpikingTD3Policy):
             return super().get_parameters()
         with self.software_path(keep_phase_layer=False):
             return super().get_parameters()
@@ -309,7 +316,8 @@ class PhotonicSNNTD3(TD3):
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: Any = "auto") -> None:
         """SB3's, into the software network; a static or live chip module is rebuilt on top (same
         calibration, the new bias), a phase layer stays.  Map again if the new weights need it."""
-        layer = self.policy.actor.mzi_layer if isinstance(self.policy, SpikingTD3Policy) else None
+        policy = _uncompiled(self.policy)
+        layer = policy.actor.mzi_layer if isinstance(policy, SpikingTD3Policy) else None
         if layer is None or isinstance(layer, nn.Linear):  # no chip module in the slot (as during load)
             super().set_parameters(load_path_or_dict, exact_match, device)
             return

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import re
 import subprocess
 import sys
 
@@ -181,6 +182,11 @@ def test_calibrate_cli(tmp_path):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert "cosine similarity" in done.stdout
+    # stderr is a pipe, not a terminal: a line per tenth of the work instead of a bar's redraws
+    lines = [line for line in done.stderr.splitlines() if line.startswith("calibrating: ")]
+    assert (
+        "\r" not in done.stderr and 1 <= len(lines) <= 11 and re.match(r"calibrating: (\d+)/\1 it", lines[-1])
+    )
     for name in ("voltages.csv", "result.json", "equivalent.npy", "similarity.png"):
         assert (out / name).stat().st_size > 0
     payload = json.loads((out / "result.json").read_text())
@@ -351,3 +357,56 @@ def test_equivalent_averages_its_reads_to_cut_the_twins_noise():
     assert errors[1] == pytest.approx(noise * np.sqrt(n), rel=0.15)
     assert errors[16] == pytest.approx(noise * np.sqrt(n) / 4, rel=0.15)
     assert counts[16] - counts[1] == 15 * n  # 15 more readings of the 16 unit inputs
+
+
+def test_the_plateau_rule_on_hand_made_histories():
+    from sb3_photonic_snn.calibration.settings import plateaued
+
+    rising = [0.1, 0.2, 0.3, 0.4]  # means 0.15 then 0.35: up by 0.2
+    assert not plateaued(rising, 2, 0.01)
+    assert plateaued([0.5, 0.5, 0.5, 0.50005], 2, 1e-4)  # up by 2.5e-5 <= 1e-4
+    assert not plateaued([0.5, 0.5, 0.5, 0.5003], 2, 1e-4)  # up by 1.5e-4
+    assert plateaued([0.6, 0.6, 0.55, 0.55], 2, 1e-4)  # down: a plateau too
+    assert not plateaued([0.5, 0.5, 0.5], 2, 1e-4)  # fewer than two windows
+    assert not plateaued([0.5] * 10, None, 1e-4)  # off
+
+
+def test_spgd_stops_at_the_first_plateau_and_says_so():
+    chip = SimulatedChip("svd", 4, "typical", seed=0)
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    table = chip.offsets + np.random.default_rng(1).normal(0, 0.05, chip.n_controls)
+    result = spgd_calibrate(chip, w, iterations=400, init="model", offsets=table, newton=2, seed=0)
+    assert result.settings["plateau"] == 20 and result.stop.startswith("plateau at iteration ")
+    stopped = int(result.stop.rsplit(" ", 1)[1])
+    spgd = result.cosine_history[1 + 2 :]  # the start and the two Newton steps come first
+    assert len(spgd) == stopped < 400
+
+    def flat(h: list[float]) -> bool:  # the rule, written out: two windows of 20, up by at most 1e-4
+        return len(h) >= 40 and np.mean(h[-20:]) - np.mean(h[-40:-20]) <= 1e-4
+
+    assert flat(spgd) and not any(flat(spgd[:k]) for k in range(1, stopped))
+    full = spgd_calibrate(
+        chip, w, iterations=60, init="model", offsets=table, newton=2, plateau=10**6, seed=0
+    )
+    assert full.stop == "iterations" and len(full.cosine_history) == 1 + 2 + 60
+    random = spgd_calibrate(chip, w, iterations=30, init="random", seed=0)  # the paper's: all iterations
+    assert random.settings["plateau"] is None and random.stop == "iterations"
+
+
+def test_a_calibration_far_below_its_ceiling_is_flagged(tmp_path):
+    chip = SimulatedChip("svd", 4, "typical", seed=0)  # the svd ceiling is 1
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    with pytest.warns(UserWarning, match=r"of the topology's ceiling 1.0000"):
+        bad = spgd_calibrate(chip, w, iterations=2, init="random", seed=0)
+    assert bad.ceiling == 1.0 and bad.cosine < 0.9 and f"{bad.cosine:.4f}" in bad.warning
+    assert bad.summary()["warning"] == bad.warning
+    loaded = CalibrationResult.load(bad.save(tmp_path / "bad"))
+    assert (loaded.warning, loaded.ceiling, loaded.stop) == (bad.warning, 1.0, "iterations")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        good = spgd_calibrate(chip, w, iterations=5, init="model", offsets=chip.offsets, seed=0)
+    assert good.cosine > 0.99 and good.warning is None
+    flagged_strictly = spgd_calibrate(chip, w, iterations=2, init="random", flag_below=0.0, seed=0)
+    assert flagged_strictly.warning is None  # flag_below 0: never

@@ -1,24 +1,48 @@
-"""The planted bugs of ``tools/mutate.py`` still apply: each one's original text occurs exactly once in
-its file, so a refactor cannot quietly retire a mutation (the tool stops at the first one that does not
-apply, and a full run is too slow for CI)."""
+"""The mutation tool's stale check (``python tools/mutate.py check``), on a table made here: an entry
+whose text occurs once applies, and one whose text is gone, repeated or whose test file is missing is
+reported stale.  The project's own table is checked by the tool, not here, so that moving a line of a
+mutated snippet fails no test."""
 
 from __future__ import annotations
 
 import importlib.util
+import json
+import sys
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("mutate", ROOT / "tools" / "mutate.py")
 mutate = importlib.util.module_from_spec(_spec)
+sys.modules["mutate"] = mutate  # dataclasses look their module up
 _spec.loader.exec_module(mutate)
 
 
-@pytest.mark.parametrize("mutation", mutate.MUTATIONS, ids=lambda m: m[0])
-def test_every_planted_bug_still_applies_once(mutation):
-    name, rel, original, mutated, tests = mutation
-    assert original != mutated and tests
-    assert (ROOT / mutate.PKG / rel).read_text().count(original) == 1, f"{name}: rewrite it for today's {rel}"
-    for test in tests:  # the tests it names exist
-        assert (ROOT / test.split("::")[0]).is_file(), test
+def test_the_check_reports_exactly_the_stale_entries(tmp_path, capsys):
+    pkg = tmp_path / mutate.PKG
+    pkg.mkdir()
+    (pkg / "m.py").write_text("x = 1\ny = 2\ny = 2\n")
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_m.py").write_text("")
+    rows = [
+        ("applies", "m.py", "x = 1", "x = 0", ["tests/test_m.py::test_x"]),
+        ("gone", "m.py", "z = 3", "z = 0", ["tests/test_m.py"]),
+        ("twice", "m.py", "y = 2", "y = 0", ["tests/test_m.py"]),
+        ("no test", "m.py", "x = 1", "x = 2", ["tests/test_none.py"]),
+        ("no file", "n.py", "x = 1", "x = 2", ["tests/test_m.py"]),
+    ]
+    table = [mutate.Mutation(*row) for row in rows]
+    why = {m.name: mutate.stale(m, root=tmp_path) for m in table}
+    assert why == {
+        "applies": None,
+        "gone": "its original text occurs 0 times in m.py",
+        "twice": "its original text occurs 2 times in m.py",
+        "no test": "it names no existing test file (['tests/test_none.py'])",
+        "no file": "n.py does not exist",
+    }
+
+
+def test_the_table_file_loads_into_mutations(tmp_path):
+    path = tmp_path / "t.json"
+    row = {"name": "a", "file": "td3.py", "original": "x", "mutated": "y", "tests": ["tests/test_td3.py"]}
+    path.write_text(json.dumps([row]))
+    assert mutate.load(path) == [mutate.Mutation("a", "td3.py", "x", "y", ["tests/test_td3.py"])]

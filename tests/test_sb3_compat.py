@@ -221,3 +221,21 @@ def test_policy_delay_and_target_noise_follow_their_settings(policy, tmp_path, m
     ref = TD3(type(ours.policy), "Pendulum-v1", **kw)
     assert ours._fast.ok
     _train_both(ours, ref, _pendulum_batch(48, th.Generator().manual_seed(1)), tmp_path, monkeypatch)
+
+
+@pytest.mark.parametrize("policy", ["SpikingMlpPolicy", "MlpPolicy"])
+def test_a_compiled_policy_saves_and_loads_as_in_sb3s_test_save_load(policy, tmp_path):
+    """SB3's ``test_save_load`` ends by compiling a loaded model's policy with ``th.compile``, saving it
+    and loading it again (its GH#2137); with our class the file must hold the same network."""
+    kwargs = {"net_arch": [16]} if policy == "MlpPolicy" else {"time_steps": 2}
+    model = PhotonicSNNTD3(policy, "Pendulum-v1", policy_kwargs=kwargs, learning_starts=50, seed=0)
+    model.learn(100)
+    model.save(tmp_path / "test_save.zip")
+    model = PhotonicSNNTD3.load(tmp_path / "test_save.zip")
+    obs = np.random.default_rng(0).uniform(-1, 1, (5, 3)).astype(np.float32)
+    before = model.predict(obs, deterministic=True)[0]
+    model.policy = th.compile(model.policy)
+    model.save(tmp_path / "test_save.zip")
+    loaded = PhotonicSNNTD3.load(tmp_path / "test_save.zip")
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], before)
+    assert type(loaded.policy).__name__ == ("TD3Policy" if policy == "MlpPolicy" else "SpikingTD3Policy")

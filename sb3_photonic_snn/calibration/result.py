@@ -38,6 +38,9 @@ class CalibrationResult:
     error: str | None = None
     # std of one reading of each output, in the equivalent's units (from the final reads; None if one)
     read_noise_std: list[float] | None = None
+    stop: str = "iterations"  # why SPGD ended: 'iterations', 'tol', 'plateau at iteration K' or 'error'
+    ceiling: float | None = None  # the best cosine the topology allows this target (None: unknown)
+    warning: str | None = None  # set when the result is far below its ceiling or its start
 
     def problem(self, min_cosine: float | None = None) -> str | None:
         """Why this result must not be installed on a chip, or None when it may: the backend failed,
@@ -65,6 +68,9 @@ class CalibrationResult:
             "iterations": len(self.cosine_history),
             "wall_time_s": self.wall_time_s,
             "error": self.error,
+            "stop": self.stop,
+            "ceiling": self.ceiling,
+            "warning": self.warning,
         }
 
     def to_json(self) -> dict[str, Any]:
@@ -83,6 +89,9 @@ class CalibrationResult:
             "settings": self.settings,
             "error": self.error,
             "read_noise_std": self.read_noise_std,
+            "stop": self.stop,
+            "ceiling": self.ceiling,
+            "warning": self.warning,
         }
 
     @staticmethod
@@ -104,6 +113,9 @@ class CalibrationResult:
                 settings=dict(payload.get("settings", {})),
                 error=payload.get("error"),
                 read_noise_std=_floats_or_none(payload.get("read_noise_std")),
+                stop=str(payload.get("stop", "iterations")),
+                ceiling=None if payload.get("ceiling") is None else float(payload["ceiling"]),
+                warning=payload.get("warning"),
             )
         except (KeyError, ValueError, TypeError) as err:
             raise ValueError(f"malformed calibration record: {err!r}") from err

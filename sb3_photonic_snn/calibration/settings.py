@@ -36,13 +36,22 @@ class CalibrationSettings:
     tol: float | None = None
     seed: int = 0
     reads: int = 16  # readings of the final setting averaged into the equivalent matrix
+    # SPGD stops when the mean cosine of its last `plateau` iterations is not above the mean of the
+    # `plateau` before by `plateau_tol` (None: run all iterations)
+    plateau: int | None = None
+    plateau_tol: float = 1e-4
+    # a result under this fraction of its reference (the topology's ceiling when known, else the start)
+    # is flagged: result.warning, and a UserWarning
+    flag_below: float = 0.9
 
     def resolve(self, has_table: bool) -> CalibrationSettings:
         """Fill in the defaults.  A start programmed with an offset table (``init='model'``, or explicit
         voltages derived from one, as a phase layer's trained phases) is a refinement: small SPGD
         perturbation and step (0.02, 0.005; large moves of all controls at once hide the small gradient
         near the optimum) and 8 Newton steps.  A model start without a table gets 2 coordinate sweeps
-        instead; every other start 0.05 and 0.05, no sweeps, no Newton steps."""
+        instead; every other start 0.05 and 0.05, no sweeps, no Newton steps.  A refinement stops SPGD on
+        a plateau of 20 iterations (the Newton steps leave it nothing to add at N = 16); other starts run
+        all their iterations (the paper's procedure)."""
         model = self.init == "model"
         refine = self.init in ("model", "explicit") and has_table  # a start programmed with the table
         return dataclasses.replace(
@@ -51,6 +60,7 @@ class CalibrationSettings:
             gain=(0.005 if refine else 0.05) if self.gain is None else self.gain,
             sweeps=(2 if model and not has_table else 0) if self.sweeps is None else self.sweeps,
             newton=(8 if refine else 0) if self.newton is None else self.newton,
+            plateau=(20 if refine else None) if self.plateau is None else self.plateau,
         )
 
     def check(self) -> None:
@@ -71,6 +81,12 @@ class CalibrationSettings:
             raise ValueError(f"seed must be an int, got {self.seed!r}")
         if not (_is_int(self.reads) and self.reads >= 1):
             raise ValueError(f"reads must be an int >= 1, got {self.reads!r}")
+        if self.plateau is not None and not (_is_int(self.plateau) and self.plateau >= 1):
+            raise ValueError(f"plateau must be None or an int >= 1 (iterations), got {self.plateau!r}")
+        if not (_is_number(self.plateau_tol) and 0 <= self.plateau_tol < math.inf):
+            raise ValueError(f"plateau_tol must be a finite number >= 0, got {self.plateau_tol!r}")
+        if not (_is_number(self.flag_below) and 0 <= self.flag_below <= 1):
+            raise ValueError(f"flag_below must be a number in [0, 1], got {self.flag_below!r}")
         if self.probe not in PROBES:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {PROBES}")
         if self.init not in (*INITS, "explicit"):
@@ -92,6 +108,16 @@ class CalibrationSettings:
         """The JSON-ready record kept in a :class:`CalibrationResult`."""
         record = dataclasses.asdict(self)
         return {**record, "characterization_measurements": characterization_measurements, "units": units}
+
+
+def plateaued(history: list[float], window: int | None, tol: float) -> bool:
+    """Whether the mean of the last ``window`` values of ``history`` is not above the mean of the
+    ``window`` values before them by more than ``tol`` (False while fewer than ``2 * window``)."""
+    if window is None or len(history) < 2 * window:
+        return False
+    last = float(np.mean(history[-window:]))
+    before = float(np.mean(history[-2 * window : -window]))
+    return last - before <= tol
 
 
 def _is_number(value: Any) -> bool:

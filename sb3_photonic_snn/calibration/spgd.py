@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -23,7 +24,7 @@ import numpy as np
 from sb3_photonic_snn.calibration.characterization import Characterization, characterize_offsets
 from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
 from sb3_photonic_snn.calibration.result import CalibrationResult
-from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inputs, check_offsets
+from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inputs, check_offsets, plateaued
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.photonics.backend_checker import check_backend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
@@ -55,6 +56,9 @@ def spgd_calibrate(
     offsets: np.ndarray | str | Characterization | None = None,
     newton: int | None = None,
     reads: int = 16,
+    plateau: int | None = None,
+    plateau_tol: float = 1e-4,
+    flag_below: float = 0.9,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
 
@@ -72,7 +76,12 @@ def spgd_calibrate(
       any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
     * ``reads``: readings of the final setting averaged into the equivalent matrix.
     * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
-      input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``.
+      input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``, or on a plateau:
+      when the mean cosine of the last ``plateau`` iterations is not above that of the ``plateau``
+      before by ``plateau_tol`` (default 20 iterations after a start programmed with a table, else off).
+      ``result.stop`` says which ended the run.
+    * A result under ``flag_below`` of its reference (the topology's ceiling for this target when the
+      topology is known, else the start's cosine) gets ``result.warning`` and a ``UserWarning``.
 
     ``progress(step, cosine, measurements)`` is called after each sweep, Newton step and iteration.  If
     the backend raises, the best result measured so far is returned with the error recorded.
@@ -82,7 +91,7 @@ def spgd_calibrate(
     explicit = not isinstance(init, str)
     settings = CalibrationSettings(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
-        sweeps, sweep_points, newton, optimizer, tol, seed, reads,
+        sweeps, sweep_points, newton, optimizer, tol, seed, reads, plateau, plateau_tol, flag_below,
     ).resolve(has_table=offsets is not None)  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
@@ -99,11 +108,14 @@ def spgd_calibrate(
     inputs = None if probe == "basis" else np.asarray(probe_inputs, dtype=np.float64)
     meter = Meter(backend, target, inputs)
     rng = np.random.default_rng(seed)
+    ideal = program(target, topology) if settings.init == "model" and isinstance(topology, Topology) else None
     if found is not None:  # every measurement of the characterization counts
         meter.count = found.n_measurements
         if not explicit:  # explicit voltages were programmed with the table by the caller: only counted
-            offsets = _pick_table(found.candidates, backend, meter, coords, rng, target, topology, settings)
-    start = _initial(init, backend, target, coords, rng, topology, offsets)
+            offsets = _pick_table(
+                found.candidates, backend, meter, coords, rng, target, topology, settings, ideal
+            )
+    start = _initial(init, backend, target, coords, rng, topology, offsets, ideal)
     u = coords.keep_inside(start, settings.delta, exact=True)
     run = _Run(meter, coords, settings, rng, target, u, progress)
     error, spread = None, None
@@ -121,8 +133,44 @@ def spgd_calibrate(
     except Exception as err:  # a lab driver can fail mid-run: keep what was measured
         error = f"{type(err).__name__}: {err}"
         final_u, y_final, cos_final = run.best_u, run.best_y, run.best_cos
+        run.stop = "error"
     record = settings.record(coords.units, 0 if found is None else found.n_measurements)
-    return _result(run, final_u, y_final, spread, cos_final, record, error, time.perf_counter() - t_start)
+    result = _result(run, final_u, y_final, spread, cos_final, record, error, time.perf_counter() - t_start)
+    result.ceiling = _ceiling(topology, ideal, target)
+    result.warning = far_below(result, flag_below)
+    if result.warning is not None:
+        warnings.warn(result.warning, UserWarning, stacklevel=2)
+    return result
+
+
+def _ceiling(topology: Topology | None, ideal: Any, target: np.ndarray) -> float | None:
+    """The best cosine the topology allows this target: 1 for svd, the ideal fit's for paper (the model
+    start's own, computed anyway), None when neither is known."""
+    if not isinstance(topology, Topology) or topology.n_controls == 0 or target.shape[0] != target.shape[1]:
+        return None
+    if topology.name == "svd":
+        return 1.0
+    return None if ideal is None else float(ideal.cosine)
+
+
+def far_below(result: CalibrationResult, fraction: float) -> str | None:
+    """Why ``result`` looks failed: its cosine under ``fraction`` of its ceiling (when known), else of
+    its start (the first recorded cosine, when that is positive); None when neither holds."""
+    cos = result.cosine
+    if not np.isfinite(cos):
+        return None  # a failed reading: result.error says so
+    if result.ceiling is not None and result.ceiling > 0:
+        if cos < fraction * result.ceiling:
+            return (
+                f"the calibration reached cosine {cos:.4f}, {cos / result.ceiling:.2f} of the "
+                f"topology's ceiling {result.ceiling:.4f} for this target (flagged below {fraction}): "
+                "it did not converge"
+            )
+        return None
+    start = result.cosine_history[0] if result.cosine_history else None
+    if start is not None and start > 0 and cos < fraction * start:
+        return f"the calibration ended at cosine {cos:.4f}, {cos / start:.2f} of its start {start:.4f}"
+    return None
 
 
 class _Run:
@@ -143,6 +191,7 @@ class _Run:
         self.target, self.u, self.progress = target, u, progress
         self.best_cos, self.best_u, self.best_y = -2.0, u.copy(), None
         self.cos_now, self.y_now = -2.0, None
+        self.stop = "iterations"
         self.cos_hist: list[float] = []
         self.nmse_hist: list[float] = []
         self.meas_hist: list[int] = []
@@ -225,6 +274,10 @@ def _spgd(run: _Run) -> None:
         run.u = coords.keep_inside(run.u - step, s.delta)
         run.record(0.5 * (cos_p + cos_m))
         if s.tol is not None and s.loss(run.best_cos) < s.tol:
+            run.stop = "tol"
+            break
+        if plateaued(run.cos_hist[-it:], s.plateau, s.plateau_tol):
+            run.stop = f"plateau at iteration {it}"
             break
 
 
@@ -258,6 +311,7 @@ def _result(
         settings=settings,
         error=error,
         read_noise_std=None if spread is None else (abs(g) * spread).tolist(),
+        stop=run.stop,
     )
 
 
@@ -317,13 +371,14 @@ def _pick_table(
     target: np.ndarray,
     topology: Topology | None,
     settings: CalibrationSettings,
+    ideal: Any,
 ) -> np.ndarray:
     """The offset table whose model start measures best on this target (one probe set per table)."""
     if len(tables) == 1:
         return tables[0]
     scores = []
     for table in tables:
-        start = _initial("model", backend, target, coords, rng, topology, table)
+        start = _initial("model", backend, target, coords, rng, topology, table, ideal)
         scores.append(meter.cosine(coords.voltages(coords.keep_inside(start, settings.delta, exact=True)))[0])
     return tables[int(np.argmax(scores))]
 
@@ -360,6 +415,7 @@ def _initial(
     rng: np.random.Generator,
     topology: Topology | None,
     offsets: np.ndarray | None,
+    ideal: Any = None,
 ) -> np.ndarray:
     if not isinstance(init, str):
         return coords.from_voltages(np.asarray(init, dtype=np.float64))
@@ -374,7 +430,7 @@ def _initial(
         )
     if topology.n_controls != backend.n_controls:
         raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
-    phases = program(target, topology).phases
+    phases = (ideal if ideal is not None else program(target, topology)).phases
     table = np.zeros_like(phases) if offsets is None else np.asarray(offsets, dtype=np.float64)
     if table.shape != phases.shape or not np.all(np.isfinite(table)):
         raise ValueError(f"offsets must be a finite array of {phases.size} phases (rad)")

@@ -1,7 +1,7 @@
-"""Command line: map a weight matrix onto a (simulated) chip.
+"""Command line: map a weight matrix onto a chip, simulated or the lab's own.
 
     python -m sb3_photonic_snn.calibrate --weights W.npy --topology paper --preset typical --out DIR \
-        [--iterations N] [--init model|random] [--seed S]
+        [--iterations N] [--init model|random] [--seed S] [--backend module:factory]
 
 Writes ``voltages.csv``, ``result.json``, ``equivalent.npy`` and ``similarity.png`` to DIR; with
 ``--offsets characterize`` also ``offsets.npy``, the measured table, to pass as ``--offsets`` next time.
@@ -13,6 +13,7 @@ import argparse
 import dataclasses
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -28,8 +29,8 @@ from sb3_photonic_snn.calibration import (
     characterize_offsets,
     spgd_calibrate,
 )
-from sb3_photonic_snn.cli.common import run_cli, writable_folder
-from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip
+from sb3_photonic_snn.cli.common import BACKEND_HELP, chip_from_flag, run_cli, writable_folder
+from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip, describe_backend
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -61,6 +62,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--reads", type=int, default=16, help="readings averaged into the equivalent matrix")
     p.add_argument("--seed", type=int, default=0, help="seed of the calibration")
     p.add_argument("--chip-seed", type=int, default=0, help="seed of the simulated chip")
+    p.add_argument("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
     return p.parse_args(argv)
 
 
@@ -82,15 +84,65 @@ def _load_matrix(path: str, what: str) -> np.ndarray:
     return array.astype(np.float64)
 
 
-def _characterize(chip: SimulatedChip, seed: int) -> Characterization:
+def _bar(**kwargs: Any) -> Any:
+    """A progress bar on stderr: tqdm's on a terminal, one line per tenth of the work otherwise (a log
+    file gets no redraws)."""
+    return tqdm(file=sys.stderr, **kwargs) if sys.stderr.isatty() else _LogLines(**kwargs)
+
+
+class _LogLines:
+    """tqdm's ``update``/``set_postfix`` for a log file: a line at each tenth of ``total`` and at the end."""
+
+    def __init__(self, total: int, desc: str, unit: str) -> None:
+        self.total, self.desc, self.unit = total, desc, unit
+        self.n, self.step, self.postfix = 0, max(total // 10, 1), ""
+        self.next = self.step
+
+    def set_postfix(self, **fields: Any) -> None:
+        self.postfix = ", ".join(f"{k}={v}" for k, v in fields.items())
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        if self.n >= self.next or self.n >= self.total:
+            print(
+                f"{self.desc}: {self.n}/{self.total} {self.unit} {self.postfix}", file=sys.stderr, flush=True
+            )
+            self.next = self.n + self.step
+
+    def __enter__(self) -> _LogLines:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        return None
+
+
+def _characterize(chip: Any, seed: int) -> Characterization:
     """The in-situ offset table, with a bar over its stages (the fits take a minute or two at N=16)."""
-    with tqdm(total=2 + ATTEMPTS, desc="characterizing", unit="stage", file=sys.stderr) as bar:
+    with _bar(total=2 + ATTEMPTS, desc="characterizing", unit="stage") as bar:
 
         def progress(stage: str, n_meas: int) -> None:
-            bar.update(1)
             bar.set_postfix(done=stage, measurements=n_meas)
+            bar.update(1)
 
         return characterize_offsets(chip, seed=seed, progress=progress)
+
+
+def _chip(args: argparse.Namespace, w: np.ndarray) -> tuple[Any, str]:
+    """The chip to calibrate and its name for the plot: ``--backend``, else a simulated one."""
+    if w.ndim != 2:
+        raise ValueError(f"weights must be a matrix (out x in), got shape {w.shape}")
+    backend = chip_from_flag(args.backend)
+    if backend is None:
+        if w.shape[0] != w.shape[1]:
+            raise ValueError(f"weights must be a square matrix for a simulated chip, got shape {w.shape}")
+        chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
+        return chip, f"{args.topology} topology, {args.preset} chip"
+    if (backend.n_outputs, backend.n_inputs) != w.shape:
+        raise ValueError(
+            f"weights are {w.shape[0]}x{w.shape[1]} (out x in), but --backend {args.backend} is "
+            f"{backend.n_outputs}x{backend.n_inputs}"
+        )
+    return backend, str(describe_backend(backend).get("backend", args.backend))
 
 
 def run(args: argparse.Namespace) -> CalibrationResult:
@@ -98,9 +150,7 @@ def run(args: argparse.Namespace) -> CalibrationResult:
 
     writable_folder(args.out)  # before the work, not after it
     w = _load_matrix(args.weights, "weights")
-    if w.ndim != 2 or w.shape[0] != w.shape[1]:
-        raise ValueError(f"weights must be a square matrix, got shape {w.shape}")
-    chip = SimulatedChip(args.topology, int(w.shape[0]), args.preset, seed=args.chip_seed)
+    chip, name = _chip(args, w)
     inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
     offsets: np.ndarray | Characterization | None = None
     if args.offsets == "characterize":
@@ -124,11 +174,11 @@ def run(args: argparse.Namespace) -> CalibrationResult:
     )
     planned = asked.resolve(has_table=offsets is not None)
     total = args.iterations + planned.sweeps + planned.newton
-    with tqdm(total=total, desc="calibrating", unit="it", file=sys.stderr) as bar:
+    with _bar(total=total, desc="calibrating", unit="it") as bar:
 
         def progress(it: int, cos: float, n_meas: int) -> None:
-            bar.update(1)
             bar.set_postfix(cos=f"{cos:.4f}", measurements=n_meas)
+            bar.update(1)
 
         kwargs = dataclasses.asdict(asked)
         result = spgd_calibrate(chip, w, probe_inputs=inputs, offsets=offsets, progress=progress, **kwargs)
@@ -140,7 +190,7 @@ def run(args: argparse.Namespace) -> CalibrationResult:
         {"cosine similarity": (result.measurements_history, hist)},
         out / "similarity.png",
         "measurements (input vectors sent through the chip)",
-        f"{args.topology} topology, {args.preset} chip, init={args.init}: final {result.cosine:.4f}",
+        f"{name}, init={args.init}: final {result.cosine:.4f}",
     )
     return result
 
@@ -154,8 +204,11 @@ def main(argv: list[str] | None = None) -> int:
         f"cosine similarity {result.cosine:.4f} after {result.n_measurements} measurements "
         f"({result.wall_time_s:.1f} s); files in {args.out}"
     )
+    print(f"stopped: {result.stop}")
     if result.error:
         print(f"warning: the backend failed mid-run ({result.error}); the best result so far was kept")
+    if result.warning:
+        print(f"warning: {result.warning}")
     return code
 
 

@@ -68,6 +68,10 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "hardware_aware": (lambda v: isinstance(v, bool), "true or false"),
     "read_noise": (lambda v: isinstance(v, bool), "true or false"),
     "margin": (_at_least(0, whole=False), "a finite number >= 0"),
+    "backend": (
+        lambda v: isinstance(v, str) and v.count(":") == 1 and all(v.split(":")),
+        "a driver's import path 'module:factory'",
+    ),
 }
 
 

@@ -18,6 +18,21 @@ PRETRAINED_SUFFIX = "_pretrained.zip"  # ENV_pretrained.zip: the hybrid model ju
 STAGES_FILE = "hybrid_stages.json"  # the mapping's record, in the run folder of the run that mapped
 
 
+BACKEND_HELP = (
+    "a chip driver by import path, module:factory (factory() builds it; the module is looked up from the "
+    "working folder first): the lab's own chip instead of a simulated one"
+)
+
+
+def chip_from_flag(spec: str | None) -> Any:
+    """The backend named by a ``--backend module:factory`` flag or a yaml ``backend:`` key, or None."""
+    if spec is None:
+        return None
+    from sb3_photonic_snn.photonics.backend import load_backend
+
+    return load_backend(spec)
+
+
 def check_env_id(env_id: str) -> None:
     try:
         gym.spec(env_id)

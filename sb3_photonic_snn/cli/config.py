@@ -46,7 +46,7 @@ ZOO_KEYS = {
 DICT_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs", "env_kwargs", "normalize")
 HARDWARE_KEYS = {
     "topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware", "calibration",
-    "mapping", "read_noise", "margin",
+    "mapping", "read_noise", "margin", "backend",
 }  # fmt: skip
 # How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
 MAPPINGS: dict[str, dict[str, Any]] = {
@@ -113,13 +113,14 @@ def _literal(node: ast.AST, text: str) -> Any:
 
 YAML_WORDS = {"true": True, "false": False, "null": None}
 SCHEDULE = re.compile(r"lin_[0-9.]+(e[-+]?[0-9]+)?", re.IGNORECASE)
+IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")  # a driver's module:factory, kept as a string
 
 
 def parse_value(text: str) -> Any:
     """A Python-literal-like string to a value, without eval; ``true``/``false``/``null`` as in yaml, and
     another bare word is a string (``preset:ideal``)."""
     word = text.strip()
-    if SCHEDULE.fullmatch(word):  # the zoo's linear schedule, lin_<initial value>
+    if SCHEDULE.fullmatch(word) or IMPORT_PATH.fullmatch(word):  # lin_<value>; hardware.backend
         return word
     if word.lower() in YAML_WORDS:
         return YAML_WORDS[word.lower()]

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_photonic_snn.cli.common import run_cli, run_file
+from sb3_photonic_snn.cli.common import BACKEND_HELP, chip_from_flag, run_cli, run_file
 from sb3_photonic_snn.cli.config import ConfigError, parse_dict_strings, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, register
 
@@ -42,6 +42,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add("--record", default=None, metavar="FOLDER", help="record an mp4 into FOLDER instead of a window")
     add("--video-length", type=int, default=200, help="steps to record")
     add("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="env constructor arguments (over the run's)")
+    add("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
     return p.parse_args(argv)
 
 
@@ -136,7 +137,18 @@ def enjoy(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"unknown --algo {args.algo!r}")
     path = find_model(args)
     env = make_env(args, path.parent)
-    model = ALGOS[args.algo].load(path, env=env, device="cpu")
+    backend = chip_from_flag(args.backend)
+    extra = {} if backend is None else {"backend": backend}
+    if backend is not None and args.algo != ALGO:
+        raise ConfigError(f"--backend needs --algo {ALGO} (the chip is ours), got {args.algo!r}")
+    model = ALGOS[args.algo].load(path, env=env, device="cpu", **extra)
+    chip = getattr(model, "backend", None)
+    if getattr(model, "hardware_mode", None) is not None:
+        print(
+            f"playing with the MZI layer {model.hardware_mode} on {chip!r}"
+            if chip
+            else f"playing with the MZI layer {model.hardware_mode}, without its chip (the saved matrix)"
+        )
     steps = args.video_length if args.record else args.n_timesteps
     obs, returns, total = env.reset(), [], 0.0
     for _ in range(steps):

@@ -3,8 +3,11 @@
     python -m sb3_photonic_snn.evaluate --model PATH [--env ENV] [--episodes 10] [--states 1000] \
         [--hardware static|live|both] [--compare MODEL2] --out DIR
 
-Writes ``report.md``, ``report.json`` and PNGs to DIR.  A model without a calibration (a plain
-``PhotonicSNNTD3.save`` file) is mapped first onto a simulated chip (``--topology``, ``--preset``).
+Writes ``report.md``, ``report.json`` and PNGs to DIR.  The chip is the one the model was saved on: a
+simulated chip is rebuilt from the file; a lab's chip is reattached with ``--backend module:factory``, and
+without it only the saved hardware-equivalent matrix runs (static mode, said so in the report).  A model
+without a calibration (a plain ``PhotonicSNNTD3.save`` file) is mapped first, onto ``--backend`` or else
+onto a simulated chip (``--topology``, ``--preset``), and the report says which.
 """
 
 from __future__ import annotations
@@ -17,10 +20,17 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_photonic_snn.cli.common import check_env_id, run_cli, writable_folder
+from sb3_photonic_snn.cli.common import BACKEND_HELP, check_env_id, chip_from_flag, run_cli, writable_folder
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.report import markdown
-from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, EnergySpec, SimulatedChip, estimate
+from sb3_photonic_snn.photonics import (
+    PRESETS,
+    TOPOLOGIES,
+    EnergySpec,
+    SimulatedChip,
+    describe_backend,
+    estimate,
+)
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
@@ -35,6 +45,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--hardware", default="both", choices=["static", "live", "both"])
     p.add_argument("--compare", default=None, help="a second model zip to compare with")
     p.add_argument("--out", required=True)
+    p.add_argument("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
     p.add_argument("--topology", default="paper", choices=TOPOLOGIES, help="for a model without calibration")
     p.add_argument("--preset", default="typical", choices=PRESETS, help="for a model without calibration")
     p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations when mapping here")
@@ -45,12 +56,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def load_model(path: str, safe: bool = False) -> PhotonicSNNTD3:
+def load_model(path: str, safe: bool = False, backend: Any = None) -> PhotonicSNNTD3:
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"model file not found: {path}")
     try:
-        return PhotonicSNNTD3.load(p, safe=safe)
+        return PhotonicSNNTD3.load(p, safe=safe, backend=backend)
     except ValueError as err:  # the messages name the file and the entry
         raise ConfigError(f"cannot load model: {err}") from err
 
@@ -71,15 +82,45 @@ def resolve_env(model: PhotonicSNNTD3, env_arg: str | None) -> str:
     return env_id
 
 
-def ensure_calibrated(model: PhotonicSNNTD3, args: argparse.Namespace) -> None:
-    if model.calibration is not None and model.backend is not None:
-        return
-    if not model.spiking_policy.has_mzi_layer:
-        raise ConfigError("the model has no hidden-to-hidden layer: nothing runs on the chip")
-    n = model.policy.actor.mzi_shape[0]
-    chip = SimulatedChip(args.topology, n, args.preset, seed=args.seed)
-    print(f"the model has no calibration: mapping it onto a {args.topology}/{args.preset} chip now")
-    model.map_to_chip(chip, iterations=args.iterations, seed=args.seed)
+def attach_chip(model: PhotonicSNNTD3, backend: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """Put the model on a chip for the report and say which: the backend it was saved on (rebuilt when
+    simulated, else ``--backend``), none (the saved hardware-equivalent matrix, static mode only), or,
+    for a model never mapped, ``--backend`` or a simulated chip mapped here.  Never a simulated chip in
+    place of a saved one.  Returns the report's ``chip`` record (``source``, ``backend``, ``modes``)."""
+    modes = ["static", "live"] if args.hardware == "both" else [args.hardware]
+    if model.calibration is None:
+        if not model.spiking_policy.has_mzi_layer:
+            raise ConfigError("the model has no hidden-to-hidden layer: nothing runs on the chip")
+        source = "--backend, mapped here (the model had no calibration)"
+        if backend is None:
+            n = model.policy.actor.mzi_shape[0]
+            backend = SimulatedChip(args.topology, n, args.preset, seed=args.seed)
+            source = (
+                f"a simulated {args.topology}/{args.preset} chip, mapped here (the model had no calibration)"
+            )
+        print(f"the model has no calibration: mapping it onto {backend!r} now")
+        model.map_to_chip(backend, iterations=args.iterations, seed=args.seed)
+    elif model.backend is None:
+        name = model.calibration.backend.get("backend", "custom")
+        if "live" in modes and args.hardware == "live":
+            raise ConfigError(
+                f"the model was mapped on a {name!r} backend, which this command cannot rebuild: pass "
+                "--backend module:factory to run it live, or --hardware static for the saved matrix"
+            )
+        modes, source = ["static"], f"none: the saved hardware-equivalent matrix of its {name!r} chip"
+        print(
+            f"no --backend: the model was mapped on a {name!r} chip; reporting the saved "
+            "hardware-equivalent matrix in static mode only (pass --backend module:factory for live)"
+        )
+    else:
+        source = "--backend" if backend is not None else "the simulated chip saved with the model"
+    described = describe_backend(model.backend) if model.backend is not None else model.calibration.backend
+    return {"source": source, "backend": _identity(described), "modes": modes}
+
+
+def _identity(description: dict[str, Any]) -> dict[str, Any]:
+    """A backend description without its long arrays (a simulated chip's offsets and config)."""
+    return {k: v for k, v in description.items() if not isinstance(v, list | dict)}
 
 
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
@@ -87,17 +128,19 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.episodes < 1 or args.states < 1:
         raise ConfigError("--episodes and --states must be >= 1")
-    out = writable_folder(args.out)
-    model = load_model(args.model, safe=args.safe)
+    backend = chip_from_flag(args.backend)
+    model = load_model(args.model, safe=args.safe, backend=backend)
     env_id = resolve_env(model, args.env)
-    ensure_calibrated(model, args)
+    out = writable_folder(args.out)  # after the model loads: a failed load leaves no folder behind
+    chip = attach_chip(model, backend, args)
     states = collect_states(model, env_id, args.states, seed=args.seed)
-    modes = ["static", "live"] if args.hardware == "both" else [args.hardware]
+    modes = chip["modes"]
     report: dict[str, Any] = {
         "model": args.model,
         "env": env_id,
         "states": len(states),
         "episodes": args.episodes,
+        "chip": chip,
         "calibration": model.calibration.summary(),
     }
     actions: dict[str, np.ndarray] = {}
@@ -136,8 +179,8 @@ def _energy(model: PhotonicSNNTD3, out: Path) -> dict[str, Any]:
     from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
     chip = model.backend
-    spec = EnergySpec(n=model.policy.actor.mzi_shape[0], n_heaters=chip.n_controls)
-    if not hasattr(chip, "heater_powers_w"):
+    spec = EnergySpec(n=model.policy.actor.mzi_shape[0], n_heaters=len(model.calibration.voltages))
+    if not hasattr(chip, "heater_powers_w"):  # no chip, or one that reports no heaters
         return {"energy_estimate": estimate(spec)}
     per_control = chip.heater_powers_w()
     programmed, naive = float(per_control.sum()), naive_heater_power_w(chip.config, chip.n_controls)

@@ -18,9 +18,9 @@ import numpy as np
 
 from sb3_photonic_snn import persistence
 from sb3_photonic_snn.callbacks import MZIMappingCallback
-from sb3_photonic_snn.cli.common import STAGES_FILE
+from sb3_photonic_snn.cli.common import STAGES_FILE, chip_from_flag
 from sb3_photonic_snn.cli.config import ConfigError
-from sb3_photonic_snn.photonics import SimulatedChip
+from sb3_photonic_snn.photonics import PhotonicBackend, SimulatedChip
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
@@ -79,15 +79,30 @@ def stages_of_mapped_checkpoint(path: str) -> dict[str, Any] | None:
     return data
 
 
-def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> SimulatedChip:
-    """The simulated chip of the hybrid pipeline (hardware-aware training, if asked, starts here)."""
+def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
+    """The chip of the hybrid pipeline: the lab's driver named by ``hw['backend']`` (``module:factory``),
+    else a simulated chip of ``topology``/``preset``/``chip_seed``.  Hardware-aware training, if asked,
+    starts here, in the topology of that chip (a driver needs a ``topology`` for it)."""
     if not getattr(model.policy, "has_mzi_layer", False):
         raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
-    topology = hw.get("topology", "paper")
+    backend = chip_from_flag(hw.get("backend"))
+    topology = hw.get("topology", "paper") if backend is None else getattr(backend, "topology", None)
     if hw.get("hardware_aware") and model.hardware_mode is None:
+        if topology is None:
+            raise ConfigError(
+                f"hardware.backend {hw['backend']!r} has no topology, which hardware-aware training needs: "
+                "set hardware.hardware_aware: false (and a calibration it supports, e.g. mapping: paper)"
+            )
         model.enable_hardware_aware(topology)
-    n = model.policy.actor.mzi_shape[0]
-    return SimulatedChip(topology, n, hw.get("preset", "typical"), seed=int(hw.get("chip_seed", 0)))
+    out_dim, in_dim = model.policy.actor.mzi_shape
+    if backend is None:
+        return SimulatedChip(topology, out_dim, hw.get("preset", "typical"), seed=int(hw.get("chip_seed", 0)))
+    if (backend.n_outputs, backend.n_inputs) != (out_dim, in_dim):
+        raise ConfigError(
+            f"hardware.backend {hw['backend']!r} is {backend.n_outputs}x{backend.n_inputs} (out x in), "
+            f"but the actor's MZI layer is {out_dim}x{in_dim}"
+        )
+    return backend
 
 
 class HybridPipelineCallback(MZIMappingCallback):
@@ -98,7 +113,7 @@ class HybridPipelineCallback(MZIMappingCallback):
 
     def __init__(
         self,
-        backend: SimulatedChip,
+        backend: PhotonicBackend,
         hw: dict[str, Any],
         at_step: int,
         env_id: str,

@@ -22,7 +22,17 @@ def _header(r: dict[str, Any]) -> list[str]:
         "",
         f"Model `{r['model']}`; {r['episodes']} deterministic episodes; {r['states']} states.",
         "",
+        *_chip(r),
     ]
+
+
+def _chip(r: dict[str, Any]) -> list[str]:
+    """Which chip the hardware rows were measured on (reports written before it was recorded: none)."""
+    if "chip" not in r:
+        return []
+    chip = r["chip"]
+    fields = ", ".join(f"{k} {v}" for k, v in chip["backend"].items())
+    return [f"Chip: {chip['source']} ({fields}); modes run: {', '.join(chip['modes'])}.", ""]
 
 
 def _rewards(r: dict[str, Any]) -> list[str]:

@@ -4,6 +4,8 @@
 
 from __future__ import annotations
 
+import math
+import warnings
 from typing import Any
 
 import numpy as np
@@ -31,6 +33,7 @@ def check_backend(backend: Any, measure: bool = True) -> None:
     problems = _bounds(backend, lo, hi)
     if problems:
         raise BackendError(_message(backend, problems))
+    _warn_short_span(backend, lo, hi)
     found = np.asarray(backend.get_voltages(), dtype=np.float64).copy()
     try:
         problems = _voltages(backend, lo, hi) + (_readings(backend) if measure else [])
@@ -39,6 +42,24 @@ def check_backend(backend: Any, measure: bool = True) -> None:
             backend.set_voltages(found)
     if problems:
         raise BackendError(_message(backend, problems))
+
+
+def _warn_short_span(backend: Any, lo: np.ndarray, hi: np.ndarray) -> None:
+    """Warn when the datasheet law (``phase_law``, if any) gives some control less than the 4 pi of drive
+    phase an MZI needs for a full turn: calibration then cannot reach every setting."""
+    law = getattr(backend, "phase_law", None)
+    if law is None or not hasattr(law, "phase"):
+        return
+    span = np.abs(np.asarray(law.phase(hi), dtype=np.float64) - np.asarray(law.phase(lo), dtype=np.float64))
+    short = span < 4 * math.pi * (1 - 1e-9)
+    if np.any(short):
+        warnings.warn(
+            f"{type(backend).__name__}: {int(short.sum())} of {len(span)} controls span only "
+            f"{float(span.min()) / math.pi:.2f} pi of drive phase under its phase_law; an MZI needs 4 pi "
+            "(docs/hardware-api.md), so some settings are out of reach",
+            UserWarning,
+            stacklevel=3,
+        )
 
 
 def _message(backend: Any, problems: list[str]) -> str:
