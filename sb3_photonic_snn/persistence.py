@@ -26,6 +26,7 @@ from sb3_photonic_snn.mzi_layers import PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend, same_chip
 from sb3_photonic_snn.photonics.chip import SimulatedChip
 from sb3_photonic_snn.photonics.mesh import Topology
+from sb3_photonic_snn.photonics.tiles import TiledChip
 
 FILE_ERRORS = (zipfile.BadZipFile, AssertionError, KeyError, EOFError, RuntimeError, pickle.UnpicklingError)
 FILE_ERRORS += (json.JSONDecodeError,)
@@ -226,6 +227,10 @@ def restore_hardware(
         model.backend = backend
     elif saved.get("backend") == "SimulatedChip":
         model.backend = SimulatedChip.from_description(saved)
+    elif saved.get("backend") == "TiledChip" and all(
+        c.get("backend") == "SimulatedChip" for c in saved["chips"]
+    ):
+        model.backend = TiledChip.from_description(saved, SimulatedChip.from_description)
     elif saved:
         then = " in static mode (the saved hardware-equivalent matrix)" if mode == "live" else ""
         warnings.warn(

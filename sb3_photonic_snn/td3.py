@@ -24,7 +24,7 @@ from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Polic
 from torch import nn
 
 from sb3_photonic_snn import persistence, safe_zip
-from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, calibrate
 from sb3_photonic_snn.fast import FastPath, kernels
 from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer, phase_start
@@ -170,8 +170,9 @@ class PhotonicSNNTD3(TD3):
         """Calibrate ``backend`` to the MZI layer (:meth:`mzi_target_weight`) and keep the result and the
         backend on the model; ``install='static'`` or ``'live'`` then puts the chip in the layer's slot.
 
-        ``settings`` go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate`.  A phase layer
-        (hardware-aware training) starts from its trained phases.  With ``probe='data'`` and no
+        ``settings`` go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate` (for each tile of a
+        :class:`~sb3_photonic_snn.photonics.TiledChip`: :func:`~sb3_photonic_snn.calibration.calibrate`).
+        A phase layer (hardware-aware training) starts from its trained phases.  With ``probe='data'`` and no
         ``probe_inputs``, the layer's input spikes for ``probe_states`` replay-buffer states are sent.
         A calibration that failed (see :meth:`CalibrationResult.problem`), or ended at a cosine not above
         ``min_cosine``, raises :class:`~sb3_photonic_snn.calibration.CalibrationFailed` and changes
@@ -182,7 +183,7 @@ class PhotonicSNNTD3(TD3):
             settings["probe_inputs"] = self._replay_spikes(probe_states)
         target = self.mzi_target_weight()
         settings = phase_start(self.spiking_policy.actor.mzi_layer, backend, settings)
-        result = spgd_calibrate(backend, target, **settings)
+        result = calibrate(backend, target, **settings)
         problem = result.problem(min_cosine)
         if problem is not None:
             raise CalibrationFailed(f"{problem}; the MZI layer stays as it was", result)
@@ -274,6 +275,10 @@ class PhotonicSNNTD3(TD3):
         if mode == "live":
             if self.backend is None:
                 raise ValueError("live mode needs a backend: set model.backend to the chip")
+            if getattr(self.backend, "static_only", False):
+                raise ValueError(
+                    f"{self.backend!r} runs in static mode only (one chip reprogrammed per tile)"
+                )
             self.backend.set_voltages(cal.voltages)
             return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias)
         raise ValueError(f"unknown hardware mode {mode!r}; choose 'static' or 'live'")

@@ -54,6 +54,10 @@ def _error(capsys, main, argv: list[str]) -> str:
         ("hardware.mapping:fast", "hardware.mapping must be one of ['best', 'paper']"),
         ("hardware.margin:-1", "hardware.margin must be a finite number >= 0, got -1"),
         ("hardware:dict(mode='live', margin=2)", "hardware.margin works in static fine-tuning"),
+        ("hardware.tile_size:0", "hardware.tile_size must be a whole number >= 1"),
+        ("hardware:dict(tile_size=4, reprogram=True, mode='live')", "runs in static mode only"),
+        ("hardware:dict(tile_size=4, backend='a:b')", "does not go with hardware.backend"),
+        ("hardware.backend:nocolon", "hardware.backend must be a driver's import path 'module:factory'"),
     ],
 )
 def test_bad_settings_fail_before_any_run_folder(capsys, tmp_path, override, message):

@@ -2,6 +2,8 @@
 
 * :func:`spgd_calibrate` (``spgd.py``): SPGD with optional model start, coordinate sweeps and
   Gauss-Newton steps; returns a :class:`CalibrationResult` (``result.py``).
+* :func:`calibrate` and :func:`calibrate_tiles` (``tiled.py``): one entry point for one chip or a
+  :class:`~sb3_photonic_snn.photonics.tiles.TiledChip`, each tile mapped to its block in turn.
 * :func:`characterize_offsets` (``characterization.py``): the chip's phase-offset table from measurements.
 * :class:`CalibrationSettings` (``settings.py``): the settings and the defaults that depend on the start.
 * :class:`Meter` and :class:`Coordinates` (``meter.py``): the measurement counter and the search space.
@@ -20,6 +22,7 @@ from sb3_photonic_snn.calibration.settings import (
     check_calibration_kwargs,
 )
 from sb3_photonic_snn.calibration.spgd import spgd_calibrate
+from sb3_photonic_snn.calibration.tiled import calibrate, calibrate_tiles, tiled_ceiling
 
 __all__ = [
     "ATTEMPTS",
@@ -34,7 +37,10 @@ __all__ = [
     "Coordinates",
     "Meter",
     "ReadingError",
+    "calibrate",
+    "calibrate_tiles",
     "characterize_offsets",
     "check_calibration_kwargs",
     "spgd_calibrate",
+    "tiled_ceiling",
 ]

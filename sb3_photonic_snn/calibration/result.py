@@ -41,6 +41,7 @@ class CalibrationResult:
     stop: str = "iterations"  # why SPGD ended: 'iterations', 'tol', 'plateau at iteration K' or 'error'
     ceiling: float | None = None  # the best cosine the topology allows this target (None: unknown)
     warning: str | None = None  # set when the result is far below its ceiling or its start
+    tiles: list[dict[str, Any]] | None = None  # a tiled layer's per-tile records (calibrate_tiles)
 
     def problem(self, min_cosine: float | None = None) -> str | None:
         """Why this result must not be installed on a chip, or None when it may: the backend failed,
@@ -71,6 +72,7 @@ class CalibrationResult:
             "stop": self.stop,
             "ceiling": self.ceiling,
             "warning": self.warning,
+            **({"tiles": len(self.tiles)} if self.tiles else {}),
         }
 
     def to_json(self) -> dict[str, Any]:
@@ -92,6 +94,7 @@ class CalibrationResult:
             "stop": self.stop,
             "ceiling": self.ceiling,
             "warning": self.warning,
+            "tiles": self.tiles,
         }
 
     @staticmethod
@@ -116,6 +119,7 @@ class CalibrationResult:
                 stop=str(payload.get("stop", "iterations")),
                 ceiling=None if payload.get("ceiling") is None else float(payload["ceiling"]),
                 warning=payload.get("warning"),
+                tiles=None if payload.get("tiles") is None else [dict(t) for t in payload["tiles"]],
             )
         except (KeyError, ValueError, TypeError) as err:
             raise ValueError(f"malformed calibration record: {err!r}") from err

@@ -68,6 +68,9 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "hardware_aware": (lambda v: isinstance(v, bool), "true or false"),
     "read_noise": (lambda v: isinstance(v, bool), "true or false"),
     "margin": (_at_least(0, whole=False), "a finite number >= 0"),
+    "tile_size": (_at_least(1), "a whole number >= 1 (the N of the N x N tiles)"),
+    "reprogram": (lambda v: isinstance(v, bool), "true or false"),
+    "reprogram_s": (_at_least(0, whole=False), "a finite number >= 0 (seconds)"),
     "backend": (
         lambda v: isinstance(v, str) and v.count(":") == 1 and all(v.split(":")),
         "a driver's import path 'module:factory'",
@@ -84,6 +87,14 @@ def check_entry(entry: dict[str, Any], where: str) -> None:
         raise ConfigError(
             f"hardware.margin works in static fine-tuning on the fast path (mode: static, fast: true), "
             f"got mode {hardware.get('mode', 'static')!r}, fast {entry.get('fast', True)!r} (in {where})"
+        )
+    if hardware.get("reprogram") and hardware.get("mode", "static") == "live":
+        raise ConfigError(
+            f"hardware.reprogram (one chip reprogrammed per tile) runs in static mode only (in {where})"
+        )
+    if hardware.get("tile_size") and hardware.get("backend"):
+        raise ConfigError(
+            f"hardware.tile_size builds simulated tiles: it does not go with hardware.backend (in {where})"
         )
     calibration = hardware["calibration"]
     try:

@@ -46,7 +46,7 @@ ZOO_KEYS = {
 DICT_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs", "env_kwargs", "normalize")
 HARDWARE_KEYS = {
     "topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware", "calibration",
-    "mapping", "read_noise", "margin", "backend",
+    "mapping", "read_noise", "margin", "backend", "tile_size", "reprogram", "reprogram_s",
 }  # fmt: skip
 # How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
 MAPPINGS: dict[str, dict[str, Any]] = {

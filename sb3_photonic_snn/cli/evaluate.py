@@ -28,8 +28,10 @@ from sb3_photonic_snn.photonics import (
     TOPOLOGIES,
     EnergySpec,
     SimulatedChip,
+    TiledChip,
     describe_backend,
     estimate,
+    tiled_estimate,
 )
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -114,6 +116,11 @@ def attach_chip(model: PhotonicSNNTD3, backend: Any, args: argparse.Namespace) -
         )
     else:
         source = "--backend" if backend is not None else "the simulated chip saved with the model"
+    if getattr(model.backend, "static_only", False) and "live" in modes:
+        if args.hardware == "live":
+            raise ConfigError(f"{model.backend!r} runs in static mode only: use --hardware static")
+        modes = ["static"]
+        print(f"{model.backend!r} runs in static mode only: reporting static mode")
     described = describe_backend(model.backend) if model.backend is not None else model.calibration.backend
     return {"source": source, "backend": _identity(described), "modes": modes}
 
@@ -179,20 +186,31 @@ def _energy(model: PhotonicSNNTD3, out: Path) -> dict[str, Any]:
     from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
     chip = model.backend
-    spec = EnergySpec(n=model.policy.actor.mzi_shape[0], n_heaters=len(model.calibration.voltages))
-    if not hasattr(chip, "heater_powers_w"):  # no chip, or one that reports no heaters
-        return {"energy_estimate": estimate(spec)}
-    per_control = chip.heater_powers_w()
-    programmed, naive = float(per_control.sum()), naive_heater_power_w(chip.config, chip.n_controls)
+    tiled = isinstance(chip, TiledChip)
+    tiles = chip.n_tiles if tiled else 1
+    n = chip.tile_n if tiled else model.policy.actor.mzi_shape[0]
+    spec = EnergySpec(n=n, n_heaters=len(model.calibration.voltages) // tiles)
+
+    def figure(heater_w: float | None = None) -> dict[str, Any]:
+        if tiled:
+            return tiled_estimate(spec, tiles, chip.reprogram, chip.reprogram_s, heater_w)
+        return estimate(spec, heater_w)
+
+    try:
+        per_control = chip.heater_powers_w()
+        config = chip.chips[0].config if tiled else chip.config
+    except AttributeError:  # no chip, or one that reports no heaters
+        return {"energy_estimate": figure()}
+    programmed, naive = float(per_control.sum()), naive_heater_power_w(config, chip.n_controls)
     heaters = {
         "programmed_w": programmed,
         "naive_expectation_w": naive,
         "below_naive_pct": 100 * (1 - programmed / naive),
-        "p_pi_mw": chip.config.p_pi_mw,
+        "p_pi_mw": config.p_pi_mw,
         "per_control_mw": (1e3 * per_control).tolist(),
     }
     plots.heater_histogram(per_control * 1e3, naive * 1e3 / chip.n_controls, out / "heaters.png")
-    return {"energy_estimate": estimate(spec, programmed), "heaters": heaters}
+    return {"energy_estimate": figure(programmed), "heaters": heaters}
 
 
 def _on_chip(

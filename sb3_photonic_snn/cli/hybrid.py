@@ -20,7 +20,8 @@ from sb3_photonic_snn import persistence
 from sb3_photonic_snn.callbacks import MZIMappingCallback
 from sb3_photonic_snn.cli.common import STAGES_FILE, chip_from_flag
 from sb3_photonic_snn.cli.config import ConfigError
-from sb3_photonic_snn.photonics import PhotonicBackend, SimulatedChip
+from sb3_photonic_snn.photonics import PhotonicBackend, SimulatedChip, TiledChip
+from sb3_photonic_snn.photonics.tiles import REPROGRAM_S
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
@@ -87,6 +88,11 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
         raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
     backend = chip_from_flag(hw.get("backend"))
     topology = hw.get("topology", "paper") if backend is None else getattr(backend, "topology", None)
+    if hw.get("tile_size") and hw.get("hardware_aware"):
+        raise ConfigError(
+            "hardware.tile_size puts L2 on tiles, which hardware-aware training (one chip's phases) cannot "
+            "train: set hardware.hardware_aware: false"
+        )
     if hw.get("hardware_aware") and model.hardware_mode is None:
         if topology is None:
             raise ConfigError(
@@ -95,6 +101,8 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
             )
         model.enable_hardware_aware(topology)
     out_dim, in_dim = model.policy.actor.mzi_shape
+    if backend is None and hw.get("tile_size"):
+        return simulated_tiles(hw, (out_dim, in_dim))
     if backend is None:
         return SimulatedChip(topology, out_dim, hw.get("preset", "typical"), seed=int(hw.get("chip_seed", 0)))
     if (backend.n_outputs, backend.n_inputs) != (out_dim, in_dim):
@@ -103,6 +111,17 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
             f"but the actor's MZI layer is {out_dim}x{in_dim}"
         )
     return backend
+
+
+def simulated_tiles(hw: dict[str, Any], shape: tuple[int, int]) -> TiledChip:
+    """L2 on tiles of ``tile_size`` simulated chips: one chip per tile (seeds ``chip_seed + k``), or one
+    chip reprogrammed per tile (``reprogram: true``, ``reprogram_s`` per tile)."""
+    n, seed = int(hw["tile_size"]), int(hw.get("chip_seed", 0))
+    topology, preset = hw.get("topology", "paper"), hw.get("preset", "typical")
+    if hw.get("reprogram"):
+        chip = SimulatedChip(topology, n, preset, seed=seed)
+        return TiledChip.reprogrammed(chip, shape, float(hw.get("reprogram_s", REPROGRAM_S)))
+    return TiledChip.of_chips(shape, lambda k: SimulatedChip(topology, n, preset, seed=seed + k), n)
 
 
 class HybridPipelineCallback(MZIMappingCallback):

@@ -145,5 +145,24 @@ def _energy(r: dict[str, Any]) -> list[str]:
         f"| efficiency | {e['tops_per_w']:.2f} TOPS/W (the paper's chip: {PAPER_TOPS_PER_W}) |",
         f"| density | {e['tops_per_mm2']:.3f} TOPS/mm^2 |",
         f"| latency | {e['latency_ps']['total']:.0f} ps through the optical layer |",
+        *_tile_rows(e),
         "",
     ]
+
+
+def _tile_rows(e: dict[str, Any]) -> list[str]:
+    """A tiled layer's rows: its tiles and chips, and the latency of one forward through all tiles."""
+    if "tiles" not in e:
+        return []
+    how = (
+        f"one chip reprogrammed per tile, {1e6 * e['reprogram_s']:.0f} us each"
+        if "duty" in e
+        else "a chip each"
+    )
+    rows = [
+        f"| tiles | {e['tiles']} ({how}; {e['chips']} chip(s) counted above) |",
+        f"| latency per forward | {1e9 * e['latency_per_forward_s']:.2f} ns through all tiles |",
+    ]
+    if "duty" in e:
+        rows.append(f"| duty | {100 * e['duty']:.4f} % of the time computing (the rest reprogramming) |")
+    return rows

@@ -8,7 +8,7 @@ from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.photonics.backend_checker import BackendError, check_backend
 from sb3_photonic_snn.photonics.chip import PRESETS, ChipConfig, PhaseLaw, SimulatedChip
 from sb3_photonic_snn.photonics.clements import clements_decompose
-from sb3_photonic_snn.photonics.energy import EnergySpec, estimate
+from sb3_photonic_snn.photonics.energy import EnergySpec, estimate, tiled_estimate
 from sb3_photonic_snn.photonics.mesh import TOPOLOGIES, MeshLayout, Topology
 from sb3_photonic_snn.photonics.programming import (
     cosine_similarity,
@@ -16,6 +16,7 @@ from sb3_photonic_snn.photonics.programming import (
     fit_gain,
     program,
 )
+from sb3_photonic_snn.photonics.tiles import TiledChip
 
 __all__ = [
     "PRESETS",
@@ -27,6 +28,7 @@ __all__ = [
     "PhaseLaw",
     "PhotonicBackend",
     "SimulatedChip",
+    "TiledChip",
     "Topology",
     "check_backend",
     "clements_decompose",
@@ -36,4 +38,5 @@ __all__ = [
     "expressivity_ceiling",
     "fit_gain",
     "program",
+    "tiled_estimate",
 ]

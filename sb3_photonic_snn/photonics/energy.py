@@ -80,3 +80,53 @@ def estimate(spec: EnergySpec, heater_power_w: float | None = None) -> dict[str,
         },
         "spec": dataclasses.asdict(spec),
     }
+
+
+def tiled_estimate(
+    spec: EnergySpec,
+    n_tiles: int,
+    reprogram: bool = False,
+    reprogram_s: float = 0.0,
+    heater_power_w: float | None = None,
+) -> dict[str, Any]:
+    """Model estimates for a layer on ``n_tiles`` tiles of the chip ``spec`` describes.
+
+    :param spec: one tile's chip.
+    :param n_tiles: tiles in the layer.
+    :param reprogram: False: one chip per tile, all computing at once (power, area and throughput times
+        ``n_tiles``; the latency of one chip). True: one chip reprogrammed per tile, each forward
+        ``n_tiles * (reprogram_s + 1 / modulation_rate)``; one chip's power.
+    :param reprogram_s: seconds per reprogramming (settling included), when ``reprogram``.
+    :param heater_power_w: the programmed heaters' power of all tiles together (None: the spec's mean).
+    :return: :func:`estimate`'s fields for the whole layer, plus ``tiles``, ``chips``,
+        ``latency_per_forward_s`` and, for a reprogrammed chip, its ``duty`` (time computing / time).
+    """
+    if n_tiles < 1:
+        raise ValueError(f"n_tiles must be >= 1, got {n_tiles}")
+    chips = 1 if reprogram else n_tiles
+    mean_heaters = None if heater_power_w is None else float(heater_power_w) / n_tiles
+    one = estimate(spec, mean_heaters)
+    power = {k: v * chips for k, v in one["power_w"].items()}
+    chip_latency_s = one["latency_ps"]["total"] * 1e-12
+    if reprogram:
+        compute_s = n_tiles / spec.modulation_rate_hz
+        forward_s = n_tiles * reprogram_s + compute_s + n_tiles * chip_latency_s
+        ops_per_s = 2 * spec.n**2 * n_tiles / forward_s
+        extra = {"duty": compute_s / forward_s, "reprogram_s": reprogram_s}
+    else:
+        forward_s = 1 / spec.modulation_rate_hz + chip_latency_s
+        ops_per_s = 2 * spec.n**2 * spec.modulation_rate_hz * n_tiles
+        extra = {}
+    tops = ops_per_s / 1e12
+    return {
+        **one,
+        "throughput_tops": tops,
+        "power_w": power,
+        "tops_per_w": tops / power["total_w"],
+        "tops_per_mm2": tops / (spec.area_mm2 * chips),
+        "energy_per_op_pj": power["total_w"] / ops_per_s * 1e12,
+        "tiles": n_tiles,
+        "chips": chips,
+        "latency_per_forward_s": forward_s,
+        **extra,
+    }

@@ -1,0 +1,121 @@
+"""Calibration at scale: one N x N chip against a layer on tiles of 16 x 16 chips.
+
+    python benchmarks/calibration_scale.py [--single 16 32] [--tiled 32 64] [--topologies paper svd] \
+        [--targets 3] [--iterations 500] [--tag NAME]
+
+Every row maps a random Gaussian target (std 0.4, seeds 7, 8, ...) onto `typical` chips with the
+documented best settings, ``init='model', offsets='characterize', iterations=500`` (the plateau stop on):
+
+* ``single N``: one chip of size N (chip seed 3), ``spgd_calibrate``;
+* ``tiled N``: an N x N layer on (N/16)^2 typical 16 x 16 chips of the topology (chip seeds 3, 4, ...),
+  ``calibrate`` (each tile in turn).
+
+Columns: the fraction of the ceiling (the topology's ``expressivity_ceiling`` of the target for one chip;
+for tiles the tiled ceiling ``sqrt(sum_k c_k^2 |W_k|^2) / |W|`` over the blocks' own ceilings), the
+measurements, the wall time, the stop and whether the result was flagged.  Rows are appended to
+``benchmarks/out/calibration_scale{tag}.json`` as they finish, so a killed run keeps what it measured.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import OUT_DIR, write_json
+
+from sb3_photonic_snn.calibration import calibrate, tiled_ceiling
+from sb3_photonic_snn.photonics import SimulatedChip, TiledChip, expressivity_ceiling
+
+TILE = 16
+SETTINGS = dict(init="model", offsets="characterize", iterations=500, seed=0)
+
+
+def one_row(kind: str, topology: str, n: int, target_seed: int) -> dict:
+    w = np.random.default_rng(target_seed).normal(0, 0.4, (n, n))
+    if kind == "single":
+        backend = SimulatedChip(topology, n, "typical", seed=3)
+        ceiling = expressivity_ceiling(w, topology)
+    else:
+        backend = TiledChip.of_chips(
+            (n, n), lambda k: SimulatedChip(topology, TILE, "typical", seed=3 + k), TILE
+        )
+        blocks = [backend.block(w, k) for k in range(backend.n_tiles)]
+        ceiling = tiled_ceiling(blocks, [expressivity_ceiling(b, topology) for b in blocks])
+    t0 = time.perf_counter()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = calibrate(backend, w, **SETTINGS)
+    wall = time.perf_counter() - t0
+    row = {
+        "kind": kind,
+        "topology": topology,
+        "n": n,
+        "target_seed": target_seed,
+        "controls": backend.n_controls,
+        "cosine": result.cosine,
+        "ceiling": ceiling,
+        "fraction": result.cosine / ceiling,
+        "measurements": result.n_measurements,
+        "wall_s": wall,
+        "stop": result.stop,
+        "flagged": result.warning is not None or any("ceiling" in str(c.message) for c in caught),
+    }
+    if result.tiles:
+        row["tile_fractions"] = [t["cosine"] / t["ceiling"] for t in result.tiles if t["ceiling"]]
+    return row
+
+
+def table(rows: list[dict]) -> str:
+    lines = [
+        "| layout | topology | N | controls | fraction of the ceiling | measurements | wall (s) | flagged |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted({(r["kind"], r["topology"], r["n"]) for r in rows})
+    for kind, topo, n in keys:
+        group = [r for r in rows if (r["kind"], r["topology"], r["n"]) == (kind, topo, n)]
+        frac = ", ".join(f"{r['fraction']:.4f}" for r in group)
+        meas = np.mean([r["measurements"] for r in group])
+        wall = np.mean([r["wall_s"] for r in group])
+        layout = f"one {n}x{n} chip" if kind == "single" else f"{(n // TILE) ** 2} tiles of 16x16"
+        flagged = sum(r["flagged"] for r in group)
+        lines.append(
+            f"| {layout} | {topo} | {n} | {group[0]['controls']} | {frac} | {meas:,.0f} | {wall:.0f} | "
+            f"{flagged} of {len(group)} |"
+        )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--single", type=int, nargs="*", default=[16])
+    p.add_argument("--tiled", type=int, nargs="*", default=[32, 64])
+    p.add_argument("--topologies", nargs="+", default=["paper"])
+    p.add_argument("--targets", type=int, default=3)
+    p.add_argument("--tag", default="")
+    args = p.parse_args()
+    name = f"calibration_scale{args.tag}.json"
+    path = OUT_DIR / name
+    rows = json.loads(path.read_text())["rows"] if path.is_file() else []
+    done = {(r["kind"], r["topology"], r["n"], r["target_seed"]) for r in rows}
+    plan = [("single", t, n) for n in args.single for t in args.topologies]
+    plan += [("tiled", t, n) for n in args.tiled for t in args.topologies]
+    for kind, topo, n in plan:
+        for seed in range(7, 7 + args.targets):
+            if (kind, topo, n, seed) in done:
+                continue
+            row = one_row(kind, topo, n, seed)
+            rows.append(row)
+            write_json(name, {"settings": SETTINGS, "rows": rows})
+            print(json.dumps(row), flush=True)
+    print(table(rows))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,179 @@
+"""Calibration of a layer on tiles: every tile mapped to its block in turn, through the protocol alone.
+
+:func:`calibrate` is the one entry point the model uses: one chip goes to
+:func:`~sb3_photonic_snn.calibration.spgd_calibrate`, a
+:class:`~sb3_photonic_snn.photonics.tiles.TiledChip` to :func:`calibrate_tiles`.  No RL imports.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+
+from sb3_photonic_snn.calibration.result import CalibrationResult
+from sb3_photonic_snn.calibration.spgd import far_below, spgd_calibrate
+from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.photonics.programming import cosine_similarity
+from sb3_photonic_snn.photonics.tiles import TiledChip
+
+
+def calibrate(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> CalibrationResult:
+    """Map ``target`` onto ``backend``: a :class:`TiledChip` tile by tile (:func:`calibrate_tiles`),
+    any other backend with :func:`spgd_calibrate`; ``settings`` are ``spgd_calibrate``'s."""
+    if isinstance(backend, TiledChip):
+        return calibrate_tiles(backend, target, **settings)
+    return spgd_calibrate(backend, target, **settings)
+
+
+def tiled_ceiling(blocks: list[np.ndarray], ceilings: list[float]) -> float:
+    """The best cosine a tiled layer reaches when block ``k`` reaches cosine ``ceilings[k]`` with its
+    own gain: ``sqrt(sum_k c_k^2 |W_k|^2) / |W|`` (each block's best is its projection on what the tile
+    can realize; the blocks are orthogonal pieces of ``W``)."""
+    norms = np.array([np.linalg.norm(b) for b in blocks])
+    total = math.sqrt(float(np.sum(norms**2)))
+    return float(math.sqrt(float(np.sum((np.asarray(ceilings) * norms) ** 2))) / total) if total else 0.0
+
+
+def calibrate_tiles(
+    tiled: TiledChip,
+    target: np.ndarray,
+    probe_inputs: np.ndarray | None = None,
+    progress: Any = None,
+    flag_below: float = 0.9,
+    **settings: Any,
+) -> CalibrationResult:
+    """Map ``target`` (the layer's out x in) onto ``tiled``: tile ``k`` is calibrated to its block with
+    :func:`spgd_calibrate` (``settings``, the same for every tile), then the tiles' digital scales are
+    set to each tile's gain over the layer's (the median of the tiles' gains).
+
+    :param tiled: the tiles.
+    :param target: the layer's weight, ``tiled.shape``.
+    :param probe_inputs: for ``probe='data'``, the layer's real inputs (k, in); each tile gets its
+        columns.
+    :param progress: ``progress(step, cosine, measurements)`` as in ``spgd_calibrate``, over all tiles.
+    :param flag_below: the fraction of the tiled ceiling (when every tile's is known) under which the
+        result is flagged.
+    :return: one :class:`CalibrationResult` for the layer: the tiles' voltages one after the other, the
+        assembled equivalent, the layer's gain, the whole-layer cosine, ``ceiling`` (the tiled ceiling)
+        and ``tiles``, one record per tile (its cosine, ceiling, measurements, stop, gain and scale).
+        A tile whose backend fails ends the run: the tiles done so far are kept, the rest left as they
+        were, and ``error`` says which tile failed.
+    """
+    t0 = time.perf_counter()
+    target = np.asarray(target, dtype=np.float64)
+    if target.shape != tiled.shape:
+        raise ValueError(f"target has shape {target.shape}, but the tiled layer computes {tiled.shape}")
+    blocks = [tiled.block(target, k) for k in range(tiled.n_tiles)]
+    if any(not np.any(b) for b in blocks):
+        empty = [k for k, b in enumerate(blocks) if not np.any(b)]
+        raise ValueError(f"tiles {empty} have an all-zero block: a layer that needs no chip there")
+    results: list[CalibrationResult] = []
+    error = None
+    for k, block in enumerate(blocks):
+        done = sum(r.n_measurements for r in results)
+        steps = sum(len(r.cosine_history) for r in results)
+        tile_progress = None if progress is None else _shifted(progress, steps, done)
+        inputs = None if probe_inputs is None else _tile_inputs(tiled, probe_inputs, k)
+        r = spgd_calibrate(tiled.tile(k), block, probe_inputs=inputs, progress=tile_progress, **settings)
+        results.append(r)
+        if r.error is not None:
+            error = f"tile {list(tiled.tile_index(k))}: {r.error}"
+            break
+    return _assemble(tiled, target, blocks, results, error, flag_below, time.perf_counter() - t0)
+
+
+def _shifted(progress: Any, steps: int, measurements: int) -> Any:
+    return lambda it, cos, n: progress(steps + it, cos, measurements + n)
+
+
+def _tile_inputs(tiled: TiledChip, inputs: np.ndarray, k: int) -> np.ndarray:
+    x = np.asarray(inputs, dtype=np.float64)
+    n, (_, j) = tiled.tile_n, tiled.tile_index(k)
+    padded = np.zeros((len(x), tiled.grid[1] * n))
+    padded[:, : tiled.shape[1]] = x
+    return padded[:, j * n : (j + 1) * n]
+
+
+def _assemble(
+    tiled: TiledChip,
+    target: np.ndarray,
+    blocks: list[np.ndarray],
+    results: list[CalibrationResult],
+    error: str | None,
+    flag_below: float,
+    wall_time_s: float,
+) -> CalibrationResult:
+    """The layer's result from its tiles' (tiles never reached keep their voltages and count zero)."""
+    n_done = len(results)
+    gains = np.array([r.gain for r in results])
+    layer_gain = float(np.median(np.abs(gains))) if n_done else 0.0
+    scales = np.ones(tiled.n_tiles)
+    if layer_gain > 0:
+        scales[:n_done] = gains / layer_gain
+    tiled.scales = scales
+    voltages = tiled.split_voltages(tiled.get_voltages())
+    equivalents = [np.zeros_like(b) for b in blocks]
+    for k, r in enumerate(results):
+        voltages[k], equivalents[k] = r.voltages, r.equivalent
+    tiled.set_voltages(np.concatenate(voltages))
+    equivalent = tiled.assemble(equivalents)
+    ceilings = [r.ceiling for r in results]
+    known = n_done == tiled.n_tiles and all(c is not None for c in ceilings)
+    history, measured, offset = [], [], 0
+    for r in results:
+        history += r.cosine_history
+        measured += [offset + m for m in r.measurements_history]
+        offset += r.n_measurements
+    result = CalibrationResult(
+        voltages=tiled.get_voltages(),
+        equivalent=equivalent,
+        gain=layer_gain,
+        cosine=cosine_similarity(equivalent, target),
+        cosine_history=history,
+        nmse_history=[1.0 - c * c for c in history],
+        measurements_history=measured,
+        n_measurements=offset,
+        wall_time_s=wall_time_s,
+        seed=results[0].seed if results else 0,
+        backend=describe_backend(tiled),
+        settings={**(results[0].settings if results else {}), "tiled": True},
+        error=error,
+        read_noise_std=_layer_noise(tiled, results),
+        stop="error" if error else "every tile",
+        ceiling=tiled_ceiling(blocks, ceilings) if known else None,
+        tiles=[_tile_record(tiled, k, r, scales[k]) for k, r in enumerate(results)],
+    )
+    result.warning = far_below(result, flag_below)
+    if result.warning is not None:
+        warnings.warn(result.warning, UserWarning, stacklevel=3)
+    return result
+
+
+def _tile_record(tiled: TiledChip, k: int, r: CalibrationResult, scale: float) -> dict[str, Any]:
+    return {
+        "tile": list(tiled.tile_index(k)),
+        "cosine": r.cosine,
+        "ceiling": r.ceiling,
+        "n_measurements": r.n_measurements,
+        "stop": r.stop,
+        "gain": r.gain,
+        "scale": float(scale),
+        "wall_time_s": r.wall_time_s,
+        "warning": r.warning,
+    }
+
+
+def _layer_noise(tiled: TiledChip, results: list[CalibrationResult]) -> list[float] | None:
+    """Each layer output's read-noise std: the tiles of its row of blocks add their noise in quadrature."""
+    if len(results) < tiled.n_tiles or any(r.read_noise_std is None for r in results):
+        return None
+    n = tiled.tile_n
+    var = np.zeros(tiled.grid[0] * n)
+    for k, r in enumerate(results):
+        i, _ = tiled.tile_index(k)
+        var[i * n : (i + 1) * n] += np.asarray(r.read_noise_std) ** 2
+    return np.sqrt(var[: tiled.shape[0]]).tolist()

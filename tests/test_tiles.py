@@ -1,0 +1,155 @@
+"""A layer of any shape on tiles of N x N chips: the tiled backend computes the block matrix assembled
+by hand, its calibration is each tile's own, and the tiled layer goes wherever one chip goes (map_to_chip,
+live mode, save and load, the energy table)."""
+
+from __future__ import annotations
+
+import math
+
+import lab_driver
+import numpy as np
+import pytest
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.calibration import calibrate, spgd_calibrate, tiled_ceiling
+from sb3_photonic_snn.photonics import EnergySpec, SimulatedChip, TiledChip, estimate, tiled_estimate
+
+
+def _fixed_tiles(count: int, n: int = 2) -> list[lab_driver.LabChip]:
+    rng = np.random.default_rng(0)
+    tiles = []
+    for _ in range(count):
+        chip = lab_driver.LabChip(n=n)
+        chip.set_voltages(rng.uniform(0, chip.span, chip.n_controls))
+        tiles.append(chip)
+    return tiles
+
+
+def test_a_tiled_layer_computes_the_block_matrix_assembled_by_hand():
+    tiles = _fixed_tiles(6)  # a 3x5 layer on 2x2 tiles: a grid of 2 x 3, padded at the edges
+    tiled = TiledChip(tiles, (3, 5))
+    tiled.scales = np.array([1.0, 2.0, 0.5, -1.0, 3.0, 1.5])
+    m = [t.matrix() * s for t, s in zip(tiles, tiled.scales, strict=True)]
+    by_hand = np.block([[m[0], m[1], m[2]], [m[3], m[4], m[5]]])[:3, :5]
+    x = np.random.default_rng(1).uniform(-1, 1, (7, 5))
+    np.testing.assert_allclose(tiled.measure(x), x @ by_hand.T, rtol=1e-12, atol=1e-12)
+    assert (tiled.grid, tiled.n_inputs, tiled.n_outputs, tiled.n_controls) == ((2, 3), 5, 3, 6 * 4)
+    w = np.arange(15.0).reshape(3, 5)
+    assert tiled.block(w, 5).tolist() == [[14.0, 0.0], [0.0, 0.0]]  # the corner block, padded with zeros
+    np.testing.assert_array_equal(tiled.assemble([tiled.block(w, k) for k in range(6)]), w)
+    v = np.concatenate([t.get_voltages() for t in tiles])
+    np.testing.assert_array_equal(tiled.get_voltages(), v)
+
+
+def test_one_chip_reprogrammed_per_tile_computes_the_same_layer():
+    tiles = _fixed_tiles(4)
+    several = TiledChip(tiles, (4, 4))
+    one = TiledChip.reprogrammed(lab_driver.LabChip(n=2), (4, 4), reprogram_s=1e-4)
+    one.set_voltages(several.get_voltages())
+    x = np.random.default_rng(2).uniform(-1, 1, (3, 4))
+    np.testing.assert_allclose(one.measure(x), several.measure(x), rtol=1e-12)
+    assert one.reprogrammings == 4 and one.static_only and not several.static_only
+    with pytest.raises(ValueError, match="exactly one backend"):
+        TiledChip(tiles, (4, 4), reprogram=True)
+    with pytest.raises(ValueError, match="needs 4 chips"):
+        TiledChip(tiles[:3], (4, 4))
+
+
+def test_the_tiled_ceiling_is_the_norm_weighted_root_mean_square_of_the_tiles():
+    blocks = [np.full((1, 1), 3.0), np.full((1, 1), 4.0)]  # |W| = 5
+    assert tiled_ceiling(blocks, [1.0, 0.5]) == pytest.approx(math.sqrt(9 + 4) / 5)
+
+
+def test_tiles_are_calibrated_one_by_one_as_single_chips_are():
+    w = np.random.default_rng(0).normal(0, 0.4, (6, 6))
+
+    def chips():
+        return [SimulatedChip("svd", 3, "typical", seed=20 + k) for k in range(4)]
+
+    kwargs = dict(init="model", offsets="characterize", iterations=60, seed=0)
+    tiled = TiledChip(chips(), (6, 6))
+    result = calibrate(tiled, w, **kwargs)
+    alone = [spgd_calibrate(c, tiled.block(w, k), **kwargs) for k, c in enumerate(chips())]
+    np.testing.assert_array_equal(result.equivalent, tiled.assemble([r.equivalent for r in alone]))
+    assert [t["cosine"] for t in result.tiles] == [r.cosine for r in alone]
+    assert result.n_measurements == sum(r.n_measurements for r in alone)
+    gains = np.array([r.gain for r in alone])
+    np.testing.assert_allclose(tiled.scales * result.gain, gains)  # one layer gain, a scale per tile
+    assert result.gain == pytest.approx(np.median(np.abs(gains)))
+    assert result.ceiling == pytest.approx(1.0) and result.cosine > 0.98  # svd tiles: ceiling 1
+    x = np.random.default_rng(3).uniform(-1, 1, (4, 6))
+    np.testing.assert_allclose(result.gain * tiled.measure(x), x @ result.equivalent.T, atol=0.05)
+
+
+def test_a_model_maps_onto_tiles_runs_live_and_comes_back_on_them(tmp_path):
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy",
+        "Pendulum-v1",
+        policy_kwargs=dict(time_steps=1, net_arch=dict(pi=[6, 6], qf=[8])),
+        seed=0,
+    )
+    tiled = TiledChip.of_chips((6, 6), lambda k: SimulatedChip("svd", 3, "typical", seed=k), 3)
+    model.map_to_chip(tiled, install="live", init="model", offsets="characterize", iterations=20, seed=0)
+    assert model.backend is tiled and len(model.calibration.tiles) == 4
+    obs = np.random.default_rng(0).uniform(-1, 1, (5, 3)).astype(np.float32)
+    model.save(tmp_path / "tiled.zip")
+    loaded = PhotonicSNNTD3.load(tmp_path / "tiled.zip")
+    assert isinstance(loaded.backend, TiledChip) and loaded.hardware_mode == "live"
+    np.testing.assert_array_equal(loaded.backend.scales, tiled.scales)
+    np.testing.assert_array_equal(loaded.backend.get_voltages(), model.calibration.voltages)
+    loaded.install_hardware(loaded.hardware_layer("static"))
+    model.install_hardware(model.hardware_layer("static"))
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, True)[0])
+    one = TiledChip.reprogrammed(SimulatedChip("svd", 3, "typical", seed=0), (6, 6))
+    model.map_to_chip(one, install="static", init="model", offsets="characterize", iterations=20, seed=0)
+    with pytest.raises(ValueError, match="static mode only"):
+        model.hardware_layer("live")
+
+
+def test_the_energy_table_counts_every_chip_or_the_reprogramming():
+    spec = EnergySpec(n=16, n_heaters=152)
+    one = estimate(spec)
+    four = tiled_estimate(spec, 4)
+    assert four["throughput_tops"] == pytest.approx(4 * one["throughput_tops"])
+    assert four["power_w"]["total_w"] == pytest.approx(4 * one["power_w"]["total_w"])
+    assert four["chips"] == 4 and four["latency_per_forward_s"] == pytest.approx(
+        1 / spec.modulation_rate_hz + one["latency_ps"]["total"] * 1e-12
+    )
+    again = tiled_estimate(spec, 4, reprogram=True, reprogram_s=1e-4)
+    forward = 4 * 1e-4 + 4 / spec.modulation_rate_hz + 4 * one["latency_ps"]["total"] * 1e-12
+    assert again["latency_per_forward_s"] == pytest.approx(forward)
+    assert again["throughput_tops"] == pytest.approx(2 * 16**2 * 4 / forward / 1e12)
+    assert again["power_w"]["total_w"] == pytest.approx(one["power_w"]["total_w"])  # one chip
+    assert again["duty"] == pytest.approx(4 / spec.modulation_rate_hz / forward)
+
+
+def test_hybrid_training_on_tiles_from_the_command_line(tmp_path, capsys):
+    """hardware.tile_size: L2 (8x8) on 4 simulated 4x4 chips; the evaluate report counts all 4 chips."""
+    import json
+
+    from sb3_photonic_snn.cli import evaluate, train
+
+    argv = [
+        "--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path), "-n", "500", "--eval-freq", "-1",
+        "--verbose", "0", "-params", "learning_starts:200",
+        "hardware:dict(finetune_steps=200, tile_size=4, hardware_aware=False, calibration=dict(init='model', "
+        "offsets='characterize', iterations=20))",
+        "policy_kwargs:dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16]))",
+    ]  # fmt: skip
+    assert train.main(argv) == 0
+    run = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
+    cal = json.loads((run / "calibration" / "result.json").read_text())
+    assert cal["backend"]["backend"] == "TiledChip" and [t["tile"] for t in cal["tiles"]] == [
+        [0, 0], [0, 1], [1, 0], [1, 1]
+    ]  # fmt: skip
+    model = str(run / "Pendulum-v1.zip")
+    assert (
+        evaluate.main(["--model", model, "--episodes", "1", "--states", "20", "--out", str(tmp_path / "r")])
+        == 0
+    )
+    report = json.loads((tmp_path / "r" / "report.json").read_text())
+    energy = report["energy_estimate"]
+    assert (energy["tiles"], energy["chips"]) == (4, 4) and len(report["heaters"]["per_control_mw"]) == 4 * 14
+    assert energy["throughput_tops"] == pytest.approx(4 * 2 * 4**2 * 4.883e9 / 1e12)
+    assert "| tiles | 4 (a chip each" in (tmp_path / "r" / "report.md").read_text()
+    capsys.readouterr()
