@@ -156,6 +156,7 @@ def test_bad_input_raises_value_error(kwargs, match):
         spgd_calibrate(TinyBackend(), **args)
 
 
+@pytest.mark.slow
 def test_calibrate_cli(tmp_path):
     weights = tmp_path / "W.npy"
     np.save(weights, np.random.default_rng(0).normal(size=(4, 4)))
@@ -203,6 +204,7 @@ def test_calibrate_cli(tmp_path):
     assert payload["settings"]["newton"] == 8 and payload["cosine"] > 0.98
 
 
+@pytest.mark.slow
 def test_cli_characterizes_and_saves_the_table_for_the_next_run(tmp_path):
     weights = tmp_path / "w.npy"
     w = np.random.default_rng(1).normal(size=(4, 4))

@@ -17,6 +17,8 @@ from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.figures import episodes
 from sb3_photonic_snn.cli.hybrid import stages_of_mapped_checkpoint
 
+pytestmark = pytest.mark.slow  # end-to-end: deselect with -m 'not slow'
+
 TINY = [
     "-n",
     "600",

@@ -136,6 +136,7 @@ def _cli(module: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:
     )
 
 
+@pytest.mark.slow
 def test_the_command_line_runs_on_the_lab_driver(tmp_path):
     """calibrate, train (hybrid), evaluate and enjoy, each on the driver by import path."""
     w = np.random.default_rng(0).uniform(-0.9, 0.9, (8, 8))

@@ -18,6 +18,8 @@ from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.sweep import load_sweep, trial_argv
 from sb3_photonic_snn.cli.sweep_results import rows
 
+pytestmark = pytest.mark.slow  # end-to-end: deselect with -m 'not slow'
+
 TINY = Path(__file__).resolve().parents[1] / "sweeps" / "tiny.yml"
 
 

@@ -18,6 +18,8 @@ from stable_baselines3 import TD3
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli import train
 
+pytestmark = pytest.mark.slow  # end-to-end: deselect with -m 'not slow'
+
 ZOO_TD3 = str(Path(rl_zoo3.__file__).parent / "hyperparams" / "td3.yml")
 QUIET = ["--eval-freq", "-1", "--verbose", "0"]
 
