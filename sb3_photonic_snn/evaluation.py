@@ -107,18 +107,30 @@ def layer_output_error(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, A
 def episode_rewards(
     model: PhotonicSNNTD3, env: gym.Env | str, n_episodes: int = 10, seed: int = 0
 ) -> dict[str, Any]:
-    """Return of the installed path: mean and std over ``n_episodes`` deterministic episodes."""
+    """Return of the installed path over ``n_episodes`` deterministic episodes: mean, std, each
+    episode's return and length, and ``falls``: the episodes that ended before the env's time limit (a
+    termination: the robot fell; None when the env has no time limit to tell)."""
     e = Monitor(gym.make(env)) if isinstance(env, str) else env
     if isinstance(e, VecEnv):
         e.seed(seed)
     else:
         e.reset(seed=seed)
-    rewards, _ = evaluate_policy(model, e, n_episodes, deterministic=True, return_episode_rewards=True)
+    rewards, lengths = evaluate_policy(model, e, n_episodes, deterministic=True, return_episode_rewards=True)
+    limit = _time_limit(e)
     return {
         "mean": float(np.mean(rewards)),
         "std": float(np.std(rewards)),
         "episodes": list(map(float, rewards)),
+        "lengths": list(map(int, lengths)),
+        "falls": None if limit is None else int(sum(length < limit for length in lengths)),
     }
+
+
+def _time_limit(env: Any) -> int | None:
+    """The env's ``max_episode_steps`` (the outer spec's: the unwrapped env's spec has none), or None."""
+    inner = env.envs[0] if isinstance(env, VecEnv) and hasattr(env, "envs") else env
+    steps = getattr(getattr(inner, "spec", None), "max_episode_steps", None)
+    return int(steps) if steps else None
 
 
 def compare_rewards(

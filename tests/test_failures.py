@@ -7,6 +7,7 @@ import re
 
 import numpy as np
 import pytest
+from lab_driver import LabChip
 from torch import nn
 
 from sb3_photonic_snn import PhotonicSNNTD3
@@ -17,29 +18,15 @@ from sb3_photonic_snn.photonics import BackendError, SimulatedChip, check_backen
 KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 
 
-class MatrixBackend:
-    """A backend written from the protocol alone: ``W(v) = A * cos(pi v / span)`` per column."""
+class MatrixBackend(LabChip):
+    """A backend written from the protocol alone: ``W(v) = A * cos(pi v / span)`` per column (the lab
+    driver's bounds and voltage checks, one control per column)."""
 
     def __init__(self, n: int = 4, span: float = 5.0) -> None:
-        self.n_inputs = self.n_outputs = n
+        super().__init__(n=n, span=span)
         self.n_controls = n
-        self.span = span
         self._v = np.zeros(n)
         self.a = np.random.default_rng(0).normal(size=(n, n))
-
-    @property
-    def voltage_bounds(self):
-        return np.zeros(self.n_controls), np.full(self.n_controls, self.span)
-
-    def set_voltages(self, v):
-        v = np.asarray(v, dtype=np.float64)
-        lo, hi = self.voltage_bounds
-        if v.shape != (self.n_controls,) or np.any(v < lo) or np.any(v > hi):
-            raise ValueError("voltages out of bounds")
-        self._v = v.copy()
-
-    def get_voltages(self):
-        return self._v.copy()
 
     def measure(self, x):
         return np.asarray(x) @ (self.a * np.cos(np.pi * self._v / self.span)).T

@@ -280,12 +280,19 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+def _falls(reward: dict[str, Any]) -> str:
+    """', k of n episodes fell' for an env whose episodes can end before the time limit."""
+    falls = reward.get("falls")
+    return "" if not falls else f", {falls} of {len(reward['lengths'])} episodes fell"
+
+
 def print_headline(report: dict[str, Any], out: str) -> None:
     sw = report["software_reward"]
-    print(f"software reward {sw['mean']:.1f} +- {sw['std']:.1f}")
+    print(f"software reward {sw['mean']:.1f} +- {sw['std']:.1f}{_falls(sw)}")
     for m, v in report["hardware"].items():
+        hw = v["reward"]
         print(
-            f"hardware ({m}) reward {v['reward']['mean']:.1f} +- {v['reward']['std']:.1f}; "
+            f"hardware ({m}) reward {hw['mean']:.1f} +- {hw['std']:.1f}{_falls(hw)}; "
             f"action deviation {v['action_deviation']['mean_pct']:.2f}%"
         )
     if "hardware_vs_twin" in report:

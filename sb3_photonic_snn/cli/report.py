@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
+
 PAPER_TOPS_PER_W = 1.39
 
 
@@ -37,13 +39,24 @@ def _chip(r: dict[str, Any]) -> list[str]:
 
 def _rewards(r: dict[str, Any]) -> list[str]:
     sw = r["software_reward"]
-    lines = ["## Reward", "", "| path | mean | std |", "|---|---|---|"]
-    lines.append(f"| software | {sw['mean']:.1f} | {sw['std']:.1f} |")
-    lines += [
-        f"| hardware ({m}) | {v['reward']['mean']:.1f} | {v['reward']['std']:.1f} |"
-        for m, v in r["hardware"].items()
+    lines = [
+        "## Reward",
+        "",
+        "| path | mean | std | episode length (mean) | falls |",
+        "|---|---|---|---|---|",
     ]
+    lines.append(_reward_row("software", sw))
+    lines += [_reward_row(f"hardware ({m})", v["reward"]) for m, v in r["hardware"].items()]
     return [*lines, "", "![rewards](rewards.png)", ""]
+
+
+def _reward_row(label: str, d: dict[str, Any]) -> str:
+    """A reward row; episode lengths and falls (episodes ended before the time limit) where recorded."""
+    lengths = d.get("lengths")
+    length = f"{np.mean(lengths):.0f}" if lengths else "-"
+    falls = d.get("falls")
+    falls = "-" if falls is None else f"{falls} of {len(lengths)}"
+    return f"| {label} | {d['mean']:.1f} | {d['std']:.1f} | {length} | {falls} |"
 
 
 def _deviations(r: dict[str, Any]) -> list[str]:

@@ -1,0 +1,39 @@
+"""Episode endings in the evaluation: lengths and falls (episodes ended before the time limit) against
+the same episodes stepped by hand."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.evaluation import episode_rewards
+
+KW = dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16]))
+
+
+def _by_hand(model: PhotonicSNNTD3, env_id: str, n: int, seed: int) -> tuple[list[int], int]:
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=seed)
+    lengths, falls, steps = [], 0, 0
+    while len(lengths) < n:
+        obs, _, terminated, truncated, _ = env.step(model.predict(obs, deterministic=True)[0])
+        steps += 1
+        if terminated or truncated:
+            lengths.append(steps)
+            falls += int(terminated)
+            steps = 0
+            obs, _ = env.reset()
+    return lengths, falls
+
+
+def test_a_falling_hopper_counts_its_falls_and_pendulum_never_falls():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Hopper-v4", policy_kwargs=KW, seed=0)  # untrained: it falls
+    got = episode_rewards(model, "Hopper-v4", 3, seed=0)
+    lengths, falls = _by_hand(model, "Hopper-v4", 3, seed=0)
+    assert got["lengths"] == lengths and got["falls"] == falls == 3
+    assert max(lengths) < 1000
+    pendulum = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=KW, seed=0)
+    got = episode_rewards(pendulum, "Pendulum-v1", 2, seed=0)
+    assert got["lengths"] == [200, 200] and got["falls"] == 0
+    assert np.isclose(got["mean"], np.mean(got["episodes"]))
