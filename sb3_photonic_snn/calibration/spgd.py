@@ -118,6 +118,7 @@ def spgd_calibrate(
     start = _initial(init, backend, target, coords, rng, topology, offsets, ideal)
     u = coords.keep_inside(start, settings.delta, exact=True)
     run = _Run(meter, coords, settings, rng, target, u, progress)
+    run.described = describe_backend(backend)  # kept in case the backend is gone at the end
     error, spread = None, None
     try:
         _start(run)
@@ -192,6 +193,7 @@ class _Run:
         self.best_cos, self.best_u, self.best_y = -2.0, u.copy(), None
         self.cos_now, self.y_now = -2.0, None
         self.stop = "iterations"
+        self.described: dict[str, Any] = {}
         self.cos_hist: list[float] = []
         self.nmse_hist: list[float] = []
         self.meas_hist: list[int] = []
@@ -307,12 +309,21 @@ def _result(
         n_measurements=meter.count,
         wall_time_s=wall_time_s,
         seed=run.settings.seed,
-        backend=describe_backend(meter.backend),
+        backend=_description(meter.backend, run.described),
         settings=settings,
         error=error,
         read_noise_std=None if spread is None else (abs(g) * spread).tolist(),
         stop=run.stop,
     )
+
+
+def _description(backend: PhotonicBackend, at_start: dict[str, Any]) -> dict[str, Any]:
+    """The backend's description after the run (a simulated chip's drifted state), or the one taken at
+    the start when the backend cannot answer any more (a chip server that died mid-run)."""
+    try:
+        return describe_backend(backend)
+    except Exception:  # whatever the lab's driver raises: the result must still be returned
+        return at_start
 
 
 def _harmonics(x: np.ndarray, order: int) -> np.ndarray:

@@ -1,3 +1,4 @@
-"""The command-line front-end: ``train``, ``evaluate`` and ``calibrate`` (each also runs as
-``python -m sb3_photonic_snn.NAME`` and as the console script ``sb3-photonic-NAME``), with the yaml
-reader (``config.py``), the report plots (``plots.py``) and what they share (``common.py``)."""
+"""The command-line front-end: ``train``, ``evaluate``, ``calibrate``, ``figures``, ``enjoy``, ``sweep``
+and ``chip_server`` (each also runs as ``python -m sb3_photonic_snn.NAME`` and as the console script
+``sb3-photonic-NAME``), with the yaml reader (``config.py``), the report plots (``plots.py``) and what
+they share (``common.py``)."""

@@ -72,8 +72,11 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "reprogram": (lambda v: isinstance(v, bool), "true or false"),
     "reprogram_s": (_at_least(0, whole=False), "a finite number >= 0 (seconds)"),
     "backend": (
-        lambda v: isinstance(v, str) and v.count(":") == 1 and all(v.split(":")),
-        "a driver's import path 'module:factory'",
+        lambda v: (
+            isinstance(v, str)
+            and (v.startswith(("grpc://", "grpcs://")) or (v.count(":") == 1 and all(v.split(":"))))
+        ),
+        "a driver's import path 'module:factory' or a chip server 'grpc://host:port'",
     ),
 }
 

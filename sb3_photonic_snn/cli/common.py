@@ -4,6 +4,7 @@ message on stderr and exit code 2 for anything the user can fix)."""
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -19,18 +20,36 @@ STAGES_FILE = "hybrid_stages.json"  # the mapping's record, in the run folder of
 
 
 BACKEND_HELP = (
-    "a chip driver by import path, module:factory (factory() builds it; the module is looked up from the "
-    "working folder first): the lab's own chip instead of a simulated one"
+    "the lab's chip instead of a simulated one: a driver by import path, module:factory (factory() builds "
+    "it; the module is looked up from the working folder first), or a chip server, grpc://HOST:PORT "
+    "(grpcs:// for TLS; the token in SB3_PHOTONIC_CHIP_TOKEN, the CA in SB3_PHOTONIC_CHIP_CA)"
 )
+CA_ENV = "SB3_PHOTONIC_CHIP_CA"
 
 
 def chip_from_flag(spec: str | None) -> Any:
-    """The backend named by a ``--backend module:factory`` flag or a yaml ``backend:`` key, or None."""
+    """The backend named by a ``--backend`` flag or a yaml ``backend:`` key (``module:factory`` or
+    ``grpc[s]://host:port``), or None."""
     if spec is None:
         return None
+    if spec.startswith(("grpc://", "grpcs://")):
+        return _remote(spec)
     from sb3_photonic_snn.photonics.backend import load_backend
 
     return load_backend(spec)
+
+
+def _remote(spec: str) -> Any:
+    from sb3_photonic_snn.remote import RemoteChip
+
+    scheme, address = spec.split("://", 1)
+    ca = None
+    if scheme == "grpcs":
+        path = os.environ.get(CA_ENV)
+        if not path or not Path(path).is_file():
+            raise ConfigError(f"{spec}: TLS needs the server's CA certificate, a PEM file named by {CA_ENV}")
+        ca = Path(path).read_bytes()
+    return RemoteChip(address, root_certificates=ca)
 
 
 def check_env_id(env_id: str) -> None:

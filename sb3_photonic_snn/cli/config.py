@@ -113,7 +113,8 @@ def _literal(node: ast.AST, text: str) -> Any:
 
 YAML_WORDS = {"true": True, "false": False, "null": None}
 SCHEDULE = re.compile(r"lin_[0-9.]+(e[-+]?[0-9]+)?", re.IGNORECASE)
-IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*")  # a driver's module:factory, kept as a string
+# a driver's module:factory, or a chip server's grpc[s]://host:port: kept as strings
+IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*|grpcs?://[\w.\-\[\]:]+")
 
 
 def parse_value(text: str) -> Any:

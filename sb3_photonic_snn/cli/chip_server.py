@@ -1,0 +1,115 @@
+"""Command line: serve a chip over gRPC (``sb3_photonic_snn/remote/chip_service.proto``).
+
+    python -m sb3_photonic_snn.chip_server --backend my_lab:make_chip --token-file TOKEN [--port 50051]
+    python -m sb3_photonic_snn.chip_server --simulated paper:16:typical:0 --token-file TOKEN
+
+Listens on 127.0.0.1 unless ``--host`` says otherwise.  Every call must carry the token (the file's
+first line, or the ``SB3_PHOTONIC_CHIP_TOKEN`` variable); ``--tls-cert`` and ``--tls-key`` (PEM) switch
+TLS on.  ``--state FILE`` keeps the programmed voltages, so that a restarted server programs them again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import threading
+from pathlib import Path
+from typing import Any
+
+from sb3_photonic_snn.cli.common import BACKEND_HELP, chip_from_flag, run_cli
+from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.photonics import SimulatedChip
+from sb3_photonic_snn.remote.server import TOKEN_ENV
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(
+        prog="python -m sb3_photonic_snn.chip_server", description=__doc__.split("\n")[0]
+    )
+    chip = p.add_mutually_exclusive_group(required=True)
+    chip.add_argument("--backend", metavar="MODULE:FACTORY", help=BACKEND_HELP)
+    chip.add_argument(
+        "--simulated", metavar="TOPOLOGY:N:PRESET:SEED", help="a simulated chip, e.g. paper:16:typical:0"
+    )
+    p.add_argument("--host", default="127.0.0.1", help="the address to listen on (default: localhost only)")
+    p.add_argument("--port", type=int, default=50051, help="0: any free port (printed)")
+    p.add_argument("--token-file", help=f"the token, first line of this file (else the {TOKEN_ENV} variable)")
+    p.add_argument("--tls-cert", help="server certificate chain, PEM (with --tls-key: TLS on)")
+    p.add_argument("--tls-key", help="server private key, PEM")
+    p.add_argument("--state", help="JSON file that keeps the programmed voltages across restarts")
+    p.add_argument("--lease-ttl", type=float, default=30.0, help="seconds a lease lasts after its last call")
+    p.add_argument(
+        "--max-wait", type=float, default=600.0, help="longest wait for another client's lease (s)"
+    )
+    return p.parse_args(argv)
+
+
+def _backend(args: argparse.Namespace) -> Any:
+    if args.backend:
+        return chip_from_flag(args.backend)
+    parts = args.simulated.split(":")
+    if len(parts) != 4 or not parts[1].isdigit() or not parts[3].isdigit():
+        raise ConfigError(
+            f"--simulated must be TOPOLOGY:N:PRESET:SEED, e.g. paper:16:typical:0, got {args.simulated!r}"
+        )
+    return SimulatedChip(parts[0], int(parts[1]), parts[2], seed=int(parts[3]))
+
+
+def _token(args: argparse.Namespace) -> str:
+    if args.token_file:
+        path = Path(args.token_file)
+        if not path.is_file():
+            raise ConfigError(f"token file not found: {path}")
+        lines = path.read_text().splitlines()
+        token = lines[0].strip() if lines else ""
+    else:
+        token = os.environ.get(TOKEN_ENV, "")
+    if len(token) < 16:
+        raise ConfigError(
+            f"the chip server needs a token of at least 16 characters (--token-file or {TOKEN_ENV})"
+        )
+    return token
+
+
+def _tls(args: argparse.Namespace) -> tuple[bytes, bytes] | None:
+    if bool(args.tls_cert) != bool(args.tls_key):
+        raise ConfigError("TLS needs both --tls-cert and --tls-key")
+    if not args.tls_cert:
+        return None
+    return Path(args.tls_key).read_bytes(), Path(args.tls_cert).read_bytes()
+
+
+def run(args: argparse.Namespace) -> int:
+    from sb3_photonic_snn.remote import serve
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    backend, token, tls = _backend(args), _token(args), _tls(args)
+    server, port = serve(
+        backend,
+        token,
+        f"{args.host}:{args.port}",
+        tls=tls,
+        lease_ttl_s=args.lease_ttl,
+        max_wait_s=args.max_wait,
+        state_file=args.state,
+    )
+    scheme = "grpcs" if tls else "grpc"
+    print(f"serving {backend!r} at {scheme}://{args.host}:{port}", flush=True)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        stop.wait()
+    except KeyboardInterrupt:
+        pass
+    server.stop(grace=2).wait()
+    return port
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run_cli(run, parse_args(argv))[0]
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

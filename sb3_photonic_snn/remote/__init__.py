@@ -1,0 +1,14 @@
+"""A chip on another machine: the backend protocol over gRPC.
+
+* ``chip_service.proto``: the service, for a lab that writes its own server (any language).
+* :func:`serve` (``server.py``): any Python backend behind the service, with a token, a lease and
+  server-side bounds; ``python -m sb3_photonic_snn.chip_server`` is its command.
+* :class:`RemoteChip` (``client.py``): the client, a ``PhotonicBackend``.
+
+Needs ``grpcio`` and ``protobuf`` (``pip install -e '.[lab]'``).  No RL imports.
+"""
+
+from sb3_photonic_snn.remote.client import RemoteChip
+from sb3_photonic_snn.remote.server import TOKEN_ENV, ChipServicer, serve
+
+__all__ = ["TOKEN_ENV", "ChipServicer", "RemoteChip", "serve"]

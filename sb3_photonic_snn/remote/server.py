@@ -1,0 +1,253 @@
+"""The chip service: any :class:`~sb3_photonic_snn.photonics.PhotonicBackend` behind gRPC
+(``chip_service.proto``), with a token on every call, an exclusive lease for the client that programs
+and measures, server-side bounds, and programmed voltages that survive a restart.  No RL imports.
+
+The lease: ``SetVoltages`` and ``Measure`` take the caller's lease (or renew it, ``lease_ttl_s``); while
+another client holds it they wait up to the caller's ``x-lease-wait-s`` (at most ``max_wait_s``) and
+then fail with FAILED_PRECONDITION naming the holder.  A crashed holder's lease expires after its TTL.
+When the lease passes to a client that programmed the chip before, its own last voltages are programmed
+again first, so that no client ever measures another's setting.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import logging
+import os
+import threading
+import time
+from collections.abc import Callable
+from concurrent import futures
+from pathlib import Path
+from typing import Any
+
+import grpc
+import numpy as np
+
+from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
+from sb3_photonic_snn.remote import chip_service_pb2 as pb
+
+LOG = logging.getLogger("sb3_photonic_snn.chip_server")
+SERVICE = "sb3_photonic_snn.chip.ChipService"
+TOKEN_ENV = "SB3_PHOTONIC_CHIP_TOKEN"
+
+
+class _Lease:
+    """Who may program and measure the chip now, until when; a condition to wait on."""
+
+    def __init__(self, ttl_s: float) -> None:
+        self.ttl_s, self.holder, self.until = ttl_s, "", 0.0
+        self.cond = threading.Condition()
+
+    def free_for(self, client: str) -> bool:
+        return not self.holder or self.holder == client or time.monotonic() >= self.until
+
+    def take(self, client: str, wait_s: float) -> bool:
+        """Take or renew the lease for ``client``, waiting up to ``wait_s``; True when it changed hands."""
+        with self.cond:
+            if not self.cond.wait_for(lambda: self.free_for(client), timeout=wait_s):
+                left = self.until - time.monotonic()
+                raise PermissionError(f"the chip is leased by client {self.holder!r} for {left:.1f} s more")
+            changed = self.holder != client
+            self.holder, self.until = client, time.monotonic() + self.ttl_s
+            return changed
+
+    def release(self, client: str) -> None:
+        with self.cond:
+            if self.holder == client:
+                self.holder, self.until = "", 0.0
+                self.cond.notify_all()
+
+
+class ChipServicer:
+    """The service's handlers over one backend; one lock serializes every call that touches the chip.
+
+    :param backend: the chip.
+    :param lease_ttl_s: how long a lease lasts after the holder's last call.
+    :param max_wait_s: the longest a call waits for another client's lease.
+    :param state_file: where the programmed voltages are kept (JSON), so that a restarted server programs
+        them again, as a real chip keeps its setting; None: not kept.
+    """
+
+    def __init__(
+        self,
+        backend: PhotonicBackend,
+        lease_ttl_s: float = 30.0,
+        max_wait_s: float = 600.0,
+        state_file: str | Path | None = None,
+    ) -> None:
+        self.backend, self.max_wait_s = backend, float(max_wait_s)
+        self.lease = _Lease(float(lease_ttl_s))
+        self.lock = threading.Lock()
+        self.lo, self.hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
+        self.last: dict[str, np.ndarray] = {}  # each client's last voltages
+        self.state_file = None if state_file is None else Path(state_file)
+        if self.state_file is not None and self.state_file.is_file():
+            kept = np.asarray(json.loads(self.state_file.read_text())["voltages"], dtype=np.float64)
+            backend.set_voltages(kept)
+            LOG.info("programmed the %d voltages kept in %s", kept.size, self.state_file)
+
+    # --- handlers --------------------------------------------------------------------------------------
+
+    def get_sizes(self, _req: Any, _ctx: grpc.ServicerContext) -> pb.Sizes:
+        b = self.backend
+        return pb.Sizes(n_inputs=b.n_inputs, n_outputs=b.n_outputs, n_controls=b.n_controls)
+
+    def get_bounds(self, _req: Any, _ctx: grpc.ServicerContext) -> pb.Bounds:
+        return pb.Bounds(low=self.lo.tolist(), high=self.hi.tolist())
+
+    def set_voltages(self, req: pb.Voltages, ctx: grpc.ServicerContext) -> pb.Empty:
+        v = np.asarray(req.values, dtype=np.float64)
+        if (
+            v.shape != self.lo.shape
+            or not np.all(np.isfinite(v))
+            or np.any(v < self.lo)
+            or np.any(v > self.hi)
+        ):
+            ctx.abort(
+                grpc.StatusCode.INVALID_ARGUMENT, f"{v.size} voltages, not {self.lo.size} within the bounds"
+            )
+        client = self._take_lease(ctx)
+        with self.lock:
+            self.backend.set_voltages(v)
+            self.last[client] = v.copy()
+            self._keep(v)
+        return pb.Empty()
+
+    def get_voltages(self, _req: Any, _ctx: grpc.ServicerContext) -> pb.Voltages:
+        with self.lock:
+            return pb.Voltages(values=np.asarray(self.backend.get_voltages(), dtype=np.float64).tolist())
+
+    def measure(self, req: pb.Batch, ctx: grpc.ServicerContext) -> pb.Batch:
+        if req.cols != self.backend.n_inputs or len(req.values) != req.rows * req.cols:
+            ctx.abort(grpc.StatusCode.INVALID_ARGUMENT, f"inputs must be (rows, {self.backend.n_inputs})")
+        x = np.asarray(req.values, dtype=np.float64).reshape(req.rows, req.cols)
+        self._take_lease(ctx)
+        with self.lock:
+            y = np.asarray(self.backend.measure(x), dtype=np.float64)
+        return pb.Batch(rows=y.shape[0], cols=y.shape[1], values=y.ravel().tolist())
+
+    def describe(self, _req: Any, _ctx: grpc.ServicerContext) -> pb.Description:
+        return pb.Description(json=json.dumps(describe_backend(self.backend)))
+
+    def heater_power(self, _req: Any, _ctx: grpc.ServicerContext) -> pb.Power:
+        read = getattr(self.backend, "heater_power_w", None)
+        if not callable(read):
+            return pb.Power(available=False)
+        with self.lock:
+            return pb.Power(available=True, watts=float(read()))
+
+    def get_lease(self, _req: Any, _ctx: grpc.ServicerContext) -> pb.Lease:
+        lease = self.lease
+        with lease.cond:
+            active = lease.holder and time.monotonic() < lease.until
+            left = lease.until - time.monotonic() if active else 0.0
+            return pb.Lease(holder=lease.holder if active else "", expires_in_s=left)
+
+    def release(self, _req: Any, ctx: grpc.ServicerContext) -> pb.Empty:
+        self.lease.release(_client(ctx))
+        return pb.Empty()
+
+    # --- helpers ---------------------------------------------------------------------------------------
+
+    def _take_lease(self, ctx: grpc.ServicerContext) -> str:
+        client = _client(ctx)
+        wait = min(float(_metadata(ctx).get("x-lease-wait-s", 0.0)), self.max_wait_s)
+        try:
+            changed = self.lease.take(client, wait)
+        except PermissionError as err:
+            ctx.abort(grpc.StatusCode.FAILED_PRECONDITION, str(err))
+        if changed and client in self.last:  # its own setting back before it measures
+            with self.lock:
+                self.backend.set_voltages(self.last[client])
+                self._keep(self.last[client])
+        return client
+
+    def _keep(self, v: np.ndarray) -> None:
+        if self.state_file is None:
+            return
+        partial = self.state_file.with_name(self.state_file.name + ".partial")
+        partial.write_text(json.dumps({"voltages": v.tolist()}))
+        os.replace(partial, self.state_file)
+
+    def handlers(self) -> grpc.GenericRpcHandler:
+        unary = grpc.unary_unary_rpc_method_handler
+        table: dict[str, tuple[Callable, Any]] = {
+            "GetSizes": (self.get_sizes, pb.Empty),
+            "GetBounds": (self.get_bounds, pb.Empty),
+            "SetVoltages": (self.set_voltages, pb.Voltages),
+            "GetVoltages": (self.get_voltages, pb.Empty),
+            "Measure": (self.measure, pb.Batch),
+            "Describe": (self.describe, pb.Empty),
+            "HeaterPower": (self.heater_power, pb.Empty),
+            "GetLease": (self.get_lease, pb.Empty),
+            "Release": (self.release, pb.Empty),
+        }
+        methods = {
+            name: unary(
+                fn, request_deserializer=req.FromString, response_serializer=lambda m: m.SerializeToString()
+            )
+            for name, (fn, req) in table.items()
+        }
+        return grpc.method_handlers_generic_handler(SERVICE, methods)
+
+
+def _metadata(ctx: grpc.ServicerContext) -> dict[str, str]:
+    return {k: v for k, v in ctx.invocation_metadata()}
+
+
+def _client(ctx: grpc.ServicerContext) -> str:
+    return _metadata(ctx).get("x-client-id", ctx.peer())
+
+
+class _TokenCheck(grpc.ServerInterceptor):
+    """Refuses (UNAUTHENTICATED, logged) every call whose bearer token is not the server's; the
+    comparison takes the same time whatever the token (``hmac.compare_digest``)."""
+
+    def __init__(self, token: str) -> None:
+        self.expected = f"Bearer {token}".encode()
+
+        def deny(_req: Any, ctx: grpc.ServicerContext) -> None:
+            ctx.abort(grpc.StatusCode.UNAUTHENTICATED, "a valid token is needed (authorization: Bearer ...)")
+
+        self.deny = grpc.unary_unary_rpc_method_handler(deny)
+
+    def intercept_service(self, continuation: Callable, details: grpc.HandlerCallDetails) -> Any:
+        given = dict(details.invocation_metadata).get("authorization", "")
+        if hmac.compare_digest(given.encode(), self.expected):
+            return continuation(details)
+        LOG.warning("refused %s: missing or wrong token", details.method)
+        return self.deny
+
+
+def serve(
+    backend: PhotonicBackend,
+    token: str,
+    address: str = "127.0.0.1:50051",
+    tls: tuple[bytes, bytes] | None = None,
+    workers: int = 8,
+    **servicer_kwargs: Any,
+) -> tuple[grpc.Server, int]:
+    """Start serving ``backend``; returns the server and its port (``address`` may end in ``:0``).
+
+    :param backend: the chip.
+    :param token: the secret every call must carry.
+    :param address: ``host:port``; localhost by default (``0.0.0.0:PORT`` to listen on the network).
+    :param tls: ``(private key PEM, certificate chain PEM)`` for TLS; None: plain text (localhost).
+    :param workers: threads answering calls (waiting clients hold one each).
+    :param servicer_kwargs: :class:`ChipServicer`'s lease and state settings.
+    """
+    if not token:
+        raise ValueError(f"the chip server needs a token (--token-file, or the {TOKEN_ENV} variable)")
+    servicer = ChipServicer(backend, **servicer_kwargs)
+    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), interceptors=[_TokenCheck(token)])
+    server.add_generic_rpc_handlers((servicer.handlers(),))
+    if tls is None:
+        port = server.add_insecure_port(address)
+    else:
+        port = server.add_secure_port(address, grpc.ssl_server_credentials([tls]))
+    if port == 0:
+        raise OSError(f"cannot listen on {address}")
+    server.start()
+    return server, port
