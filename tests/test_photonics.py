@@ -309,21 +309,21 @@ def _imported_modules(path):
 
 
 def test_photonics_and_calibration_have_no_rl_imports():
-    """Every file of photonics/ and calibration/ (none skipped), read as code, plus a fresh interpreter
-    that imports both packages and must not load any RL module."""
+    """Every file of photonics/, calibration/ and remote/ (none skipped), read as code, plus a fresh
+    interpreter that imports the three packages and must not load any RL module."""
     import pathlib
     import subprocess
     import sys
 
     root = pathlib.Path(__file__).resolve().parents[1] / "sb3_photonic_snn"
-    files = sorted([*(root / "photonics").glob("*.py"), *(root / "calibration").glob("*.py")])
-    assert {p.parent.name for p in files} == {"photonics", "calibration"} and len(files) >= 10
+    files = sorted(p for d in ("photonics", "calibration", "remote") for p in (root / d).glob("*.py"))
+    assert {p.parent.name for p in files} == {"photonics", "calibration", "remote"} and len(files) >= 10
     banned = (*RL_MODULES, *(f"sb3_photonic_snn.{m}" for m in OUR_RL_MODULES))
     for path in files:
         for module in _imported_modules(path):
             assert not module.startswith(banned), f"{path.parent.name}/{path.name} imports {module}"
     probe = (
-        "import sys, sb3_photonic_snn.photonics, sb3_photonic_snn.calibration; "
+        "import sys, sb3_photonic_snn.photonics, sb3_photonic_snn.calibration, sb3_photonic_snn.remote; "
         f"print([m for m in sys.modules if m.startswith({banned!r})])"
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)

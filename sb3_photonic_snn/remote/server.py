@@ -45,10 +45,16 @@ class _Lease:
 
     def take(self, client: str, wait_s: float) -> bool:
         """Take or renew the lease for ``client``, waiting up to ``wait_s``; True when it changed hands."""
+        deadline = time.monotonic() + wait_s
         with self.cond:
-            if not self.cond.wait_for(lambda: self.free_for(client), timeout=wait_s):
-                left = self.until - time.monotonic()
-                raise PermissionError(f"the chip is leased by client {self.holder!r} for {left:.1f} s more")
+            while not self.free_for(client):  # woken by a release, or when the lease runs out
+                now = time.monotonic()
+                if now >= deadline:
+                    left = self.until - now
+                    raise PermissionError(
+                        f"the chip is leased by client {self.holder!r} for {left:.1f} s more"
+                    )
+                self.cond.wait(timeout=min(deadline - now, self.until - now + 1e-3))
             changed = self.holder != client
             self.holder, self.until = client, time.monotonic() + self.ttl_s
             return changed
