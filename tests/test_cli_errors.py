@@ -235,3 +235,22 @@ def test_command_txt_records_the_given_arguments_not_the_callers():
 
     argv = ["--env", "Pendulum-v1", "-params", "hardware.calibration:dict(iterations=5)"]
     assert parse_args(argv).command_line == argv  # an in-process call (a benchmark) records its own
+
+
+def test_evaluate_loads_without_pickle_unless_trusted(capsys, tmp_path):
+    """A zip without its JSON description (as from before safe loading) is refused by default, with the
+    flag to name; ``--trust-pickle`` loads it with SB3's loader."""
+    import zipfile
+
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0)
+    model.save(tmp_path / "full.zip")
+    stripped = tmp_path / "old.zip"
+    with zipfile.ZipFile(tmp_path / "full.zip") as src, zipfile.ZipFile(stripped, "w") as dst:
+        for item in src.infolist():
+            if item.filename != "sb3_photonic_snn/model.json":
+                dst.writestr(item, src.read(item.filename))
+    argv = ["--model", str(stripped), "--episodes", "1", "--states", "10", "--hardware", "static"]
+    line = _error(capsys, evaluate.main, [*argv, "--iterations", "5", "--out", str(tmp_path / "r")])
+    assert "cannot be loaded without pickle" in line and "--trust-pickle" in line
+    assert not (tmp_path / "r").exists()  # a failed load leaves no report folder
+    assert evaluate.main([*argv, "--iterations", "5", "--trust-pickle", "--out", str(tmp_path / "r")]) == 0

@@ -22,10 +22,12 @@ def test_the_zoo_has_reference_actions():
     assert len(REFERENCES) >= 1
 
 
+@pytest.mark.parametrize("safe", [True, False], ids=["without-pickle", "sb3-loader"])
 @pytest.mark.parametrize("reference", REFERENCES, ids=lambda p: str(p.parent.relative_to(ZOO)))
-def test_zoo_agent_reproduces_its_stored_actions(reference):
+def test_zoo_agent_reproduces_its_stored_actions(reference, safe):
+    """Both ways of loading: without unpickling (evaluate's and enjoy's default) and SB3's loader."""
     stored = np.load(reference, allow_pickle=False)
-    model = PhotonicSNNTD3.load(reference.parent / str(stored["model"]))
+    model = PhotonicSNNTD3.load(reference.parent / str(stored["model"]), safe=safe)
     assert model.hardware_mode is not None  # the agents ship on the chip
     # float32 actions: CPUs with other SIMD widths sum in another order, so the last bits move (up to
     # 4.8e-7 on an AMD EPYC without AVX-512 against the machine that recorded them); a broken zip, a

@@ -43,6 +43,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add("--video-length", type=int, default=200, help="steps to record")
     add("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="env constructor arguments (over the run's)")
     add("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
+    add("--trust-pickle", action="store_true", help="load with SB3's unpickling loader (default: without)")
     return p.parse_args(argv)
 
 
@@ -141,7 +142,18 @@ def enjoy(args: argparse.Namespace) -> dict[str, Any]:
     extra = {} if backend is None else {"backend": backend}
     if backend is not None and args.algo != ALGO:
         raise ConfigError(f"--backend needs --algo {ALGO} (the chip is ours), got {args.algo!r}")
-    model = ALGOS[args.algo].load(path, env=env, device="cpu", **extra)
+    if args.algo != ALGO and not args.trust_pickle:
+        raise ConfigError(
+            f"--algo {args.algo} models load only through SB3's unpickling loader: pass --trust-pickle for a "
+            "file you trust"
+        )
+    if args.algo == ALGO and not args.trust_pickle:
+        extra["safe"] = True  # nothing unpickled: the file's JSON description
+    try:
+        model = ALGOS[args.algo].load(path, env=env, device="cpu", **extra)
+    except ValueError as err:
+        hint = " (a file you trust can be loaded with --trust-pickle)" if extra.get("safe") else ""
+        raise ConfigError(f"cannot load {path}: {err}{hint}") from err
     chip = getattr(model, "backend", None)
     if getattr(model, "hardware_mode", None) is not None:
         print(

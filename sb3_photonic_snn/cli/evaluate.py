@@ -53,19 +53,24 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations when mapping here")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
-        "--safe", action="store_true", help="load without unpickling (files saved by this version)"
+        "--trust-pickle",
+        action="store_true",
+        help="load with SB3's unpickling loader (default: without, from the file's JSON description)",
     )
+    p.add_argument("--safe", action="store_true", help="the default now: kept for old command lines")
     return p.parse_args(argv)
 
 
-def load_model(path: str, safe: bool = False, backend: Any = None) -> PhotonicSNNTD3:
+def load_model(path: str, safe: bool = True, backend: Any = None) -> PhotonicSNNTD3:
+    """The model at ``path``: without unpickling anything unless ``safe=False`` (``--trust-pickle``)."""
     p = Path(path)
     if not p.is_file():
         raise ConfigError(f"model file not found: {path}")
     try:
         return PhotonicSNNTD3.load(p, safe=safe, backend=backend)
     except ValueError as err:  # the messages name the file and the entry
-        raise ConfigError(f"cannot load model: {err}") from err
+        hint = " (a file you trust can be loaded with --trust-pickle)" if safe else ""
+        raise ConfigError(f"cannot load model: {err}{hint}") from err
 
 
 def resolve_env(model: PhotonicSNNTD3, env_arg: str | None) -> str:
@@ -136,7 +141,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if args.episodes < 1 or args.states < 1:
         raise ConfigError("--episodes and --states must be >= 1")
     backend = chip_from_flag(args.backend)
-    model = load_model(args.model, safe=args.safe, backend=backend)
+    model = load_model(args.model, safe=not args.trust_pickle, backend=backend)
     env_id = resolve_env(model, args.env)
     out = writable_folder(args.out)  # after the model loads: a failed load leaves no folder behind
     chip = attach_chip(model, backend, args)
@@ -241,7 +246,7 @@ def _compare(
 ) -> dict[str, Any]:
     from sb3_photonic_snn.evaluation import compare_actions, compare_rewards
 
-    other = load_model(path, safe=args.safe)
+    other = load_model(path, safe=not args.trust_pickle)
     resolve_env(other, env_id)
     rewards = compare_rewards(other, env_id, args.episodes, seed=args.seed)
     return {
