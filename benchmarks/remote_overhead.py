@@ -27,6 +27,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import torch as th
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
@@ -86,6 +87,7 @@ def main() -> None:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--finetune-steps", type=int, default=2000)
     args = p.parse_args()
+    th.set_num_threads(1)  # as the train command runs; the server's process is set the same way
     token_file = Path(tempfile.mkdtemp()) / "token"
     token_file.write_text(TOKEN)
     port = _port()

@@ -82,8 +82,11 @@ def _tls(args: argparse.Namespace) -> tuple[bytes, bytes] | None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import torch as th
+
     from sb3_photonic_snn.remote import serve
 
+    th.set_num_threads(1)  # one core for the chip's simulation, as the train command runs
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     backend, token, tls = _backend(args), _token(args), _tls(args)
     server, port = serve(
