@@ -13,7 +13,7 @@ from sb3_photonic_snn.calibration.characterization import Characterization
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 
 PROBES = ("basis", "data")
-INITS = ("random", "model")
+INITS = ("random", "model", "identify")  # identify: calibrate()'s, for a device with no known model
 OBJECTIVES = ("cosine", "nmse")
 OPTIMIZERS = ("adam", "decay")
 
@@ -97,7 +97,7 @@ class CalibrationSettings:
             raise ValueError(f"unknown optimizer {self.optimizer!r}; choose 'adam' or 'decay'")
         if not (_is_int(self.newton) and self.newton >= 0):
             raise ValueError(f"newton must be an int >= 0, got {self.newton!r}")
-        if self.newton and self.init not in ("model", "explicit"):
+        if self.newton and self.init not in ("model", "explicit", "identify"):
             raise ValueError("newton steps need a programmed start: init='model' or explicit voltages")
 
     def loss(self, cos: float) -> float:
@@ -174,7 +174,7 @@ def check_calibration_kwargs(kwargs: dict[str, Any], phase_start: bool = False) 
     out of its domain, before any measurement.  ``phase_start``: the model will start from a phase
     layer's trained phases (so no ``init`` is needed for an offset table)."""
     fields = {f.name for f in dataclasses.fields(CalibrationSettings)}
-    allowed = fields | {"offsets", "probe_inputs", "phase_law", "topology"} | set(MAPPING_KEYS)
+    allowed = fields | {"offsets", "probe_inputs", "phase_law", "topology", "levels"} | set(MAPPING_KEYS)
     unknown = sorted(set(kwargs) - allowed)
     if unknown:
         raise ValueError(f"unknown calibration setting(s) {unknown}; known: {sorted(allowed)}")

@@ -87,6 +87,10 @@ def spgd_calibrate(
     the backend raises, the best result measured so far is returned with the error recorded.
     """
     t_start = time.perf_counter()
+    if isinstance(init, str) and init == "identify":
+        raise ValueError(
+            "init='identify' identifies a model first: use sb3_photonic_snn.calibration.calibrate"
+        )
     target = np.asarray(target, dtype=np.float64)
     explicit = not isinstance(init, str)
     settings = CalibrationSettings(

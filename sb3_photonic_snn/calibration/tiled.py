@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from sb3_photonic_snn.calibration.identify import calibrate_identified
 from sb3_photonic_snn.calibration.result import CalibrationResult
 from sb3_photonic_snn.calibration.spgd import far_below, spgd_calibrate
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
@@ -23,9 +24,18 @@ from sb3_photonic_snn.photonics.tiles import TiledChip
 
 def calibrate(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> CalibrationResult:
     """Map ``target`` onto ``backend``: a :class:`TiledChip` tile by tile (:func:`calibrate_tiles`),
-    any other backend with :func:`spgd_calibrate`; ``settings`` are ``spgd_calibrate``'s."""
+    any other backend with :func:`spgd_calibrate` (``settings`` are its own), or, with
+    ``init='identify'``, through a model identified from measurements first
+    (:func:`~sb3_photonic_snn.calibration.identify.calibrate_identified`: a device with no known model)."""
     if isinstance(backend, TiledChip):
         return calibrate_tiles(backend, target, **settings)
+    return _one_chip(backend, target, **settings)
+
+
+def _one_chip(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> CalibrationResult:
+    if settings.get("init") == "identify":
+        rest = {k: v for k, v in settings.items() if k != "init"}
+        return calibrate_identified(backend, target, **rest)
     return spgd_calibrate(backend, target, **settings)
 
 
@@ -78,7 +88,7 @@ def calibrate_tiles(
         steps = sum(len(r.cosine_history) for r in results)
         tile_progress = None if progress is None else _shifted(progress, steps, done)
         inputs = None if probe_inputs is None else _tile_inputs(tiled, probe_inputs, k)
-        r = spgd_calibrate(tiled.tile(k), block, probe_inputs=inputs, progress=tile_progress, **settings)
+        r = _one_chip(tiled.tile(k), block, probe_inputs=inputs, progress=tile_progress, **settings)
         results.append(r)
         if r.error is not None:
             error = f"tile {list(tiled.tile_index(k))}: {r.error}"

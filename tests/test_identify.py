@@ -1,0 +1,63 @@
+"""Calibration of devices the package has no model of (init='identify'): the separable model it
+identifies, and the cosine it reaches on three device families that are not MZI meshes."""
+
+from __future__ import annotations
+
+import devices
+import lab_driver
+import numpy as np
+import pytest
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.calibration import calibrate, identify_separable, spgd_calibrate
+
+
+class LinearDevice(devices._Device):
+    """``W(v) = W0 + sum_k v_k A_k`` without noise: the separable model with linear responses."""
+
+    def __init__(self) -> None:
+        super().__init__(3, 4, v_max=2.0, seed=5, noise=0.0)
+        self.w0 = self.rng.normal(size=(3, 3))
+        self.a = self.rng.normal(size=(4, 3, 3))
+
+    def true_matrix(self, v):
+        return self.w0 + np.tensordot(v, self.a, axes=1)
+
+
+def test_the_identified_model_of_a_linear_device_is_its_own():
+    device = LinearDevice()
+    model = identify_separable(device, levels=5)
+    norms = np.linalg.norm(device.a.reshape(4, -1), axis=1)
+    for k in range(4):  # direction A_k / |A_k| (sign: rising response), response |A_k| (v - 1)
+        np.testing.assert_allclose(model.directions[k], device.a[k].ravel() / norms[k], atol=1e-10)
+        np.testing.assert_allclose(model.responses[k], norms[k] * (model.levels[k] - 1.0), atol=1e-10)
+    v = np.array([0.3, 1.7, 0.9, 2.0])
+    np.testing.assert_allclose(model.matrix(v), device.true_matrix(v), atol=1e-10)
+    np.testing.assert_allclose(model.voltages(model.features(v)), v, atol=1e-10)
+    assert model.n_measurements == (1 + 4 * 4) * 3  # the middle, then 4 more levels per control
+
+
+@pytest.mark.parametrize("family", devices.FAMILIES, ids=lambda f: f.__name__)
+def test_a_device_with_no_known_model_reaches_099_in_10000_vectors(family):
+    device = family()
+    target = devices.reachable_target(device, seed=100)
+    result = calibrate(device, target, init="identify", seed=0)
+    levels, k, n = 9, device.n_controls, device.n_inputs
+    assert result.settings["identification_measurements"] == (1 + k * (levels - 1)) * n
+    assert result.cosine >= 0.99 and result.n_measurements <= 10_000
+    assert result.n_measurements > result.settings["identification_measurements"]
+    baseline = spgd_calibrate(family(), target, init="random", iterations=100, seed=0)  # the same budget
+    assert baseline.n_measurements >= 0.3 * result.n_measurements and baseline.cosine < result.cosine
+
+
+def test_a_model_maps_onto_a_lab_driver_through_an_identified_model():
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy",
+        "Pendulum-v1",
+        policy_kwargs=dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[8])),
+        seed=0,
+    )
+    result = model.map_to_chip(lab_driver.LabChip(), install="static", init="identify", seed=0)
+    assert result.settings["init"] == "identify" and result.cosine > 0.99
+    with pytest.raises(ValueError, match=r"use sb3_photonic_snn\.calibration\.calibrate"):
+        spgd_calibrate(lab_driver.LabChip(), np.eye(8), init="identify")
