@@ -45,6 +45,8 @@ def test_a_remote_chip_keeps_the_protocol_and_reads_what_the_chip_computes(serve
     x = np.random.default_rng(0).uniform(-1, 1, (5, 4))
     np.testing.assert_allclose(remote.measure(x), x @ _matrix(chip).T, rtol=1e-12, atol=1e-12)
     assert remote.describe()["served"] == {**chip.describe()}
+    # the served description names the mesh and the law: the model start works through the server
+    assert remote.topology.n_controls == chip.n_controls and remote.phase_law == chip.phase_law
     assert remote.heater_power_w() == pytest.approx(chip.heater_power_w())
 
 

@@ -14,10 +14,29 @@ import numpy as np
 import torch as th
 
 from sb3_photonic_snn.photonics.backend_checker import BackendError
+from sb3_photonic_snn.photonics.chip import PhaseLaw
+from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.remote import chip_service_pb2 as pb
 from sb3_photonic_snn.remote.server import SERVICE, TOKEN_ENV
 
 RETRIED = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
+
+
+def _topology(served: dict[str, Any], n_controls: int) -> Topology | None:
+    """The mesh a served description names (``topology``, ``n``), if it fits the controls."""
+    try:
+        topo = Topology.build(str(served["topology"]), int(served["n"]))
+    except (KeyError, ValueError, TypeError):
+        return None
+    return topo if topo.n_controls == n_controls else None
+
+
+def _phase_law(served: dict[str, Any]) -> PhaseLaw | None:
+    where = served.get("config", served)
+    try:
+        return PhaseLaw(str(where["phase_law"]), float(where["v_pi"]))
+    except (KeyError, ValueError, TypeError):
+        return None
 
 
 class RemoteChip:
@@ -36,6 +55,10 @@ class RemoteChip:
     :param retries: tries after the first, for a server that is down or slow.
     :param lease_wait_s: how long a call waits for another client's lease.
     :param client_id: this client's name in the server's lease (default: a random one).
+    :param topology: the chip's mesh design, for the model start (default: from the served description,
+        when it names ``topology`` and ``n``, as a ``SimulatedChip``'s does).
+    :param phase_law: the chip's voltage-to-phase law (default: from the description's ``phase_law`` and
+        ``v_pi``, at its top level or in its ``config``).
     """
 
     def __init__(
@@ -47,6 +70,8 @@ class RemoteChip:
         retries: int = 3,
         lease_wait_s: float = 60.0,
         client_id: str | None = None,
+        topology: Topology | None = None,
+        phase_law: PhaseLaw | None = None,
     ) -> None:
         token = token if token is not None else os.environ.get(TOKEN_ENV, "")
         if not token:
@@ -68,6 +93,9 @@ class RemoteChip:
         self._sizes = (sizes.n_inputs, sizes.n_outputs, sizes.n_controls)
         bounds = self._call("GetBounds", pb.Empty(), pb.Bounds)
         self._bounds = (np.asarray(bounds.low, dtype=np.float64), np.asarray(bounds.high, dtype=np.float64))
+        served = self.describe()["served"]
+        self.topology = topology if topology is not None else _topology(served, self.n_controls)
+        self.phase_law = phase_law if phase_law is not None else _phase_law(served)
 
     # --- the protocol ---------------------------------------------------------------------------------
 
