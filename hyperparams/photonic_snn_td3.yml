@@ -75,6 +75,31 @@ Pendulum-v1:
     read_noise: false
 
 HalfCheetah-v4: *best
+
+# tiles64 (issue 29, not trained yet): a 64-wide actor whose 64x64 L2 runs on 16 tiles of typical 16x16
+# paper chips (one chip per tile), mapped with the in-situ characterized model start on each tile (no
+# hardware-aware training: it trains one chip's phases), a 64x64 critic, 900k + 100k steps.
+"HalfCheetah-v4:tiles64":
+  <<: *mujoco
+  policy_kwargs:
+    time_steps: 4
+    net_arch:
+      pi: [64, 64]
+      qf: [64, 64]
+  hardware:
+    topology: paper
+    preset: typical
+    chip_seed: 0
+    tile_size: 16
+    finetune_steps: 100000
+    mode: static
+    mapping: best
+    hardware_aware: false
+    read_noise: false
+    calibration:
+      init: model
+      offsets: characterize
+      iterations: 500
 HalfCheetah-v5: *mujoco
 
 # The rest of the MuJoCo suite: the paper's actor and chip, rl-zoo's TD3 settings for these envs (td3.yml's

@@ -72,7 +72,15 @@ class MZIMappingCallback(_AtStep):
     """Calibrates ``backend`` to the actor's MZI layer (``model.map_to_chip``) and keeps the result on
     the model.  Extra keyword arguments go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate`;
     ``probe_states`` is the number of replay states whose spikes ``probe='data'`` sends.  Logs
-    ``hardware/calibration_cosine`` and ``hardware/calibration_measurements``."""
+    ``hardware/calibration_cosine`` and ``hardware/calibration_measurements``.
+
+    :param backend: the chip (any :class:`~sb3_photonic_snn.photonics.PhotonicBackend`, a ``TiledChip``
+        or a ``RemoteChip`` included).
+    :param at_step: the environment step of this ``learn()`` at which to map (0: at training start).
+    :param probe_states: replay-buffer states whose spikes ``probe='data'`` sends.
+    :param verbose: 1 prints the mapping's cosine and measurements.
+    :param calibration_kwargs: settings for :func:`~sb3_photonic_snn.calibration.calibrate`.
+    """
 
     def __init__(
         self,
@@ -108,6 +116,10 @@ class HardwareSwapCallback(_AtStep):
 
     ``static``: the hardware-equivalent matrix, frozen, plus the software bias.  ``live``: every forward
     goes through ``backend.measure``.  Needs ``model.calibration`` (from :class:`MZIMappingCallback`).
+
+    :param mode: ``'static'`` or ``'live'``.
+    :param at_step: the environment step of this ``learn()`` at which to swap (0: at training start).
+    :param verbose: 1 prints the swap.
     """
 
     def __init__(self, mode: str = "static", at_step: int = 0, verbose: int = 0) -> None:
@@ -129,6 +141,12 @@ class HybridFineTuneCallback(CallbackList):
     A :class:`CallbackList` of an :class:`MZIMappingCallback` and a :class:`HardwareSwapCallback` at the
     same step (``.mapping``, ``.swap``).  The hardware modules have no trainable parameters, so the MZI
     layer is frozen by construction.
+
+    :param backend: the chip.
+    :param at_step: the environment step of this ``learn()`` at which to map and swap.
+    :param mode: ``'static'`` or ``'live'``.
+    :param verbose: 1 prints both steps.
+    :param calibration_kwargs: settings for :func:`~sb3_photonic_snn.calibration.calibrate`.
     """
 
     def __init__(
@@ -150,7 +168,13 @@ class HybridFineTuneCallback(CallbackList):
 
 class RecalibrationCallback(BaseCallback):
     """Every ``every`` environment steps, re-measures the chip; when the similarity to the target drops
-    below ``threshold``, re-calibrates from the present voltages and refreshes the hardware layer."""
+    below ``threshold``, re-calibrates from the present voltages and refreshes the hardware layer.
+
+    :param every: environment steps between two checks.
+    :param threshold: the cosine under which it re-calibrates.
+    :param verbose: 1 prints each re-calibration.
+    :param calibration_kwargs: settings of the re-calibration (default 200 SPGD iterations).
+    """
 
     def __init__(
         self, every: int, threshold: float = 0.95, verbose: int = 0, **calibration_kwargs: Any
@@ -203,7 +227,12 @@ class HardwareEvalCallback(EvalCallback):
     """SB3's EvalCallback, plus the paper's metric on fixed states while the MZI layer is on the chip:
     the live chip against the deployed network's software twin (``eval/hw_vs_twin_pct``, mean action
     deviation in % of the range) and the fraction of states with a flipped spike
-    (``eval/spike_flip_fraction``)."""
+    (``eval/spike_flip_fraction``).
+
+    :param args: SB3's ``EvalCallback`` arguments (the eval env first).
+    :param states: the fixed states of the paper's metric (None: only SB3's evaluation).
+    :param kwargs: SB3's ``EvalCallback`` keyword arguments.
+    """
 
     def __init__(self, *args: Any, states: np.ndarray | None = None, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)

@@ -70,6 +70,17 @@ class PhotonicSNNTD3(TD3):
     Hardware state: ``calibration`` (the last :class:`CalibrationResult`), ``backend`` (the chip) and
     ``hardware_mode`` ('static', 'live', 'phase' or None).  ``save`` stores them as JSON/.npy entries in
     the zip; ``load`` restores them (pass ``backend=`` for a chip that is not a ``SimulatedChip``).
+
+    :param policy: ``"SpikingMlpPolicy"``, ``"SpikingMultiInputPolicy"``, one of SB3's TD3 policies, or a
+        policy class.
+    :param env: the environment (an id, an env or a VecEnv), as for SB3's TD3.
+    :param args: SB3's TD3 positional arguments.
+    :param fast: train on the fast path (the same math as SB3's, fewer ops); False: SB3's code.
+    :param train_with_read_noise: add the chip's measured read noise to a static chip layer's output in
+        the actor's updates.
+    :param threshold_margin: weight of the hinge that keeps chip-fed membranes away from the threshold
+        (0: off).
+    :param kwargs: SB3's TD3 keyword arguments (``learning_rate``, ``buffer_size``, ``policy_kwargs``...).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -176,7 +187,15 @@ class PhotonicSNNTD3(TD3):
         ``probe_inputs``, the layer's input spikes for ``probe_states`` replay-buffer states are sent.
         A calibration that failed (see :meth:`CalibrationResult.problem`), or ended at a cosine not above
         ``min_cosine``, raises :class:`~sb3_photonic_snn.calibration.CalibrationFailed` and changes
-        nothing on the model.  Logs ``hardware/calibration_cosine`` and ``_measurements``."""
+        nothing on the model.  Logs ``hardware/calibration_cosine`` and ``_measurements``.
+
+        :param backend: the chip: any ``PhotonicBackend``, a ``TiledChip`` or a ``RemoteChip``.
+        :param install: ``'static'`` or ``'live'`` puts the chip in the slot after mapping; None: not.
+        :param probe_states: replay-buffer states whose spikes ``probe='data'`` sends.
+        :param min_cosine: refuse a result whose cosine is not above this (None: no floor).
+        :param settings: :func:`~sb3_photonic_snn.calibration.calibrate`'s settings.
+        :return: the calibration result, also kept as ``model.calibration``.
+        """
         if not self.spiking_policy.has_mzi_layer:
             raise ValueError("the actor has no hidden-to-hidden layer: there is nothing to map")
         if settings.get("probe") == "data" and settings.get("probe_inputs") is None:

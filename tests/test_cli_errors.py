@@ -184,7 +184,10 @@ def test_broken_model_files_are_named(capsys, tmp_path):
         )
         cases[name] = message
     for name, message in cases.items():
-        line = _error(capsys, evaluate.main, ["--model", str(tmp_path / name), "--out", str(tmp_path / "r")])
+        # SB3's pickled 'data' entry is read only by its own loader: that case needs --trust-pickle
+        trust = ["--trust-pickle"] if name == "nodata.zip" else []
+        argv = ["--model", str(tmp_path / name), "--out", str(tmp_path / "r"), *trust]
+        line = _error(capsys, evaluate.main, argv)
         assert message in line and name in line, (name, line)
 
 

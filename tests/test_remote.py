@@ -228,3 +228,75 @@ def test_the_command_line_takes_a_chip_server_address(served, tmp_path, monkeypa
     assert os.environ.get("SB3_PHOTONIC_CHIP_CA") is None
     with pytest.raises(ValueError, match="CA certificate"):
         chip_from_flag(f"grpcs://{address}")
+
+
+class _Proxy:
+    """A TCP relay on loopback in front of the server that can cut every connection it carries."""
+
+    def __init__(self, target_port: int) -> None:
+        import socket
+
+        self.target, self.links = target_port, []
+        self.listener = socket.create_server(("127.0.0.1", 0))
+        self.port = self.listener.getsockname()[1]
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        import socket
+
+        while True:
+            try:
+                client, _ = self.listener.accept()
+            except OSError:
+                return
+            upstream = socket.create_connection(("127.0.0.1", self.target))
+            self.links += [client, upstream]
+            for a, b in ((client, upstream), (upstream, client)):
+                threading.Thread(target=self._pump, args=(a, b), daemon=True).start()
+
+    @staticmethod
+    def _pump(src, dst) -> None:
+        try:
+            while data := src.recv(65536):
+                dst.sendall(data)
+        except OSError:
+            pass
+        for s in (src, dst):
+            try:
+                s.close()
+            except OSError:
+                pass
+
+    def cut(self) -> None:
+        import socket
+
+        for s in self.links:
+            try:
+                s.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        self.links = []
+
+    def close(self) -> None:
+        import socket
+
+        try:
+            self.listener.shutdown(socket.SHUT_RDWR)  # wakes the accepting thread: no new connections
+        except OSError:
+            pass
+        self.listener.close()
+        self.cut()
+
+
+def test_a_connection_cut_by_a_proxy_reconnects_or_ends_in_a_clear_error(served):
+    chip, address = served
+    proxy = _Proxy(int(address.rsplit(":", 1)[1]))
+    remote = RemoteChip(f"127.0.0.1:{proxy.port}", token=TOKEN, retries=4, timeout_s=2.0)
+    v = chip.voltage_bounds[0] + 1.0
+    remote.set_voltages(v)
+    proxy.cut()  # every connection dropped; the proxy still listens
+    np.testing.assert_array_equal(remote.get_voltages(), v)  # retried over a new connection
+    proxy.close()  # now nothing answers there
+    remote.retries = 1
+    with pytest.raises(BackendError, match="UNAVAILABLE"):
+        remote.get_voltages()

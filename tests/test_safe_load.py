@@ -74,11 +74,16 @@ def test_a_crafted_zip_runs_nothing_on_the_safe_path(tmp_path):
 
 
 def test_the_safe_path_refuses_what_it_cannot_rebuild(tmp_path):
-    old = (
-        pathlib.Path(__file__).resolve().parents[1]
-        / "zoo/photonic_snn_td3/Pendulum-v1_hybrid/Pendulum-v1.zip"
-    )
+    import zipfile
+
+    full = tmp_path / "full.zip"
+    PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0).save(full)
+    old = tmp_path / "old.zip"  # as saved before the description existed: the same zip without it
+    with zipfile.ZipFile(full) as src, zipfile.ZipFile(old, "w") as dst:
+        for item in src.infolist():
+            if item.filename != "sb3_photonic_snn/model.json":
+                dst.writestr(item, src.read(item.filename))
     with pytest.raises(UnsafeContent, match="cannot be loaded without pickle"):
-        PhotonicSNNTD3.load(old, safe=True)  # saved before the description existed
+        PhotonicSNNTD3.load(old, safe=True)
     with pytest.raises(ValueError, match="file path, env and device only"):
         PhotonicSNNTD3.load(old, safe=True, custom_objects={})

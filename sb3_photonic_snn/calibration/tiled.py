@@ -33,7 +33,8 @@ def calibrate(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> 
 
 
 def _one_chip(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> CalibrationResult:
-    if settings.get("init") == "identify":
+    init = settings.get("init")
+    if isinstance(init, str) and init == "identify":  # init may be explicit voltages
         rest = {k: v for k, v in settings.items() if k != "init"}
         return calibrate_identified(backend, target, **rest)
     return spgd_calibrate(backend, target, **settings)
