@@ -24,7 +24,7 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x12\x63hip_service.proto\x12\x15sb3_photonic_snn.chip\"\x07\n\x05\x45mpty\"@\n\x05Sizes\x12\x10\n\x08n_inputs\x18\x01 \x01(\x05\x12\x11\n\tn_outputs\x18\x02 \x01(\x05\x12\x12\n\nn_controls\x18\x03 \x01(\x05\"#\n\x06\x42ounds\x12\x0b\n\x03low\x18\x01 \x03(\x01\x12\x0c\n\x04high\x18\x02 \x03(\x01\"\x1a\n\x08Voltages\x12\x0e\n\x06values\x18\x01 \x03(\x01\"3\n\x05\x42\x61tch\x12\x0c\n\x04rows\x18\x01 \x01(\x05\x12\x0c\n\x04\x63ols\x18\x02 \x01(\x05\x12\x0e\n\x06values\x18\x03 \x03(\x01\"\x1b\n\x0b\x44\x65scription\x12\x0c\n\x04json\x18\x01 \x01(\t\")\n\x05Power\x12\x11\n\tavailable\x18\x01 \x01(\x08\x12\r\n\x05watts\x18\x02 \x01(\x01\"-\n\x05Lease\x12\x0e\n\x06holder\x18\x01 \x01(\t\x12\x14\n\x0c\x65xpires_in_s\x18\x02 \x01(\x01\x32\xaa\x05\n\x0b\x43hipService\x12\x46\n\x08GetSizes\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Sizes\x12H\n\tGetBounds\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1d.sb3_photonic_snn.chip.Bounds\x12L\n\x0bSetVoltages\x12\x1f.sb3_photonic_snn.chip.Voltages\x1a\x1c.sb3_photonic_snn.chip.Empty\x12L\n\x0bGetVoltages\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1f.sb3_photonic_snn.chip.Voltages\x12\x45\n\x07Measure\x12\x1c.sb3_photonic_snn.chip.Batch\x1a\x1c.sb3_photonic_snn.chip.Batch\x12L\n\x08\x44\x65scribe\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\".sb3_photonic_snn.chip.Description\x12I\n\x0bHeaterPower\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Power\x12\x46\n\x08GetLease\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Lease\x12\x45\n\x07Release\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Emptyb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x12\x63hip_service.proto\x12\x15sb3_photonic_snn.chip\"\x07\n\x05\x45mpty\"@\n\x05Sizes\x12\x10\n\x08n_inputs\x18\x01 \x01(\x05\x12\x11\n\tn_outputs\x18\x02 \x01(\x05\x12\x12\n\nn_controls\x18\x03 \x01(\x05\"#\n\x06\x42ounds\x12\x0b\n\x03low\x18\x01 \x03(\x01\x12\x0c\n\x04high\x18\x02 \x03(\x01\"\x1a\n\x08Voltages\x12\x0e\n\x06values\x18\x01 \x03(\x01\"1\n\x05\x42\x61tch\x12\x0c\n\x04rows\x18\x01 \x01(\x05\x12\x0c\n\x04\x63ols\x18\x02 \x01(\x05\x12\x0c\n\x04\x64\x61ta\x18\x03 \x01(\x0c\"\x1b\n\x0b\x44\x65scription\x12\x0c\n\x04json\x18\x01 \x01(\t\")\n\x05Power\x12\x11\n\tavailable\x18\x01 \x01(\x08\x12\r\n\x05watts\x18\x02 \x01(\x01\"-\n\x05Lease\x12\x0e\n\x06holder\x18\x01 \x01(\t\x12\x14\n\x0c\x65xpires_in_s\x18\x02 \x01(\x01\x32\xaa\x05\n\x0b\x43hipService\x12\x46\n\x08GetSizes\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Sizes\x12H\n\tGetBounds\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1d.sb3_photonic_snn.chip.Bounds\x12L\n\x0bSetVoltages\x12\x1f.sb3_photonic_snn.chip.Voltages\x1a\x1c.sb3_photonic_snn.chip.Empty\x12L\n\x0bGetVoltages\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1f.sb3_photonic_snn.chip.Voltages\x12\x45\n\x07Measure\x12\x1c.sb3_photonic_snn.chip.Batch\x1a\x1c.sb3_photonic_snn.chip.Batch\x12L\n\x08\x44\x65scribe\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\".sb3_photonic_snn.chip.Description\x12I\n\x0bHeaterPower\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Power\x12\x46\n\x08GetLease\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Lease\x12\x45\n\x07Release\x12\x1c.sb3_photonic_snn.chip.Empty\x1a\x1c.sb3_photonic_snn.chip.Emptyb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -40,13 +40,13 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_VOLTAGES']._serialized_start=157
   _globals['_VOLTAGES']._serialized_end=183
   _globals['_BATCH']._serialized_start=185
-  _globals['_BATCH']._serialized_end=236
-  _globals['_DESCRIPTION']._serialized_start=238
-  _globals['_DESCRIPTION']._serialized_end=265
-  _globals['_POWER']._serialized_start=267
-  _globals['_POWER']._serialized_end=308
-  _globals['_LEASE']._serialized_start=310
-  _globals['_LEASE']._serialized_end=355
-  _globals['_CHIPSERVICE']._serialized_start=358
-  _globals['_CHIPSERVICE']._serialized_end=1040
+  _globals['_BATCH']._serialized_end=234
+  _globals['_DESCRIPTION']._serialized_start=236
+  _globals['_DESCRIPTION']._serialized_end=263
+  _globals['_POWER']._serialized_start=265
+  _globals['_POWER']._serialized_end=306
+  _globals['_LEASE']._serialized_start=308
+  _globals['_LEASE']._serialized_end=353
+  _globals['_CHIPSERVICE']._serialized_start=356
+  _globals['_CHIPSERVICE']._serialized_end=1038
 # @@protoc_insertion_point(module_scope)

@@ -128,9 +128,11 @@ class RemoteChip:
     def measure(self, x: np.ndarray | th.Tensor) -> np.ndarray:
         x = np.asarray(x.detach().cpu().numpy() if isinstance(x, th.Tensor) else x, dtype=np.float64)
         x = x.reshape(-1, self.n_inputs)
-        batch = pb.Batch(rows=x.shape[0], cols=x.shape[1], values=x.ravel().tolist())
+        batch = pb.Batch(
+            rows=x.shape[0], cols=x.shape[1], data=np.ascontiguousarray(x, dtype="<f8").tobytes()
+        )
         y = self._call("Measure", batch, pb.Batch, wait=True)
-        return np.asarray(y.values, dtype=np.float64).reshape(y.rows, y.cols)
+        return np.frombuffer(y.data, dtype="<f8").reshape(y.rows, y.cols).astype(np.float64)
 
     def describe(self) -> dict[str, Any]:
         served = json.loads(self._call("Describe", pb.Empty(), pb.Description).json)

@@ -126,13 +126,15 @@ class ChipServicer:
             return pb.Voltages(values=np.asarray(self.backend.get_voltages(), dtype=np.float64).tolist())
 
     def measure(self, req: pb.Batch, ctx: grpc.ServicerContext) -> pb.Batch:
-        if req.cols != self.backend.n_inputs or len(req.values) != req.rows * req.cols:
-            ctx.abort(grpc.StatusCode.INVALID_ARGUMENT, f"inputs must be (rows, {self.backend.n_inputs})")
-        x = np.asarray(req.values, dtype=np.float64).reshape(req.rows, req.cols)
+        if req.cols != self.backend.n_inputs or len(req.data) != 8 * req.rows * req.cols:
+            ctx.abort(
+                grpc.StatusCode.INVALID_ARGUMENT, f"inputs must be (rows, {self.backend.n_inputs}) float64"
+            )
+        x = np.frombuffer(req.data, dtype="<f8").reshape(req.rows, req.cols).copy()  # writable, for torch
         self._take_lease(ctx)
         with self.lock:
-            y = np.asarray(self.backend.measure(x), dtype=np.float64)
-        return pb.Batch(rows=y.shape[0], cols=y.shape[1], values=y.ravel().tolist())
+            y = np.asarray(self.backend.measure(x), dtype="<f8")
+        return pb.Batch(rows=y.shape[0], cols=y.shape[1], data=np.ascontiguousarray(y).tobytes())
 
     def describe(self, _req: Any, _ctx: grpc.ServicerContext) -> pb.Description:
         return pb.Description(json=json.dumps(describe_backend(self.backend)))
