@@ -105,9 +105,13 @@ HalfCheetah-v5: *mujoco
 # The rest of the MuJoCo suite: the paper's actor and chip, rl-zoo's TD3 settings for these envs (td3.yml's
 # mujoco defaults: 1M steps, learning_starts 10000, normal noise 0.1, lr 1e-3, batch 256, gamma 0.99, which
 # the best preset already holds), and the best preset's 64x64 critic with its last 100k steps on the chip.
+# (ENV:best names the same entry, for --preset best and the zoo's ENV_best agents)
 Hopper-v4: *best
+"Hopper-v4:best": *best
 Walker2d-v4: *best
+"Walker2d-v4:best": *best
 Ant-v4: *best
+"Ant-v4:best": *best
 
 default:
   n_timesteps: !!float 1e6

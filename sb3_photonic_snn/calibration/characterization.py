@@ -75,6 +75,13 @@ def characterize_offsets(
     is called as each of the ``2 + attempts`` stages finishes ('attenuators', 'sweeps', 'fit 1', ...).
     The fits run ``attempts`` times on the same measurements (no extra cost on the chip) and the table
     that best reproduces the base matrix is kept.
+
+    :param backend: the chip.
+    :param topology: its mesh design (default: ``backend.topology``).
+    :param phase_law: its voltage-to-phase law (default: ``backend.phase_law``).
+    :param seed: the seed of the base setting and of the fits' restarts.
+    :param progress: called as ``progress(stage, measurements)`` after each stage.
+    :param attempts: fits of the same measurements.
     """
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)

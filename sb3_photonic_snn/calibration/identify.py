@@ -77,7 +77,12 @@ def identify_separable(
     backend: PhotonicBackend, levels: int = 9, meter: Meter | None = None
 ) -> SeparableModel:
     """Sweep every control over ``levels`` voltages (the others at their middles) and fit the separable
-    model (module docstring).  ``meter`` counts the measurements (a new one by default)."""
+    model (module docstring).  ``meter`` counts the measurements (a new one by default).
+
+    :param backend: the device.
+    :param levels: voltages per control, from the lower to the upper bound (>= 3; the middle included).
+    :param meter: the measurement counter to use.
+    """
     if levels < 3:
         raise ValueError(f"levels must be >= 3 (a response needs a shape), got {levels}")
     meter = meter if meter is not None else Meter(backend)
@@ -156,7 +161,16 @@ def calibrate_identified(
     :func:`~sb3_photonic_snn.calibration.calibrate`): identify the separable model (``levels`` voltages
     per control), start from its best setting, take ``newton`` Gauss-Newton steps on the measured
     residual, then SPGD (``iterations``, the refinement's small steps and the plateau stop; ``settings``
-    go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate`).  Every measurement counts."""
+    go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate`).  Every measurement counts.
+
+    :param backend: the device.
+    :param target: the matrix to realize, ``(n_outputs, n_inputs)``.
+    :param levels: voltages per control in the identification.
+    :param newton: Gauss-Newton steps on the measured residual.
+    :param iterations: SPGD iterations at most (the plateau stop usually ends it first).
+    :param seed: the seed of the start's restarts and of SPGD.
+    :param settings: further ``spgd_calibrate`` settings.
+    """
     t0 = time.perf_counter()
     check_backend(backend, measure=False)
     target = np.asarray(target, dtype=np.float64)

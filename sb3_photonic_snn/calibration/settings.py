@@ -172,7 +172,11 @@ MAPPING_KEYS = ("min_cosine", "probe_states")  # taken by map_to_chip, not by sp
 def check_calibration_kwargs(kwargs: dict[str, Any], phase_start: bool = False) -> None:
     """ValueError for a key that neither ``spgd_calibrate`` nor ``map_to_chip`` takes, or for a value
     out of its domain, before any measurement.  ``phase_start``: the model will start from a phase
-    layer's trained phases (so no ``init`` is needed for an offset table)."""
+    layer's trained phases (so no ``init`` is needed for an offset table).
+
+    :param kwargs: the settings to check.
+    :param phase_start: whether the model will start from a phase layer's phases.
+    """
     fields = {f.name for f in dataclasses.fields(CalibrationSettings)}
     allowed = fields | {"offsets", "probe_inputs", "phase_law", "topology", "levels"} | set(MAPPING_KEYS)
     unknown = sorted(set(kwargs) - allowed)

@@ -26,7 +26,12 @@ def calibrate(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> 
     """Map ``target`` onto ``backend``: a :class:`TiledChip` tile by tile (:func:`calibrate_tiles`),
     any other backend with :func:`spgd_calibrate` (``settings`` are its own), or, with
     ``init='identify'``, through a model identified from measurements first
-    (:func:`~sb3_photonic_snn.calibration.identify.calibrate_identified`: a device with no known model)."""
+    (:func:`~sb3_photonic_snn.calibration.identify.calibrate_identified`: a device with no known model).
+
+    :param backend: the chip, a ``TiledChip``, or any ``PhotonicBackend``.
+    :param target: the matrix to realize, ``(n_outputs, n_inputs)``.
+    :param settings: :func:`spgd_calibrate`'s settings (for every tile of a ``TiledChip``).
+    """
     if isinstance(backend, TiledChip):
         return calibrate_tiles(backend, target, **settings)
     return _one_chip(backend, target, **settings)
@@ -43,7 +48,11 @@ def _one_chip(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> 
 def tiled_ceiling(blocks: list[np.ndarray], ceilings: list[float]) -> float:
     """The best cosine a tiled layer reaches when block ``k`` reaches cosine ``ceilings[k]`` with its
     own gain: ``sqrt(sum_k c_k^2 |W_k|^2) / |W|`` (each block's best is its projection on what the tile
-    can realize; the blocks are orthogonal pieces of ``W``)."""
+    can realize; the blocks are orthogonal pieces of ``W``).
+
+    :param blocks: the layer's blocks ``W_k``, one per tile.
+    :param ceilings: each block's ceiling ``c_k`` (a cosine).
+    """
     norms = np.array([np.linalg.norm(b) for b in blocks])
     total = math.sqrt(float(np.sum(norms**2)))
     return float(math.sqrt(float(np.sum((np.asarray(ceilings) * norms) ** 2))) / total) if total else 0.0

@@ -43,7 +43,10 @@ class PhotonicBackend(Protocol):
 
 
 def describe_backend(backend: PhotonicBackend) -> dict[str, Any]:
-    """A JSON-ready description: the backend's own ``describe()`` if it has one, else its sizes."""
+    """A JSON-ready description: the backend's own ``describe()`` if it has one, else its sizes.
+
+    :param backend: the chip.
+    """
     describe = getattr(backend, "describe", None)
     if callable(describe):
         return dict(describe())

@@ -22,7 +22,13 @@ def check_backend(backend: Any, measure: bool = True) -> None:
     :class:`~sb3_photonic_snn.photonics.PhotonicBackend`: positive integer sizes, finite bounds with
     ``low < high`` for every control, ``set_voltages`` that refuses values outside the bounds (never
     clamps) and ``get_voltages`` that returns what was set; with ``measure=True`` also readings of shape
-    ``(batch, n_outputs)`` that are finite, for the unit inputs and for a batch of three."""
+    ``(batch, n_outputs)`` that are finite, for the unit inputs and for a batch of three.  Warns when a
+    ``phase_law`` gives a control less than 4 pi of drive phase over its range.
+
+    :param backend: the object to check (a lab's driver, a ``SimulatedChip``, a ``RemoteChip``...).
+    :param measure: also take a few measurements (False: only sizes, bounds and voltages).
+    :raises BackendError: listing every breach found.
+    """
     missing = [m for m in MEMBERS if not hasattr(backend, m)]
     if missing:
         raise BackendError(f"{type(backend).__name__} lacks protocol member(s) {missing}")

@@ -19,7 +19,11 @@ PHASE_LAWS = ("power", "linear")
 
 @dataclass(frozen=True)
 class PhaseLaw:
-    """Nominal drive law of a thermo-optic shifter: ``phase = pi (V/V_pi)^2`` (power) or ``pi V/V_pi``."""
+    """Nominal drive law of a thermo-optic shifter: ``phase = pi (V/V_pi)^2`` (power) or ``pi V/V_pi``.
+
+    :param kind: ``"power"`` or ``"linear"``.
+    :param v_pi: the voltage of a pi phase shift.
+    """
 
     kind: str = "power"
     v_pi: float = 4.36
@@ -146,6 +150,11 @@ class SimulatedChip:
 
     The same ``seed`` gives the same chip (offsets, coupler errors) and the same noise sequence.
     Readout is the in-phase (real) part of the output field, plus detector noise and ADC quantization.
+
+    :param topology: ``"paper"`` or ``"svd"``.
+    :param n: the matrix size N.
+    :param config: a preset name (``"ideal"``, ``"typical"``, ``"paper"``) or a :class:`ChipConfig`.
+    :param seed: fixes the fabrication draws (offsets, coupler errors) and the noise sequence.
     """
 
     def __init__(

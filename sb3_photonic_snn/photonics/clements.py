@@ -23,6 +23,10 @@ def clements_decompose(orth: np.ndarray, signs_at: str = "output") -> tuple[np.n
     rotations.  What is left is a +-1 diagonal ``D``; it passes through a rotation at the cost of negating
     that rotation's angle where the two signs differ, so it can be moved to either end of the mesh, where
     the chip's signed attenuators absorb it.
+
+    :param orth: a real orthogonal N x N matrix.
+    :param signs_at: where the +-1 diagonal ends up: ``"output"`` or ``"input"``.
+    :return: the mesh phases (one per MZI) and the signs.
     """
     if signs_at not in ("output", "input"):
         raise ValueError(f"signs_at must be 'output' or 'input', got {signs_at!r}")

@@ -52,7 +52,12 @@ class EnergySpec:
 
 def estimate(spec: EnergySpec, heater_power_w: float | None = None) -> dict[str, Any]:
     """Model estimates for one chip; ``heater_power_w`` (from the programmed voltages) overrides the
-    spec's mean heater power."""
+    spec's mean heater power.
+
+    :param spec: the chip's parameters.
+    :param heater_power_w: the programmed heaters' total power (None: the spec's mean per heater).
+    :return: throughput, power by part, efficiency, density, energy per op and latency.
+    """
     ops = 2 * spec.n**2 * spec.modulation_rate_hz
     heaters = (
         spec.n_heaters * spec.heater_power_mw * 1e-3 if heater_power_w is None else float(heater_power_w)

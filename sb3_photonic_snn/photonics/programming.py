@@ -17,7 +17,12 @@ from sb3_photonic_snn.photonics.mesh import Topology
 
 
 def cosine_similarity(a: np.ndarray | th.Tensor, b: np.ndarray | th.Tensor) -> float:
-    """``<A, B> / (|A|_F |B|_F)`` over all entries (the paper's fidelity measure)."""
+    """``<A, B> / (|A|_F |B|_F)`` over all entries (the paper's fidelity measure).
+
+    :param a: a matrix (or any array).
+    :param b: another, of the same size.
+    :return: the cosine; 0 when either is all zeros.
+    """
     a = np.asarray(a, dtype=np.float64).ravel()
     b = np.asarray(b, dtype=np.float64).ravel()
     denom = np.linalg.norm(a) * np.linalg.norm(b)
@@ -25,7 +30,12 @@ def cosine_similarity(a: np.ndarray | th.Tensor, b: np.ndarray | th.Tensor) -> f
 
 
 def fit_gain(measured: np.ndarray, target: np.ndarray) -> float:
-    """Least-squares scalar ``g`` minimizing ``|g M - W|_F``."""
+    """Least-squares scalar ``g`` minimizing ``|g M - W|_F``.
+
+    :param measured: ``M``.
+    :param target: ``W``, of the same shape.
+    :return: ``g`` (0 when ``M`` is all zeros).
+    """
     m = np.asarray(measured, dtype=np.float64).ravel()
     mm = float(m @ m)
     return float(m @ np.asarray(target, dtype=np.float64).ravel() / mm) if mm > 0 else 0.0
@@ -145,7 +155,13 @@ def program_paper(w: np.ndarray, topo: Topology, **fit_kwargs) -> Programmed:
 
 
 def program(w: np.ndarray, topology: Topology | str, **fit_kwargs) -> Programmed:
-    """Ideal phases and gain for target ``w`` on a chip of this topology (see module docstring)."""
+    """Ideal phases and gain for target ``w`` on a chip of this topology (see module docstring).
+
+    :param w: the N x N target.
+    :param topology: a :class:`Topology` or its name.
+    :param fit_kwargs: the paper topology's fit settings (``restarts``, ``iterations``, ``seed``).
+    :return: the phases, the gain and the ideal cosine.
+    """
     topo = Topology.build(topology, np.asarray(w).shape[0]) if isinstance(topology, str) else topology
     w = _check_target(w, topo)
     return program_svd(w, topo) if topo.name == "svd" else program_paper(w, topo, **fit_kwargs)
@@ -156,6 +172,10 @@ def expressivity_ceiling(w: np.ndarray, topology: Topology | str, **fit_kwargs) 
 
     1 for ``svd``; for ``paper`` the optimum of the fit (a lower bound on the true ceiling, found from
     several starts).
+
+    :param w: the N x N target.
+    :param topology: a :class:`Topology` or its name.
+    :param fit_kwargs: the paper topology's fit settings.
     """
     topo = Topology.build(topology, np.asarray(w).shape[0]) if isinstance(topology, str) else topology
     w = _check_target(w, topo)
