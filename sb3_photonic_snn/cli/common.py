@@ -73,7 +73,13 @@ def writable_folder(path: str | Path) -> Path:
 
 
 def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) -> tuple[int, Any]:
-    """``(0, run(args))``, or ``(2, None)`` after printing ``error: ...`` for a user error."""
+    """``(0, run(args))``, or ``(2, None)`` after printing ``error: ...`` for a user error.  Torch runs on
+    one thread (the train command's ``--num-threads`` sets its own): the networks and the chip's matrices
+    are small, and more threads only contend with each other and with the other runs on the machine
+    (a live Hopper-v4 evaluation beside a training: tens of minutes instead of minutes)."""
+    import torch as th
+
+    th.set_num_threads(1)
     try:
         return 0, run(args)
     except USER_ERRORS as err:
