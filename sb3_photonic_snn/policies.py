@@ -55,7 +55,22 @@ def resolve_mzi_layer(mzi_layer: int | str | None, n_hidden: int) -> int | None:
 
 
 class SpikingActor(BasePolicy):
-    """Deterministic TD3 actor whose hidden layers are LIF populations simulated for ``time_steps`` steps."""
+    """Deterministic TD3 actor whose hidden layers are LIF populations simulated for ``time_steps`` steps.
+
+    :param observation_space: the env's observation space.
+    :param action_space: the env's (Box) action space.
+    :param net_arch: the hidden sizes, e.g. ``[16, 16]``.
+    :param features_extractor: SB3's features extractor module.
+    :param features_dim: its output size.
+    :param time_steps: T, the simulation steps per environment step.
+    :param lif: the LIF populations' parameters.
+    :param encoding: ``"direct"`` (the features as input current) or ``"population"``.
+    :param pop_size: neurons per feature for the population encoding.
+    :param pop_range: the range the population's preferred values span.
+    :param mzi_layer: which hidden-to-hidden Linear is the chip's slot: ``"auto"`` (L2 when there is one),
+        an index, or None.
+    :param normalize_images: SB3's image normalization.
+    """
 
     def __init__(
         self,
@@ -195,6 +210,29 @@ class SpikingTD3Policy(TD3Policy):
     ``tau_mem``, ``v_threshold``, ``v_reset`` (None = soft reset), ``surrogate`` ('atan' | 'sigmoid'),
     ``surrogate_alpha``, ``encoding`` ('direct' | 'population'), ``pop_size``, ``pop_range`` and
     ``mzi_layer`` ('auto' = L2 when there is one, an int index of a hidden-to-hidden Linear, or None).
+
+    :param observation_space: as SB3's ``TD3Policy``.
+    :param action_space: as SB3's ``TD3Policy`` (a Box).
+    :param lr_schedule: as SB3's ``TD3Policy``.
+    :param net_arch: as SB3's ``TD3Policy``: a list, or ``dict(pi=[...], qf=[...])``.
+    :param activation_fn: the critics' activation (the actor spikes).
+    :param features_extractor_class: as SB3's ``TD3Policy``.
+    :param features_extractor_kwargs: as SB3's ``TD3Policy``.
+    :param normalize_images: as SB3's ``TD3Policy``.
+    :param optimizer_class: as SB3's ``TD3Policy``.
+    :param optimizer_kwargs: as SB3's ``TD3Policy``.
+    :param n_critics: as SB3's ``TD3Policy``.
+    :param share_features_extractor: as SB3's ``TD3Policy``.
+    :param time_steps: T >= 1.
+    :param tau_mem: the membrane time constant (:class:`~sb3_photonic_snn.snn.LIFConfig`).
+    :param v_threshold: the firing threshold.
+    :param v_reset: the hard-reset potential, or None for a soft reset.
+    :param surrogate: ``"atan"`` or ``"sigmoid"``.
+    :param surrogate_alpha: the surrogate's sharpness (None: its default).
+    :param encoding: ``"direct"`` or ``"population"``.
+    :param pop_size: neurons per feature (population encoding).
+    :param pop_range: the range of the population's preferred values.
+    :param mzi_layer: the chip's slot: ``"auto"``, an index, or None.
     """
 
     actor: SpikingActor
@@ -347,7 +385,11 @@ SpikingMlpPolicy = SpikingTD3Policy
 
 class SpikingMultiInputPolicy(SpikingTD3Policy):
     """The spiking policy for dict observations: SB3's ``CombinedExtractor`` by default (as its
-    ``MultiInputPolicy``), then the same spiking actor on the combined features."""
+    ``MultiInputPolicy``), then the same spiking actor on the combined features.
+
+    :param args: :class:`SpikingTD3Policy`'s arguments.
+    :param kwargs: :class:`SpikingTD3Policy`'s keyword arguments.
+    """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         kwargs.setdefault("features_extractor_class", CombinedExtractor)

@@ -152,7 +152,14 @@ def _finite(value: object) -> bool:
 
 @dataclass(frozen=True)
 class LIFConfig:
-    """Parameters of one LIF population; ``v_reset=None`` selects a soft (subtractive) reset."""
+    """Parameters of one LIF population; ``v_reset=None`` selects a soft (subtractive) reset.
+
+    :param tau_mem: membrane time constant in time steps (decay ``beta = 1 - 1/tau_mem``; >= 1).
+    :param v_threshold: the firing threshold (> 0).
+    :param v_reset: the hard-reset potential (below the threshold), or None for a soft reset.
+    :param surrogate: the surrogate gradient, ``"atan"`` or ``"sigmoid"``.
+    :param alpha: its sharpness (None: the surrogate's default).
+    """
 
     tau_mem: float = 2.0
     v_threshold: float = 1.0
@@ -194,6 +201,8 @@ class LIF(nn.Module):
 
     The time loop (:func:`lif_unroll`) carries only the membrane; the spikes of all T steps, with their
     surrogate gradient, are formed afterwards in one pass over the stacked pre-reset membranes.
+
+    :param config: the population's parameters (default: ``LIFConfig()``).
     """
 
     def __init__(self, config: LIFConfig | None = None) -> None:

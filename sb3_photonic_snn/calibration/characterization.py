@@ -53,7 +53,13 @@ ATTEMPTS = 3  # peelings of the same measurements, each from fresh random restar
 
 @dataclass
 class Characterization:
-    """A phase-offset table (rad per control, ``phase = drive + offset``) and what it cost."""
+    """A phase-offset table (rad per control, ``phase = drive + offset``) and what it cost.
+
+    :param offsets: the table.
+    :param n_measurements: what the characterization measured.
+    :param residual: ``1 - cos`` between the model with this table and the chip at the base setting.
+    :param candidates: every attempt's table, best first.
+    """
 
     offsets: np.ndarray
     n_measurements: int

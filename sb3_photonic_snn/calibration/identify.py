@@ -39,7 +39,15 @@ from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain
 @dataclass
 class SeparableModel:
     """``W(v) = base + sum_k f_k(v_k) directions[k]``, ``f_k`` piecewise linear through
-    ``(levels[k], responses[k])`` (monotone), identified with ``n_measurements`` vectors."""
+    ``(levels[k], responses[k])`` (monotone), identified with ``n_measurements`` vectors.
+
+    :param levels: (controls, P) the voltages probed per control, increasing.
+    :param responses: (controls, P) ``f_k`` there, 0 at the middle, monotone.
+    :param directions: (controls, out * in) the unit directions ``A_k``.
+    :param base: the matrix with every control at its middle.
+    :param mid: the middle voltages.
+    :param n_measurements: vectors the identification measured.
+    """
 
     levels: np.ndarray  # (controls, P) the voltages probed per control, increasing
     responses: np.ndarray  # (controls, P) f_k there (0 at the middle), monotone

@@ -25,7 +25,12 @@ class ReadingError(ValueError):
 
 class Meter:
     """Programs voltages and reads the chip's answer to a fixed set of inputs (the unit vectors by
-    default), counting measurements; with a ``target`` it also scores the reading against it."""
+    default), counting measurements; with a ``target`` it also scores the reading against it.
+
+    :param backend: the chip.
+    :param target: the matrix readings are scored against (None: no scoring).
+    :param inputs: the probe inputs (k, n_inputs); None: the unit vectors.
+    """
 
     def __init__(
         self, backend: PhotonicBackend, target: np.ndarray | None = None, inputs: np.ndarray | None = None
@@ -76,7 +81,12 @@ class Meter:
 class Coordinates:
     """Maps the search variables to voltages.  With a phase law they are drive phases (radians); without
     one, each control's voltage range is scaled to one period, ``[0, 4 pi)``, so that the same SPGD
-    perturbation and step fit any backend, whether its controls run 0-5 V or 0-50 V."""
+    perturbation and step fit any backend, whether its controls run 0-5 V or 0-50 V.
+
+    :param backend: the chip (its voltage bounds).
+    :param law: its phase law, or None.
+    :param delta: the SPGD perturbation, which must fit inside every control's range.
+    """
 
     def __init__(self, backend: PhotonicBackend, law: PhaseLaw | None, delta: float) -> None:
         lo, hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)

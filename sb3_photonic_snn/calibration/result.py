@@ -12,7 +12,11 @@ import numpy as np
 
 
 class CalibrationFailed(ValueError):
-    """A calibration that must not go on the chip; ``result`` is what it produced."""
+    """A calibration that must not go on the chip; ``result`` is what it produced.
+
+    :param message: why.
+    :param result: what was measured.
+    """
 
     def __init__(self, message: str, result: CalibrationResult) -> None:
         super().__init__(message)
@@ -21,7 +25,27 @@ class CalibrationFailed(ValueError):
 
 @dataclass
 class CalibrationResult:
-    """What a calibration produced; ``save``/``load`` use CSV, JSON and .npy only."""
+    """What a calibration produced; ``save``/``load`` use CSV, JSON and .npy only.
+
+    :param voltages: the chosen setting, one voltage per control.
+    :param equivalent: the hardware-equivalent matrix, gain times the measured matrix (out, in).
+    :param gain: the least-squares scale of the measured matrix onto the target.
+    :param cosine: of the final, freshly measured matrix to the target.
+    :param cosine_history: one cosine per step (start, sweeps, Newton steps, SPGD iterations).
+    :param nmse_history: ``1 - cos^2`` per step.
+    :param measurements_history: the measurement count after each step.
+    :param n_measurements: every input vector sent through the chip, characterization included.
+    :param wall_time_s: the run's wall time.
+    :param seed: the calibration's seed.
+    :param backend: the backend's description.
+    :param settings: the resolved settings.
+    :param error: what the backend raised, when it failed mid-run (the best setting is kept).
+    :param read_noise_std: each output's read-noise std in the equivalent's units.
+    :param stop: what ended SPGD: ``iterations``, ``tol``, ``plateau at iteration K`` or ``error``.
+    :param ceiling: the best cosine the topology allows this target, when known.
+    :param warning: set when the result is far below its ceiling or its start.
+    :param tiles: a tiled layer's per-tile records.
+    """
 
     voltages: np.ndarray
     equivalent: np.ndarray  # gain * measured matrix, (out, in)

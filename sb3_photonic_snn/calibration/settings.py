@@ -21,7 +21,26 @@ OPTIMIZERS = ("adam", "decay")
 @dataclass(frozen=True)
 class CalibrationSettings:
     """What :func:`~sb3_photonic_snn.calibration.spgd_calibrate` does; ``None`` means "the default for
-    this start" (:meth:`resolve`).  ``init`` is 'random', 'model' or 'explicit' (voltages given)."""
+    this start" (:meth:`resolve`).  ``init`` is 'random', 'model' or 'explicit' (voltages given).
+    The meanings are those of :func:`~sb3_photonic_snn.calibration.spgd_calibrate`'s arguments.
+
+    :param iterations: SPGD iterations at most.
+    :param delta: the perturbation.
+    :param gain: the step size.
+    :param probe: ``"basis"`` or ``"data"``.
+    :param init: the start.
+    :param objective: ``"cosine"`` or ``"nmse"``.
+    :param sweeps: coordinate sweeps before SPGD.
+    :param sweep_points: settings per control in a sweep (>= 5).
+    :param newton: model Gauss-Newton steps.
+    :param optimizer: ``"adam"`` or ``"decay"``.
+    :param tol: stop when the loss falls below it.
+    :param seed: the calibration's seed.
+    :param reads: readings averaged into the equivalent matrix.
+    :param plateau: the plateau stop's window in iterations (None: off).
+    :param plateau_tol: the smallest gain of the window mean that is not a plateau.
+    :param flag_below: the fraction of the ceiling (or the start) under which a result is flagged.
+    """
 
     iterations: int = 1000
     delta: float | None = None

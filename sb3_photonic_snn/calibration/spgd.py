@@ -85,6 +85,30 @@ def spgd_calibrate(
 
     ``progress(step, cosine, measurements)`` is called after each sweep, Newton step and iteration.  If
     the backend raises, the best result measured so far is returned with the error recorded.
+
+    :param backend: the chip.
+    :param target: the matrix to realize, ``(n_outputs, n_inputs)``.
+    :param iterations: SPGD iterations at most.
+    :param delta: the perturbation (default by start).
+    :param gain: the step size (default by start).
+    :param probe: ``"basis"`` (the unit inputs) or ``"data"`` (``probe_inputs``).
+    :param probe_inputs: the layer's real inputs, for ``probe="data"``.
+    :param init: ``"random"``, ``"model"`` or explicit voltages.
+    :param objective: ``"cosine"`` or ``"nmse"``.
+    :param sweeps: coordinate sweeps before SPGD (default by start).
+    :param sweep_points: settings per control in a sweep.
+    :param optimizer: ``"adam"`` or ``"decay"``.
+    :param tol: stop when the loss falls below it.
+    :param seed: the calibration's seed.
+    :param progress: ``progress(step, cosine, measurements)``.
+    :param phase_law: the datasheet law (default: ``backend.phase_law``).
+    :param topology: the mesh design (default: ``backend.topology``).
+    :param offsets: an offset table, a :class:`Characterization`, or ``"characterize"``.
+    :param newton: model Gauss-Newton steps (default by start).
+    :param reads: readings averaged into the equivalent matrix.
+    :param plateau: the plateau stop's window (default by start; None: off).
+    :param plateau_tol: the smallest window gain that is not a plateau.
+    :param flag_below: the fraction of the ceiling (or the start) under which the result is flagged.
     """
     t_start = time.perf_counter()
     if isinstance(init, str) and init == "identify":

@@ -82,6 +82,7 @@ def calibrate_tiles(
         and ``tiles``, one record per tile (its cosine, ceiling, measurements, stop, gain and scale).
         A tile whose backend fails ends the run: the tiles done so far are kept, the rest left as they
         were, and ``error`` says which tile failed.
+    :param settings: :func:`spgd_calibrate`'s settings, the same for every tile (or ``init='identify'``).
     """
     t0 = time.perf_counter()
     target = np.asarray(target, dtype=np.float64)

@@ -56,6 +56,19 @@ class ChipConfig:
     """Every non-ideality of the simulated chip, each switched off by its zero/None value.
 
     Figures of the ``typical`` preset come from the literature summarized in ``docs/design.md``.
+
+    :param phase_law: ``"power"`` (thermo-optic, ``pi (V/V_pi)^2``) or ``"linear"``.
+    :param v_pi: the voltage of a pi shift.
+    :param v_max: the top of every control's range (it must give 4 pi of phase).
+    :param p_pi_mw: a heater's power at ``v_pi``, mW.
+    :param phase_offsets: fabrication offsets, uniform in [0, 2 pi).
+    :param split_error_std: coupler angle error, rad off pi/4.
+    :param loss_db_per_mzi: insertion loss per MZI, dB.
+    :param crosstalk: the fraction of a heater's phase its neighbours see.
+    :param dac_bits: DAC resolution (None: exact voltages).
+    :param detector_noise: read-noise std, fraction of full scale.
+    :param adc_bits: ADC resolution (None: exact readings).
+    :param drift_std: random walk of the offsets, rad per measured input vector.
     """
 
     phase_law: str = "power"

@@ -17,7 +17,22 @@ C_M_PER_S = 299_792_458.0
 
 @dataclass(frozen=True)
 class EnergySpec:
-    """Parameters of the energy/latency model (SI units unless the name says otherwise)."""
+    """Parameters of the energy/latency model (SI units unless the name says otherwise).
+
+    :param n: the matrix size N.
+    :param n_heaters: phase shifters on the chip.
+    :param modulation_rate_hz: input vectors per second.
+    :param heater_power_mw: mean power per heater, when no programmed figure is given.
+    :param laser_optical_mw: the laser's optical power.
+    :param laser_wall_plug_efficiency: its electrical-to-optical efficiency, in (0, 1].
+    :param modulator_mw_per_channel: per input channel.
+    :param detector_tia_mw_per_channel: detector and TIA, per output channel.
+    :param dac_adc_mw_per_channel: one DAC and one ADC, per channel.
+    :param area_mm2: the chip's area.
+    :param optical_path_mm: the light's path length through the chip.
+    :param group_index: of the waveguides, for the optical latency.
+    :param electronics_latency_ps: added to the optical latency.
+    """
 
     n: int = 16
     n_heaters: int = 152

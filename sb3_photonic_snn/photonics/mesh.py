@@ -33,6 +33,10 @@ class MeshLayout:
     """A rectangular mesh on ``modes`` waveguides: MZI ``k`` acts on modes ``(top[k], top[k] + 1)``.
 
     MZIs are listed column by column; ``columns[c]`` is the slice of MZIs in column ``c``.
+
+    :param modes: waveguides.
+    :param top: for each MZI, the upper of its two modes.
+    :param column_slices: for each column, the (start, stop) range of its MZIs.
     """
 
     modes: int
@@ -166,7 +170,13 @@ def mesh_matrix(layout: MeshLayout, blocks: th.Tensor) -> th.Tensor:
 
 @dataclass(frozen=True)
 class Topology:
-    """Which MZIs and attenuators a chip of a given topology and size has, and how they combine."""
+    """Which MZIs and attenuators a chip of a given topology and size has, and how they combine
+    (:meth:`build` makes the two known ones).
+
+    :param name: ``"paper"`` or ``"svd"``: how the meshes and attenuators compose.
+    :param n: the matrix size N.
+    :param meshes: the mesh layouts, in light-propagation order.
+    """
 
     name: str
     n: int

@@ -1,0 +1,61 @@
+"""Every public class and function of the package, photonics, calibration, callbacks and remote documents
+each of its parameters as ``:param NAME:`` (SB3's style, what the API reference renders)."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from typing import Protocol
+
+import pytest
+
+PACKAGES = [
+    "sb3_photonic_snn",
+    "sb3_photonic_snn.photonics",
+    "sb3_photonic_snn.calibration",
+    "sb3_photonic_snn.callbacks",
+    "sb3_photonic_snn.remote",
+]
+
+
+def _public(name: str):
+    module = importlib.import_module(name)
+    names = getattr(module, "__all__", None)
+    if names is None:  # a module without __all__: what it defines itself
+        names = [
+            n
+            for n, o in vars(module).items()
+            if not n.startswith("_") and getattr(o, "__module__", "") == name
+        ]
+    for n in names:
+        obj = getattr(module, n)
+        if (inspect.isclass(obj) or inspect.isfunction(obj)) and obj.__module__.startswith(
+            "sb3_photonic_snn"
+        ):
+            if not (
+                inspect.isclass(obj) and Protocol in getattr(obj, "__mro__", ())[1:] and obj._is_protocol
+            ):
+                yield f"{name}.{n}", obj
+
+
+def _undocumented(obj) -> list[str]:
+    doc = inspect.getdoc(obj) or ""
+    if inspect.isclass(obj):
+        doc += "\n" + (obj.__init__.__doc__ or "")
+    try:
+        params = inspect.signature(obj).parameters
+    except ValueError:  # a builtin's signature (an exception class without __init__ of its own)
+        return []
+    return [p for p in params if p not in ("self", "cls") and f":param {p}:" not in doc]
+
+
+PUBLIC = sorted({qual: obj for package in PACKAGES for qual, obj in _public(package)}.items())
+
+
+def test_the_packages_have_public_names():
+    assert len(PUBLIC) >= 40
+
+
+@pytest.mark.parametrize(("name", "obj"), PUBLIC, ids=[q for q, _ in PUBLIC])
+def test_every_parameter_has_its_param_doc(name, obj):
+    assert _undocumented(obj) == [], f"{name}: document these as ':param NAME:'"
