@@ -15,13 +15,11 @@ import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, EvalCallback
 
 from sb3_photonic_snn.calibration import CalibrationResult, check_calibration_kwargs
-from sb3_photonic_snn.mzi_layers import starts_from_phases
+from sb3_photonic_snn.mzi_layers import HARDWARE_MODES, starts_from_phases
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.backend_checker import check_backend
 from sb3_photonic_snn.photonics.programming import cosine_similarity
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
-
-HARDWARE_MODES = ("static", "live")
 
 
 class _AtStep(BaseCallback):

@@ -19,7 +19,9 @@ from sb3_photonic_snn.photonics.heater_power import cheapest_phases
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import program
 
-HARDWARE_MODES = ("static", "live", "phase")
+# the modes a chip module puts the MZI slot in (the modes of the chip itself); a phase layer
+# (hardware-aware training) is "phase", and any other module "custom"
+HARDWARE_MODES = ("static", "live")
 
 
 class StaticMZILayer(nn.Module):

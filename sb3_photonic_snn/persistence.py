@@ -22,7 +22,7 @@ from torch import nn
 
 from sb3_photonic_snn import safe_zip
 from sb3_photonic_snn.calibration import CalibrationResult
-from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+from sb3_photonic_snn.mzi_layers import HARDWARE_MODES, PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend, same_chip
 from sb3_photonic_snn.photonics.chip import SimulatedChip
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -121,7 +121,7 @@ def is_mapped(path: pathlib.Path) -> bool:
     """Whether the model file at ``path`` was saved with its MZI layer mapped and installed on a chip
     (a calibration and a static or live mode), as a checkpoint of the fine-tuning stage is."""
     found = read(path)
-    return found is not None and "calibration" in found[0] and found[0].get("mode") in ("static", "live")
+    return found is not None and "calibration" in found[0] and found[0].get("mode") in HARDWARE_MODES
 
 
 def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -254,7 +254,7 @@ def restore_hardware(
         with th.no_grad():
             layer.log_gain.fill_(float(meta["log_gain"]))
         model.install_hardware(layer)
-    elif mode in ("static", "live"):
+    elif mode in HARDWARE_MODES:
         model.install_hardware(model.hardware_layer(mode))
     else:
         raise ValueError(f"hardware entry '{STATE}' has unknown mode {mode!r}")

@@ -27,7 +27,13 @@ from sb3_photonic_snn import persistence, safe_zip
 from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, calibrate
 from sb3_photonic_snn.fast import FastPath, kernels
 from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH
-from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer, phase_start
+from sb3_photonic_snn.mzi_layers import (
+    HARDWARE_MODES,
+    LiveMZILayer,
+    PhaseMZILayer,
+    StaticMZILayer,
+    phase_start,
+)
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy
@@ -348,7 +354,7 @@ class PhotonicSNNTD3(TD3):
         mode = self.hardware_mode
         with self.software_path(keep_phase_layer=False):
             super().set_parameters(load_path_or_dict, exact_match, device)
-        if mode in ("static", "live"):
+        if mode in HARDWARE_MODES:
             self.install_hardware(self.hardware_layer(mode))
 
     def _excluded_save_params(self) -> list[str]:

@@ -9,6 +9,7 @@ from typing import Any
 
 from sb3_photonic_snn.calibration import check_calibration_kwargs
 from sb3_photonic_snn.cli.config import SCHEDULE, ConfigError, resolve_hardware
+from sb3_photonic_snn.mzi_layers import HARDWARE_MODES
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES
 
 POLICIES = ("SpikingMlpPolicy", "SpikingMultiInputPolicy", "MlpPolicy", "MultiInputPolicy", "CnnPolicy")
@@ -64,7 +65,7 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "chip_seed": (_at_least(0), "a whole number >= 0"),
     "map_step": (_at_least(0), "a whole number >= 0"),
     "finetune_steps": (_at_least(0), "a whole number >= 0"),
-    "mode": (lambda v: v in ("static", "live"), "'static' or 'live'"),
+    "mode": (lambda v: v in HARDWARE_MODES, " or ".join(repr(m) for m in HARDWARE_MODES)),
     "hardware_aware": (lambda v: isinstance(v, bool), "true or false"),
     "read_noise": (lambda v: isinstance(v, bool), "true or false"),
     "margin": (_at_least(0, whole=False), "a finite number >= 0"),

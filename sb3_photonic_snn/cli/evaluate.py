@@ -23,6 +23,7 @@ import numpy as np
 from sb3_photonic_snn.cli.common import BACKEND_HELP, check_env_id, chip_from_flag, run_cli, writable_folder
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.report import markdown
+from sb3_photonic_snn.mzi_layers import HARDWARE_MODES
 from sb3_photonic_snn.photonics import (
     PRESETS,
     TOPOLOGIES,
@@ -44,7 +45,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--env", default=None, help="env id (default: the one the model was trained on)")
     p.add_argument("--episodes", type=int, default=10)
     p.add_argument("--states", type=int, default=1000)
-    p.add_argument("--hardware", default="both", choices=["static", "live", "both"])
+    p.add_argument("--hardware", default="both", choices=[*HARDWARE_MODES, "both"])
     p.add_argument("--compare", default=None, help="a second model zip to compare with")
     p.add_argument("--out", required=True)
     p.add_argument("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
@@ -94,7 +95,7 @@ def attach_chip(model: PhotonicSNNTD3, backend: Any, args: argparse.Namespace) -
     simulated, else ``--backend``), none (the saved hardware-equivalent matrix, static mode only), or,
     for a model never mapped, ``--backend`` or a simulated chip mapped here.  Never a simulated chip in
     place of a saved one.  Returns the report's ``chip`` record (``source``, ``backend``, ``modes``)."""
-    modes = ["static", "live"] if args.hardware == "both" else [args.hardware]
+    modes = list(HARDWARE_MODES) if args.hardware == "both" else [args.hardware]
     if model.calibration is None:
         if not model.spiking_policy.has_mzi_layer:
             raise ConfigError("the model has no hidden-to-hidden layer: nothing runs on the chip")
