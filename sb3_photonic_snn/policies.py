@@ -33,6 +33,14 @@ class SpaceError(ValueError, AssertionError):
 AUTO = "auto"
 
 
+def uncompiled(policy: Any) -> Any:
+    """The policy itself when ``th.compile`` wrapped it (SB3 saves ``_orig_mod`` too: its GH#2137).
+
+    :param policy: a policy, or the ``OptimizedModule`` that ``th.compile`` made of it.
+    """
+    return getattr(policy, "_orig_mod", policy)
+
+
 def resolve_mzi_layer(mzi_layer: int | str | None, n_hidden: int) -> int | None:
     """Index of the Linear that the chip computes (0 = L1), or None when there is none.
 

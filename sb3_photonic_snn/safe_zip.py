@@ -22,6 +22,8 @@ from gymnasium import spaces
 from stable_baselines3.common.save_util import load_from_zip_file
 from torch import nn
 
+from sb3_photonic_snn.policies import uncompiled
+
 ENTRY = "sb3_photonic_snn/model.json"
 FORMAT = "sb3_photonic_snn.model/1"
 HYPERPARAMETERS = (
@@ -41,7 +43,7 @@ class UnsafeContent(ValueError):
 def describe(model: Any) -> dict[str, Any] | None:
     """The JSON description of ``model``, or None when part of it has no JSON form (then only the
     unsafe load can read the file)."""
-    policy = getattr(model.policy, "_orig_mod", model.policy)  # th.compile's wrapper: the policy inside
+    policy = uncompiled(model.policy)  # th.compile's wrapper: the policy inside
     alias = next((k for k, v in model.policy_aliases.items() if v is type(policy)), None)
     try:
         return {

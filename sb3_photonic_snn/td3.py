@@ -36,7 +36,7 @@ from sb3_photonic_snn.mzi_layers import (
 )
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
-from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy
+from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy, uncompiled
 
 
 def _spec_id(env: Any) -> str | None:
@@ -51,11 +51,6 @@ def _polyak_of_distinct(params: Any, target_params: Any, tau: float) -> None:
     module ``t <- (1 - tau) t + tau t`` written in two in-place steps is not the identity)."""
     pairs = [(p, t) for p, t in zip(params, target_params, strict=True) if p is not t]
     polyak_update([p for p, _ in pairs], [t for _, t in pairs], tau)
-
-
-def _uncompiled(policy: Any) -> Any:
-    """The policy itself when ``th.compile`` wrapped it (SB3 saves ``_orig_mod`` too: its GH#2137)."""
-    return getattr(policy, "_orig_mod", policy)
 
 
 class PhotonicSNNTD3(TD3):
@@ -162,7 +157,7 @@ class PhotonicSNNTD3(TD3):
 
     def dump_logs(self) -> None:
         # at each dump, not each step: reading costs a sync
-        if isinstance(_uncompiled(self.policy), SpikingTD3Policy):
+        if isinstance(uncompiled(self.policy), SpikingTD3Policy):
             for i, rate in enumerate(self.policy.firing_rates()):
                 self.logger.record(f"snn/firing_rate_lif{i + 1}", rate)
         super().dump_logs()
@@ -171,7 +166,7 @@ class PhotonicSNNTD3(TD3):
 
     @property
     def spiking_policy(self) -> SpikingTD3Policy:
-        policy = _uncompiled(self.policy)
+        policy = uncompiled(self.policy)
         if not isinstance(policy, SpikingTD3Policy):
             raise ValueError("hardware features need the spiking policy ('SpikingMlpPolicy')")
         return policy
@@ -338,7 +333,7 @@ class PhotonicSNNTD3(TD3):
 
     def get_parameters(self) -> dict[str, dict]:
         """SB3's parameters of the software network (what ``save`` writes), chip module or not."""
-        if not isinstance(_uncompiled(self.policy), SpikingTD3Policy):
+        if not isinstance(uncompiled(self.policy), SpikingTD3Policy):
             return super().get_parameters()
         with self.software_path(keep_phase_layer=False):
             return super().get_parameters()
@@ -346,7 +341,7 @@ class PhotonicSNNTD3(TD3):
     def set_parameters(self, load_path_or_dict: Any, exact_match: bool = True, device: Any = "auto") -> None:
         """SB3's, into the software network; a static or live chip module is rebuilt on top (same
         calibration, the new bias), a phase layer stays.  Map again if the new weights need it."""
-        policy = _uncompiled(self.policy)
+        policy = uncompiled(self.policy)
         layer = policy.actor.mzi_layer if isinstance(policy, SpikingTD3Policy) else None
         if layer is None or isinstance(layer, nn.Linear):  # no chip module in the slot (as during load)
             super().set_parameters(load_path_or_dict, exact_match, device)
