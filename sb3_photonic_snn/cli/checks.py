@@ -8,7 +8,7 @@ from collections.abc import Callable
 from typing import Any
 
 from sb3_photonic_snn.calibration import check_calibration_kwargs
-from sb3_photonic_snn.cli.config import SCHEDULE, ConfigError, resolve_hardware
+from sb3_photonic_snn.cli.config import IMPORT_PATH, SCHEDULE, ConfigError, resolve_hardware
 from sb3_photonic_snn.mzi_layers import HARDWARE_MODES
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES
 
@@ -73,10 +73,7 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "reprogram": (lambda v: isinstance(v, bool), "true or false"),
     "reprogram_s": (_at_least(0, whole=False), "a finite number >= 0 (seconds)"),
     "backend": (
-        lambda v: (
-            isinstance(v, str)
-            and (v.startswith(("grpc://", "grpcs://")) or (v.count(":") == 1 and all(v.split(":"))))
-        ),
+        lambda v: isinstance(v, str) and IMPORT_PATH.fullmatch(v) is not None,  # what -params keeps a string
         "a driver's import path 'module:factory' or a chip server 'grpc://host:port'",
     ),
 }
@@ -99,6 +96,11 @@ def check_entry(entry: dict[str, Any], where: str) -> None:
     if hardware.get("tile_size") and hardware.get("backend"):
         raise ConfigError(
             f"hardware.tile_size builds simulated tiles: it does not go with hardware.backend (in {where})"
+        )
+    if hardware.get("tile_size") and hardware.get("hardware_aware"):
+        raise ConfigError(
+            "hardware.tile_size puts L2 on tiles, which hardware-aware training (one chip's phases) cannot "
+            f"train: set hardware.hardware_aware: false (in {where})"
         )
     calibration = hardware["calibration"]
     try:

@@ -88,11 +88,6 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
         raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
     backend = chip_from_flag(hw.get("backend"))
     topology = hw.get("topology", "paper") if backend is None else getattr(backend, "topology", None)
-    if hw.get("tile_size") and hw.get("hardware_aware"):
-        raise ConfigError(
-            "hardware.tile_size puts L2 on tiles, which hardware-aware training (one chip's phases) cannot "
-            "train: set hardware.hardware_aware: false"
-        )
     if hw.get("hardware_aware") and model.hardware_mode is None:
         if topology is None:
             raise ConfigError(
