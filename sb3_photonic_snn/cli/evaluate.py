@@ -110,25 +110,32 @@ def attach_chip(model: PhotonicSNNTD3, backend: Any, args: argparse.Namespace) -
         model.map_to_chip(backend, iterations=args.iterations, seed=args.seed)
     elif model.backend is None:
         name = model.calibration.backend.get("backend", "custom")
-        if "live" in modes and args.hardware == "live":
-            raise ConfigError(
-                f"the model was mapped on a {name!r} backend, which this command cannot rebuild: pass "
-                "--backend module:factory to run it live, or --hardware static for the saved matrix"
-            )
-        modes, source = ["static"], f"none: the saved hardware-equivalent matrix of its {name!r} chip"
-        print(
+        source = f"none: the saved hardware-equivalent matrix of its {name!r} chip"
+        modes = _static_only(
+            args,
+            f"the model was mapped on a {name!r} backend, which this command cannot rebuild: pass "
+            "--backend module:factory to run it live, or --hardware static for the saved matrix",
             f"no --backend: the model was mapped on a {name!r} chip; reporting the saved "
-            "hardware-equivalent matrix in static mode only (pass --backend module:factory for live)"
+            "hardware-equivalent matrix in static mode only (pass --backend module:factory for live)",
         )
     else:
         source = "--backend" if backend is not None else "the simulated chip saved with the model"
     if getattr(model.backend, "static_only", False) and "live" in modes:
-        if args.hardware == "live":
-            raise ConfigError(f"{model.backend!r} runs in static mode only: use --hardware static")
-        modes = ["static"]
-        print(f"{model.backend!r} runs in static mode only: reporting static mode")
+        modes = _static_only(
+            args,
+            f"{model.backend!r} runs in static mode only: use --hardware static",
+            f"{model.backend!r} runs in static mode only: reporting static mode",
+        )
     described = describe_backend(model.backend) if model.backend is not None else model.calibration.backend
     return {"source": source, "backend": _identity(described), "modes": modes}
+
+
+def _static_only(args: argparse.Namespace, refusal: str, line: str) -> list[str]:
+    """Static mode only: ``--hardware live`` is refused with ``refusal``; otherwise ``line`` says so."""
+    if args.hardware == "live":
+        raise ConfigError(refusal)
+    print(line)
+    return ["static"]
 
 
 def _identity(description: dict[str, Any]) -> dict[str, Any]:
