@@ -134,10 +134,10 @@ def model_start(model: SeparableModel, target: np.ndarray, restarts: int = 4, se
     a = th.as_tensor(model.directions)
     w0, t = th.as_tensor(model.base.ravel()), th.as_tensor(np.asarray(target, dtype=np.float64).ravel())
     rng = np.random.default_rng(seed)
+    middle = np.clip((0.0 - c_lo) / np.maximum(c_hi - c_lo, 1e-12), 1e-3, 1 - 1e-3)  # f = 0: the first start
+    z0 = np.log(middle / (1 - middle))
     best: tuple[float, np.ndarray] | None = None
     for r in range(restarts):
-        z0 = (0.0 - c_lo) / np.maximum(c_hi - c_lo, 1e-12)  # the middle (f = 0) for the first start
-        z0 = np.log(np.clip(z0, 1e-3, 1 - 1e-3) / (1 - np.clip(z0, 1e-3, 1 - 1e-3)))
         z = th.tensor(z0 if r == 0 else rng.normal(0, 1.5, len(c_lo)), dtype=th.float64, requires_grad=True)
         opt = th.optim.LBFGS([z], max_iter=300, line_search_fn="strong_wolfe")
 

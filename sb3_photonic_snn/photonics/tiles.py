@@ -69,7 +69,9 @@ class TiledChip:
         self.static_only = reprogram
         self.scales = np.ones(count)
         per = first.n_controls
-        self._tables = [np.asarray(first.get_voltages(), dtype=np.float64).copy() for _ in range(count)]
+        # one chip reprogrammed: the voltage table of each tile, programmed when that tile computes
+        found = np.asarray(first.get_voltages(), dtype=np.float64)
+        self._tables = [found.copy() for _ in range(count)] if reprogram else []
         self._per = [per] * count if reprogram else [t.n_controls for t in tiles]
         self.reprogrammings = 0
 
@@ -158,8 +160,9 @@ class TiledChip:
         if np.any(v < lo) or np.any(v > hi):
             raise ValueError("voltages outside the bounds")
         for k, part in enumerate(self.split_voltages(v)):
-            self._tables[k] = part.copy()
-            if not self.reprogram:
+            if self.reprogram:
+                self._tables[k] = part.copy()
+            else:
                 self.chips[k].set_voltages(part)
 
     def get_voltages(self) -> np.ndarray:
