@@ -175,7 +175,7 @@ def spgd_calibrate(
 def _ceiling(topology: Topology | None, ideal: Any, target: np.ndarray) -> float | None:
     """The best cosine the topology allows this target: 1 for svd, the ideal fit's for paper (the model
     start's own, computed anyway), None when neither is known."""
-    if not isinstance(topology, Topology) or topology.n_controls == 0 or target.shape[0] != target.shape[1]:
+    if not isinstance(topology, Topology) or target.shape[0] != target.shape[1]:
         return None
     if topology.name == "svd":
         return 1.0
