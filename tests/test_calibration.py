@@ -412,3 +412,24 @@ def test_a_calibration_far_below_its_ceiling_is_flagged(tmp_path):
     assert good.cosine > 0.99 and good.warning is None
     flagged_strictly = spgd_calibrate(chip, w, iterations=2, init="random", flag_below=0.0, seed=0)
     assert flagged_strictly.warning is None  # flag_below 0: never
+
+
+def test_newton_steps_average_more_readings_on_larger_targets():
+    from sb3_photonic_snn.calibration import CalibrationSettings
+
+    sizes = {16: 1, 24: 4, 32: 4, 64: 16, 8: 1}  # (N / 16)^2 rounded, at least one
+    for size, reads in sizes.items():
+        assert CalibrationSettings(init="model").resolve(True, size).newton_reads == reads
+    assert CalibrationSettings(init="model", newton_reads=3).resolve(True, 64).newton_reads == 3
+    chip = SimulatedChip("paper", 6, "typical", seed=5)
+    w = np.random.default_rng(3).normal(size=(6, 6))
+    table = chip.offsets
+    one = spgd_calibrate(chip, w, iterations=1, init="model", offsets=table, newton=3, seed=0)
+    four = spgd_calibrate(
+        chip, w, iterations=1, init="model", offsets=table, newton=3, newton_reads=4, seed=0
+    )
+    assert one.settings["newton_reads"] == 1 and four.settings["newton_reads"] == 4
+    # a fresh averaged reading of the start, then two tried settings per step, each of 4 readings
+    assert four.n_measurements - one.n_measurements == (4 * 6) + 3 * 2 * (4 - 1) * 6
+    with pytest.raises(ValueError, match="newton_reads"):
+        spgd_calibrate(chip, w, iterations=1, init="model", offsets=table, newton_reads=0)

@@ -12,8 +12,10 @@ measurements alone (``set_voltages`` + ``measure`` of the unit inputs), using th
    mesh by ``Q^T B_k Q`` on its input side, Q being the columns before k (``B_k``: the quarter turn on
    its two modes), and by ``P B_k P^T`` on its output side, P the columns after k.
 
-Then the angles are peeled column by column, each column fitted (small L-BFGS problems, 12 restarts) to
-the sweeps of the next one given the columns already found:
+Then the angles are peeled column by column, each column fitted to the sweeps of the next one given the
+columns already found.  A sweep's term ties two neighbouring angles of the column, so each column's loss
+is a chain, minimized exactly over a grid by dynamic programming and refined by L-BFGS from there
+(``chain_fit.py``); random restarts of a joint fit, used before, miss at N = 32:
 
 * ``svd`` (U mesh, attenuators, V mesh; all N modes seen): ``M_k M1^-1 = P B_k P^T`` for U,
   ``M1^-1 M_k = Q^T B_k Q`` for V, each mesh peeled from its outer end; the two columns next to the
@@ -27,9 +29,9 @@ the sweeps of the next one given the columns already found:
   only one does, so the first two columns are peeled with both and the better is kept.
 
 A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
-(e.g. a whole column shifted by 2 pi), which change no matrix.  Cost at N=16: svd 16 x 3 + 1 + 240
-settings of 16 inputs = 4,640 measurements (about a minute of fitting, three attempts); paper
-16 x 3 + 1 + 136 = 2,960 (about 20 s of fitting per attempt).  No RL imports.
+(e.g. a whole column shifted by 2 pi), which change no matrix.  Cost: ``N x 3 + 1`` settings plus one
+per mesh MZI, each of N inputs: at N = 16, svd 4,640 measurements, paper 2,960 (about 2 s of fitting
+per attempt); paper at N = 32, 20,000.  The attempts shift the fits' grids.  No RL imports.
 """
 
 from __future__ import annotations
@@ -41,6 +43,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch as th
 
+from sb3_photonic_snn.calibration.chain_fit import (
+    GRID,
+    Term,
+    angle_grid,
+    chain_minimum,
+    chain_refine,
+    chain_value,
+)
 from sb3_photonic_snn.calibration.meter import Coordinates, Meter
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
@@ -113,7 +123,8 @@ def characterize_offsets(
         progress("sweeps", meter.count)
     fitter = _Peeling(topology, rng)
     found = []
-    for attempt in range(attempts):  # the fits restart at random: rank the tables by how well they explain M1
+    for attempt in range(attempts):  # the fits differ per attempt: rank tables by how well they explain M1
+        fitter.attempt = attempt
         if topology.name == "svd":
             phases = fitter.peel_svd(*sweeps, base, float(np.mean(gains)))
         else:
@@ -190,6 +201,7 @@ class _Peeling:
         self.cols = self.layout.column_slices
         self.att0 = topology.n_mesh_controls
         self.quarter = rotation_blocks(th.tensor([SWEEP], dtype=th.float64))[0]
+        self.attempt = 0  # shifts the grids of the column fits, so that attempts differ
 
     def _column(self, c: int, angles: th.Tensor) -> th.Tensor:
         blocks = rotation_blocks(angles)
@@ -206,13 +218,17 @@ class _Peeling:
         m[top : top + 2, top : top + 2] = self.quarter
         return m
 
-    def _fit(self, sizes: list[int], loss_fn: Callable[..., th.Tensor], restarts: int) -> list[th.Tensor]:
+    def _fit(
+        self, sizes: list[int], loss_fn: Callable[..., th.Tensor], restarts: int, start: list | None = None
+    ) -> list[th.Tensor]:
+        """A local L-BFGS fit from ``start`` (given), or the best of ``restarts`` random starts."""
+        if start is not None:
+            starts = [start]
+        else:
+            starts = [[self.rng.uniform(0, 4 * math.pi, size) for size in sizes] for _ in range(restarts)]
         best: tuple[float, list[th.Tensor]] | None = None
-        for _ in range(restarts):
-            ys = [
-                th.tensor(self.rng.uniform(0, 4 * math.pi, s), dtype=th.float64, requires_grad=True)
-                for s in sizes
-            ]
+        for point in starts:
+            ys = [th.tensor(np.asarray(y, dtype=np.float64), requires_grad=True) for y in point]
             opt = th.optim.LBFGS(ys, max_iter=150, line_search_fn="strong_wolfe")
 
             def closure(ys: list[th.Tensor] = ys, opt: th.optim.LBFGS = opt) -> th.Tensor:
@@ -228,18 +244,57 @@ class _Peeling:
         assert best is not None
         return best[1]
 
+    def _covering(self, c: int) -> dict[int, tuple[int, int]]:
+        """For each mode that an MZI of column ``c`` crosses: that MZI (local index) and which of its two
+        modes it is (0 upper, 1 lower)."""
+        a, b = self.cols[c]
+        return {int(self.layout.top[k]) + i: (k - a, i) for k in range(a, b) for i in (0, 1)}
+
+    def _mode_rows(
+        self, c: int, before: np.ndarray, transposed: bool = False
+    ) -> dict[int, tuple[int | None, np.ndarray]]:
+        """Row r of ``column(c, y) @ before`` is ``P_r (cos y/2, sin y/2)`` for the angle y of the MZI
+        crossing mode r: per mode, that MZI and ``P_r`` (modes, 2).  ``transposed``: the same for the
+        rows of ``(after @ column(c, y)).T``, given ``before = after.T``."""
+        cover, out = self._covering(c), {}
+        for r in range(self.modes):
+            if r not in cover:
+                out[r] = (None, np.stack([before[r], np.zeros(self.modes)], 1))
+                continue
+            j, lower = cover[r]
+            t = r - lower
+            sign = -1.0 if transposed else 1.0
+            pair = (before[t + 1], sign * before[t]) if lower else (before[t], -sign * before[t + 1])
+            out[r] = (j, np.stack(pair, 1))
+        return out
+
+    def _term(self, modes: dict, top: int, rows: np.ndarray | None, measured: np.ndarray) -> Term:
+        """The chain term of the sweep of the MZI on modes ``(top, top + 1)``: seen through ``rows`` on
+        the left and the first N modes on the right (inputs side), or through the modes themselves on
+        both sides (``rows`` None: the svd U mesh, peeled from its outputs)."""
+        (j0, p0), (j1, p1) = modes[top], modes[top + 1]
+        left = (p0, p1) if rows is None else (rows @ p0, rows @ p1)
+        right = (p0, p1) if rows is None else (p0[: self.n], p1[: self.n])
+        return Term((j0, j1), left, right, self.quarter.numpy() - np.eye(2), measured)
+
+    def _chain_fit(self, terms: list[Term], c: int) -> np.ndarray:
+        """Column ``c``'s angles: the chain's exact grid minimum (the grid shifted per attempt), refined."""
+        grid = angle_grid() + self.attempt * (4 * math.pi / GRID) / ATTEMPTS
+        return chain_refine(terms, chain_minimum(terms, self.cols[c][1] - self.cols[c][0], grid))
+
     def peel_svd(self, sweeps_u: dict, sweeps_v: dict, base: np.ndarray, gain: float) -> np.ndarray:
         cols, nm, n_cols = self.cols, self.nm, len(self.cols)
         size = [b - a for a, b in cols]
         phases = np.zeros(self.topo.n_controls)
         after = th.eye(self.n, dtype=th.float64)  # U columns found so far, from the output side
         for c in range(n_cols - 1, 0, -1):
-
-            def loss_u(y: th.Tensor, c: int = c, after: th.Tensor = after) -> th.Tensor:
-                p = after @ self._column(c, y)
-                return sum(((p @ self._turn(k) @ p.T - sweeps_u[k]) ** 2).sum() for k in range(*cols[c - 1]))
-
-            (y,) = self._fit([size[c]], loss_u, RESTARTS)
+            modes = self._mode_rows(c, after.numpy().T, transposed=True)
+            eye = np.eye(self.n)
+            terms = [
+                self._term(modes, int(self.layout.top[k]), None, sweeps_u[k].numpy() - eye)
+                for k in range(*cols[c - 1])
+            ]
+            y = th.as_tensor(self._chain_fit(terms, c))
             phases[nm + cols[c][0] : nm + cols[c][1]] = y.numpy()
             after = after @ self._column(c, y)
         eye = th.eye(self.n, dtype=th.float64)  # V is seen whole: its "seen rows" are all of them
@@ -287,10 +342,37 @@ class _Peeling:
             m = th.cos(att / 2)[:, None] * (self._column(last, y) @ before)[:n, :n]
             return ((m - target) ** 2).sum()
 
-        y, att = self._fit([cols[last][1] - cols[last][0], n], loss_last, 2 * RESTARTS)
+        start = self._last_start(last, before.numpy(), seen)
+        y, att = self._fit([cols[last][1] - cols[last][0], n], loss_last, 1, start)
         phases[cols[last][0] : cols[last][1]] = y.numpy()
         phases[self.att0 :] = att.numpy()
         return phases
+
+    def _last_start(self, c: int, before: np.ndarray, seen: np.ndarray) -> list[np.ndarray]:
+        """Angles of the last column and the attenuators that fit ``seen`` best over the grid: row r of
+        the chip is ``cos(att_r / 2) P_r e`` (the last column's MZI crossing r), so the fit separates by
+        MZI, with each attenuator's transmission in closed form (least squares clipped to [-1, 1])."""
+        grid = angle_grid() + self.attempt * (4 * math.pi / GRID) / ATTEMPTS
+        factors = np.stack([np.cos(grid / 2), np.sin(grid / 2)], 1)
+        angles, scales = np.zeros(self.cols[c][1] - self.cols[c][0]), np.ones(self.n)
+        error = {}  # per MZI: summed squared error of its seen rows over the grid, and their scales
+        for r, (j, p) in self._mode_rows(c, before).items():
+            if r >= self.n:
+                continue  # the unseen mode
+            x = (factors if j is not None else factors[:1]) @ p[: self.n].T  # (grid, N) row candidates
+            s = np.clip(x @ seen[r] / np.maximum(np.sum(x * x, 1), 1e-300), -1.0, 1.0)
+            err = np.sum((s[:, None] * x - seen[r]) ** 2, 1)
+            if j is None:
+                scales[r] = s[0]
+                continue
+            total, rows = error.get(j, (0.0, []))
+            error[j] = (total + err, [*rows, (r, s)])
+        for j, (err, rows) in error.items():
+            g = int(np.argmin(err))
+            angles[j] = grid[g]
+            for r, s in rows:
+                scales[r] = s[g]
+        return [angles, 2 * np.arccos(scales)]
 
     def _peel_inputs(
         self, rows: th.Tensor, turned: dict, stages: range, before: th.Tensor, found: list[th.Tensor]
@@ -300,16 +382,15 @@ class _Peeling:
         returns the summed loss, the updated product and the list of fitted columns."""
         n, cols, total, found = self.n, self.cols, 0.0, list(found)
         for c in stages:
-
-            def loss(y: th.Tensor, c: int = c, before: th.Tensor = before) -> th.Tensor:
-                q = self._column(c, y) @ before
-                return sum(
-                    ((rows @ (q.T @ self._turn(k) @ q)[:, :n] - turned[k]) ** 2).sum()
-                    for k in range(*cols[c + 1])
-                )
-
-            (y,) = self._fit([cols[c][1] - cols[c][0]], loss, RESTARTS)
-            total += float(loss(y).detach())
+            modes = self._mode_rows(c, before.numpy())
+            seen = rows.numpy()
+            terms = [
+                self._term(modes, int(self.layout.top[k]), seen, turned[k].numpy() - seen[:, :n])
+                for k in range(*cols[c + 1])
+            ]
+            angles = self._chain_fit(terms, c)
+            total += chain_value(terms, angles)
+            y = th.as_tensor(angles)
             found.append(y)
             before = self._column(c, y) @ before
         return total, before, found

@@ -40,6 +40,7 @@ class CalibrationSettings:
     :param plateau: the plateau stop's window in iterations (None: off).
     :param plateau_tol: the smallest gain of the window mean that is not a plateau.
     :param flag_below: the fraction of the ceiling (or the start) under which a result is flagged.
+    :param newton_reads: readings averaged into each Newton step's reading (default by size).
     """
 
     iterations: int = 1000
@@ -62,15 +63,19 @@ class CalibrationSettings:
     # a result under this fraction of its reference (the topology's ceiling when known, else the start)
     # is flagged: result.warning, and a UserWarning
     flag_below: float = 0.9
+    newton_reads: int | None = None
 
-    def resolve(self, has_table: bool) -> CalibrationSettings:
+    def resolve(self, has_table: bool, size: int = 16) -> CalibrationSettings:
         """Fill in the defaults.  A start programmed with an offset table (``init='model'``, or explicit
         voltages derived from one, as a phase layer's trained phases) is a refinement: small SPGD
         perturbation and step (0.02, 0.005; large moves of all controls at once hide the small gradient
         near the optimum) and 8 Newton steps.  A model start without a table gets 2 coordinate sweeps
         instead; every other start 0.05 and 0.05, no sweeps, no Newton steps.  A refinement stops SPGD on
         a plateau of 20 iterations (the Newton steps leave it nothing to add at N = 16); other starts run
-        all their iterations (the paper's procedure)."""
+        all their iterations (the paper's procedure).  A Newton step's readings average
+        ``(size / 16)^2`` readings (at least one), ``size`` being the larger side of the target: a
+        reading's noise is a fixed fraction of the full scale, which grows as sqrt(N) while an entry
+        shrinks as 1/sqrt(N), so this keeps the noise of a step at that of one reading at N = 16."""
         model = self.init == "model"
         refine = self.init in ("model", "explicit") and has_table  # a start programmed with the table
         return dataclasses.replace(
@@ -80,6 +85,7 @@ class CalibrationSettings:
             sweeps=(2 if model and not has_table else 0) if self.sweeps is None else self.sweeps,
             newton=(8 if refine else 0) if self.newton is None else self.newton,
             plateau=(20 if refine else None) if self.plateau is None else self.plateau,
+            newton_reads=max(1, round(size / 16) ** 2) if self.newton_reads is None else self.newton_reads,
         )
 
     def check(self) -> None:
@@ -100,6 +106,8 @@ class CalibrationSettings:
             raise ValueError(f"seed must be an int, got {self.seed!r}")
         if not (_is_int(self.reads) and self.reads >= 1):
             raise ValueError(f"reads must be an int >= 1, got {self.reads!r}")
+        if not (_is_int(self.newton_reads) and self.newton_reads >= 1):
+            raise ValueError(f"newton_reads must be an int >= 1, got {self.newton_reads!r}")
         if self.plateau is not None and not (_is_int(self.plateau) and self.plateau >= 1):
             raise ValueError(f"plateau must be None or an int >= 1 (iterations), got {self.plateau!r}")
         if not (_is_number(self.plateau_tol) and 0 <= self.plateau_tol < math.inf):

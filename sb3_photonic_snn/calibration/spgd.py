@@ -29,6 +29,7 @@ from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.photonics.backend_checker import check_backend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
 from sb3_photonic_snn.photonics.heater_power import cheapest_phases
+from sb3_photonic_snn.photonics.jacobian import ideal_jacobian
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
 
@@ -59,6 +60,7 @@ def spgd_calibrate(
     plateau: int | None = None,
     plateau_tol: float = 1e-4,
     flag_below: float = 0.9,
+    newton_reads: int | None = None,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
 
@@ -74,7 +76,8 @@ def spgd_calibrate(
       through ``optimizer`` ('adam' or 'decay'); both in radians of drive phase when a ``phase_law`` is
       known, else in units of each control's voltage range scaled to 4 pi (the same defaults then fit
       any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
-    * ``reads``: readings of the final setting averaged into the equivalent matrix.
+    * ``reads``: readings of the final setting averaged into the equivalent matrix; ``newton_reads``:
+      into each Newton step's reading (default ``(N / 16)^2``, N the target's larger side).
     * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
       input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``, or on a plateau:
       when the mean cosine of the last ``plateau`` iterations is not above that of the ``plateau``
@@ -109,6 +112,7 @@ def spgd_calibrate(
     :param plateau: the plateau stop's window (default by start; None: off).
     :param plateau_tol: the smallest window gain that is not a plateau.
     :param flag_below: the fraction of the ceiling (or the start) under which the result is flagged.
+    :param newton_reads: readings averaged into each Newton step's reading (default ``(N / 16)^2``).
     """
     t_start = time.perf_counter()
     if isinstance(init, str) and init == "identify":
@@ -120,7 +124,8 @@ def spgd_calibrate(
     settings = CalibrationSettings(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
         sweeps, sweep_points, newton, optimizer, tol, seed, reads, plateau, plateau_tol, flag_below,
-    ).resolve(has_table=offsets is not None)  # fmt: skip
+        newton_reads,
+    ).resolve(has_table=offsets is not None, size=max(np.shape(target) or (1,)))  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
     settings.check()
@@ -226,9 +231,14 @@ class _Run:
         self.nmse_hist: list[float] = []
         self.meas_hist: list[int] = []
 
-    def look(self, point: np.ndarray) -> tuple[float, np.ndarray]:
-        """Measure the chip at ``point`` and remember it if it is the best so far."""
-        cos, y = self.meter.cosine(self.coords.voltages(point))
+    def look(self, point: np.ndarray, reads: int = 1) -> tuple[float, np.ndarray]:
+        """Measure the chip at ``point`` (the mean of ``reads`` readings) and remember it if it is the
+        best so far."""
+        if reads == 1:
+            cos, y = self.meter.cosine(self.coords.voltages(point))
+        else:
+            y = self.meter.repeated(self.coords.voltages(point), reads)[0]
+            cos = cosine_similarity(y, self.meter.reference)
         self.note(cos, point, y)
         return cos, y
 
@@ -264,15 +274,18 @@ def _sweeps(run: _Run) -> None:
 
 def _newton(run: _Run, topology: Topology, table: np.ndarray) -> None:
     """Model-based Gauss-Newton steps, each tried at full and half length; the better is kept when it
-    improves on the present reading.  Starts from the last measurement at ``u`` (no extra probe)."""
-    delta = run.settings.delta
+    improves on the present reading.  Each reading averages ``newton_reads`` readings: a single one's
+    noise grows with N (about 5 % of the cosine at N = 64), which a step would copy into every phase."""
+    delta, reads = run.settings.delta, run.settings.newton_reads
+    if reads > 1:
+        run.cos_now, run.y_now = run.look(run.u, reads)
     for _ in range(run.settings.newton):
         measured = run.meter.as_matrix(run.y_now)
         step = _newton_step(topology, run.u + table, measured, run.target, damping=1e-3)
         tried = []
         for scale in (1.0, 0.5):
             point = run.coords.keep_inside(run.u + scale * step, delta)
-            cos_try, y_try = run.look(point)
+            cos_try, y_try = run.look(point, reads)
             tried.append((cos_try, point, y_try))
         cos_try, point, y_try = max(tried, key=lambda t: t[0])
         if cos_try > run.cos_now:
@@ -422,15 +435,6 @@ def _pick_table(
     return tables[int(np.argmax(scores))]
 
 
-def _model_jacobian(topology: Topology, phases: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The ideal model's matrix at ``phases`` and its Jacobian, (out*in, n_controls)."""
-    import torch as th  # the differentiable model lives in torch; imported here, used only here
-
-    p = th.as_tensor(phases, dtype=th.float64)
-    jac = th.autograd.functional.jacobian(topology.ideal_matrix, p, vectorize=True)
-    return topology.ideal_matrix(p).detach().numpy(), jac.reshape(-1, p.numel()).numpy()
-
-
 def _newton_step(
     topology: Topology, phases: np.ndarray, measured: np.ndarray, target: np.ndarray, damping: float
 ) -> np.ndarray:
@@ -438,7 +442,7 @@ def _newton_step(
     ideal model's at the estimated phases (free: no measurements).  Near the answer the model's Jacobian
     is close to the chip's (split errors, crosstalk and loss perturb it by a few percent), so each step
     removes most of the remaining error for one matrix measurement."""
-    ideal, jac = _model_jacobian(topology, phases)
+    ideal, jac = ideal_jacobian(topology, phases)
     jac = jac * fit_gain(ideal, target)
     residual = (fit_gain(measured, target) * measured - target).ravel()
     normal = jac.T @ jac

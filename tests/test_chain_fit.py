@@ -1,0 +1,82 @@
+"""The column fit of the characterization: the chain's grid tables and its exact minimum, and the
+peeling they make possible on meshes where random restarts fail (N = 32)."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from sb3_photonic_snn.calibration import characterize_offsets
+from sb3_photonic_snn.calibration.chain_fit import Term, angle_grid, chain_minimum, term_table
+from sb3_photonic_snn.photonics import SimulatedChip
+from sb3_photonic_snn.photonics.chip import ChipConfig
+
+
+def _random_term(rng, mzis, rows=5, cols=4):
+    left = tuple(rng.normal(size=(rows, 2)) for _ in range(2))
+    right = tuple(rng.normal(size=(cols, 2)) for _ in range(2))
+    return Term(mzis, left, right, rng.normal(size=(2, 2)), rng.normal(size=(rows, cols)))
+
+
+def _direct(term, angles):
+    """The term's definition, summed outer products of the two modes' vectors, at given angles."""
+    e = [
+        np.array([1.0, 0.0]) if m is None else np.array([math.cos(a / 2), math.sin(a / 2)])
+        for m, a in zip(term.mzis, angles)
+    ]
+    change = sum(
+        term.change[i, j] * np.outer(term.left[i] @ e[i], term.right[j] @ e[j])
+        for i in range(2)
+        for j in range(2)
+    )
+    return float(np.sum((change - term.measured) ** 2))
+
+
+def test_term_table_is_the_term_at_every_grid_pair():
+    rng = np.random.default_rng(0)
+    grid = angle_grid(9)
+    pair = _random_term(rng, (0, 1))
+    table = term_table(pair, grid)
+    assert table.shape == (9, 9)
+    for a, b in [(0, 0), (3, 7), (8, 2)]:
+        assert table[a, b] == pytest.approx(_direct(pair, (grid[a], grid[b])), rel=1e-10)
+    edge = _random_term(rng, (None, 2))  # a mode no MZI of the column crosses: one angle only
+    table = term_table(edge, grid)
+    assert table.shape == (1, 9)
+    assert table[0, 4] == pytest.approx(_direct(edge, (0.0, grid[4])), rel=1e-10)
+
+
+def test_chain_minimum_is_the_brute_force_minimum_over_the_grid():
+    rng = np.random.default_rng(1)
+    grid = angle_grid(6)
+    terms = [
+        _random_term(rng, (None, 0)),
+        _random_term(rng, (0, 1)),
+        _random_term(rng, (2, 1)),
+        _random_term(rng, (2, 3)),
+        _random_term(rng, (3, None)),
+    ]
+
+    def total(angles):
+        return sum(_direct(t, [0.0 if m is None else angles[m] for m in t.mzis]) for t in terms)
+
+    brute = min(itertools.product(grid, repeat=4), key=total)
+    found = chain_minimum(terms, 4, grid)
+    assert total(found) == pytest.approx(total(brute), rel=1e-12)
+    np.testing.assert_allclose(found, brute)
+    with pytest.raises(ValueError, match="not neighbours"):
+        chain_minimum([_random_term(rng, (0, 2))], 3, grid)
+
+
+@pytest.mark.slow
+def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip():
+    # Offsets only (no other error): the table must be the chip's hidden one, column by column.  The
+    # random restarts this fit replaced got 30 of 33 columns wrong here (errors up to 2.7 rad).
+    chip = SimulatedChip("paper", 32, ChipConfig(phase_offsets=True), seed=3)
+    found = characterize_offsets(chip, seed=0, attempts=1)
+    mesh = chip.topology.n_mesh_controls
+    error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
+    assert np.abs(error[:mesh]).max() < 1e-4
+    assert found.residual < 1e-8
+    assert found.n_measurements == (32 * 3 + 1 + 32 * 33 // 2) * 32
