@@ -1,7 +1,7 @@
 """Calibration at scale: one N x N chip against a layer on tiles of 16 x 16 chips.
 
-    python benchmarks/calibration_scale.py [--single 16 32] [--tiled 32 64] [--topologies paper svd] \
-        [--targets 3] [--iterations 500] [--tag NAME]
+    python benchmarks/calibration_scale.py [--single 16 32 64 128] [--tiled 32 64 128] \
+        [--topologies paper svd] [--targets 3] [--tag NAME]
 
 Every row maps a random Gaussian target (std 0.4, seeds 7, 8, ...) onto `typical` chips with the
 documented best settings, ``init='model', offsets='characterize', iterations=500`` (the plateau stop on):
@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import OUT_DIR, write_json
 
 from sb3_photonic_snn.calibration import calibrate, tiled_ceiling
-from sb3_photonic_snn.photonics import SimulatedChip, TiledChip, expressivity_ceiling
+from sb3_photonic_snn.photonics import SimulatedChip, TiledChip, cosine_similarity, expressivity_ceiling
 
 TILE = 16
 SETTINGS = dict(init="model", offsets="characterize", iterations=500, seed=0)
@@ -67,6 +67,11 @@ def one_row(kind: str, topology: str, n: int, target_seed: int) -> dict:
         "stop": result.stop,
         "flagged": result.warning is not None or any("ceiling" in str(c.message) for c in caught),
     }
+    row["probe"] = result.settings.get("probe")
+    if kind == "single":  # the simulator's noise-free matrix at the final voltages (no lab can see it)
+        backend.set_voltages(result.voltages)
+        m = backend.field_matrix()
+        row["true_fraction"] = cosine_similarity((m.real if m.is_complex() else m).numpy(), w) / ceiling
     if result.tiles:
         row["tile_fractions"] = [t["cosine"] / t["ceiling"] for t in result.tiles if t["ceiling"]]
     return row
@@ -74,8 +79,9 @@ def one_row(kind: str, topology: str, n: int, target_seed: int) -> dict:
 
 def table(rows: list[dict]) -> str:
     lines = [
-        "| layout | topology | N | controls | fraction of the ceiling | measurements | wall (s) | flagged |",
-        "|---|---|---|---|---|---|---|---|",
+        "| layout | topology | N | controls | fraction of the ceiling | noise-free | measurements | wall (s) "
+        "| flagged |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted({(r["kind"], r["topology"], r["n"]) for r in rows})
     for kind, topo, n in keys:
@@ -85,10 +91,30 @@ def table(rows: list[dict]) -> str:
         wall = np.mean([r["wall_s"] for r in group])
         layout = f"one {n}x{n} chip" if kind == "single" else f"{(n // TILE) ** 2} tiles of 16x16"
         flagged = sum(r["flagged"] for r in group)
+        true = ", ".join(f"{r['true_fraction']:.4f}" for r in group if "true_fraction" in r) or "-"
         lines.append(
-            f"| {layout} | {topo} | {n} | {group[0]['controls']} | {frac} | {meas:,.0f} | {wall:.0f} | "
-            f"{flagged} of {len(group)} |"
+            f"| {layout} | {topo} | {n} | {group[0]['controls']} | {frac} | {true} | {meas:,.0f} | "
+            f"{wall:.0f} | {flagged} of {len(group)} |"
         )
+    return "\n".join(lines)
+
+
+def _mean(rows: list[dict], layout: tuple, key: str) -> float:
+    return float(np.mean([r[key] for r in rows if (r["kind"], r["topology"], r["n"]) == layout]))
+
+
+def exponents(rows: list[dict]) -> str:
+    """The measured growth of measurements and wall time with N, one chip per topology: the slope of a
+    least-squares line through (log N, log mean) over the sizes measured."""
+    lines = []
+    for topo in sorted({r["topology"] for r in rows if r["kind"] == "single"}):
+        sizes = sorted({r["n"] for r in rows if r["kind"] == "single" and r["topology"] == topo})
+        if len(sizes) < 2:
+            continue
+        for key in ("measurements", "wall_s"):
+            means = [_mean(rows, ("single", topo, n), key) for n in sizes]
+            slope = np.polyfit(np.log(sizes), np.log(means), 1)[0]
+            lines.append(f"{topo}: {key} grow as N^{slope:.2f} over N = {sizes}")
     return "\n".join(lines)
 
 
@@ -115,6 +141,7 @@ def main() -> None:
             write_json(name, {"settings": SETTINGS, "rows": rows})
             print(json.dumps(row), flush=True)
     print(table(rows))
+    print(exponents(rows))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """SPGD calibration: works through the protocol alone, converges, saves without pickle, fails clearly."""
 
 import csv
+import itertools
 import json
 import re
 import subprocess
@@ -241,8 +242,13 @@ def test_newton_steps_from_an_offset_table_beat_spgd_alone():
     newton = spgd_calibrate(chip, w, iterations=20, init="model", offsets=table, newton=6, seed=0)
     assert newton.settings["newton"] == 6
     assert newton.cosine > max(plain.cosine, 0.99)
-    # each step costs its two tried settings, and every one is counted
-    assert newton.n_measurements == plain.n_measurements + 6 * 2 * 6
+    # each step costs its two tried settings, and every one is counted; the steps end at the first that
+    # does not improve (the next would repeat it from the same reading)
+    steps = newton.cosine_history[1 : 1 + len(newton.cosine_history) - len(plain.cosine_history)]
+    assert 1 <= len(steps) <= 6 and newton.n_measurements == plain.n_measurements + len(steps) * 2 * 6
+    assert all(b > a for a, b in itertools.pairwise(steps[:-1]))
+    if len(steps) < 6:
+        assert steps[-1] == steps[-2]  # the step that did not improve, and then no more
     with pytest.raises(ValueError, match="newton"):
         spgd_calibrate(chip, w, iterations=5, init="random", newton=2)
 
@@ -417,19 +423,22 @@ def test_a_calibration_far_below_its_ceiling_is_flagged(tmp_path):
 def test_newton_steps_average_more_readings_on_larger_targets():
     from sb3_photonic_snn.calibration import CalibrationSettings
 
-    sizes = {16: 1, 24: 4, 32: 4, 64: 16, 8: 1}  # (N / 16)^2 rounded, at least one
-    for size, reads in sizes.items():
-        assert CalibrationSettings(init="model").resolve(True, size).newton_reads == reads
+    unit = {16: 1, 24: 4, 32: 4, 64: 16, 8: 1}  # (N / 16)^2 rounded, at least one
+    for size, reads in unit.items():
+        assert CalibrationSettings(init="model", probe="basis").resolve(True, size).newton_reads == reads
+    for size, (probe, reads) in {16: ("basis", 1), 64: ("hadamard", 4), 128: ("hadamard", 8)}.items():
+        resolved = CalibrationSettings(init="model").resolve(True, size)  # probe='auto'
+        assert (resolved.probe, resolved.newton_reads) == (probe, reads)
     assert CalibrationSettings(init="model", newton_reads=3).resolve(True, 64).newton_reads == 3
     chip = SimulatedChip("paper", 6, "typical", seed=5)
     w = np.random.default_rng(3).normal(size=(6, 6))
     table = chip.offsets
-    one = spgd_calibrate(chip, w, iterations=1, init="model", offsets=table, newton=3, seed=0)
+    one = spgd_calibrate(chip, w, iterations=1, init="model", offsets=table, newton=1, seed=0)
     four = spgd_calibrate(
-        chip, w, iterations=1, init="model", offsets=table, newton=3, newton_reads=4, seed=0
+        chip, w, iterations=1, init="model", offsets=table, newton=1, newton_reads=4, seed=0
     )
     assert one.settings["newton_reads"] == 1 and four.settings["newton_reads"] == 4
-    # a fresh averaged reading of the start, then two tried settings per step, each of 4 readings
-    assert four.n_measurements - one.n_measurements == (4 * 6) + 3 * 2 * (4 - 1) * 6
+    # a fresh averaged reading of the start, then the step's two tried settings, each of 4 readings
+    assert four.n_measurements - one.n_measurements == (4 * 6) + 2 * (4 - 1) * 6
     with pytest.raises(ValueError, match="newton_reads"):
         spgd_calibrate(chip, w, iterations=1, init="model", offsets=table, newton_reads=0)

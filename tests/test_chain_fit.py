@@ -23,7 +23,7 @@ def _direct(term, angles):
     """The term's definition, summed outer products of the two modes' vectors, at given angles."""
     e = [
         np.array([1.0, 0.0]) if m is None else np.array([math.cos(a / 2), math.sin(a / 2)])
-        for m, a in zip(term.mzis, angles)
+        for m, a in zip(term.mzis, angles, strict=True)
     ]
     change = sum(
         term.change[i, j] * np.outer(term.left[i] @ e[i], term.right[j] @ e[j])
@@ -80,3 +80,16 @@ def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip():
     assert np.abs(error[:mesh]).max() < 1e-4
     assert found.residual < 1e-8
     assert found.n_measurements == (32 * 3 + 1 + 32 * 33 // 2) * 32
+
+
+def test_characterization_recovers_the_peeled_columns_of_an_svd_chip():
+    # Both meshes are peeled by the chain fit: V from its inputs, U from its outputs (transposed rows).
+    # The two columns beside the attenuators come from the last joint fit, which this does not check.
+    chip = SimulatedChip("svd", 10, ChipConfig(phase_offsets=True), seed=2)
+    found = characterize_offsets(chip, seed=0, attempts=1)
+    layout = chip.topology.meshes[0]
+    error = np.abs(np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi)
+    peeled = [k for k in range(layout.n_mzis) if layout.column_of[k] < len(layout.column_slices) - 1]
+    assert error[peeled].max() < 1e-4  # V: every column but the last
+    peeled_u = [layout.n_mzis + k for k in range(layout.n_mzis) if layout.column_of[k] > 0]
+    assert error[peeled_u].max() < 1e-4  # U: every column but the first

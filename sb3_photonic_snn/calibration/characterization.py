@@ -51,7 +51,7 @@ from sb3_photonic_snn.calibration.chain_fit import (
     chain_refine,
     chain_value,
 )
-from sb3_photonic_snn.calibration.meter import Coordinates, Meter
+from sb3_photonic_snn.calibration.meter import Coordinates, Meter, auto_probe, probe_set
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
 from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
@@ -84,6 +84,7 @@ def characterize_offsets(
     seed: int = 0,
     progress: Callable[[str, int], object] | None = None,
     attempts: int = ATTEMPTS,
+    probe: str = "auto",
 ) -> Characterization:
     """Measure a phase-offset table of a chip of either topology (see the module docstring).
 
@@ -98,6 +99,9 @@ def characterize_offsets(
     :param seed: the seed of the base setting and of the fits' restarts.
     :param progress: called as ``progress(stage, measurements)`` after each stage.
     :param attempts: fits of the same measurements.
+    :param probe: the inputs of each reading: ``"basis"``, ``"hadamard"`` (+-1 inputs, N times less noise
+        variance), or ``"auto"``: hadamard past 16 inputs.  (A ``"data"`` probe of a calibration reads
+        the matrix here from the unit inputs.)
     """
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
@@ -105,7 +109,9 @@ def characterize_offsets(
         raise ValueError("characterization needs the chip's topology and phase law")
     if topology.n_controls != backend.n_controls:
         raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
-    meter, coords = Meter(backend), Coordinates(backend, phase_law, 0.0)
+    probe = auto_probe("basis" if probe == "data" else probe, backend.n_inputs)
+    meter = Meter(backend, inputs=probe_set(probe, backend.n_inputs))
+    coords = Coordinates(backend, phase_law, 0.0)
     if not coords.periodic:
         raise ValueError("characterization needs every shifter to span 4 pi of phase")
 

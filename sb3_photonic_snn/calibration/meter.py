@@ -78,6 +78,41 @@ class Meter:
         return np.linalg.lstsq(self.inputs, y, rcond=None)[0].T
 
 
+def hadamard_inputs(n: int) -> np.ndarray:
+    """``2^ceil(log2 n)`` input vectors of +-1, the first ``n`` columns of a Sylvester Hadamard matrix.
+
+    Every input carries light at once, so each reading is about sqrt(N) times stronger than a unit
+    input's against the same full-scale read noise, and the columns are orthogonal: the matrix comes
+    out of the readings exactly, with N times less noise variance than from the unit inputs."""
+    size = 1
+    rows = np.ones((1, 1))
+    while size < n:
+        rows = np.block([[rows, rows], [rows, -rows]])
+        size *= 2
+    return rows[:, :n].copy()
+
+
+def probe_set(probe: str, n_inputs: int, probe_inputs: np.ndarray | None = None) -> np.ndarray | None:
+    """The inputs a probe sends: None for ``"basis"`` (the unit vectors), :func:`hadamard_inputs` for
+    ``"hadamard"``, ``probe_inputs`` for ``"data"``."""
+    if probe == "basis":
+        return None
+    if probe == "hadamard":
+        return hadamard_inputs(n_inputs)
+    return np.asarray(probe_inputs, dtype=np.float64)
+
+
+def auto_probe(probe: str, n_inputs: int) -> str:
+    """``probe``, with ``"auto"`` resolved: ``"hadamard"`` past 16 inputs, where a unit input's reading
+    sinks towards the read noise, else ``"basis"`` (the paper's 16 x 16 procedure)."""
+    if probe != "auto":
+        return probe
+    return "hadamard" if n_inputs > AUTO_BASIS_MAX else "basis"
+
+
+AUTO_BASIS_MAX = 16
+
+
 class Coordinates:
     """Maps the search variables to voltages.  With a phase law they are drive phases (radians); without
     one, each control's voltage range is scaled to one period, ``[0, 4 pi)``, so that the same SPGD

@@ -10,9 +10,10 @@ from typing import Any
 import numpy as np
 
 from sb3_photonic_snn.calibration.characterization import Characterization
+from sb3_photonic_snn.calibration.meter import auto_probe
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 
-PROBES = ("basis", "data")
+PROBES = ("auto", "basis", "hadamard", "data")
 INITS = ("random", "model", "identify")  # identify: calibrate()'s, for a device with no known model
 OBJECTIVES = ("cosine", "nmse")
 OPTIMIZERS = ("adam", "decay")
@@ -27,7 +28,7 @@ class CalibrationSettings:
     :param iterations: SPGD iterations at most.
     :param delta: the perturbation.
     :param gain: the step size.
-    :param probe: ``"basis"`` or ``"data"``.
+    :param probe: ``"auto"``, ``"basis"``, ``"hadamard"`` or ``"data"``.
     :param init: the start.
     :param objective: ``"cosine"`` or ``"nmse"``.
     :param sweeps: coordinate sweeps before SPGD.
@@ -46,7 +47,7 @@ class CalibrationSettings:
     iterations: int = 1000
     delta: float | None = None
     gain: float | None = None
-    probe: str = "basis"
+    probe: str = "auto"
     init: str = "random"
     objective: str = "cosine"
     sweeps: int | None = None
@@ -72,10 +73,16 @@ class CalibrationSettings:
         near the optimum) and 8 Newton steps.  A model start without a table gets 2 coordinate sweeps
         instead; every other start 0.05 and 0.05, no sweeps, no Newton steps.  A refinement stops SPGD on
         a plateau of 20 iterations (the Newton steps leave it nothing to add at N = 16); other starts run
-        all their iterations (the paper's procedure).  A Newton step's readings average
-        ``(size / 16)^2`` readings (at least one), ``size`` being the larger side of the target: a
-        reading's noise is a fixed fraction of the full scale, which grows as sqrt(N) while an entry
-        shrinks as 1/sqrt(N), so this keeps the noise of a step at that of one reading at N = 16."""
+        all their iterations (the paper's procedure).  ``probe='auto'`` is ``'hadamard'`` past 16
+        inputs (``size``, the target's inputs), else ``'basis'``.  A Newton step's readings average
+        ``(size / 16)^2`` readings with the unit inputs, ``size / 16`` with Hadamard ones (at least one):
+        a reading's noise is a fixed fraction of the full scale, which grows as sqrt(N) while an entry
+        shrinks as 1/sqrt(N), so this keeps a step's noise near that of one reading at N = 16 (Hadamard
+        inputs read the matrix with N times less noise variance; measured at N = 64, 4 readings reach
+        0.997 of the ceiling, as 16 do)."""
+        probe = auto_probe(self.probe, size)
+        power = 1 if probe == "hadamard" else 2
+        reads = max(1, round(size / 16) ** power) if self.newton_reads is None else self.newton_reads
         model = self.init == "model"
         refine = self.init in ("model", "explicit") and has_table  # a start programmed with the table
         return dataclasses.replace(
@@ -85,7 +92,8 @@ class CalibrationSettings:
             sweeps=(2 if model and not has_table else 0) if self.sweeps is None else self.sweeps,
             newton=(8 if refine else 0) if self.newton is None else self.newton,
             plateau=(20 if refine else None) if self.plateau is None else self.plateau,
-            newton_reads=max(1, round(size / 16) ** 2) if self.newton_reads is None else self.newton_reads,
+            newton_reads=reads,
+            probe=probe,
         )
 
     def check(self) -> None:

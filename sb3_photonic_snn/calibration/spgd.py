@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from sb3_photonic_snn.calibration.characterization import Characterization, characterize_offsets
-from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
+from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, probe_set
 from sb3_photonic_snn.calibration.result import CalibrationResult
 from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inputs, check_offsets, plateaued
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
@@ -42,7 +42,7 @@ def spgd_calibrate(
     iterations: int = 1000,
     delta: float | None = None,
     gain: float | None = None,
-    probe: str = "basis",
+    probe: str = "auto",
     probe_inputs: np.ndarray | None = None,
     init: str | np.ndarray = "random",
     objective: str = "cosine",
@@ -94,7 +94,7 @@ def spgd_calibrate(
     :param iterations: SPGD iterations at most.
     :param delta: the perturbation (default by start).
     :param gain: the step size (default by start).
-    :param probe: ``"basis"`` (the unit inputs) or ``"data"`` (``probe_inputs``).
+    :param probe: ``"auto"``, ``"basis"`` (the unit inputs), ``"hadamard"`` or ``"data"`` (``probe_inputs``).
     :param probe_inputs: the layer's real inputs, for ``probe="data"``.
     :param init: ``"random"``, ``"model"`` or explicit voltages.
     :param objective: ``"cosine"`` or ``"nmse"``.
@@ -125,20 +125,20 @@ def spgd_calibrate(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
         sweeps, sweep_points, newton, optimizer, tol, seed, reads, plateau, plateau_tol, flag_below,
         newton_reads,
-    ).resolve(has_table=offsets is not None, size=max(np.shape(target) or (1,)))  # fmt: skip
+    ).resolve(has_table=offsets is not None, size=np.shape(target)[-1] if np.ndim(target) else 1)  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
     settings.check()
-    check_inputs(backend, target, probe_inputs if probe == "data" else None, settings, init)
+    check_inputs(backend, target, probe_inputs if settings.probe == "data" else None, settings, init)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     topology = topology if topology is not None else getattr(backend, "topology", None)
     if settings.newton and not isinstance(topology, Topology):
         raise ValueError("newton steps need the chip's topology (pass topology=, or a backend that has one)")
     found = offsets if isinstance(offsets, Characterization) else None
     if isinstance(offsets, str):
-        found = characterize_offsets(backend, topology, phase_law, seed=seed)
+        found = characterize_offsets(backend, topology, phase_law, seed=seed, probe=settings.probe)
     coords = Coordinates(backend, phase_law, settings.delta)
-    inputs = None if probe == "basis" else np.asarray(probe_inputs, dtype=np.float64)
+    inputs = probe_set(settings.probe, backend.n_inputs, probe_inputs)
     meter = Meter(backend, target, inputs)
     rng = np.random.default_rng(seed)
     ideal = program(target, topology) if settings.init == "model" and isinstance(topology, Topology) else None
@@ -274,8 +274,10 @@ def _sweeps(run: _Run) -> None:
 
 def _newton(run: _Run, topology: Topology, table: np.ndarray) -> None:
     """Model-based Gauss-Newton steps, each tried at full and half length; the better is kept when it
-    improves on the present reading.  Each reading averages ``newton_reads`` readings: a single one's
-    noise grows with N (about 5 % of the cosine at N = 64), which a step would copy into every phase."""
+    improves on the present reading, and the steps end at the first that does not (the next would be
+    the same step, from the same reading).  Each reading averages ``newton_reads`` readings: a single
+    one's noise grows with N (about 5 % of the cosine at N = 64 with the unit inputs), which a step
+    would copy into every phase."""
     delta, reads = run.settings.delta, run.settings.newton_reads
     if reads > 1:
         run.cos_now, run.y_now = run.look(run.u, reads)
@@ -288,9 +290,12 @@ def _newton(run: _Run, topology: Topology, table: np.ndarray) -> None:
             cos_try, y_try = run.look(point, reads)
             tried.append((cos_try, point, y_try))
         cos_try, point, y_try = max(tried, key=lambda t: t[0])
-        if cos_try > run.cos_now:
+        improved = cos_try > run.cos_now
+        if improved:
             run.u, run.cos_now, run.y_now = point, cos_try, y_try
         run.record(run.cos_now)
+        if not improved:
+            break
     run.u = run.best_u.copy()
 
 
