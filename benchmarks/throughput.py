@@ -6,7 +6,8 @@ gradient step per environment step, as a ratio to SB3's TD3 with the same networ
 Variants: (a) SB3 TD3 MlpPolicy; (b) PhotonicSNNTD3 MlpPolicy; (c) PhotonicSNNTD3 SpikingMlpPolicy,
 T=1 and T=4; (d) the same spiking T=4 with hardware-aware training of L2 in the paper topology's phases
 (``model.enable_hardware_aware("paper")``; small sizes only), also as a ratio to (c) T=4.
-Sizes: ``small`` = actor 16x16, critics 32x32; ``large`` = 256x256 both.  Also reports the
+Sizes: ``small`` = actor 16x16, critics 32x32; ``h64`` = actor 64x64, critics 64x64x64 (Fig. 5(b)'s
+hidden 64); ``large`` = 256x256 both.  Also reports the
 floor: one env step plus one forward/backward of the nets.  Writes ``benchmarks/out/throughput{TAG}.json``.
 """
 
@@ -28,7 +29,11 @@ from _common import write_json
 
 from sb3_photonic_snn import PhotonicSNNTD3
 
-SIZES = {"small": dict(pi=[16, 16], qf=[32, 32]), "large": dict(pi=[256, 256], qf=[256, 256])}
+SIZES = {
+    "small": dict(pi=[16, 16], qf=[32, 32]),
+    "h64": dict(pi=[64, 64], qf=[64, 64, 64]),  # Fig. 5(b)'s hidden 64: actor h x h, critic h x h x h
+    "large": dict(pi=[256, 256], qf=[256, 256]),
+}
 WARMUP = 1000
 
 

@@ -51,7 +51,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--newton", type=int, default=None, help="model Gauss-Newton steps (default 8 with --offsets, else 0)"
     )
-    p.add_argument("--probe", default="auto", choices=PROBES, help="auto: hadamard past 16 inputs, else basis")
+    p.add_argument(
+        "--probe", default="auto", choices=PROBES, help="auto: hadamard past 16 inputs, else basis"
+    )
     p.add_argument("--probe-inputs", help="for --probe data: .npy of real layer inputs (k x in)")
     p.add_argument("--objective", default="cosine", choices=OBJECTIVES)
     p.add_argument(

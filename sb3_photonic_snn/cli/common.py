@@ -16,6 +16,9 @@ from sb3_photonic_snn.cli.config import ConfigError
 
 USER_ERRORS = (ConfigError, FileNotFoundError, ValueError)
 PRETRAINED_SUFFIX = "_pretrained.zip"  # ENV_pretrained.zip: the hybrid model just before the mapping
+# the reward evaluations a run reports (before mapping, on the chip, the twin) play episodes seeded
+# apart from the training's and the probe states' seeds: seed + EVAL_SEED_OFFSET
+EVAL_SEED_OFFSET = 3000
 STAGES_FILE = "hybrid_stages.json"  # the mapping's record, in the run folder of the run that mapped
 
 

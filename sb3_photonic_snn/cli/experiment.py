@@ -36,7 +36,7 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_photonic_snn.callbacks import HardwareEvalCallback
 from sb3_photonic_snn.cli.checks import check_entry
-from sb3_photonic_snn.cli.common import PRETRAINED_SUFFIX
+from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET, PRETRAINED_SUFFIX
 from sb3_photonic_snn.cli.config import (
     DEFAULT_YAML,
     ConfigError,
@@ -235,7 +235,7 @@ class PhotonicExperimentManager(ExperimentManager):
             states=self.states,
             pretrained_path=Path(self.save_path) / f"{self.env_name}{PRETRAINED_SUFFIX}",
             episodes=self.n_eval_episodes,
-            seed=self.seed + 3000,
+            seed=self.seed + EVAL_SEED_OFFSET,
             verbose=self.verbose,
         )
         self.hybrid_callback.stages["probe_seed"] = self.probe_seed  # the states of pre_mapping_actions

@@ -12,6 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.experiment import plain
 from sb3_photonic_snn.policies import SpikingTD3Policy
@@ -26,7 +27,7 @@ def summarize(manager, model) -> dict:
 
     args, run_dir, hybrid = manager.args, Path(manager.save_path), manager.pipeline == "hybrid"
     stages = manager.hybrid_stages
-    n, seed = max(args.eval_episodes, 1), args.seed + 3000
+    n, seed = max(args.eval_episodes, 1), args.seed + EVAL_SEED_OFFSET
     summary: dict[str, Any] = {
         "status": "complete",
         "env": args.env,
