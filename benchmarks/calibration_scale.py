@@ -10,6 +10,9 @@ documented best settings, ``init='model', offsets='characterize', iterations=500
 * ``tiled N``: an N x N layer on (N/16)^2 typical 16 x 16 chips of the topology (chip seeds 3, 4, ...),
   ``calibrate`` (each tile in turn).
 
+``--oracle N ...`` adds, to the one-chip rows of those sizes, the cosine over an oracle's: the best a fit
+knowing the simulator's hidden parameters reaches on the same chip (:func:`oracle`).
+
 Columns: the fraction of the ceiling (the topology's ``expressivity_ceiling`` of the target for one chip;
 for tiles the tiled ceiling ``sqrt(sum_k c_k^2 |W_k|^2) / |W|`` over the blocks' own ceilings), the
 measurements, the wall time, the stop and whether the result was flagged.  Rows are appended to
@@ -77,11 +80,41 @@ def one_row(kind: str, topology: str, n: int, target_seed: int) -> dict:
     return row
 
 
+def oracle(topology: str, n: int, target_seed: int, iterations: int = 1500) -> float:
+    """The best cosine of the row's chip for its target when the simulator's hidden parameters (offsets,
+    coupler errors, loss) are known: L-BFGS on the phases of the simulator's own noise-free model, from
+    the ideal solution.  A reference for what the calibration could reach, not something a lab has."""
+    import torch as th
+
+    from sb3_photonic_snn.photonics.programming import program
+
+    w = np.random.default_rng(target_seed).normal(0, 0.4, (n, n))
+    chip = SimulatedChip(topology, n, "typical", seed=3)
+    target = th.as_tensor(w)
+    phases = th.tensor(program(w, chip.topology).phases, dtype=th.float64, requires_grad=True)
+
+    def cosine() -> th.Tensor:
+        m = chip._build(phases)
+        m = m.real if m.is_complex() else m
+        return (m * target).sum() / (m.norm() * target.norm())
+
+    opt = th.optim.LBFGS([phases], max_iter=iterations, line_search_fn="strong_wolfe", tolerance_change=1e-14)
+
+    def closure() -> th.Tensor:
+        opt.zero_grad()
+        loss = -cosine()
+        loss.backward()
+        return loss
+
+    opt.step(closure)
+    return float(cosine().detach())
+
+
 def table(rows: list[dict]) -> str:
     lines = [
-        "| layout | topology | N | controls | fraction of the ceiling | noise-free | measurements | wall (s) "
-        "| flagged |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| layout | topology | N | controls | fraction of the ceiling | noise-free | of the oracle "
+        "| measurements | wall (s) | flagged |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted({(r["kind"], r["topology"], r["n"]) for r in rows})
     for kind, topo, n in keys:
@@ -92,8 +125,9 @@ def table(rows: list[dict]) -> str:
         layout = f"one {n}x{n} chip" if kind == "single" else f"{(n // TILE) ** 2} tiles of 16x16"
         flagged = sum(r["flagged"] for r in group)
         true = ", ".join(f"{r['true_fraction']:.4f}" for r in group if "true_fraction" in r) or "-"
+        best = ", ".join(f"{r['oracle_fraction']:.4f}" for r in group if "oracle_fraction" in r) or "-"
         lines.append(
-            f"| {layout} | {topo} | {n} | {group[0]['controls']} | {frac} | {true} | {meas:,.0f} | "
+            f"| {layout} | {topo} | {n} | {group[0]['controls']} | {frac} | {true} | {best} | {meas:,.0f} | "
             f"{wall:.0f} | {flagged} of {len(group)} |"
         )
     return "\n".join(lines)
@@ -125,6 +159,9 @@ def main() -> None:
     p.add_argument("--topologies", nargs="+", default=["paper"])
     p.add_argument("--targets", type=int, default=3)
     p.add_argument("--tag", default="")
+    p.add_argument(
+        "--oracle", type=int, nargs="*", default=[], help="sizes whose one-chip rows get the oracle"
+    )
     args = p.parse_args()
     name = f"calibration_scale{args.tag}.json"
     path = OUT_DIR / name
@@ -140,6 +177,13 @@ def main() -> None:
             rows.append(row)
             write_json(name, {"settings": SETTINGS, "rows": rows})
             print(json.dumps(row), flush=True)
+    for row in rows:
+        if row["kind"] == "single" and row["n"] in args.oracle and "oracle_fraction" not in row:
+            row["oracle_fraction"] = row["cosine"] / oracle(row["topology"], row["n"], row["target_seed"])
+            write_json(name, {"settings": SETTINGS, "rows": rows})
+            print(
+                f"oracle N={row['n']} target {row['target_seed']}: {row['oracle_fraction']:.4f}", flush=True
+            )
     print(table(rows))
     print(exponents(rows))
 

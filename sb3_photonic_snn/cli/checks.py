@@ -78,6 +78,10 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     ),
 }
 
+# every key a hardware block may hold: those with a domain above, and the two checked on their own (the
+# mapping preset's name, and the calibration's settings by check_calibration_kwargs)
+HARDWARE_KEYS = frozenset(HARDWARE_CHECKS) | {"mapping", "calibration"}
+
 
 def check_entry(entry: dict[str, Any], where: str) -> None:
     """ConfigError for the first value out of its domain (keys are checked by ``config.validate``)."""

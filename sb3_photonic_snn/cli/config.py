@@ -44,10 +44,6 @@ ZOO_KEYS = {
 }  # fmt: skip
 # keys whose value may be a "dict(...)" string, parsed without eval (the zoo eval()s them)
 DICT_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs", "env_kwargs", "normalize")
-HARDWARE_KEYS = {
-    "topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware", "calibration",
-    "mapping", "read_noise", "margin", "backend", "tile_size", "reprogram", "reprogram_s",
-}  # fmt: skip
 # How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
 MAPPINGS: dict[str, dict[str, Any]] = {
     # the project's best: L2 trained in the chip's phases, programmed with an offset table measured in
@@ -212,6 +208,8 @@ def validate(entry: dict[str, Any], where: str) -> None:
     hw = entry.get("hardware", {}) or {}
     if not isinstance(hw, dict):
         raise ConfigError(f"'hardware' must be a mapping in {where}")
+    from sb3_photonic_snn.cli.checks import HARDWARE_KEYS  # there with their domains (it imports this module)
+
     unknown = set(hw) - HARDWARE_KEYS
     if unknown:
         raise ConfigError(f"unknown hardware setting(s) {sorted(unknown)} in {where}")
