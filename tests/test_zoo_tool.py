@@ -71,3 +71,12 @@ def test_the_table_row_of_a_resumed_agent_starts_at_its_first_command_and_counts
     (row,) = zoo._agent_rows()
     assert "| 2.00 h | `train -n 5000` |" in row  # 1800 s + 5400 s
     assert "**10 +- 1** (1 seed x 2)" in row
+    assert "| one 16x16 (typical paper) |" in row  # the default actor's L2 on one chip
+
+
+def test_the_chips_column_counts_the_tiles_of_a_wider_layer():
+    zoo = _zoo_tool()
+    wide = {"policy_kwargs": {"net_arch": {"pi": [64, 48]}}, "hardware": {"tile_size": 16, "preset": "paper"}}
+    assert zoo.chips(wide) == "12 tiles of 16x16 (paper paper)"  # 48 outputs x 64 inputs: 3 x 4 tiles
+    one = {"policy_kwargs": {"net_arch": {"pi": [32, 32]}}, "hardware": {"topology": "svd"}}
+    assert zoo.chips(one) == "one 32x32 (typical svd)"

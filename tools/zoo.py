@@ -131,7 +131,8 @@ def _row(name: str, runs: list[tuple[dict, dict, str, dict]]) -> str:
     sizes = f"actor {arch.get('pi')}, critic {arch.get('qf')}"
     return (
         f"| {first['env']} | {name.split('_', 1)[-1]} | {kw.get('time_steps', 1)} | {sizes} | "
-        f"{first['steps']:,} (mapped at {first.get('mapped_at_step', '?')}) | {np.mean(before):.0f} | "
+        f"{chips(config)} | {first['steps']:,} (mapped at {first.get('mapped_at_step', '?')}) | "
+        f"{np.mean(before):.0f} | "
         f"**{live.mean():.0f} +- {live.std():.0f}** ({len(runs)} seed{'s' * (len(runs) > 1)} x "
         f"{len(live) // len(runs)}) | "
         f"{np.mean(twin):.2f} % | {np.mean(cosine):.4f} | {np.mean(wall) / 3600:.2f} h | `{runs[0][2]}` |"
@@ -140,10 +141,23 @@ def _row(name: str, runs: list[tuple[dict, dict, str, dict]]) -> str:
 
 def table() -> str:
     head = (
-        "| env | preset | T | sizes | steps | software reward before mapping | hardware reward (live chip) | "
-        "hw vs twin (paper's metric) | mapping cosine | wall per seed | command (first seed) |"
+        "| env | preset | T | sizes | chips (L2) | steps | software reward before mapping | "
+        "hardware reward (live chip) | hw vs twin (paper's metric) | mapping cosine | wall per seed | "
+        "command (first seed) |"
     )
-    return "\n".join([head, "|" + "---|" * 11, *_agent_rows()])
+    return "\n".join([head, "|" + "---|" * 12, *_agent_rows()])
+
+
+def chips(config: dict) -> str:
+    """The chips L2 (``pi[0]`` in, ``pi[1]`` out) runs on: one chip of its size, or tiles."""
+    pi = config["policy_kwargs"].get("net_arch", {}).get("pi", [16, 16])
+    hw = config.get("hardware", {})
+    kind = f"{hw.get('preset', 'typical')} {hw.get('topology', 'paper')}"
+    tile = hw.get("tile_size")
+    if tile:
+        count = -(-pi[1] // tile) * -(-pi[0] // tile)
+        return f"{count} tiles of {tile}x{tile} ({kind})"
+    return f"one {pi[1]}x{pi[0]} ({kind})"
 
 
 def main() -> None:
