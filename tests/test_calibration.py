@@ -258,7 +258,8 @@ def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
     w = np.random.default_rng(3).normal(size=(6, 6))
     result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", seed=0)
     spent = result.settings["characterization_measurements"]
-    assert spent == (6 * 3 + 1 + 2 * 15) * 6  # 3 settings per attenuator, the base, one sweep per MZI
+    # 3 settings per attenuator, the base and the split base, one sweep per MZI
+    assert spent == (6 * 3 + 2 + 2 * 15) * 6
     assert result.n_measurements > spent and result.settings["newton"] == 8
     assert result.cosine > 0.99
     with pytest.raises(ValueError, match="init='model'"):
@@ -290,8 +291,8 @@ def test_characterization_uses_only_the_protocol(topology):
         set_voltages, get_voltages, measure = chip.set_voltages, chip.get_voltages, chip.measure
 
     found = characterize_offsets(Driver())
-    n_mzis = 2 * 6 if topology == "svd" else 10
-    assert found.n_measurements == (4 * 3 + 1 + n_mzis) * 4 and found.residual < 0.01
+    settings = 2 + 2 * 6 if topology == "svd" else 1 + 10  # svd: the split base too
+    assert found.n_measurements == (4 * 3 + settings) * 4 and found.residual < 0.01
     w = np.random.default_rng(0).normal(size=(4, 4))
     known = spgd_calibrate(Driver(), w, iterations=1, init="model", offsets=found.offsets, newton=0)
     blind = spgd_calibrate(Driver(), w, iterations=1, init="model", sweeps=0, newton=0)

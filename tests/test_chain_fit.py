@@ -82,14 +82,14 @@ def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip():
     assert found.n_measurements == (32 * 3 + 1 + 32 * 33 // 2) * 32
 
 
-def test_characterization_recovers_the_peeled_columns_of_an_svd_chip():
-    # Both meshes are peeled by the chain fit: V from its inputs, U from its outputs (transposed rows).
-    # The two columns beside the attenuators come from the last joint fit, which this does not check.
-    chip = SimulatedChip("svd", 10, ChipConfig(phase_offsets=True), seed=2)
+@pytest.mark.parametrize("n", [7, 10])  # odd N: the two columns beside the attenuators have one parity
+def test_characterization_recovers_every_mesh_offset_of_an_svd_chip(n):
+    # Both meshes are peeled by the chain fit: V from its inputs, U from its outputs (transposed rows); the
+    # two columns beside the attenuators come from a joint fit to two bases (one with every other
+    # attenuator at half transmission: with all equal, odd N shows only the sum of those two angles).
+    chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True), seed=2)
     found = characterize_offsets(chip, seed=0, attempts=1)
-    layout = chip.topology.meshes[0]
+    mesh = chip.topology.n_mesh_controls
     error = np.abs(np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi)
-    peeled = [k for k in range(layout.n_mzis) if layout.column_of[k] < len(layout.column_slices) - 1]
-    assert error[peeled].max() < 1e-4  # V: every column but the last
-    peeled_u = [layout.n_mzis + k for k in range(layout.n_mzis) if layout.column_of[k] > 0]
-    assert error[peeled_u].max() < 1e-4  # U: every column but the first
+    assert error[:mesh].max() < 1e-4
+    assert found.n_measurements == (n * 3 + 2 + 2 * n * (n - 1) // 2) * n  # the second base: one setting

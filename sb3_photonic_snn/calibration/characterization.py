@@ -19,7 +19,8 @@ is a chain, minimized exactly over a grid by dynamic programming and refined by 
 
 * ``svd`` (U mesh, attenuators, V mesh; all N modes seen): ``M_k M1^-1 = P B_k P^T`` for U,
   ``M1^-1 M_k = Q^T B_k Q`` for V, each mesh peeled from its outer end; the two columns next to the
-  attenuators and the attenuators come from a last fit to ``M1``.
+  attenuators and the attenuators come from a last fit to ``M1`` and to a second base with every other
+  attenuator at half transmission (with equal ones, odd N shows only the sum of those columns' angles).
 * ``paper`` (one (N+1)-mode mesh, N modes seen): the unseen mode is recovered from orthogonality.
   ``M1 / g`` is the top-left block of the mesh matrix O, with g the chip's gain (N - 1 of its singular
   values equal g); the block's missing column c follows from ``c c^T = I - M1 M1^T / g^2``.  The seen
@@ -30,8 +31,9 @@ is a chain, minimized exactly over a grid by dynamic programming and refined by 
 
 A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
 (e.g. a whole column shifted by 2 pi), which change no matrix.  Cost: ``N x 3 + 1`` settings plus one
-per mesh MZI, each of N inputs: at N = 16, svd 4,640 measurements, paper 2,960 (about 2 s of fitting
-per attempt); paper at N = 32, 20,000.  The attempts shift the fits' grids.  No RL imports.
+per mesh MZI (svd: one more, the second base), each of N inputs: at N = 16, svd 4,656 measurements,
+paper 2,960 (about 2 s of fitting per attempt); paper at N = 32, 20,000.  The attempts shift the fits'
+grids.  No RL imports.
 """
 
 from __future__ import annotations
@@ -58,6 +60,7 @@ from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
 RESTARTS = 12
+ATTENUATOR_STEP = 2 * math.pi / 3  # drive phase of the svd's second base: transmission 1 -> 1/2
 ATTEMPTS = 3  # peelings of the same measurements, each from fresh random restarts
 
 
@@ -124,6 +127,14 @@ def characterize_offsets(
     if progress is not None:
         progress("attenuators", meter.count)
     base = read(drive)
+    # svd: a second base with every other attenuator at half transmission.  With all of them equal, the
+    # 2x2 blocks of the two columns beside them (same parity for odd N) show only the sum of the two
+    # angles; unequal transmissions pin each (one more setting)
+    split = None
+    if topology.name == "svd":
+        split = drive.copy()
+        split[topology.n_mesh_controls + 1 :: 2] += ATTENUATOR_STEP
+        split = read(split)
     sweeps = _measure_sweeps(read, topology, drive, base)
     if progress is not None:
         progress("sweeps", meter.count)
@@ -132,7 +143,7 @@ def characterize_offsets(
     for attempt in range(attempts):  # the fits differ per attempt: rank tables by how well they explain M1
         fitter.attempt = attempt
         if topology.name == "svd":
-            phases = fitter.peel_svd(*sweeps, base, float(np.mean(gains)))
+            phases = fitter.peel_svd(*sweeps, base, float(np.mean(gains)), split)
         else:
             phases = fitter.peel_paper(sweeps[0], base)
         with th.no_grad():
@@ -288,7 +299,9 @@ class _Peeling:
         grid = angle_grid() + self.attempt * (4 * math.pi / GRID) / ATTEMPTS
         return chain_refine(terms, chain_minimum(terms, self.cols[c][1] - self.cols[c][0], grid))
 
-    def peel_svd(self, sweeps_u: dict, sweeps_v: dict, base: np.ndarray, gain: float) -> np.ndarray:
+    def peel_svd(
+        self, sweeps_u: dict, sweeps_v: dict, base: np.ndarray, gain: float, split: np.ndarray | None = None
+    ) -> np.ndarray:
         cols, nm, n_cols = self.cols, self.nm, len(self.cols)
         size = [b - a for a, b in cols]
         phases = np.zeros(self.topo.n_controls)
@@ -308,10 +321,15 @@ class _Peeling:
         for c, y in enumerate(found):
             phases[cols[c][0] : cols[c][1]] = y.numpy()
         middle = th.as_tensor(after.T.numpy() @ base @ before.T.numpy() / gain)
+        shift = th.zeros(self.n, dtype=th.float64)
+        shift[1::2] = ATTENUATOR_STEP
+        bases = [(middle, th.zeros_like(shift))]
+        if split is not None:
+            bases.append((th.as_tensor(after.T.numpy() @ split @ before.T.numpy() / gain), shift))
 
         def loss_mid(yu: th.Tensor, yv: th.Tensor, att: th.Tensor) -> th.Tensor:
-            m = self._column(0, yu) @ th.diag(th.cos(att / 2)) @ self._column(n_cols - 1, yv)
-            return ((m - middle) ** 2).sum()
+            u, v = self._column(0, yu), self._column(n_cols - 1, yv)
+            return sum(((u @ th.diag(th.cos((att + d) / 2)) @ v - m) ** 2).sum() for m, d in bases)
 
         yu, yv, att = self._fit([size[0], size[-1], self.n], loss_mid, 2 * RESTARTS)
         phases[nm + cols[0][0] : nm + cols[0][1]] = yu.numpy()
