@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -46,6 +47,21 @@ class Term:
     change: np.ndarray
     measured: np.ndarray
 
+    @cached_property
+    def forms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The 2x2 Gram forms ``U_i^T U_k``, ``V_j^T V_l`` and ``U_i^T D V_j``, each (2, 2, 2, 2), computed
+        once: the grid table, the local fit and the value all read them."""
+        u, v, d = self.left, self.right, self.measured
+        gram_u = np.array([[u[i].T @ u[k] for k in range(2)] for i in range(2)])
+        gram_v = np.array([[v[i].T @ v[k] for k in range(2)] for i in range(2)])
+        cross = np.array([[u[i].T @ d @ v[j] for j in range(2)] for i in range(2)])
+        return gram_u, gram_v, cross
+
+    @cached_property
+    def constant(self) -> float:
+        """``|D|^2``, the term's value's constant part."""
+        return float(np.sum(self.measured**2))
+
 
 def angle_grid(points: int = GRID) -> np.ndarray:
     """The grid of one angle: ``points`` settings over a 4 pi turn."""
@@ -57,15 +73,6 @@ def _factors(mzi: int | None, grid: np.ndarray) -> np.ndarray:
     if mzi is None:
         return np.array([[1.0, 0.0]])
     return np.stack([np.cos(grid / 2), np.sin(grid / 2)], 1)
-
-
-def _forms(term: Term) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The term's 2x2 Gram forms ``U_i^T U_k``, ``V_j^T V_l`` and ``U_i^T D V_j``, each (2, 2, 2, 2)."""
-    u, v, d = term.left, term.right, term.measured
-    gram_u = np.array([[u[i].T @ u[k] for k in range(2)] for i in range(2)])
-    gram_v = np.array([[v[i].T @ v[k] for k in range(2)] for i in range(2)])
-    cross = np.array([[u[i].T @ d @ v[j] for j in range(2)] for i in range(2)])
-    return gram_u, gram_v, cross
 
 
 def _value(ee, forms, change, constant, xp=np):
@@ -84,7 +91,7 @@ def term_table(term: Term, grid: np.ndarray) -> np.ndarray:
     the axis of a mode no MZI crosses)."""
     e0, e1 = (_factors(m, grid) for m in term.mzis)
     ee = np.stack(np.broadcast_arrays(e0[:, None, :], e1[None, :, :]), 2)  # (g0, g1, mode, 2)
-    return _value(ee, _forms(term), term.change, float(np.sum(term.measured**2)))
+    return _value(ee, term.forms, term.change, term.constant)
 
 
 def chain_value(terms: list[Term], angles: np.ndarray) -> float:
@@ -92,7 +99,7 @@ def chain_value(terms: list[Term], angles: np.ndarray) -> float:
     total = 0.0
     for t in terms:
         ee = np.stack([_factors(m, np.asarray(angles)[[m or 0]])[0] for m in t.mzis])
-        total += float(_value(ee, _forms(t), t.change, float(np.sum(t.measured**2))))
+        total += float(_value(ee, t.forms, t.change, t.constant))
     return total
 
 
@@ -104,9 +111,9 @@ def chain_refine(terms: list[Term], angles: np.ndarray, iterations: int = 100) -
     kept = [t for t in terms if t.mzis != (None, None)]
     if not kept:
         return np.asarray(angles, dtype=np.float64)
-    forms = [th.as_tensor(np.stack(f)) for f in zip(*(_forms(t) for t in kept), strict=True)]
+    forms = [th.as_tensor(np.stack(f)) for f in zip(*(t.forms for t in kept), strict=True)]
     change = th.as_tensor(np.stack([t.change for t in kept]))
-    constant = th.as_tensor([float(np.sum(t.measured**2)) for t in kept])
+    constant = th.as_tensor([t.constant for t in kept])
     index = th.as_tensor([[-1 if m is None else m for m in t.mzis] for t in kept])  # (terms, 2)
     y = th.tensor(np.asarray(angles, dtype=np.float64), requires_grad=True)
 

@@ -61,7 +61,7 @@ from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
 RESTARTS = 12
 ATTENUATOR_STEP = 2 * math.pi / 3  # drive phase of the svd's second base: transmission 1 -> 1/2
-ATTEMPTS = 3  # peelings of the same measurements, each from fresh random restarts
+ATTEMPTS = 3  # peelings of the same measurements, each on grids shifted by a third of a step
 
 
 @dataclass
@@ -133,7 +133,7 @@ def characterize_offsets(
     split = None
     if topology.name == "svd":
         split = drive.copy()
-        split[topology.n_mesh_controls + 1 :: 2] += ATTENUATOR_STEP
+        split[topology.n_mesh_controls :] += split_shift(topology.n)
         split = read(split)
     sweeps = _measure_sweeps(read, topology, drive, base)
     if progress is not None:
@@ -159,6 +159,13 @@ def characterize_offsets(
         residual=found[0][0],
         candidates=[f[1] for f in found],
     )
+
+
+def split_shift(n: int) -> np.ndarray:
+    """The attenuators' drive shift of the svd's second base: every other one by ``ATTENUATOR_STEP``."""
+    shift = np.zeros(n)
+    shift[1::2] = ATTENUATOR_STEP
+    return shift
 
 
 def _measure_attenuators(
@@ -229,12 +236,6 @@ class _Peeling:
             m[top : top + 2, top : top + 2] = blocks[i]
         return m
 
-    def _turn(self, k: int) -> th.Tensor:
-        top = int(self.layout.top[k])
-        m = th.eye(self.modes, dtype=th.float64)
-        m[top : top + 2, top : top + 2] = self.quarter
-        return m
-
     def _fit(
         self, sizes: list[int], loss_fn: Callable[..., th.Tensor], restarts: int, start: list | None = None
     ) -> list[th.Tensor]:
@@ -294,10 +295,13 @@ class _Peeling:
         right = (p0, p1) if rows is None else (p0[: self.n], p1[: self.n])
         return Term((j0, j1), left, right, self.quarter.numpy() - np.eye(2), measured)
 
+    def _grid(self) -> np.ndarray:
+        """One angle's grid, shifted by a fraction of a step per attempt so that attempts differ."""
+        return angle_grid() + self.attempt * (4 * math.pi / GRID) / ATTEMPTS
+
     def _chain_fit(self, terms: list[Term], c: int) -> np.ndarray:
-        """Column ``c``'s angles: the chain's exact grid minimum (the grid shifted per attempt), refined."""
-        grid = angle_grid() + self.attempt * (4 * math.pi / GRID) / ATTEMPTS
-        return chain_refine(terms, chain_minimum(terms, self.cols[c][1] - self.cols[c][0], grid))
+        """Column ``c``'s angles: the chain's exact grid minimum, refined."""
+        return chain_refine(terms, chain_minimum(terms, self.cols[c][1] - self.cols[c][0], self._grid()))
 
     def peel_svd(
         self, sweeps_u: dict, sweeps_v: dict, base: np.ndarray, gain: float, split: np.ndarray | None = None
@@ -306,11 +310,11 @@ class _Peeling:
         size = [b - a for a, b in cols]
         phases = np.zeros(self.topo.n_controls)
         after = th.eye(self.n, dtype=th.float64)  # U columns found so far, from the output side
+        identity = np.eye(self.n)
         for c in range(n_cols - 1, 0, -1):
             modes = self._mode_rows(c, after.numpy().T, transposed=True)
-            eye = np.eye(self.n)
             terms = [
-                self._term(modes, int(self.layout.top[k]), None, sweeps_u[k].numpy() - eye)
+                self._term(modes, int(self.layout.top[k]), None, sweeps_u[k].numpy() - identity)
                 for k in range(*cols[c - 1])
             ]
             y = th.as_tensor(self._chain_fit(terms, c))
@@ -321,8 +325,7 @@ class _Peeling:
         for c, y in enumerate(found):
             phases[cols[c][0] : cols[c][1]] = y.numpy()
         middle = th.as_tensor(after.T.numpy() @ base @ before.T.numpy() / gain)
-        shift = th.zeros(self.n, dtype=th.float64)
-        shift[1::2] = ATTENUATOR_STEP
+        shift = th.as_tensor(split_shift(self.n))
         bases = [(middle, th.zeros_like(shift))]
         if split is not None:
             bases.append((th.as_tensor(after.T.numpy() @ split @ before.T.numpy() / gain), shift))
@@ -376,7 +379,7 @@ class _Peeling:
         """Angles of the last column and the attenuators that fit ``seen`` best over the grid: row r of
         the chip is ``cos(att_r / 2) P_r e`` (the last column's MZI crossing r), so the fit separates by
         MZI, with each attenuator's transmission in closed form (least squares clipped to [-1, 1])."""
-        grid = angle_grid() + self.attempt * (4 * math.pi / GRID) / ATTEMPTS
+        grid = self._grid()
         factors = np.stack([np.cos(grid / 2), np.sin(grid / 2)], 1)
         angles, scales = np.zeros(self.cols[c][1] - self.cols[c][0]), np.ones(self.n)
         error = {}  # per MZI: summed squared error of its seen rows over the grid, and their scales

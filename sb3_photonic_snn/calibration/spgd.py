@@ -77,7 +77,8 @@ def spgd_calibrate(
       known, else in units of each control's voltage range scaled to 4 pi (the same defaults then fit
       any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
     * ``reads``: readings of the final setting averaged into the equivalent matrix; ``newton_reads``:
-      into each Newton step's reading (default ``(N / 16)^2``, N the target's larger side).
+      into each Newton step's reading (default ``(N / 16)^2`` with unit inputs, ``N / 16`` with Hadamard
+      ones, N the target's inputs).
     * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
       input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``, or on a plateau:
       when the mean cosine of the last ``plateau`` iterations is not above that of the ``plateau``
@@ -112,7 +113,7 @@ def spgd_calibrate(
     :param plateau: the plateau stop's window (default by start; None: off).
     :param plateau_tol: the smallest window gain that is not a plateau.
     :param flag_below: the fraction of the ceiling (or the start) under which the result is flagged.
-    :param newton_reads: readings averaged into each Newton step's reading (default ``(N / 16)^2``).
+    :param newton_reads: readings averaged into each Newton step's reading (default by size and probe).
     """
     t_start = time.perf_counter()
     if isinstance(init, str) and init == "identify":
@@ -234,11 +235,8 @@ class _Run:
     def look(self, point: np.ndarray, reads: int = 1) -> tuple[float, np.ndarray]:
         """Measure the chip at ``point`` (the mean of ``reads`` readings) and remember it if it is the
         best so far."""
-        if reads == 1:
-            cos, y = self.meter.cosine(self.coords.voltages(point))
-        else:
-            y = self.meter.repeated(self.coords.voltages(point), reads)[0]
-            cos = cosine_similarity(y, self.meter.reference)
+        y = self.meter.repeated(self.coords.voltages(point), reads)[0]
+        cos = cosine_similarity(y, self.meter.reference)
         self.note(cos, point, y)
         return cos, y
 

@@ -10,17 +10,19 @@ per matrix entry (two minutes at N = 64, under a second here).  Nothing here kno
 
 from __future__ import annotations
 
-import numpy as np
+import math
 
-from sb3_photonic_snn.photonics.mesh import MeshLayout, Topology
+import numpy as np
+import torch as th
+
+from sb3_photonic_snn.photonics.mesh import MeshLayout, Topology, rotation_blocks
 
 
 def _rotation(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``R(theta / 2)`` and its derivative in theta, each ``(k, 2, 2)``."""
-    c, s = np.cos(theta / 2), np.sin(theta / 2)
-    block = np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
-    slope = 0.5 * np.stack([np.stack([-s, -c], -1), np.stack([c, -s], -1)], -2)
-    return block, slope
+    """``R(theta / 2)`` (:func:`~sb3_photonic_snn.photonics.mesh.rotation_blocks`) and its derivative in
+    theta, ``R((theta + pi) / 2) / 2``, each ``(k, 2, 2)``."""
+    theta = th.as_tensor(np.asarray(theta, dtype=np.float64))
+    return rotation_blocks(theta).numpy(), 0.5 * rotation_blocks(theta + math.pi).numpy()
 
 
 def _apply_column(layout: MeshLayout, blocks: np.ndarray, c: int, state: np.ndarray) -> np.ndarray:
