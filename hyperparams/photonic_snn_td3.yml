@@ -79,14 +79,14 @@ HalfCheetah-v4: *best
 # tiles64 (issue 29; zoo/ HalfCheetah-v4_tiles64, seed 0: live 9341 +- 155): a 64-wide actor whose 64x64 L2 runs on 16 tiles of typical 16x16
 # paper chips (one chip per tile), mapped with the in-situ characterized model start on each tile (no
 # hardware-aware training: it trains one chip's phases), a 64x64 critic, 900k + 100k steps.
-"HalfCheetah-v4:tiles64":
+"HalfCheetah-v4:tiles64": &tiles64
   <<: *mujoco
   policy_kwargs:
     time_steps: 4
     net_arch:
       pi: [64, 64]
       qf: [64, 64]
-  hardware:
+  hardware: &tiles64_hardware
     topology: paper
     preset: typical
     chip_seed: 0
@@ -100,6 +100,14 @@ HalfCheetah-v4: *best
       init: model
       offsets: characterize
       iterations: 500
+# tiles64_all (issues 28, 29): the same agent with its whole actor on tiles of typical 16x16 paper chips:
+# L1 (64x17: 8 tiles), L2 (64x64: 16 tiles) and the output layer (6x64: 4 tiles), each mapped at the split
+# step and frozen for the fine-tuning (hardware.layers: all; chip seeds from chip_seed + 1000 (layer + 1)).
+"HalfCheetah-v4:tiles64_all":
+  <<: *tiles64
+  hardware:
+    <<: *tiles64_hardware
+    layers: all
 HalfCheetah-v5: *mujoco
 
 # The rest of the MuJoCo suite: the paper's actor and chip, rl-zoo's TD3 settings for these envs (td3.yml's

@@ -9,7 +9,6 @@ how far mapping and fine-tuning moved the network, not chip error).
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -142,19 +141,11 @@ def compare_rewards(
     return {"software": software, "hardware": episode_rewards(model, env, n_episodes, seed)}
 
 
-@contextlib.contextmanager
-def chip_in_slot(model: PhotonicSNNTD3, mode: str) -> Iterator[None]:
-    """Within the block the MZI slot holds the chip in ``mode`` ('static' or 'live', built from the
-    model's calibration); whatever was there before (the software layer included) comes back after."""
-    layer, installed = model.spiking_policy.actor.mzi_layer, model.hardware_mode
-    model.install_hardware(model.hardware_layer(mode))
-    try:
-        yield
-    finally:
-        if installed is None:
-            model.remove_hardware()
-        else:
-            model.install_hardware(layer)
+def chip_in_slot(model: PhotonicSNNTD3, mode: str) -> contextlib.AbstractContextManager[None]:
+    """Within the block every mapped layer (the MZI layer, and any other put on a chip) holds its chip
+    in ``mode`` ('static' or 'live', built from its calibration); whatever each held before (its software
+    layer included) comes back after."""
+    return model.hardware.every_chip(mode)
 
 
 def _actions_and_spikes(model: PhotonicSNNTD3, states: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -166,9 +157,11 @@ def _actions_and_spikes(model: PhotonicSNNTD3, states: np.ndarray) -> tuple[np.n
 def hardware_vs_twin(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
     """The paper's HW-vs-SW metric: the deployed network with the chip in the loop (live: every forward
     measured) against the same network computed in software with the calibrated equivalent matrix (its
-    twin, static).  Action deviation (mean, p95, max, % of the action range) and the fraction of states
-    on which any spike of any layer differs.  The model's installed layer is put back afterwards."""
-    if model.calibration is None or model.backend is None:
+    twin, static).  Every mapped layer takes part (the MZI layer, and any other put on a chip).  Action
+    deviation (mean, p95, max, % of the action range) and the fraction of states on which any spike of
+    any layer differs.  The model's installed layers are put back afterwards."""
+    mapped = model.hardware.mapped()
+    if not mapped or any(slot.backend is None for slot in mapped):
         raise ValueError("the paper's metric needs a calibrated model with its backend (map_to_chip)")
     with chip_in_slot(model, "live"):
         live, live_spikes = _actions_and_spikes(model, states)

@@ -145,15 +145,36 @@ def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np
             }
             arrays["phases"] = layer.phases.detach().cpu().numpy()
             arrays["phase_bias"] = layer.bias.detach().cpu().numpy()
+    others = [_slot_state(slot, arrays) for slot in model.hardware.mapped() if not slot.is_mzi]
+    if others:
+        state["layers"] = others
     if state:
         state["arrays"] = sorted(arrays)
     return state, arrays
 
 
-def _check_arrays(arrays: dict[str, np.ndarray], shape: tuple[int, int]) -> None:
-    """The calibration's arrays: present, numeric, finite, and of the MZI layer's shape."""
+def _slot_state(slot: Any, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """A layer other than the MZI layer on a chip: its calibration, backend and mode (static or live;
+    its arrays go into ``arrays`` under the layer's name)."""
+    name = slot.name
+    arrays[f"{name}_voltages"], arrays[f"{name}_equivalent"] = (
+        slot.calibration.voltages,
+        slot.calibration.equivalent,
+    )
+    return {
+        "layer": slot.index,
+        "calibration": slot.calibration.to_json(),
+        "backend": describe_backend(slot.backend) if slot.backend is not None else None,
+        "mode": slot.mode if slot.mode in HARDWARE_MODES else None,
+    }
+
+
+def _check_arrays(arrays: dict[str, np.ndarray], shape: tuple[int, int], prefix: str = "") -> None:
+    """The calibration's arrays: present, numeric, finite, and of the layer's shape (``prefix``: the
+    layer's name and ``_`` for a layer other than the MZI layer)."""
+    arrays = {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)}
     for name in ("voltages", "equivalent"):
-        entry = f"{PREFIX}{name}.npy"
+        entry = f"{PREFIX}{prefix}{name}.npy"
         if name not in arrays:
             raise ValueError(f"hardware entry '{entry}' is missing")
         array = arrays[name]
@@ -161,11 +182,13 @@ def _check_arrays(arrays: dict[str, np.ndarray], shape: tuple[int, int]) -> None
             raise ValueError(f"hardware entry '{entry}' must hold finite real numbers")
     if arrays["equivalent"].shape != shape:
         raise ValueError(
-            f"hardware entry '{PREFIX}equivalent.npy' has shape {arrays['equivalent'].shape}, "
-            f"but the model's MZI layer is {shape} (out, in)"
+            f"hardware entry '{PREFIX}{prefix}equivalent.npy' has shape {arrays['equivalent'].shape}, "
+            f"but the model's {prefix[:-1] or 'MZI'} layer is {shape} (out, in)"
         )
     if arrays["voltages"].ndim != 1:
-        raise ValueError(f"hardware entry '{PREFIX}voltages.npy' must be one voltage per control (1-D)")
+        raise ValueError(
+            f"hardware entry '{PREFIX}{prefix}voltages.npy' must be one voltage per control (1-D)"
+        )
 
 
 def attach_hardware(model: Any, path: pathlib.Path, backend: PhotonicBackend | None) -> None:
@@ -175,6 +198,7 @@ def attach_hardware(model: Any, path: pathlib.Path, backend: PhotonicBackend | N
     mode = getattr(model, "hardware_mode", None)
     model.hardware_mode = None
     model.calibration, model.backend, model.mzi_optimizers = None, None, []
+    model.hardware.forget()
     if found is None:
         if mode is not None:
             raise ValueError(f"{path}: hardware entry '{STATE}' is missing (mode was {mode!r})")
@@ -210,6 +234,45 @@ def _check_reattached(model: Any, saved: dict[str, Any], backend: PhotonicBacken
         )
 
 
+def _rebuilt(saved: dict[str, Any], mode: str | None) -> tuple[PhotonicBackend | None, str | None]:
+    """The backend a description names, when load can build it (a ``SimulatedChip``, or tiles of them),
+    with the mode it can run in; a driver's chip comes back as None (and live as static), with a
+    warning."""
+    if saved.get("backend") == "SimulatedChip":
+        return SimulatedChip.from_description(saved), mode
+    if saved.get("backend") == "TiledChip" and all(
+        c.get("backend") == "SimulatedChip" for c in saved["chips"]
+    ):
+        return TiledChip.from_description(saved, SimulatedChip.from_description), mode
+    if saved:
+        then = " in static mode (the saved hardware-equivalent matrix)" if mode == "live" else ""
+        warnings.warn(
+            f"the model was saved on a {saved.get('backend', 'custom')!r} backend, which load cannot "
+            f"rebuild: it comes back without its chip{then}; pass backend= to reattach it",
+            UserWarning,
+            stacklevel=5,
+        )
+        return None, "static" if mode == "live" else mode
+    return None, mode
+
+
+def _restore_slot(model: Any, entry: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+    """One layer other than the MZI layer back on its chip (see :func:`_slot_state`)."""
+    slot = model.hardware.slot(int(entry["layer"]))
+    name = slot.name
+    _check_arrays(arrays, slot.actor.layer_shape(slot.index), f"{name}_")
+    slot.calibration = CalibrationResult.from_json(
+        entry["calibration"], arrays[f"{name}_voltages"], arrays[f"{name}_equivalent"]
+    )
+    slot.backend, mode = _rebuilt(dict(entry.get("backend") or {}), entry.get("mode"))
+    if slot.backend is not None:
+        slot.backend.set_voltages(slot.calibration.voltages)
+    if mode in HARDWARE_MODES:
+        slot.install(slot.build(mode))
+    elif mode is not None:
+        raise ValueError(f"hardware entry '{STATE}' has unknown mode {mode!r} for {name}")
+
+
 def restore_hardware(
     model: Any, state: dict[str, Any], arrays: dict[str, np.ndarray], backend: PhotonicBackend | None
 ) -> None:
@@ -225,26 +288,15 @@ def restore_hardware(
     if backend is not None:
         _check_reattached(model, saved, backend)
         model.backend = backend
-    elif saved.get("backend") == "SimulatedChip":
-        model.backend = SimulatedChip.from_description(saved)
-    elif saved.get("backend") == "TiledChip" and all(
-        c.get("backend") == "SimulatedChip" for c in saved["chips"]
-    ):
-        model.backend = TiledChip.from_description(saved, SimulatedChip.from_description)
-    elif saved:
-        then = " in static mode (the saved hardware-equivalent matrix)" if mode == "live" else ""
-        warnings.warn(
-            f"the model was saved on a {saved.get('backend', 'custom')!r} backend, which load cannot "
-            f"rebuild: it comes back without its chip{then}; pass backend= to reattach it",
-            UserWarning,
-            stacklevel=4,
-        )
-        mode = "static" if mode == "live" else mode
+    else:
+        model.backend, mode = _rebuilt(saved, mode)
     if model.backend is not None and model.calibration is not None:
         try:
             model.backend.set_voltages(model.calibration.voltages)
         except ValueError as err:
             raise ValueError(f"hardware entry '{PREFIX}voltages.npy' does not fit the chip: {err}") from err
+    for entry in state.get("layers", []):
+        _restore_slot(model, entry, arrays)
     if mode is None:
         return
     if mode == "phase":

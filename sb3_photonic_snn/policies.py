@@ -122,7 +122,9 @@ class SpikingActor(BasePolicy):
         self.linears = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(sizes))
         self.neurons = nn.ModuleList(LIF(self.lif_config) for _ in self.net_arch)
         self.head = nn.Linear(sizes[-1], get_action_dim(action_space))
-        self._software_mzi: nn.Linear | None = None
+        # slot (as a string) -> the software Linear a chip module replaced: registered, so that it stays a
+        # parameter of the actor (device moves, and the fast path clears its stale gradient)
+        self._software = nn.ModuleDict()
         self._last_spikes: list[th.Tensor] = []
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
@@ -143,7 +145,7 @@ class SpikingActor(BasePolicy):
     def forward(self, obs: th.Tensor) -> th.Tensor:
         x = self.encoder(self.extract_features(obs, self.features_extractor))
         if not self.net_arch:
-            return th.tanh(self.head(x))
+            return th.tanh(self.head(x))  # one affine layer: the output layer, in any module
         T = self.time_steps
         batch = x.shape[0]
         # Layer-major unroll: with a constant input current, L1 is computed once for all T steps.
@@ -154,13 +156,80 @@ class SpikingActor(BasePolicy):
             spikes = neuron(current)
             recorded.append(spikes)
         self._last_spikes = [s.detach() for s in recorded]
+        head = self.head
+        if not isinstance(head, nn.Linear):  # a chip module in the output slot: it sees the rate
+            return th.tanh(head(spikes.sum(0) * (1 / T)))
         # the rate (mean over T) as count / T folded into the head: one op fewer than mean + linear
-        return th.tanh(th.addmm(self.head.bias, spikes.sum(0), self.head.weight.T, alpha=1 / T))
+        return th.tanh(th.addmm(head.bias, spikes.sum(0), head.weight.T, alpha=1 / T))
 
     def _predict(self, observation: th.Tensor, deterministic: bool = False) -> th.Tensor:
         return self(observation)
 
-    # --- the MZI-layer hook -------------------------------------------------------------------------------
+    # --- the layer slots: any Linear of the chain (0 = L1, ..., len(linears) = the output layer) --------
+
+    @property
+    def n_layers(self) -> int:
+        """The affine layers of the chain: the hidden Linears and the output layer (the last index)."""
+        return len(self.linears) + 1
+
+    def layer_index(self, layer: int) -> int:
+        """``layer`` checked: an index of the chain's affine layers, ``0 .. n_layers - 1``."""
+        if isinstance(layer, bool) or not isinstance(layer, int) or not 0 <= layer < self.n_layers:
+            raise ValueError(
+                f"layer {layer!r} is not a layer of this actor: choose 0 (L1) .. {self.n_layers - 1} "
+                "(the output layer)"
+            )
+        return layer
+
+    def layer(self, layer: int) -> nn.Module:
+        """The module computing affine layer ``layer`` (software, or a chip module put there)."""
+        idx = self.layer_index(layer)
+        return self.head if idx == len(self.linears) else self.linears[idx]
+
+    def set_layer(self, layer: int, module: nn.Module) -> None:
+        """Put ``module`` in slot ``layer``; the first software Linear is kept (:meth:`software_layer`)."""
+        idx = self.layer_index(layer)
+        current = self.layer(idx)
+        if str(idx) not in self._software and isinstance(current, nn.Linear):
+            self._software[str(idx)] = current
+        self._put(idx, module)
+
+    def restore_layer(self, layer: int) -> None:
+        """Undo :meth:`set_layer`: the software Linear goes back in slot ``layer``."""
+        idx = self.layer_index(layer)
+        if str(idx) in self._software:
+            self._put(idx, self._software.pop(str(idx)))
+
+    def _put(self, idx: int, module: nn.Module) -> None:
+        if idx == len(self.linears):
+            self.head = module
+        else:
+            self.linears[idx] = module
+
+    def software_layer(self, layer: int) -> nn.Linear:
+        """The software Linear of slot ``layer`` (the one in the slot, or the one a chip module replaced)."""
+        idx = self.layer_index(layer)
+        found = self._software[str(idx)] if str(idx) in self._software else self.layer(idx)
+        assert isinstance(found, nn.Linear)
+        return found
+
+    def layer_shape(self, layer: int) -> tuple[int, int]:
+        """``(out, in)`` of affine layer ``layer``."""
+        linear = self.software_layer(layer)
+        return linear.out_features, linear.in_features
+
+    def layer_macs(self) -> list[int]:
+        """Multiply-accumulates of each affine layer per inference, as the actor computes them: L1 once
+        (its input is constant over the T steps), each hidden-to-hidden layer T times, the output layer
+        once (on the rate)."""
+        T, last = self.time_steps, len(self.linears)
+        macs = []
+        for i in range(self.n_layers):
+            out_dim, in_dim = self.layer_shape(i)
+            macs.append(out_dim * in_dim * (T if 0 < i < last else 1))
+        return macs
+
+    # --- the MZI-layer hook: the slot the chip computes by default (L2) ---------------------------------
 
     @property
     def mzi_layer(self) -> nn.Module | None:
@@ -176,35 +245,22 @@ class SpikingActor(BasePolicy):
         return self.mzi_index
 
     def set_mzi_layer(self, module: nn.Module) -> None:
-        """Put ``module`` in the MZI slot; the first software Linear is kept for ``mzi_layer_weight``."""
-        idx = self._require_mzi()
-        current = self.linears[idx]
-        if self._software_mzi is None and isinstance(current, nn.Linear):
-            self._software_mzi = current
-        self.linears[idx] = module
+        """Put ``module`` in the MZI slot (:meth:`set_layer` of the MZI index)."""
+        self.set_layer(self._require_mzi(), module)
 
     def restore_software_mzi_layer(self) -> None:
         """Undo ``set_mzi_layer``: put the software Linear back."""
-        idx = self._require_mzi()
-        if self._software_mzi is not None:
-            self.linears[idx] = self._software_mzi
-            self._software_mzi = None
+        self.restore_layer(self._require_mzi())
 
     def mzi_layer_weight(self) -> tuple[th.Tensor, th.Tensor]:
         """The software weight ``(out, in)`` and bias ``(out,)`` of the MZI layer, detached copies."""
-        idx = self._require_mzi()
-        layer = self.linears[idx]
-        if not isinstance(layer, nn.Linear):
-            layer = self._software_mzi
-        assert isinstance(layer, nn.Linear)
+        layer = self.software_layer(self._require_mzi())
         return layer.weight.detach().clone(), layer.bias.detach().clone()
 
     @property
     def mzi_shape(self) -> tuple[int, int]:
         """``(out, in)`` of the MZI layer."""
-        idx = self._require_mzi()
-        sizes = [self.linears[0].in_features, *self.net_arch]
-        return sizes[idx + 1], sizes[idx]
+        return self.layer_shape(self._require_mzi())
 
     def firing_rates(self) -> list[float]:
         """Mean firing rate of each spiking layer in the last forward (empty before the first one)."""
@@ -330,6 +386,16 @@ class SpikingTD3Policy(TD3Policy):
         if which not in choices:
             raise ValueError(f"which must be one of {tuple(choices)}, got {which!r}")
         return choices[which]
+
+    def set_layer(self, layer: int, module: nn.Module, which: MziWhich = "both") -> None:
+        """Put ``module`` in slot ``layer`` of the actor, the target actor or both (the same object)."""
+        for actor in self._actors(which):
+            actor.set_layer(layer, module)
+
+    def restore_layer(self, layer: int, which: MziWhich = "both") -> None:
+        """The software Linear back in slot ``layer`` of the actor, the target actor or both."""
+        for actor in self._actors(which):
+            actor.restore_layer(layer)
 
     def set_mzi_layer(self, module: nn.Module, which: MziWhich = "both") -> None:
         """Swap the MZI layer of the actor, the target actor or both (the same module object)."""

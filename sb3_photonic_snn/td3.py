@@ -10,30 +10,21 @@ from __future__ import annotations
 
 import contextlib
 import pathlib
-from collections.abc import Iterator
 from typing import Any, ClassVar
-from unittest import mock
 
 import numpy as np
 import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.policies import BasePolicy
-from stable_baselines3.common.utils import polyak_update
-from stable_baselines3.td3 import td3 as sb3_td3
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
 from torch import nn
 
 from sb3_photonic_snn import persistence, safe_zip
-from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, calibrate
+from sb3_photonic_snn.calibration import CalibrationResult
+from sb3_photonic_snn.chip_slots import ChipSlots
 from sb3_photonic_snn.fast import FastPath, kernels
 from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH
-from sb3_photonic_snn.mzi_layers import (
-    HARDWARE_MODES,
-    LiveMZILayer,
-    PhaseMZILayer,
-    StaticMZILayer,
-    phase_start,
-)
+from sb3_photonic_snn.mzi_layers import HARDWARE_MODES, PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy, uncompiled
@@ -44,13 +35,6 @@ def _spec_id(env: Any) -> str | None:
     inner = env.envs[0] if hasattr(env, "envs") and len(env.envs) else env
     spec = getattr(inner, "spec", None) or getattr(getattr(inner, "unwrapped", None), "spec", None)
     return getattr(spec, "id", None)
-
-
-def _polyak_of_distinct(params: Any, target_params: Any, tau: float) -> None:
-    """SB3's ``polyak_update`` on the pairs whose target is not the parameter itself (for a shared
-    module ``t <- (1 - tau) t + tau t`` written in two in-place steps is not the identity)."""
-    pairs = [(p, t) for p, t in zip(params, target_params, strict=True) if p is not t]
-    polyak_update([p for p, _ in pairs], [t for _, t in pairs], tau)
 
 
 class PhotonicSNNTD3(TD3):
@@ -104,6 +88,7 @@ class PhotonicSNNTD3(TD3):
     ) -> None:
         self.fast = fast
         self._fast: FastPath | None = None
+        self.hardware = ChipSlots(self)  # the MZI slot's state is the next three attributes
         self.hardware_mode: str | None = None
         self.calibration: CalibrationResult | None = None
         self.backend: PhotonicBackend | None = None
@@ -138,8 +123,8 @@ class PhotonicSNNTD3(TD3):
             self._fast.train(gradient_steps, batch_size)
         elif not self.mzi_optimizers:
             super().train(gradient_steps, batch_size)
-        else:  # the phase layer is shared by actor and target: SB3's Polyak would shrink it by tau^2
-            with mock.patch.object(sb3_td3, "polyak_update", _polyak_of_distinct):
+        else:  # the phase layer, shared by actor and target, out of SB3's Polyak update
+            with self.hardware.phase_layer_unlisted():
                 super().train(gradient_steps, batch_size)
         for optimizer in self.mzi_optimizers:  # a phase layer, after a step that updated the actor
             params = optimizer.param_groups[0]["params"]
@@ -162,7 +147,7 @@ class PhotonicSNNTD3(TD3):
                 self.logger.record(f"snn/firing_rate_lif{i + 1}", rate)
         super().dump_logs()
 
-    # --- the chip -----------------------------------------------------------------------------------------
+    # --- the chip: delegates to the slots of model.hardware (sb3_photonic_snn.chip_slots) ---------------
 
     @property
     def spiking_policy(self) -> SpikingTD3Policy:
@@ -177,131 +162,60 @@ class PhotonicSNNTD3(TD3):
         install: str | None = None,
         probe_states: int = 256,
         min_cosine: float | None = None,
+        layer: int | None = None,
         **settings: Any,
     ) -> CalibrationResult:
-        """Calibrate ``backend`` to the MZI layer (:meth:`mzi_target_weight`) and keep the result and the
-        backend on the model; ``install='static'`` or ``'live'`` then puts the chip in the layer's slot.
+        """Calibrate ``backend`` to a layer of the actor (:meth:`mzi_target_weight` for the MZI layer) and
+        keep the result and the backend on its slot; ``install='static'`` or ``'live'`` then puts the
+        chip in the layer's place.
 
         ``settings`` go to :func:`~sb3_photonic_snn.calibration.spgd_calibrate` (for each tile of a
         :class:`~sb3_photonic_snn.photonics.TiledChip`: :func:`~sb3_photonic_snn.calibration.calibrate`).
         A phase layer (hardware-aware training) starts from its trained phases.  With ``probe='data'`` and no
-        ``probe_inputs``, the layer's input spikes for ``probe_states`` replay-buffer states are sent.
+        ``probe_inputs``, the layer's inputs for ``probe_states`` replay-buffer states are sent.
         A calibration that failed (see :meth:`CalibrationResult.problem`), or ended at a cosine not above
         ``min_cosine``, raises :class:`~sb3_photonic_snn.calibration.CalibrationFailed` and changes
-        nothing on the model.  Logs ``hardware/calibration_cosine`` and ``_measurements``.
+        nothing on the model.  Logs ``hardware/calibration_cosine`` and ``_measurements`` (another
+        layer: ``hardware/L1_calibration_cosine`` ...).
 
         :param backend: the chip: any ``PhotonicBackend``, a ``TiledChip`` or a ``RemoteChip``.
         :param install: ``'static'`` or ``'live'`` puts the chip in the slot after mapping; None: not.
-        :param probe_states: replay-buffer states whose spikes ``probe='data'`` sends.
+        :param probe_states: replay-buffer states whose inputs ``probe='data'`` sends.
         :param min_cosine: refuse a result whose cosine is not above this (None: no floor).
+        :param layer: which affine layer: None (the MZI layer, L2 by default), 0 (L1) up to the output
+            layer (the last index, or -1); its calibration is ``model.hardware.slot(layer).calibration``.
         :param settings: :func:`~sb3_photonic_snn.calibration.calibrate`'s settings.
-        :return: the calibration result, also kept as ``model.calibration``.
+        :return: the calibration result (for the MZI layer also kept as ``model.calibration``).
         """
-        if not self.spiking_policy.has_mzi_layer:
+        if layer is None and not self.spiking_policy.has_mzi_layer:
             raise ValueError("the actor has no hidden-to-hidden layer: there is nothing to map")
-        if settings.get("probe") == "data" and settings.get("probe_inputs") is None:
-            settings["probe_inputs"] = self._replay_spikes(probe_states)
-        target = self.mzi_target_weight()
-        settings = phase_start(self.spiking_policy.actor.mzi_layer, backend, settings)
-        result = calibrate(backend, target, **settings)
-        problem = result.problem(min_cosine)
-        if problem is not None:
-            raise CalibrationFailed(f"{problem}; the MZI layer stays as it was", result)
-        self.calibration, self.backend = result, backend
-        if getattr(self, "_logger", None) is not None:  # a model that never ran learn() has none
-            self.logger.record("hardware/calibration_cosine", result.cosine)
-            self.logger.record("hardware/calibration_measurements", result.n_measurements)
-        if install is not None:
-            self.install_hardware(self.hardware_layer(install))
-        return result
+        slot = self.hardware.slot(layer)
+        return slot.map(backend, install, probe_states, min_cosine, **settings)
 
     def mzi_layer_inputs(self, observations: np.ndarray) -> np.ndarray:
         """The spike vectors the MZI layer receives for these observations (all T steps stacked)."""
-        actor = self.spiking_policy.actor
-        captured: list[th.Tensor] = []
-        hook = actor.mzi_layer.register_forward_pre_hook(lambda _m, args: captured.append(args[0].detach()))
-        try:
-            with th.no_grad():
-                actor(th.as_tensor(observations, dtype=th.float32, device=self.device))
-        finally:
-            hook.remove()
-        return captured[0].double().cpu().numpy()
+        return self.hardware.mzi.inputs(observations)
 
-    def _replay_spikes(self, n: int) -> np.ndarray:
-        buffer = self.replay_buffer
-        size = buffer.buffer_size if buffer.full else buffer.pos
-        if size == 0:
-            raise ValueError("probe='data' needs observations: the replay buffer is empty at this step")
-        idx = np.random.default_rng(0).integers(0, size, n)
-        return self.mzi_layer_inputs(buffer.observations[idx, 0])
+    def install_hardware(self, module: nn.Module, layer: int | None = None) -> None:
+        """Put a hardware module (static, live or phase) in a layer's slot of actor and target actor
+        (``layer``: as in :meth:`map_to_chip`; None: the MZI layer)."""
+        self.hardware.slot(layer).install(module)
 
-    def install_hardware(self, module: nn.Module) -> None:
-        """Put a hardware module (static, live or phase) in the MZI slot of actor and target actor."""
-        policy = self.spiking_policy
-        current = policy.actor.mzi_layer
-        policy.restore_software_mzi_layer()
-        if isinstance(current, PhaseMZILayer) and not isinstance(module, PhaseMZILayer):
-            software = policy.actor.mzi_layer  # the phase layer was the trained network: keep its weight
-            with th.no_grad():
-                software.weight.copy_(current.weight().to(software.weight.dtype))
-                software.bias.copy_(current.bias.to(software.bias.dtype))
-        policy.set_mzi_layer(module.to(self.device), which="both")
-        self._parameters_changed(getattr(module, "mode", "custom"))
-        if isinstance(module, PhaseMZILayer):
-            lr = self.lr_schedule(self._current_progress_remaining)
-            by_dtype: dict[th.dtype, list] = {}
-            for p in module.parameters():
-                by_dtype.setdefault(p.dtype, []).append(p)
-            self.mzi_optimizers = [th.optim.Adam(ps, lr=lr, fused=self.fast) for ps in by_dtype.values()]
+    def remove_hardware(self, layer: int | None = None) -> None:
+        """Back to the software layer (the calibration and backend are kept); None: the MZI layer."""
+        self.hardware.slot(layer).remove()
 
-    def remove_hardware(self) -> None:
-        """Back to the software MZI layer (the calibration and backend are kept)."""
-        self.spiking_policy.restore_software_mzi_layer()
-        self._parameters_changed(None)
-
-    def _parameters_changed(self, mode: str | None) -> None:
-        if self._fast is not None:
-            self._fast.parameters_changed()
-        self.hardware_mode = mode
-        self.mzi_optimizers = []
-
-    @contextlib.contextmanager
-    def software_path(self, keep_phase_layer: bool = True) -> Iterator[None]:
-        """Within the block the MZI layer is computed in software; the chip module comes back after.
+    def software_path(self, keep_phase_layer: bool = True) -> contextlib.AbstractContextManager[None]:
+        """Within the block every layer is computed in software; the chip modules come back after.
 
         A phase-parametrized layer (hardware-aware training) is itself software and stays, unless
         ``keep_phase_layer=False`` (as ``save`` needs, to write the plain network)."""
-        policy = self.spiking_policy
-        layer = policy.actor.mzi_layer
-        kept = (nn.Linear, PhaseMZILayer) if keep_phase_layer else (nn.Linear,)
-        swapped = layer is not None and not isinstance(layer, kept)
-        if swapped:
-            policy.restore_software_mzi_layer()
-        try:
-            yield
-        finally:
-            if swapped:
-                policy.set_mzi_layer(layer, which="both")
+        return self.hardware.software_path(keep_phase_layer)
 
-    def hardware_layer(self, mode: str) -> nn.Module:
-        """A static or live module built from ``self.calibration`` (and ``self.backend`` for live)."""
-        if self.calibration is None:
-            raise ValueError("no calibration yet: map the MZI layer onto a chip first (map_to_chip)")
-        bias = self.mzi_target_bias()
-        cal = self.calibration
-        if mode == "static":
-            noise = cal.read_noise_std if self.train_with_read_noise else None
-            return StaticMZILayer(cal.equivalent, bias, noise)
-        if mode == "live":
-            if self.backend is None:
-                raise ValueError("live mode needs a backend: set model.backend to the chip")
-            if getattr(self.backend, "static_only", False):
-                raise ValueError(
-                    f"{self.backend!r} runs in static mode only (one chip reprogrammed per tile)"
-                )
-            self.backend.set_voltages(cal.voltages)
-            return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias)
-        raise ValueError(f"unknown hardware mode {mode!r}; choose 'static' or 'live'")
+    def hardware_layer(self, mode: str, layer: int | None = None) -> nn.Module:
+        """A static or live module built from the slot's calibration (``self.calibration`` and
+        ``self.backend`` for the MZI layer)."""
+        return self.hardware.slot(layer).build(mode)
 
     def enable_hardware_aware(self, topology: Topology | str) -> PhaseMZILayer:
         """Train the MZI layer in the topology's phase parametrization from now on (beyond the paper)."""
@@ -316,18 +230,12 @@ class PhotonicSNNTD3(TD3):
 
     def mzi_target_weight(self) -> np.ndarray:
         """The matrix the chip should realize: the phase layer's weight, else the software weight."""
-        layer = self.spiking_policy.actor.mzi_layer
-        if isinstance(layer, PhaseMZILayer):
-            return layer.weight().detach().double().cpu().numpy()
-        return self.spiking_policy.mzi_layer_weight()[0].double().cpu().numpy()
+        return self.hardware.mzi.target_weight()
 
     def mzi_target_bias(self) -> np.ndarray:
         """The bias that goes with :meth:`mzi_target_weight`: the trained phase layer's while it is
         installed (the software layer's is then stale), else the software layer's."""
-        layer = self.spiking_policy.actor.mzi_layer
-        if isinstance(layer, PhaseMZILayer):
-            return layer.bias.detach().cpu().numpy().copy()
-        return self.spiking_policy.mzi_layer_weight()[1].cpu().numpy()
+        return self.hardware.mzi.target_bias()
 
     # --- persistence --------------------------------------------------------------------------------------
 
@@ -353,7 +261,8 @@ class PhotonicSNNTD3(TD3):
             self.install_hardware(self.hardware_layer(mode))
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "calibration", "backend", "mzi_optimizers", "_fast"]
+        excluded = ["calibration", "backend", "mzi_optimizers", "_fast", "hardware"]
+        return [*super()._excluded_save_params(), *excluded]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
         """SB3's save, with the software network in ``policy.pth``, the chip state and a JSON description

@@ -236,6 +236,32 @@ def test_evaluate_report(trained, tmp_path):
         assert (out / png).stat().st_size > 5000, png
 
 
+def test_the_whole_actor_on_chips_from_the_command_line(tmp_path):
+    """hardware.layers: all maps L1, L2 and the output layer at the split step; the summary, the saved
+    zip and the evaluate report carry every layer, and all the actor's MACs are on chips."""
+    done = run("train", "--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path), "--seed", "3",
+               *TINY[:3], "hardware.layers:all", *TINY[3:])  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    run_dir = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert sorted(summary["other_chip_layers"]) == ["L1", "L3"] and summary["chip_mac_fraction"] == 1.0
+    model = PhotonicSNNTD3.load(run_dir / "Pendulum-v1.zip")
+    cosines = {s.name: s.calibration.cosine for s in model.hardware.mapped()}
+    assert cosines == {
+        "L2": summary["calibration_cosine"],
+        **{k: v["cosine"] for k, v in summary["other_chip_layers"].items()},
+    }
+    out = tmp_path / "report"
+    done = run("evaluate", "--model", str(run_dir / "Pendulum-v1.zip"), "--out", str(out), "--episodes", "1",
+               "--states", "50")  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["chip_mac_fraction"] == 1.0
+    assert [layer["layer"] for layer in report["chip_layers"]] == ["L1", "L3"]
+    assert [layer["shape"] for layer in report["chip_layers"]] == [[8, 3], [1, 8]]
+    assert "## Layers on chips" in (out / "report.md").read_text()
+
+
 def test_evaluate_plain_saved_model(tmp_path):
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0)
     model.save(tmp_path / "plain.zip")

@@ -70,6 +70,17 @@ def test_spiking_actor_pass_with_a_static_chip_layer_leaves_it_frozen():
     _compare_actor(policy.actor)
 
 
+@pytest.mark.parametrize("layers", [[0], [2], [0, 2]], ids=["L1", "output", "L1-and-output"])
+def test_spiking_actor_pass_with_chip_layers_anywhere_matches_autograd(layers):
+    th.manual_seed(4)
+    policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=4)
+    for layer in layers:
+        linear = policy.actor.software_layer(layer)
+        weight, bias = linear.weight.detach().numpy(), linear.bias.detach().numpy()
+        policy.actor.set_layer(layer, StaticMZILayer(weight * 0.9, bias))
+    _compare_actor(policy.actor)
+
+
 @pytest.mark.parametrize("T", [1, 4])
 def test_the_membrane_margin_adds_its_hinge_to_the_actor_gradient(T):
     th.manual_seed(3)

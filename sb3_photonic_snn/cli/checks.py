@@ -72,6 +72,10 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "tile_size": (_at_least(1), "a whole number >= 1 (the N of the N x N tiles)"),
     "reprogram": (lambda v: isinstance(v, bool), "true or false"),
     "reprogram_s": (_at_least(0, whole=False), "a finite number >= 0 (seconds)"),
+    "layers": (
+        lambda v: v in ("mzi", "all") or (isinstance(v, list) and len(v) > 0 and all(_whole(i) for i in v)),
+        "'mzi' (the MZI layer only), 'all', or a list of layer indices (0 = L1, -1 = the output layer)",
+    ),
     "backend": (
         lambda v: isinstance(v, str) and IMPORT_PATH.fullmatch(v) is not None,  # what -params keeps a string
         "a driver's import path 'module:factory' or a chip server 'grpc://host:port'",
@@ -100,6 +104,11 @@ def check_entry(entry: dict[str, Any], where: str) -> None:
     if hardware.get("tile_size") and hardware.get("backend"):
         raise ConfigError(
             f"hardware.tile_size builds simulated tiles: it does not go with hardware.backend (in {where})"
+        )
+    if hardware.get("layers", "mzi") != "mzi" and hardware.get("backend"):
+        raise ConfigError(
+            "hardware.layers puts more layers on simulated chips: it does not go with hardware.backend "
+            f"(a lab's driver computes the MZI layer; in {where})"
         )
     if hardware.get("tile_size") and hardware.get("hardware_aware"):
         raise ConfigError(

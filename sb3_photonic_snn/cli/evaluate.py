@@ -169,11 +169,12 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         report["hardware"][mode], report["software_reward"], actions[mode] = _on_chip(
             model, mode, env_id, states, args, out if mode == modes[0] else None
         )
+    report.update(_chip_layers(model))
     if len(actions) == 2:
         report["hardware_vs_twin"] = hardware_vs_twin(model, states)  # the paper's metric
     if args.compare:
         report["compare"] = _compare(model, args.compare, env_id, states, args)
-    report.update(_energy(model, out))
+    report.update(_energy(model.hardware.mzi, out))
     report["training_curve"] = _training_curve(Path(args.model).parent, out)
     _summary_plots(report, model, out)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
@@ -191,18 +192,19 @@ def _training_curve(run: Path, out: Path) -> str | None:
         return None
 
 
-def _energy(model: PhotonicSNNTD3, out: Path) -> dict[str, Any]:
-    """The energy estimate with the programmed chip's heater power, and that power per control beside
-    the naive expectation (offsets uniform over a period, no use of the symmetries) when the backend
-    reports its heaters (else the energy model's assumed mean)."""
+def _energy(slot: Any, out: Path | None) -> dict[str, Any]:
+    """The energy estimate of one layer's chips with their programmed heater power, and that power per
+    control beside the naive expectation (offsets uniform over a period, no use of the symmetries) when
+    the backend reports its heaters (else the energy model's assumed mean); the heater histogram goes
+    to ``out`` when given."""
     from sb3_photonic_snn.cli import plots
     from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
-    chip = model.backend
+    chip = slot.backend
     tiled = isinstance(chip, TiledChip)
     tiles = chip.n_tiles if tiled else 1
-    n = chip.tile_n if tiled else model.policy.actor.mzi_shape[0]
-    spec = EnergySpec(n=n, n_heaters=len(model.calibration.voltages) // tiles)
+    n = chip.tile_n if tiled else slot.actor.layer_shape(slot.index)[0]
+    spec = EnergySpec(n=n, n_heaters=len(slot.calibration.voltages) // tiles)
 
     def figure(heater_w: float | None = None) -> dict[str, Any]:
         if tiled:
@@ -222,8 +224,30 @@ def _energy(model: PhotonicSNNTD3, out: Path) -> dict[str, Any]:
         "p_pi_mw": config.p_pi_mw,
         "per_control_mw": (1e3 * per_control).tolist(),
     }
-    plots.heater_histogram(per_control * 1e3, naive * 1e3 / chip.n_controls, out / "heaters.png")
+    if out is not None:
+        plots.heater_histogram(per_control * 1e3, naive * 1e3 / chip.n_controls, out / "heaters.png")
     return {"energy_estimate": figure(programmed), "heaters": heaters}
+
+
+def _chip_layers(model: PhotonicSNNTD3) -> dict[str, Any]:
+    """The layers on chips besides the MZI layer (each: shape, mapping, chips, energy) and the fraction
+    of the actor's multiply-accumulates per inference done on chips."""
+    layers = []
+    for slot in model.hardware.mapped():
+        if slot.is_mzi:
+            continue
+        cal = slot.calibration
+        backend = describe_backend(slot.backend) if slot.backend is not None else cal.backend
+        layers.append(
+            {
+                "layer": slot.name,
+                "shape": list(slot.actor.layer_shape(slot.index)),
+                "calibration": cal.summary(),
+                "backend": _identity(backend),
+                **(_energy(slot, None) if slot.backend is not None else {}),
+            }
+        )
+    return {"chip_layers": layers, "chip_mac_fraction": model.hardware.chip_fraction()}
 
 
 def _on_chip(
@@ -234,7 +258,8 @@ def _on_chip(
     from sb3_photonic_snn.cli import plots
     from sb3_photonic_snn.evaluation import action_deviation, compare_rewards, layer_output_error
 
-    model.install_hardware(model.hardware_layer(mode))
+    for slot in model.hardware.mapped():  # the MZI layer, and any other layer mapped onto chips
+        slot.install(slot.build(mode))
     rewards = compare_rewards(model, env_id, args.episodes, seed=args.seed)
     err = layer_output_error(model, states)
     result = {

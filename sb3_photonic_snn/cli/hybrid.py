@@ -108,9 +108,37 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
     return backend
 
 
+LAYER_SEED_STEP = 1000  # layer i other than the MZI layer: chip seeds from chip_seed + 1000 (i + 1)
+
+
+def other_layers(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int]:
+    """The layers besides the MZI layer that ``hardware.layers`` puts on chips (indices, 0 = L1)."""
+    actor = model.spiking_policy.actor
+    chosen = hw.get("layers", "mzi")
+    if chosen == "mzi":
+        return []
+    wanted = range(actor.n_layers) if chosen == "all" else chosen
+    found = set()
+    for i in wanted:
+        try:
+            found.add(model.hardware.slot(int(i)).index)
+        except ValueError as err:
+            raise ConfigError(f"hardware.layers: {err}") from err
+    return sorted(found - {actor.mzi_index})
+
+
+def make_layer_chip(model: PhotonicSNNTD3, hw: dict[str, Any], layer: int) -> TiledChip:
+    """Simulated chips for layer ``layer`` (not the MZI layer): tiles of ``tile_size``, or one chip as
+    large as the layer's larger side (a 1 x 1 grid, zero-padded), seeds from
+    ``chip_seed + LAYER_SEED_STEP * (layer + 1)``."""
+    shape = model.spiking_policy.actor.layer_shape(layer)
+    seed = int(hw.get("chip_seed", 0)) + LAYER_SEED_STEP * (layer + 1)
+    return simulated_tiles({**hw, "tile_size": hw.get("tile_size") or max(shape), "chip_seed": seed}, shape)
+
+
 def simulated_tiles(hw: dict[str, Any], shape: tuple[int, int]) -> TiledChip:
-    """L2 on tiles of ``tile_size`` simulated chips: one chip per tile (seeds ``chip_seed + k``), or one
-    chip reprogrammed per tile (``reprogram: true``, ``reprogram_s`` per tile)."""
+    """A layer on tiles of ``tile_size`` simulated chips: one chip per tile (seeds ``chip_seed + k``), or
+    one chip reprogrammed per tile (``reprogram: true``, ``reprogram_s`` per tile)."""
     n, seed = int(hw["tile_size"]), int(hw.get("chip_seed", 0))
     topology, preset = hw.get("topology", "paper"), hw.get("preset", "typical")
     if hw.get("reprogram"):
@@ -138,6 +166,7 @@ class HybridPipelineCallback(MZIMappingCallback):
         verbose: int = 0,
     ) -> None:
         super().__init__(backend, at_step=at_step, verbose=verbose, **dict(hw["calibration"]))
+        self.hw = hw
         self.mode, self.read_noise = hw.get("mode", "static"), bool(hw.get("read_noise", False))
         self.margin = float(hw.get("margin", 0.0))  # applies in static mode only (check_entry)
         self.env_id, self.states, self.pretrained_path = env_id, states, pretrained_path
@@ -158,10 +187,28 @@ class HybridPipelineCallback(MZIMappingCallback):
         if self.verbose:
             r = self.result
             print(f"mapped the MZI layer: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
+        self.stages["other_layers"] = self._map_others(model)
         self.stages["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
         self.stages["mapped_at_step"] = model.num_timesteps
         save_stages(self.stages, self.pretrained_path.parent)
         self.logger.dump(model.num_timesteps)  # the calibration's figures, at the step of the mapping
+
+    def _map_others(self, model: PhotonicSNNTD3) -> dict[str, dict[str, float]]:
+        """The layers ``hardware.layers`` adds, each mapped onto its own simulated chips and installed;
+        their cosines and measurements, by layer name."""
+        settings, mapped = dict(self.calibration_kwargs), {}
+        if settings.get("offsets") == "characterize":  # no trained phases there: the characterized model
+            settings.setdefault("init", "model")
+        for layer in other_layers(model, self.hw):
+            chip = make_layer_chip(model, self.hw, layer)
+            r = model.map_to_chip(
+                chip, install=self.mode, layer=layer, probe_states=self.probe_states, **settings
+            )
+            name = model.hardware.slot(layer).name
+            mapped[name] = {"cosine": r.cosine, "measurements": r.n_measurements}
+            if self.verbose:
+                print(f"mapped {name} on {chip!r}: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
+        return mapped
 
 
 def probe_states(env_id: str, seed: int, n: int, env_kwargs: dict | None = None) -> np.ndarray:

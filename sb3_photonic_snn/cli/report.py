@@ -10,7 +10,17 @@ PAPER_TOPS_PER_W = 1.39
 
 
 def markdown(r: dict[str, Any]) -> str:
-    sections = [_header, _rewards, _deviations, _layer_error, _mapping, _training, _compared, _energy]
+    sections = [
+        _header,
+        _rewards,
+        _deviations,
+        _layer_error,
+        _mapping,
+        _layers,
+        _training,
+        _compared,
+        _energy,
+    ]
     return "\n".join(line for section in sections for line in section(r))
 
 
@@ -101,6 +111,43 @@ def _mapping(r: dict[str, Any]) -> list[str]:
         "![similarity](similarity.png)",
         "",
     ]
+
+
+def _layers(r: dict[str, Any]) -> list[str]:
+    """The layers on chips besides the MZI layer, and the share of the actor's multiply-accumulates on
+    chips (reports written before these were recorded: none)."""
+    if "chip_mac_fraction" not in r:
+        return []
+    lines = [
+        "## Layers on chips",
+        "",
+        f"{100 * r['chip_mac_fraction']:.1f} % of the actor's multiply-accumulates per inference run on "
+        "chips (L1 and the output layer once per inference, each hidden-to-hidden layer T times).",
+        "",
+    ]
+    others = r.get("chip_layers") or []
+    if not others:
+        return [*lines, "Only the MZI layer runs on a chip.", ""]
+    lines += [
+        "| layer | shape (out x in) | chips | cosine | ceiling | measurements | power (W) | TOPS/W |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for layer in others:
+        c, e = layer["calibration"], layer.get("energy_estimate")
+        ceiling = "-" if c.get("ceiling") is None else f"{c['ceiling']:.4f}"
+        power = "-" if e is None else f"{e['power_w']['total_w']:.2f}"
+        tops_w = "-" if e is None else f"{e['tops_per_w']:.2f}"
+        b = layer["backend"]
+        tiles = e is not None and "tiles" in e
+        chips = (
+            f"{e['tiles']} tiles of {b.get('tile_n')}x{b.get('tile_n')}" if tiles else b.get("backend", "?")
+        )
+        shape = "x".join(str(n) for n in layer["shape"])
+        lines.append(
+            f"| {layer['layer']} | {shape} | {chips} | {c['cosine']:.4f} | {ceiling} | "
+            f"{c['n_measurements']} | {power} | {tops_w} |"
+        )
+    return [*lines, "", "The MZI layer's chips are in the energy table below.", ""]
 
 
 def _training(r: dict[str, Any]) -> list[str]:

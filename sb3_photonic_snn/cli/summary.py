@@ -51,6 +51,8 @@ def summarize(manager, model) -> dict:
             summary["software_reward"] = episode_rewards(model, manager.summary_env(model), n, seed)
     else:
         summary["mapped_at_step"] = stages["mapped_at_step"]
+        summary["other_chip_layers"] = stages.get("other_layers", {})  # hardware.layers beyond the MZI's
+        summary["chip_mac_fraction"] = model.hardware.chip_fraction()
         summary["probe_seed"] = manager.probe_seed  # probe_states(env, seed, 200): the metrics' states
         summary["hardware_vs_twin"] = hardware_vs_twin(model, manager.states)  # the paper's metric
         twin = model.predict(manager.states, deterministic=True)[0]
@@ -124,6 +126,10 @@ def print_summary(s: dict[str, Any]) -> None:
         ]
     if "calibration_cosine" in s:
         rows.append(("calibration similarity", f"{s['calibration_cosine']:.4f}"))
+    for name, layer in (s.get("other_chip_layers") or {}).items():
+        rows.append((f"calibration similarity, {name}", f"{layer['cosine']:.4f}"))
+    if "chip_mac_fraction" in s:
+        rows.append(("actor MACs on chips", f"{100 * s['chip_mac_fraction']:.1f}%"))
     rows += [("model", s["model"]), ("run folder", s["run_dir"])]
     width = max(len(k) for k, _ in rows)
     print("\n" + "-" * (width + 40))

@@ -161,9 +161,9 @@ class SpikingActorPass:
 
     def __init__(self, actor: SpikingActor, read_noise: bool = False, margin: Margin | None = None) -> None:
         self.actor, self.margin = actor, margin
-        self._container, self._modules = actor.linears._modules, list(actor.linears)
+        self._container, self._modules = actor.linears._modules, [*actor.linears, actor.head]
         self.steps = [make_step(m, read_noise) for m in actor.linears]
-        self.head = LinearStep(actor.head)
+        self.head = make_step(actor.head, read_noise)
         self.configs = [n.config for n in actor.neurons]
         self.encoder = None if isinstance(actor.encoder, nn.Identity) else actor.encoder
 
@@ -178,8 +178,8 @@ class SpikingActorPass:
         return all(supported_linear(m) for m in actor.linears) and supported_linear(actor.head)
 
     def valid(self) -> bool:
-        """Still the modules it was built from (the MZI slot may have been swapped since)."""
-        return list(self._container.values()) == self._modules
+        """Still the modules it was built from (a chip slot may have been swapped since)."""
+        return [*self._container.values(), self.actor.head] == self._modules
 
     def parameters_written(self) -> list[nn.Parameter]:
         return written([*self.steps, self.head])
@@ -204,7 +204,7 @@ class SpikingActorPass:
         if keep is not None:
             keep.extend(recorded)
             keep.append(count)
-        return self.head.forward(count, alpha=1 / T).tanh_()
+        return self._head(count, T).tanh_()
 
     def forward_numpy(self, obs: np.ndarray) -> np.ndarray:
         """The forward on arrays, for the rollout's one observation per step: at batch 1 every op is
@@ -217,8 +217,22 @@ class SpikingActorPass:
         for step, config in zip(self.steps[1:], self.configs[1:], strict=True):
             current = step.forward_numpy(spikes.reshape(T * batch, -1)).reshape(T, batch, -1)
             spikes = unroll_values(current, T, True, config)[0]
-        z = self.head.forward_numpy(spikes.sum(0), alpha=1 / T)
+        count = spikes.sum(0)
+        z = (
+            self.head.forward_numpy(count, 1 / T)
+            if self.head.trainable
+            else self.head.forward_numpy(count / T)
+        )
         return np.tanh(z, out=z)
+
+    def _head(self, count: Tensor, T: int) -> Tensor:
+        """The output layer on the spike count: ``count / T`` folded into a software head (as the module
+        does), the rate itself into a chip module's (as it receives it there)."""
+        return (
+            self.head.forward(count, alpha=1 / T)
+            if self.head.trainable
+            else self.head.forward(count * (1 / T))
+        )
 
     def backward(self, keep: list, action: Tensor, grad_action: Tensor) -> None:
         g = grad_action * (1 - action * action)

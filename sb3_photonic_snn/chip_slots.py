@@ -1,0 +1,324 @@
+"""The chip slots of a :class:`~sb3_photonic_snn.td3.PhotonicSNNTD3`: which layers of the actor run on
+which chip, in which mode, with which calibration.
+
+``model.hardware`` is a :class:`ChipSlots`.  Its :attr:`~ChipSlots.mzi` slot is the paper's: the actor's
+MZI layer (L2 by default, ``policy_kwargs['mzi_layer']``), whose state is kept on the model itself as
+``model.calibration``, ``model.backend`` and ``model.hardware_mode`` (the names the callbacks, saved files
+and the docs use).  Beyond the paper, any other affine layer of the actor can go on a chip of its own
+(``model.map_to_chip(backend, layer=0)`` for L1, ``layer=-1`` or the last index for the output layer): a
+rectangular layer on a :class:`~sb3_photonic_snn.photonics.TiledChip` (tiles of any square chip; one chip
+larger than the layer is a 1 x 1 grid).  Those slots run static or live; hardware-aware training (the
+phase layer) is the MZI slot's alone.
+
+Every slot maps through :func:`~sb3_photonic_snn.calibration.calibrate`, so a lab driver fits any of them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import torch as th
+from torch import nn
+
+from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, calibrate
+from sb3_photonic_snn.mzi_layers import (
+    HARDWARE_MODES,
+    LiveMZILayer,
+    PhaseMZILayer,
+    StaticMZILayer,
+    phase_start,
+)
+from sb3_photonic_snn.photonics.backend import PhotonicBackend
+
+_ON_MODEL = {"backend": "backend", "calibration": "calibration", "mode": "hardware_mode"}
+
+
+def layer_name(layer: int) -> str:
+    """The paper's name of affine layer ``layer``: L1, L2, ... (the output layer too: L3 after two
+    hidden layers)."""
+    return f"L{layer + 1}"
+
+
+class ChipSlot:
+    """One affine layer of the actor and the chip that computes it.
+
+    :param model: the :class:`~sb3_photonic_snn.td3.PhotonicSNNTD3`.
+    :param layer: the layer's index (0 = L1, the last = the output layer), or None for the MZI layer
+        (its index is the policy's, and its state the model's own attributes).
+    """
+
+    def __init__(self, model: Any, layer: int | None) -> None:
+        self.model, self._layer = model, layer
+        self._own: dict[str, Any] = {"backend": None, "calibration": None, "mode": None}
+
+    # --- state ----------------------------------------------------------------------------------------
+
+    def _get(self, name: str) -> Any:
+        return getattr(self.model, _ON_MODEL[name]) if self._layer is None else self._own[name]
+
+    def _set(self, name: str, value: Any) -> None:
+        if self._layer is None:
+            setattr(self.model, _ON_MODEL[name], value)
+        else:
+            self._own[name] = value
+
+    backend = property(lambda self: self._get("backend"), lambda self, v: self._set("backend", v))
+    calibration = property(lambda self: self._get("calibration"), lambda self, v: self._set("calibration", v))
+    mode = property(lambda self: self._get("mode"), lambda self, v: self._set("mode", v))
+
+    @property
+    def is_mzi(self) -> bool:
+        return self._layer is None
+
+    @property
+    def actor(self) -> Any:
+        return self.model.spiking_policy.actor
+
+    @property
+    def index(self) -> int:
+        """The layer's index in the actor (0 = L1)."""
+        if self._layer is None:
+            return self.actor._require_mzi()
+        return self._layer
+
+    @property
+    def name(self) -> str:
+        return layer_name(self.index)
+
+    def module(self) -> nn.Module:
+        """What computes the layer now: its software Linear or a chip module."""
+        return self.actor.layer(self.index)
+
+    # --- what the chip should compute ---------------------------------------------------------------
+
+    def target_weight(self) -> np.ndarray:
+        """The matrix the chip should realize: a phase layer's weight, else the software weight."""
+        layer = self.module()
+        if isinstance(layer, PhaseMZILayer):
+            return layer.weight().detach().double().cpu().numpy()
+        return self.actor.software_layer(self.index).weight.detach().double().cpu().numpy()
+
+    def target_bias(self) -> np.ndarray:
+        """The bias that goes with :meth:`target_weight` (a trained phase layer's while installed)."""
+        layer = self.module()
+        source = layer if isinstance(layer, PhaseMZILayer) else self.actor.software_layer(self.index)
+        return source.bias.detach().cpu().numpy().copy()
+
+    def inputs(self, observations: np.ndarray) -> np.ndarray:
+        """The vectors the layer receives for these observations (all T steps stacked where it runs T
+        times), captured from the actor's own forward."""
+        captured: list[th.Tensor] = []
+        hook = self.module().register_forward_pre_hook(lambda _m, args: captured.append(args[0].detach()))
+        try:
+            with th.no_grad():
+                self.actor(th.as_tensor(observations, dtype=th.float32, device=self.model.device))
+        finally:
+            hook.remove()
+        return captured[0].double().cpu().numpy()
+
+    def replay_inputs(self, n: int) -> np.ndarray:
+        """:meth:`inputs` for ``n`` replay-buffer states (fixed draw): what ``probe='data'`` sends."""
+        buffer = self.model.replay_buffer
+        size = buffer.buffer_size if buffer.full else buffer.pos
+        if size == 0:
+            raise ValueError("probe='data' needs observations: the replay buffer is empty at this step")
+        idx = np.random.default_rng(0).integers(0, size, n)
+        return self.inputs(buffer.observations[idx, 0])
+
+    # --- mapping and installing ---------------------------------------------------------------------
+
+    def map(
+        self,
+        backend: PhotonicBackend,
+        install: str | None = None,
+        probe_states: int = 256,
+        min_cosine: float | None = None,
+        **settings: Any,
+    ) -> CalibrationResult:
+        """Calibrate ``backend`` to the layer and keep the result (see ``PhotonicSNNTD3.map_to_chip``)."""
+        if settings.get("probe") == "data" and settings.get("probe_inputs") is None:
+            settings["probe_inputs"] = self.replay_inputs(probe_states)
+        target = self.target_weight()
+        settings = phase_start(self.module(), backend, settings)
+        result = calibrate(backend, target, **settings)
+        problem = result.problem(min_cosine)
+        if problem is not None:
+            raise CalibrationFailed(f"{problem}; {self.name} stays as it was", result)
+        self.calibration, self.backend = result, backend
+        if getattr(self.model, "_logger", None) is not None:  # a model that never ran learn() has none
+            key = "hardware/calibration" if self.is_mzi else f"hardware/{self.name}_calibration"
+            self.model.logger.record(f"{key}_cosine", result.cosine)
+            self.model.logger.record(f"{key}_measurements", result.n_measurements)
+        if install is not None:
+            self.install(self.build(install))
+        return result
+
+    def build(self, mode: str) -> nn.Module:
+        """A static or live module from the slot's calibration (and its backend, for live)."""
+        cal = self.calibration
+        if cal is None:
+            raise ValueError(f"no calibration of {self.name} yet: map it onto a chip first (map_to_chip)")
+        bias = self.target_bias()
+        if mode == "static":
+            noise = cal.read_noise_std if self.model.train_with_read_noise else None
+            return StaticMZILayer(cal.equivalent, bias, noise)
+        if mode == "live":
+            if self.backend is None:
+                raise ValueError("live mode needs a backend: set model.backend to the chip")
+            if getattr(self.backend, "static_only", False):
+                raise ValueError(
+                    f"{self.backend!r} runs in static mode only (one chip reprogrammed per tile)"
+                )
+            self.backend.set_voltages(cal.voltages)
+            return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias)
+        raise ValueError(f"unknown hardware mode {mode!r}; choose one of {HARDWARE_MODES}")
+
+    def install(self, module: nn.Module) -> None:
+        """Put a hardware module in the slot of actor and target actor (the MZI slot also takes a
+        phase layer, whose trained weight goes back to the software layer when it leaves)."""
+        policy, index = self.model.spiking_policy, self.index
+        current = self.module()
+        if isinstance(module, PhaseMZILayer) and not self.is_mzi:
+            raise ValueError("hardware-aware training (a phase layer) is for the MZI layer only")
+        policy.restore_layer(index)
+        if isinstance(current, PhaseMZILayer) and not isinstance(module, PhaseMZILayer):
+            software = self.actor.software_layer(index)  # the phase layer was the trained network
+            with th.no_grad():
+                software.weight.copy_(current.weight().to(software.weight.dtype))
+                software.bias.copy_(current.bias.to(software.bias.dtype))
+        policy.set_layer(index, module.to(self.model.device), which="both")
+        self._changed(getattr(module, "mode", "custom"))
+        if isinstance(module, PhaseMZILayer):
+            lr = self.model.lr_schedule(self.model._current_progress_remaining)
+            by_dtype: dict[th.dtype, list] = {}
+            for p in module.parameters():
+                by_dtype.setdefault(p.dtype, []).append(p)
+            fused = self.model.fast
+            self.model.mzi_optimizers = [th.optim.Adam(ps, lr=lr, fused=fused) for ps in by_dtype.values()]
+
+    def remove(self) -> None:
+        """Back to the software layer (the calibration and backend are kept)."""
+        self.model.spiking_policy.restore_layer(self.index)
+        self._changed(None)
+
+    def _changed(self, mode: str | None) -> None:
+        fast = getattr(self.model, "_fast", None)
+        if fast is not None:
+            fast.parameters_changed()
+        self.mode = mode
+        if self.is_mzi:
+            self.model.mzi_optimizers = []
+
+
+class _Unlisted(nn.Module):
+    """Computes with a module it does not register: that module's parameters stay out of
+    ``parameters()`` (autograd still reaches them)."""
+
+    def __init__(self, inner: nn.Module) -> None:
+        super().__init__()
+        self.__dict__["inner"] = inner
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return self.inner(x)
+
+
+class ChipSlots:
+    """``model.hardware``: the MZI slot and any other layers put on chips.
+
+    :param model: the :class:`~sb3_photonic_snn.td3.PhotonicSNNTD3` it belongs to.
+    """
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+        self.mzi = ChipSlot(model, None)
+        self.others: dict[int, ChipSlot] = {}
+
+    def slot(self, layer: int | None = None) -> ChipSlot:
+        """The slot of ``layer`` (None or the MZI index: the MZI slot; -1: the output layer)."""
+        if layer is None:
+            return self.mzi
+        actor = self.model.spiking_policy.actor
+        if isinstance(layer, int) and not isinstance(layer, bool) and layer < 0:
+            layer += actor.n_layers
+        index = actor.layer_index(layer)
+        if index == actor.mzi_index:
+            return self.mzi
+        if index not in self.others:
+            self.others[index] = ChipSlot(self.model, index)
+        return self.others[index]
+
+    def mapped(self) -> list[ChipSlot]:
+        """The slots with a calibration, the MZI slot first, then by layer."""
+        found = [self.mzi] if self.mzi.calibration is not None else []
+        return found + [self.others[i] for i in sorted(self.others) if self.others[i].calibration is not None]
+
+    def installed(self) -> list[ChipSlot]:
+        """The slots whose layer runs on a chip module now (static, live, phase or custom)."""
+        mzi = [self.mzi] if self.mzi.mode is not None else []
+        return mzi + [self.others[i] for i in sorted(self.others) if self.others[i].mode is not None]
+
+    def forget(self) -> None:
+        """No chip state on any slot (what a fresh load starts from)."""
+        self.others = {}
+
+    def chip_fraction(self) -> float:
+        """The fraction of the actor's multiply-accumulates per inference done on chips (the layers
+        with a chip module installed; :meth:`SpikingActor.layer_macs` counts them)."""
+        actor = self.model.spiking_policy.actor
+        macs = actor.layer_macs()
+        on_chip = {s.index for s in self.installed() if not isinstance(s.module(), nn.Linear | PhaseMZILayer)}
+        return float(sum(macs[i] for i in on_chip) / sum(macs))
+
+    @contextlib.contextmanager
+    def software_path(self, keep_phase_layer: bool = True) -> Iterator[None]:
+        """Within the block every layer is computed in software; the chip modules come back after.
+
+        A phase layer (hardware-aware training) is itself software and stays, unless
+        ``keep_phase_layer=False`` (as ``save`` needs, to write the plain network)."""
+        policy = self.model.spiking_policy
+        kept = (nn.Linear, PhaseMZILayer) if keep_phase_layer else (nn.Linear,)
+        swapped = {
+            i: m for i in range(policy.actor.n_layers) if not isinstance(m := policy.actor.layer(i), kept)
+        }
+        for i in swapped:
+            policy.restore_layer(i)
+        try:
+            yield
+        finally:
+            for i, module in swapped.items():
+                policy.set_layer(i, module, which="both")
+
+    @contextlib.contextmanager
+    def phase_layer_unlisted(self) -> Iterator[None]:
+        """Within the block the MZI slot's phase layer (shared by actor and target) is listed by neither
+        network's ``parameters()``: SB3's Polyak update then leaves it alone (on a shared parameter,
+        ``t <- (1 - tau) t + tau t`` in two in-place steps shrinks it by ``tau^2``), and its own
+        optimizer (``model.mzi_optimizers``) moves it after."""
+        policy, layer = self.model.spiking_policy, self.mzi.module()
+        if not isinstance(layer, PhaseMZILayer):
+            yield
+            return
+        policy.set_layer(self.mzi.index, _Unlisted(layer), which="both")
+        try:
+            yield
+        finally:
+            policy.set_layer(self.mzi.index, layer, which="both")
+
+    @contextlib.contextmanager
+    def every_chip(self, mode: str) -> Iterator[None]:
+        """Within the block every mapped slot holds its chip in ``mode`` (built from its calibration);
+        what each held before (its software layer included) comes back after."""
+        before = [(s, s.module(), s.mode) for s in self.mapped()]
+        try:
+            for s, _, _ in before:
+                s.install(s.build(mode))
+            yield
+        finally:
+            for s, module, mode_before in before:
+                if mode_before is None:
+                    s.remove()
+                else:
+                    s.install(module)

@@ -1,0 +1,137 @@
+"""Any layer of the actor on chips: L1 (rectangular), the hidden layers and the output layer, each in
+its own slot of ``model.hardware``, through mapping, the fast path, save/load and the paper's metric."""
+
+import numpy as np
+import pytest
+import torch as th
+from torch import nn
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.cli.hybrid import LAYER_SEED_STEP, make_layer_chip, other_layers
+from sb3_photonic_snn.evaluation import hardware_vs_twin
+from sb3_photonic_snn.mzi_layers import LiveMZILayer, StaticMZILayer
+from sb3_photonic_snn.photonics import SimulatedChip, TiledChip
+
+KW = dict(time_steps=4, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
+FAST = dict(init="model", iterations=30)
+
+
+def model(**kw) -> PhotonicSNNTD3:
+    return PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs={**KW, **kw}, seed=0)
+
+
+def states(n: int = 64) -> np.ndarray:
+    return np.random.default_rng(0).uniform(-1, 1, (n, 3)).astype(np.float32)
+
+
+def tiles(shape, preset="ideal", n=4, seed=0) -> TiledChip:
+    return TiledChip.of_chips(shape, lambda k: SimulatedChip("paper", n, preset, seed=seed + k), n)
+
+
+def test_the_macs_on_chips_count_each_layer_as_the_actor_computes_it():
+    m = model()  # Pendulum: 3 -> 8 -> 8 -> 1, T = 4
+    actor = m.policy.actor
+    # by hand: L1 once (constant input), L2 T times, the output layer once (on the rate)
+    assert actor.layer_macs() == [3 * 8, 8 * 8 * 4, 8 * 1]
+    assert m.hardware.chip_fraction() == 0.0
+    for layer in range(3):
+        weight = actor.software_layer(layer).weight.detach().numpy()
+        m.install_hardware(StaticMZILayer(weight, np.zeros(len(weight))), layer=layer)
+        done = [24, 24 + 256, 24 + 256 + 8][layer]
+        assert m.hardware.chip_fraction() == pytest.approx(done / 288)
+    m.remove_hardware(layer=0)
+    assert m.hardware.chip_fraction() == pytest.approx(264 / 288)
+
+
+@pytest.mark.parametrize("layer", [0, 1, 2, -1])
+def test_a_matrix_in_any_slot_acts_as_that_matrix_in_the_software_network(layer):
+    m, reference = model(), model()
+    index = layer % 3
+    linear = reference.policy.actor.software_layer(index)
+    changed = (linear.weight.detach() * 0.7 + 0.05).numpy()
+    with th.no_grad():  # the reference: the same network with the matrix in its software Linear
+        linear.weight.copy_(th.as_tensor(changed))
+        for name in ("actor", "actor_target"):
+            getattr(reference.policy, name).layer(index).weight.copy_(th.as_tensor(changed))
+    bias = linear.bias.detach().numpy()
+    m.install_hardware(StaticMZILayer(changed, bias), layer=layer)
+    assert m.policy.actor.layer(index) is m.policy.actor_target.layer(index)
+    np.testing.assert_allclose(m.predict(states())[0], reference.predict(states())[0], atol=1e-6)
+    with m.software_path():  # the software layer is kept under the chip module
+        assert isinstance(m.policy.actor.layer(index), nn.Linear)
+        original = model().predict(states())[0]
+        np.testing.assert_array_equal(m.predict(states())[0], original)
+    assert isinstance(m.policy.actor.layer(index), StaticMZILayer)
+
+
+def test_l1_and_the_output_layer_map_onto_tiles_and_come_back_from_the_zip(tmp_path):
+    m = model()
+    m.learn(300)  # a replay buffer, and weights away from their initialization
+    r1 = m.map_to_chip(tiles((8, 3)), install="static", layer=0, **FAST)
+    r3 = m.map_to_chip(tiles((1, 8)), install="static", layer=-1, **FAST)
+    m.map_to_chip(SimulatedChip("paper", 8, "ideal"), install="static", **FAST)
+    slots = {s.name: s for s in m.hardware.mapped()}
+    assert list(slots) == ["L2", "L1", "L3"] and m.hardware.chip_fraction() == 1.0
+    assert slots["L1"].calibration is r1 and slots["L3"].calibration is r3
+    for slot in (slots["L1"], slots["L3"]):
+        target = slot.actor.software_layer(slot.index).weight.detach().double().numpy()
+        eq = slot.calibration.equivalent
+        assert eq.shape == target.shape
+        cosine = float(np.sum(eq * target) / np.linalg.norm(eq) / np.linalg.norm(target))
+        assert cosine == pytest.approx(slot.calibration.cosine, abs=1e-9) and cosine > 0.9
+        np.testing.assert_array_equal(slot.module().equivalent.numpy(), eq.astype(np.float32))
+    actions = m.predict(states())[0]
+    m.save(tmp_path / "m.zip")
+    for safe in (False, True):
+        back = PhotonicSNNTD3.load(tmp_path / "m.zip", safe=safe)
+        loaded = {s.name: s for s in back.hardware.mapped()}
+        assert list(loaded) == ["L2", "L1", "L3"] and back.hardware.chip_fraction() == 1.0
+        for name in ("L1", "L3"):
+            assert isinstance(loaded[name].backend, TiledChip) and loaded[name].mode == "static"
+            np.testing.assert_array_equal(loaded[name].calibration.voltages, slots[name].calibration.voltages)
+            np.testing.assert_array_equal(
+                loaded[name].backend.get_voltages(), slots[name].calibration.voltages
+            )
+        np.testing.assert_array_equal(back.predict(states())[0], actions)
+
+
+def test_the_papers_metric_runs_every_mapped_layer_live():
+    m = model()
+    m.learn(300)
+    assert m.hardware.mapped() == []
+    with pytest.raises(ValueError, match="calibrated model"):
+        hardware_vs_twin(m, states())
+    m.map_to_chip(tiles((8, 3)), install="static", layer=0, **FAST)  # L1 alone, on noise-free chips
+    assert hardware_vs_twin(m, states())["mean_pct"] == pytest.approx(0.0, abs=1e-4)
+    m.map_to_chip(tiles((1, 8), preset="typical"), install="static", layer=2, **FAST)  # read noise
+    noisy = hardware_vs_twin(m, states())
+    assert noisy["mean_pct"] > 1e-3
+    with m.hardware.every_chip("live"):
+        assert all(isinstance(s.module(), LiveMZILayer) for s in m.hardware.mapped())
+    assert all(isinstance(s.module(), StaticMZILayer) for s in m.hardware.mapped())
+
+
+def test_a_phase_layer_is_for_the_mzi_slot_only():
+    m = model()
+    m.enable_hardware_aware("paper")
+    phase = m.policy.actor.mzi_layer
+    with pytest.raises(ValueError, match="MZI layer only"):
+        m.install_hardware(phase, layer=0)
+    with pytest.raises(ValueError, match="not a layer of this actor"):
+        m.map_to_chip(tiles((8, 3)), layer=3)
+
+
+def test_the_hybrid_pipeline_picks_its_layers_and_their_chips():
+    m = model()
+    assert other_layers(m, {}) == [] and other_layers(m, {"layers": "mzi"}) == []
+    assert other_layers(m, {"layers": "all"}) == [0, 2]
+    assert other_layers(m, {"layers": [-1, 1]}) == [2]  # the MZI layer is mapped anyway
+    with pytest.raises(ConfigError, match=r"hardware\.layers"):
+        other_layers(m, {"layers": [3]})
+    one = make_layer_chip(m, {"preset": "typical", "chip_seed": 5}, 0)  # one chip as large as the layer
+    assert (one.shape, one.grid, one.tile_n) == ((8, 3), (1, 1), 8)
+    assert one.chips[0].describe()["seed"] == 5 + LAYER_SEED_STEP
+    tiled = make_layer_chip(m, {"tile_size": 4, "chip_seed": 0}, 2)
+    assert (tiled.shape, tiled.grid) == ((1, 8), (1, 2))
+    assert [c.describe()["seed"] for c in tiled.chips] == [3 * LAYER_SEED_STEP, 3 * LAYER_SEED_STEP + 1]
