@@ -101,13 +101,16 @@ HalfCheetah-v4: *best
       offsets: characterize
       iterations: 500
 # tiles64_all (issues 28, 29): the same agent with its whole actor on tiles of typical 16x16 paper chips:
-# L1 (64x17: 8 tiles), L2 (64x64: 16 tiles) and the output layer (6x64: 4 tiles), each mapped at the split
-# step and frozen for the fine-tuning (hardware.layers: all; chip seeds from chip_seed + 1000 (layer + 1)).
+# L2 (64x64: 16 tiles) at 800k, L1 (64x17: 8 tiles) 75k steps later, the output layer (6x64: 4 tiles)
+# 75k after that, each frozen once mapped while the layers after it adapt (hardware.layers: all; chip
+# seeds from chip_seed + 1000 (layer + 1)).
 "HalfCheetah-v4:tiles64_all":
   <<: *tiles64
   hardware:
     <<: *tiles64_hardware
+    finetune_steps: 200000
     layers: all
+    layer_stagger: 75000
 HalfCheetah-v5: *mujoco
 
 # The rest of the MuJoCo suite: the paper's actor and chip, rl-zoo's TD3 settings for these envs (td3.yml's

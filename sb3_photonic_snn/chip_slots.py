@@ -24,6 +24,7 @@ import torch as th
 from torch import nn
 
 from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, calibrate
+from sb3_photonic_snn.fast import kernels
 from sb3_photonic_snn.mzi_layers import (
     HARDWARE_MODES,
     LiveMZILayer,
@@ -32,6 +33,8 @@ from sb3_photonic_snn.mzi_layers import (
     phase_start,
 )
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
+from sb3_photonic_snn.photonics.mesh import Topology
+from sb3_photonic_snn.policies import SpikingTD3Policy, uncompiled
 
 _ON_MODEL = {"backend": "backend", "calibration": "calibration", "mode": "hardware_mode"}
 
@@ -199,6 +202,19 @@ class ChipSlot:
             fused = self.model.fast
             self.model.mzi_optimizers = [th.optim.Adam(ps, lr=lr, fused=fused) for ps in by_dtype.values()]
 
+    def enable_phases(self, topology: Topology | str) -> PhaseMZILayer:
+        """Hardware-aware training: a :class:`PhaseMZILayer` of the topology in this (MZI) slot, from the
+        software weight."""
+        weight = self.actor.software_layer(self.index).weight.detach().double().cpu().numpy()
+        out_dim, in_dim = weight.shape
+        if out_dim != in_dim:
+            raise ValueError(f"the MZI layer must be square for an N x N chip, got {out_dim}x{in_dim}")
+        topo = Topology.build(topology, out_dim) if isinstance(topology, str) else topology
+        bias = self.actor.software_layer(self.index).bias.detach().cpu().numpy()
+        layer = PhaseMZILayer.from_weight(topo, weight, bias)
+        self.install(layer)
+        return layer
+
     def remove(self) -> None:
         """Back to the software layer (the calibration and backend are kept)."""
         self.model.spiking_policy.restore_layer(self.index)
@@ -256,9 +272,30 @@ class ChipSlots:
         return found + [self.others[i] for i in sorted(self.others) if self.others[i].calibration is not None]
 
     def installed(self) -> list[ChipSlot]:
-        """The slots whose layer runs on a chip module now (static, live, phase or custom)."""
-        mzi = [self.mzi] if self.mzi.mode is not None else []
-        return mzi + [self.others[i] for i in sorted(self.others) if self.others[i].mode is not None]
+        """The slots whose layer is computed by a chip module now (static, live, phase or custom)."""
+        policy = uncompiled(self.model.policy)
+        if not isinstance(policy, SpikingTD3Policy):
+            return []
+        slots = [self.mzi] if policy.has_mzi_layer else []
+        slots += [self.others[i] for i in sorted(self.others)]
+        return [s for s in slots if not isinstance(s.module(), nn.Linear)]
+
+    def rebuild(self) -> None:
+        """Each static or live chip module built again from its slot's calibration (after new weights:
+        the new bias)."""
+        for slot in self.installed():
+            if slot.mode in HARDWARE_MODES:
+                slot.install(slot.build(slot.mode))
+
+    def step_phase_layer(self) -> None:
+        """The MZI slot's phase layer's own Adam step, on the gradients of the actor updates since the
+        last one (none without a phase layer, or without gradients)."""
+        for optimizer in self.model.mzi_optimizers:
+            params = optimizer.param_groups[0]["params"]
+            if any(p.grad is not None for p in params):
+                kernels.adam_step(optimizer)
+                for p in params:
+                    p.grad = None
 
     def forget(self) -> None:
         """No chip state on any slot (what a fresh load starts from)."""
@@ -269,7 +306,7 @@ class ChipSlots:
         with a chip module installed; :meth:`SpikingActor.layer_macs` counts them)."""
         actor = self.model.spiking_policy.actor
         macs = actor.layer_macs()
-        on_chip = {s.index for s in self.installed() if not isinstance(s.module(), nn.Linear | PhaseMZILayer)}
+        on_chip = {s.index for s in self.installed() if not isinstance(s.module(), PhaseMZILayer)}
         return float(sum(macs[i] for i in on_chip) / sum(macs))
 
     @contextlib.contextmanager

@@ -69,6 +69,35 @@ def save(model: Any, path: str | pathlib.Path, sb3_save: Callable[[pathlib.Path]
         partial.unlink(missing_ok=True)
 
 
+def load(
+    cls: type,
+    path: Any,
+    env: Any,
+    device: Any,
+    args: tuple,
+    kwargs: dict[str, Any],
+    backend: PhotonicBackend | None,
+    safe: bool,
+    sb3_load: Callable[..., Any],
+) -> Any:
+    """``PhotonicSNNTD3.load``: SB3's load (``sb3_load``), or with ``safe`` the JSON description
+    (:mod:`~sb3_photonic_snn.safe_zip`), then the chip state of every slot (:func:`attach_hardware`).
+    A broken file raises :class:`ModelFileError` naming it."""
+    zpath = zip_path(path, for_reading=True) if isinstance(path, str | pathlib.Path) else None
+    try:
+        if safe:
+            if zpath is None or args or kwargs:
+                raise ValueError("load(safe=True) takes a file path, env and device only")
+            model = safe_zip.load_safe(cls, zpath, env=env, device=device)
+        else:
+            model = sb3_load(path, env, device, *args, **kwargs)
+    except FILE_ERRORS as err:  # SB3 fails on a broken file in many ways: name the file
+        raise ModelFileError.of(path, err) from err
+    if zpath is not None:
+        attach_hardware(model, zpath, backend)
+    return model
+
+
 def zip_path(path: str | pathlib.Path, for_reading: bool) -> pathlib.Path:
     """The file SB3 writes or reads for ``path`` (it appends .zip when there is no suffix)."""
     p = pathlib.Path(path)

@@ -240,11 +240,13 @@ def test_the_whole_actor_on_chips_from_the_command_line(tmp_path):
     """hardware.layers: all maps L1, L2 and the output layer at the split step; the summary, the saved
     zip and the evaluate report carry every layer, and all the actor's MACs are on chips."""
     done = run("train", "--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path), "--seed", "3",
-               *TINY[:3], "hardware.layers:all", *TINY[3:])  # fmt: skip
+               *TINY[:3], "hardware.layers:all", "hardware.layer_stagger:50", *TINY[3:])  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     run_dir = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
     summary = json.loads((run_dir / "summary.json").read_text())
     assert sorted(summary["other_chip_layers"]) == ["L1", "L3"] and summary["chip_mac_fraction"] == 1.0
+    at = summary["mapped_at_step"]  # L2 at the split (400), then L1 and L3 50 steps apart
+    assert [summary["other_chip_layers"][k]["mapped_at_step"] for k in ("L1", "L3")] == [at + 50, at + 100]
     model = PhotonicSNNTD3.load(run_dir / "Pendulum-v1.zip")
     cosines = {s.name: s.calibration.cosine for s in model.hardware.mapped()}
     assert cosines == {

@@ -155,3 +155,24 @@ def test_hybrid_training_on_tiles_from_the_command_line(tmp_path, capsys):
     assert energy["throughput_tops"] == pytest.approx(4 * 2 * 4**2 * 4.883e9 / 1e12)
     assert "| tiles | 4 (a chip each" in (tmp_path / "r" / "report.md").read_text()
     capsys.readouterr()
+
+
+def test_an_edge_tiles_padding_is_fitted_free_so_a_lone_column_maps_exactly():
+    """An 8 x 9 layer on 8 x 8 ideal paper tiles: the second tile uses one column.  Zero padding is a
+    target the paper topology cannot reach (its ceiling is far below 1); the column alone is a column of
+    an orthogonal matrix, so it can be realized exactly, and the tile maps it to ~1."""
+    from sb3_photonic_snn.photonics import expressivity_ceiling
+    from sb3_photonic_snn.photonics.programming import fit_paper
+
+    w = np.random.default_rng(1).normal(0, 0.4, (8, 9))
+    tiled = TiledChip.of_chips((8, 9), lambda k: SimulatedChip("paper", 8, "ideal", seed=k), 8)
+    zero_padded = tiled.block(w, 1)
+    assert expressivity_ceiling(zero_padded, "paper") < 0.9
+    mask = np.zeros((8, 8), dtype=bool)
+    mask[:, 0] = True
+    assert fit_paper(zero_padded, 8, mask=mask)[2] == pytest.approx(1.0, abs=1e-6)
+    result = calibrate(tiled, w, init="model", iterations=50, seed=0)
+    assert result.tiles[1]["ceiling"] == pytest.approx(1.0, abs=1e-6)
+    assert result.tiles[1]["cosine"] > 0.999
+    edge = result.equivalent[:, 8]  # the layer's equivalent is the used part of each tile
+    assert edge @ w[:, 8] / np.linalg.norm(edge) / np.linalg.norm(w[:, 8]) > 0.999

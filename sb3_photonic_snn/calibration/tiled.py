@@ -13,12 +13,14 @@ import warnings
 from typing import Any
 
 import numpy as np
+import torch as th
 
 from sb3_photonic_snn.calibration.identify import calibrate_identified
 from sb3_photonic_snn.calibration.result import CalibrationResult
 from sb3_photonic_snn.calibration.spgd import far_below, spgd_calibrate
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
-from sb3_photonic_snn.photonics.programming import cosine_similarity
+from sb3_photonic_snn.photonics.mesh import Topology
+from sb3_photonic_snn.photonics.programming import cosine_similarity, program
 from sb3_photonic_snn.photonics.tiles import TiledChip
 
 
@@ -92,9 +94,10 @@ def calibrate_tiles(
     if any(not np.any(b) for b in blocks):
         empty = [k for k, b in enumerate(blocks) if not np.any(b)]
         raise ValueError(f"tiles {empty} have an all-zero block: a layer that needs no chip there")
+    completed = [_completed(tiled, b, k) for k, b in enumerate(blocks)]
     results: list[CalibrationResult] = []
     error = None
-    for k, block in enumerate(blocks):
+    for k, (block, _) in enumerate(completed):
         done = sum(r.n_measurements for r in results)
         steps = sum(len(r.cosine_history) for r in results)
         tile_progress = None if progress is None else _shifted(progress, steps, done)
@@ -104,7 +107,36 @@ def calibrate_tiles(
         if r.error is not None:
             error = f"tile {list(tiled.tile_index(k))}: {r.error}"
             break
-    return _assemble(tiled, target, blocks, results, error, flag_below, time.perf_counter() - t0)
+    ceilings = [c for _, c in completed]
+    return _assemble(tiled, target, blocks, ceilings, results, error, flag_below, time.perf_counter() - t0)
+
+
+def used_part(tiled: TiledChip, k: int) -> tuple[int, int]:
+    """How many of tile ``k``'s outputs and inputs carry the layer (the rest pad the edge tiles)."""
+    (i, j), n = tiled.tile_index(k), tiled.tile_n
+    return min(n, tiled.shape[0] - i * n), min(n, tiled.shape[1] - j * n)
+
+
+def _completed(tiled: TiledChip, block: np.ndarray, k: int) -> tuple[np.ndarray, float | None]:
+    """The target tile ``k`` is calibrated to, and the ceiling of its used part.
+
+    An edge tile's padding is free: its inputs are always zero and its outputs are dropped.  Zeros there
+    are a poor target for the paper topology (it cannot realize a block of zero columns: for a 16 x 16
+    block with one used column the zero-padded block's ceiling is about 0.5-0.7, that of the column
+    alone 1).  So, with a paper tile, the ideal chip is fitted to the used part alone
+    (:func:`~sb3_photonic_snn.photonics.programming.program` with a ``mask``) and its padding copied into
+    the target.  The ceiling returned is that fit's cosine on the used part (None for an unpadded tile, an
+    svd tile, which realizes zero padding exactly, or a tile of unknown topology)."""
+    rows, cols = used_part(tiled, k)
+    topology = getattr(tiled.chips[0], "topology", None)
+    if (rows, cols) == block.shape or not isinstance(topology, Topology) or topology.name != "paper":
+        return block, None
+    used = np.zeros(block.shape, dtype=bool)
+    used[:rows, :cols] = True
+    fit = program(block, topology, mask=used)
+    ideal = fit.gain * topology.ideal_matrix(th.as_tensor(fit.phases)).numpy()
+    target = np.where(used, block, ideal)
+    return target, cosine_similarity(ideal[used], block[used])
 
 
 def _shifted(progress: Any, steps: int, measurements: int) -> Any:
@@ -123,6 +155,7 @@ def _assemble(
     tiled: TiledChip,
     target: np.ndarray,
     blocks: list[np.ndarray],
+    used_ceilings: list[float | None],
     results: list[CalibrationResult],
     error: str | None,
     flag_below: float,
@@ -142,7 +175,8 @@ def _assemble(
         voltages[k], equivalents[k] = r.voltages, r.equivalent
     tiled.set_voltages(np.concatenate(voltages))
     equivalent = tiled.assemble(equivalents)
-    ceilings = [r.ceiling for r in results]
+    # an edge tile's ceiling is its used part's (the layer's cosine is on the used parts alone)
+    ceilings = [r.ceiling if c is None else c for r, c in zip(results, used_ceilings, strict=False)]
     known = n_done == tiled.n_tiles and all(c is not None for c in ceilings)
     history, measured, offset = [], [], 0
     for r in results:
@@ -166,7 +200,7 @@ def _assemble(
         read_noise_std=_layer_noise(tiled, results),
         stop="error" if error else "every tile",
         ceiling=tiled_ceiling(blocks, ceilings) if known else None,
-        tiles=[_tile_record(tiled, k, r, scales[k]) for k, r in enumerate(results)],
+        tiles=[_tile_record(tiled, k, r, scales[k], blocks[k], ceilings[k]) for k, r in enumerate(results)],
     )
     result.warning = far_below(result, flag_below)
     if result.warning is not None:
@@ -174,11 +208,18 @@ def _assemble(
     return result
 
 
-def _tile_record(tiled: TiledChip, k: int, r: CalibrationResult, scale: float) -> dict[str, Any]:
+def _tile_record(
+    tiled: TiledChip, k: int, r: CalibrationResult, scale: float, block: np.ndarray, ceiling: float | None
+) -> dict[str, Any]:
+    """Tile ``k``'s figures; its cosine and ceiling are on the part of the block the layer uses."""
+    rows, cols = used_part(tiled, k)
+    used = (slice(0, rows), slice(0, cols))
     return {
         "tile": list(tiled.tile_index(k)),
-        "cosine": r.cosine,
-        "ceiling": r.ceiling,
+        "cosine": r.cosine
+        if (rows, cols) == block.shape
+        else cosine_similarity(r.equivalent[used], block[used]),
+        "ceiling": ceiling,
         "n_measurements": r.n_measurements,
         "stop": r.stop,
         "gain": r.gain,

@@ -76,6 +76,7 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
         lambda v: v in ("mzi", "all") or (isinstance(v, list) and len(v) > 0 and all(_whole(i) for i in v)),
         "'mzi' (the MZI layer only), 'all', or a list of layer indices (0 = L1, -1 = the output layer)",
     ),
+    "layer_stagger": (_at_least(0), "a whole number >= 0 (steps between the layers' mappings)"),
     "backend": (
         lambda v: isinstance(v, str) and IMPORT_PATH.fullmatch(v) is not None,  # what -params keeps a string
         "a driver's import path 'module:factory' or a chip server 'grpc://host:port'",

@@ -47,6 +47,7 @@ from sb3_photonic_snn.cli.config import (
 from sb3_photonic_snn.cli.hybrid import (
     HybridPipelineCallback,
     make_chip,
+    other_layers,
     probe_states,
     save_stages,
     split_steps,
@@ -227,6 +228,12 @@ class PhotonicExperimentManager(ExperimentManager):
             save_stages(self.resumed_stages, Path(self.save_path))  # a later -i on this run finds it
             return
         print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")
+        staggered = int(self.hardware.get("layer_stagger", 0)) * len(other_layers(model, self.hardware))
+        if staggered >= max(finetune, 1) and staggered:
+            raise ConfigError(
+                f"hardware.layer_stagger maps the last layer {staggered} steps after the MZI layer, past "
+                f"the {finetune} steps of fine-tuning: lower it or fine-tune longer"
+            )
         self.hybrid_callback = HybridPipelineCallback(
             make_chip(model, self.hardware),
             self.hardware,

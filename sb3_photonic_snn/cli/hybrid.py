@@ -172,6 +172,17 @@ class HybridPipelineCallback(MZIMappingCallback):
         self.env_id, self.states, self.pretrained_path = env_id, states, pretrained_path
         self.episodes, self.seed = max(episodes, 1), seed
         self.stages: dict[str, Any] = {}
+        self.stagger = int(hw.get("layer_stagger", 0))  # steps between the mappings of the layers
+        self.pending: list[int] = []  # the other layers still to map, in order
+
+    def _on_step(self) -> bool:
+        super()._on_step()
+        done = len(self.stages.get("other_layers", {}))
+        if self.pending and self.num_timesteps - self.fired_at >= self.stagger * (done + 1):
+            self._map_next(self.photonic)
+            save_stages(self.stages, self.pretrained_path.parent)
+            self.logger.dump(self.num_timesteps)
+        return True
 
     def _act(self) -> None:
         from sb3_photonic_snn.evaluation import episode_rewards
@@ -187,28 +198,35 @@ class HybridPipelineCallback(MZIMappingCallback):
         if self.verbose:
             r = self.result
             print(f"mapped the MZI layer: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
-        self.stages["other_layers"] = self._map_others(model)
+        self.pending, self.stages["other_layers"] = other_layers(model, self.hw), {}
+        while self.pending and not self.stagger:
+            self._map_next(model)
         self.stages["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
         self.stages["mapped_at_step"] = model.num_timesteps
         save_stages(self.stages, self.pretrained_path.parent)
         self.logger.dump(model.num_timesteps)  # the calibration's figures, at the step of the mapping
 
-    def _map_others(self, model: PhotonicSNNTD3) -> dict[str, dict[str, float]]:
-        """The layers ``hardware.layers`` adds, each mapped onto its own simulated chips and installed;
-        their cosines and measurements, by layer name."""
-        settings, mapped = dict(self.calibration_kwargs), {}
+    def _map_next(self, model: PhotonicSNNTD3) -> None:
+        """The next layer ``hardware.layers`` adds, mapped onto its own simulated chips and installed; its
+        cosine, measurements and step go to ``stages['other_layers']`` (with ``layer_stagger``, also
+        the reward right after)."""
+        from sb3_photonic_snn.evaluation import episode_rewards
+
+        settings = dict(self.calibration_kwargs)
         if settings.get("offsets") == "characterize":  # no trained phases there: the characterized model
             settings.setdefault("init", "model")
-        for layer in other_layers(model, self.hw):
-            chip = make_layer_chip(model, self.hw, layer)
-            r = model.map_to_chip(
-                chip, install=self.mode, layer=layer, probe_states=self.probe_states, **settings
-            )
-            name = model.hardware.slot(layer).name
-            mapped[name] = {"cosine": r.cosine, "measurements": r.n_measurements}
-            if self.verbose:
-                print(f"mapped {name} on {chip!r}: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
-        return mapped
+        layer = self.pending.pop(0)
+        chip = make_layer_chip(model, self.hw, layer)
+        r = model.map_to_chip(
+            chip, install=self.mode, layer=layer, probe_states=self.probe_states, **settings
+        )
+        name = model.hardware.slot(layer).name
+        record = {"cosine": r.cosine, "measurements": r.n_measurements, "mapped_at_step": model.num_timesteps}
+        if self.stagger:
+            record["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
+        self.stages["other_layers"][name] = record
+        if self.verbose:
+            print(f"mapped {name} on {chip!r}: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
 
 
 def probe_states(env_id: str, seed: int, n: int, env_kwargs: dict | None = None) -> np.ndarray:

@@ -75,15 +75,19 @@ def program_svd(w: np.ndarray, topo: Topology) -> Programmed:
     return Programmed(phases, gain, cosine_similarity(gain * topo.ideal_matrix(th.as_tensor(phases)), w))
 
 
-def _best_rows(w: th.Tensor, block: th.Tensor) -> th.Tensor:
-    """Row scales d minimizing |W - diag(d) B| (then cos(W, diag(d) B) is maximal for that B)."""
+def _best_rows(w: th.Tensor, block: th.Tensor, mask: th.Tensor | None = None) -> th.Tensor:
+    """Row scales d minimizing |W - diag(d) B| (then cos(W, diag(d) B) is maximal for that B), over the
+    entries of ``mask`` when given (a row with none gets 0)."""
+    if mask is not None:
+        block = block * mask
     return (w * block).sum(1) / (block * block).sum(1).clamp_min(1e-300)
 
 
 def _fit_from(
-    o0: th.Tensor, wt: th.Tensor, iterations: int, brightness: float
+    o0: th.Tensor, wt: th.Tensor, iterations: int, brightness: float, mask: th.Tensor | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One L-BFGS run on O = O0 expm(A - A^T), returning O and the row scales."""
+    """One L-BFGS run on O = O0 expm(A - A^T), returning O and the row scales (the fit on the entries
+    of ``mask`` when given: the others are free)."""
     n = wt.shape[0]
     wn = wt / wt.norm()
     a = th.zeros(n + 1, n + 1, dtype=th.float64, requires_grad=True)
@@ -100,9 +104,10 @@ def _fit_from(
     def closure() -> th.Tensor:
         opt.zero_grad()
         block = (o0 @ th.linalg.matrix_exp(a - a.T))[:n, :n]
-        d = _best_rows(wt, block)
+        d = _best_rows(wt, block, mask)
         approx = d[:, None] * block
-        loss = -(wn * approx).sum() / approx.norm()
+        fitted = approx if mask is None else approx * mask
+        loss = -(wn * fitted).sum() / fitted.norm()
         # Row scales fix only direction; keep the realized matrix large (attenuators d / max|d| not
         # tiny), or the chip's output drowns in read noise.  Smooth max via an 8-norm.
         atten = d / d.abs().pow(8).sum().pow(1 / 8)
@@ -113,29 +118,38 @@ def _fit_from(
     opt.step(closure)
     with th.no_grad():
         o = o0 @ th.linalg.matrix_exp(a - a.T)
-        return o.numpy(), _best_rows(wt, o[:n, :n]).numpy()
+        return o.numpy(), _best_rows(wt, o[:n, :n], mask).numpy()
 
 
 def fit_paper(
-    w: np.ndarray, n: int, restarts: int = 3, iterations: int = 300, seed: int = 0, brightness: float = 0.02
+    w: np.ndarray,
+    n: int,
+    restarts: int = 3,
+    iterations: int = 300,
+    seed: int = 0,
+    brightness: float = 0.02,
+    mask: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Best ``O`` in O(n+1) and row scales ``d`` for ``W ~ diag(d) O[:n, :n]``, by L-BFGS on the
     orthogonal group (``O = O0 expm(A - A^T)``), from a polar-decomposition start and random ones.
 
-    ``brightness`` weights a small penalty that keeps the programmed matrix bright (see the loss)."""
-    wt = th.as_tensor(w, dtype=th.float64)
-    wt / wt.norm()
+    ``brightness`` weights a small penalty that keeps the programmed matrix bright (see the loss).
+    ``mask`` (booleans of ``w``'s shape): fit those entries only, the others are free (the padding of an
+    edge tile); the cosine returned is then over the masked entries."""
+    m = None if mask is None else th.as_tensor(np.asarray(mask, dtype=np.float64))
+    wt = th.as_tensor(w if mask is None else np.where(mask, w, 0.0), dtype=th.float64)
     gen = np.random.default_rng(seed)
-    u, _, vt = np.linalg.svd(w)
+    u, _, vt = np.linalg.svd(wt.numpy())
     starts = [np.eye(n + 1)]
     starts[0][:n, :n] = u @ vt
     for _ in range(restarts - 1):
         q, _ = np.linalg.qr(gen.normal(size=(n + 1, n + 1)))
         starts.append(q)
     best = (-2.0, None, None)
+    keep = np.ones(np.shape(w), dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     for o0 in starts:
-        o, d = _fit_from(th.as_tensor(o0), wt, iterations, brightness)
-        cos = cosine_similarity(d[:, None] * o[:n, :n], w)
+        o, d = _fit_from(th.as_tensor(o0), wt, iterations, brightness, m)
+        cos = cosine_similarity((d[:, None] * o[:n, :n])[keep], np.asarray(w)[keep])
         if cos > best[0]:
             best = (cos, o, d)
     cos, o, d = best
