@@ -8,6 +8,7 @@ on all T spike vectors at once, so "batch" there is ``T * batch``.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 from typing import Any, Literal
 
@@ -270,10 +271,8 @@ class SpikingActor(BasePolicy):
 class SpikingTD3Policy(TD3Policy):
     """TD3 policy with a spiking actor and SB3's ``ContinuousCritic`` MLP critics.
 
-    Spiking kwargs (all through ``policy_kwargs``, all restored by save/load): ``time_steps`` (T >= 1),
-    ``tau_mem``, ``v_threshold``, ``v_reset`` (None = soft reset), ``surrogate`` ('atan' | 'sigmoid'),
-    ``surrogate_alpha``, ``encoding`` ('direct' | 'population'), ``pop_size``, ``pop_range`` and
-    ``mzi_layer`` ('auto' = L2 when there is one, an int index of a hidden-to-hidden Linear, or None).
+    The spiking settings are keyword arguments too (all through ``policy_kwargs``, all restored by
+    save/load): the fields of :class:`SpikingSettings`, checked before any module exists.
 
     :param observation_space: as SB3's ``TD3Policy``.
     :param action_space: as SB3's ``TD3Policy`` (a Box).
@@ -287,16 +286,9 @@ class SpikingTD3Policy(TD3Policy):
     :param optimizer_kwargs: as SB3's ``TD3Policy``.
     :param n_critics: as SB3's ``TD3Policy``.
     :param share_features_extractor: as SB3's ``TD3Policy``.
-    :param time_steps: T >= 1.
-    :param tau_mem: the membrane time constant (:class:`~sb3_photonic_snn.snn.LIFConfig`).
-    :param v_threshold: the firing threshold.
-    :param v_reset: the hard-reset potential, or None for a soft reset.
-    :param surrogate: ``"atan"`` or ``"sigmoid"``.
-    :param surrogate_alpha: the surrogate's sharpness (None: its default).
-    :param encoding: ``"direct"`` or ``"population"``.
-    :param pop_size: neurons per feature (population encoding).
-    :param pop_range: the range of the population's preferred values.
-    :param mzi_layer: the chip's slot: ``"auto"``, an index, or None.
+    :param spiking: :class:`SpikingSettings` fields (``time_steps``, ``tau_mem``, ``v_threshold``,
+        ``v_reset``, ``surrogate``, ``surrogate_alpha``, ``encoding``, ``pop_size``, ``pop_range``,
+        ``mzi_layer``).
     """
 
     actor: SpikingActor
@@ -316,16 +308,7 @@ class SpikingTD3Policy(TD3Policy):
         optimizer_kwargs: dict[str, Any] | None = None,
         n_critics: int = 2,
         share_features_extractor: bool = False,
-        time_steps: int = 1,
-        tau_mem: float = 2.0,
-        v_threshold: float = 1.0,
-        v_reset: float | None = 0.0,
-        surrogate: str = "atan",
-        surrogate_alpha: float | None = None,
-        encoding: str = "direct",
-        pop_size: int = 10,
-        pop_range: float = 3.0,
-        mzi_layer: int | str | None = AUTO,
+        **spiking: Any,
     ) -> None:
         if not isinstance(action_space, spaces.Box):
             raise SpaceError(f"SpikingTD3Policy needs a Box action space, got {action_space}")
@@ -336,11 +319,8 @@ class SpikingTD3Policy(TD3Policy):
             )
         if net_arch is None:
             net_arch = dict(pi=[16, 16], qf=[32, 32])
-        self.spiking_kwargs = _spiking_kwargs(
-            net_arch, time_steps, tau_mem, v_threshold, v_reset, surrogate, surrogate_alpha,
-            encoding, pop_size, pop_range, mzi_layer,
-        )  # fmt: skip
-        self.lif_config = LIFConfig(tau_mem, v_threshold, v_reset, surrogate, surrogate_alpha)
+        self.spiking = SpikingSettings.of(spiking, net_arch)
+        self.lif_config = self.spiking.lif()
         super().__init__(
             observation_space,
             action_space,
@@ -358,21 +338,21 @@ class SpikingTD3Policy(TD3Policy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(self.spiking_kwargs)
+        data.update(dataclasses.asdict(self.spiking))
         return data
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SpikingActor:
         kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
         kwargs.pop("activation_fn", None)
-        sk = self.spiking_kwargs
+        sk = self.spiking
         return SpikingActor(
             **kwargs,
-            time_steps=sk["time_steps"],
+            time_steps=sk.time_steps,
             lif=self.lif_config,
-            encoding=sk["encoding"],
-            pop_size=sk["pop_size"],
-            pop_range=sk["pop_range"],
-            mzi_layer=sk["mzi_layer"],
+            encoding=sk.encoding,
+            pop_size=sk.pop_size,
+            pop_range=sk.pop_range,
+            mzi_layer=sk.mzi_layer,
         ).to(self.device)
 
     # --- the MZI-layer hook, for actor and target actor together ------------------------------------------
@@ -418,40 +398,61 @@ class SpikingTD3Policy(TD3Policy):
         return self.actor.firing_rates()
 
 
-def _spiking_kwargs(
-    net_arch: list[int] | dict[str, list[int]],
-    time_steps: int,
-    tau_mem: float,
-    v_threshold: float,
-    v_reset: float | None,
-    surrogate: str,
-    surrogate_alpha: float | None,
-    encoding: str,
-    pop_size: int,
-    pop_range: float,
-    mzi_layer: int | str | None,
-) -> dict[str, Any]:
-    """The spiking settings, checked before any module exists, as saved by ``save``."""
-    if not (isinstance(time_steps, int) and not isinstance(time_steps, bool)) or time_steps < 1:
-        raise ValueError(f"time_steps (T) must be an int >= 1, got {time_steps!r}")
-    if encoding not in ENCODINGS:
-        raise ValueError(f"unknown encoding {encoding!r}; choose one of {ENCODINGS}")
-    actor_arch = net_arch["pi"] if isinstance(net_arch, dict) else net_arch
-    if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in actor_arch):
-        raise ValueError(f"the actor's net_arch must list layer sizes >= 1, got {actor_arch!r}")
-    resolve_mzi_layer(mzi_layer, len(actor_arch))
-    return dict(
-        time_steps=time_steps,
-        tau_mem=tau_mem,
-        v_threshold=v_threshold,
-        v_reset=v_reset,
-        surrogate=surrogate,
-        surrogate_alpha=surrogate_alpha,
-        encoding=encoding,
-        pop_size=pop_size,
-        pop_range=pop_range,
-        mzi_layer=mzi_layer,
-    )
+@dataclasses.dataclass(frozen=True)
+class SpikingSettings:
+    """The spiking actor's settings, as ``policy_kwargs`` give them and save/load restores them.
+
+    :param time_steps: T >= 1, the simulation steps per environment step.
+    :param tau_mem: the membrane time constant (:class:`~sb3_photonic_snn.snn.LIFConfig`).
+    :param v_threshold: the firing threshold.
+    :param v_reset: the hard-reset potential, or None for a soft reset.
+    :param surrogate: ``"atan"`` or ``"sigmoid"``.
+    :param surrogate_alpha: the surrogate's sharpness (None: its default).
+    :param encoding: ``"direct"`` or ``"population"``.
+    :param pop_size: neurons per feature (population encoding).
+    :param pop_range: the range of the population's preferred values.
+    :param mzi_layer: the chip's slot: ``"auto"`` (L2 when there is one), an index of a
+        hidden-to-hidden Linear, or None.
+    """
+
+    time_steps: int = 1
+    tau_mem: float = 2.0
+    v_threshold: float = 1.0
+    v_reset: float | None = 0.0
+    surrogate: str = "atan"
+    surrogate_alpha: float | None = None
+    encoding: str = "direct"
+    pop_size: int = 10
+    pop_range: float = 3.0
+    mzi_layer: int | str | None = AUTO
+
+    @staticmethod
+    def of(given: dict[str, Any], net_arch: list[int] | dict[str, list[int]]) -> SpikingSettings:
+        """The settings from keyword arguments, checked (with the actor's ``net_arch``) before any
+        module exists; an unknown name is a TypeError, as for any keyword argument."""
+        known = {f.name for f in dataclasses.fields(SpikingSettings)}
+        unknown = sorted(set(given) - known)
+        if unknown:
+            raise TypeError(
+                f"SpikingTD3Policy got unexpected keyword argument(s) {unknown}; "
+                f"the spiking ones: {sorted(known)}"
+            )
+        settings = SpikingSettings(**given)
+        T = settings.time_steps
+        if not (isinstance(T, int) and not isinstance(T, bool)) or T < 1:
+            raise ValueError(f"time_steps (T) must be an int >= 1, got {T!r}")
+        if settings.encoding not in ENCODINGS:
+            raise ValueError(f"unknown encoding {settings.encoding!r}; choose one of {ENCODINGS}")
+        actor_arch = net_arch["pi"] if isinstance(net_arch, dict) else net_arch
+        if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in actor_arch):
+            raise ValueError(f"the actor's net_arch must list layer sizes >= 1, got {actor_arch!r}")
+        resolve_mzi_layer(settings.mzi_layer, len(actor_arch))
+        settings.lif()  # the neuron's own checks
+        return settings
+
+    def lif(self) -> LIFConfig:
+        """The LIF populations' parameters."""
+        return LIFConfig(self.tau_mem, self.v_threshold, self.v_reset, self.surrogate, self.surrogate_alpha)
 
 
 SpikingMlpPolicy = SpikingTD3Policy

@@ -30,6 +30,13 @@ HYPERPARAMETERS = (
     "buffer_size", "learning_starts", "batch_size", "tau", "gamma", "gradient_steps", "policy_delay",
     "target_policy_noise", "target_noise_clip", "optimize_memory_usage", "n_steps", "seed",
 )  # fmt: skip
+# PhotonicSNNTD3's own constructor flags (beyond SB3's TD3), with their type and default: the class
+# takes its defaults from here, the description stores them, the safe load passes them back
+MODEL_FLAGS: dict[str, tuple[type, Any]] = {
+    "fast": (bool, True),
+    "train_with_read_noise": (bool, False),
+    "threshold_margin": (float, 0.0),
+}
 CLASSES: dict[str, type] = {  # the classes a safe file may name (activations, optimizers)
     f"{c.__module__}.{c.__qualname__}": c
     for c in (nn.ReLU, nn.Tanh, nn.ELU, nn.LeakyReLU, nn.SiLU, nn.GELU, th.optim.Adam, th.optim.AdamW)
@@ -57,9 +64,7 @@ def describe(model: Any) -> dict[str, Any] | None:
             "train_freq": [int(model.train_freq.frequency), model.train_freq.unit.value],
             "num_timesteps": int(model.num_timesteps),
             "env_id": model.env_id,
-            "fast": bool(model.fast),
-            "train_with_read_noise": bool(model.train_with_read_noise),
-            "threshold_margin": float(model.threshold_margin),
+            **{name: kind(getattr(model, name)) for name, (kind, _) in MODEL_FLAGS.items()},
             "hardware_mode": model.hardware_mode,
         }
     except UnsafeContent:
@@ -101,9 +106,7 @@ def load_safe(cls: type, path: pathlib.Path, env: Any = None, device: str = "aut
         learning_rate=float(d["learning_rate"]),
         train_freq=(int(d["train_freq"][0]), str(d["train_freq"][1])),
         device=device,
-        fast=bool(d.get("fast", True)),
-        train_with_read_noise=bool(d.get("train_with_read_noise", False)),
-        threshold_margin=float(d.get("threshold_margin", 0.0)),
+        **{name: kind(d.get(name, default)) for name, (kind, default) in MODEL_FLAGS.items()},
         _init_setup_model=False,
         **hyper,
     )

@@ -28,6 +28,7 @@ from sb3_photonic_snn.mzi_layers import PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy, uncompiled
+from sb3_photonic_snn.safe_zip import MODEL_FLAGS
 
 
 def _spec_id(env: Any) -> str | None:
@@ -75,9 +76,9 @@ class PhotonicSNNTD3(TD3):
         policy: str | type[TD3Policy],
         env: Any,
         *args: Any,
-        fast: bool = True,
-        train_with_read_noise: bool = False,
-        threshold_margin: float = 0.0,
+        fast: bool = MODEL_FLAGS["fast"][1],
+        train_with_read_noise: bool = MODEL_FLAGS["train_with_read_noise"][1],
+        threshold_margin: float = MODEL_FLAGS["threshold_margin"][1],
         **kwargs: Any,
     ) -> None:
         self.fast = fast

@@ -66,6 +66,7 @@ def calibrate_tiles(
     probe_inputs: np.ndarray | None = None,
     progress: Any = None,
     flag_below: float = 0.9,
+    fill_padding: bool = True,
     **settings: Any,
 ) -> CalibrationResult:
     """Map ``target`` (the layer's out x in) onto ``tiled``: tile ``k`` is calibrated to its block with
@@ -79,6 +80,8 @@ def calibrate_tiles(
     :param progress: ``progress(step, cosine, measurements)`` as in ``spgd_calibrate``, over all tiles.
     :param flag_below: the fraction of the tiled ceiling (when every tile's is known) under which the
         result is flagged.
+    :param fill_padding: fit the padding of a paper topology's edge tiles free (:func:`_completed`);
+        False: calibrate them to the zero-padded blocks.
     :return: one :class:`CalibrationResult` for the layer: the tiles' voltages one after the other, the
         assembled equivalent, the layer's gain, the whole-layer cosine, ``ceiling`` (the tiled ceiling)
         and ``tiles``, one record per tile (its cosine, ceiling, measurements, stop, gain and scale).
@@ -94,7 +97,7 @@ def calibrate_tiles(
     if any(not np.any(b) for b in blocks):
         empty = [k for k, b in enumerate(blocks) if not np.any(b)]
         raise ValueError(f"tiles {empty} have an all-zero block: a layer that needs no chip there")
-    completed = [_completed(tiled, b, k) for k, b in enumerate(blocks)]
+    completed = [_completed(tiled, b, k) if fill_padding else (b, None) for k, b in enumerate(blocks)]
     results: list[CalibrationResult] = []
     error = None
     for k, (block, _) in enumerate(completed):

@@ -18,6 +18,8 @@ import yaml
 from stable_baselines3 import TD3
 from torch import nn
 
+from sb3_photonic_snn.safe_zip import MODEL_FLAGS
+
 # shipped inside the package (a link to the top-level hyperparams/ in a checkout), so that a plain
 # `pip install .` finds it as well as an editable install
 DEFAULT_YAML = Path(
@@ -37,7 +39,8 @@ NAMES: dict[str, Any] = {
 TD3_KEYS = {
     name for name in inspect.signature(TD3.__init__).parameters
     if name not in {"self", "env", "verbose", "seed", "device", "_init_setup_model", "tensorboard_log"}
-} | {"n_timesteps", "noise_type", "noise_std", "fast", "train_with_read_noise", "hardware"}  # fmt: skip
+} | {"n_timesteps", "noise_type", "noise_std", "hardware"}  # fmt: skip
+TD3_KEYS |= set(MODEL_FLAGS) - {"threshold_margin"}  # the model's own flags (the margin: hardware.margin)
 ZOO_KEYS = {
     "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback", "monitor_kwargs",
     "env_kwargs",

@@ -46,10 +46,10 @@ from sb3_photonic_snn.cli.config import (
 )
 from sb3_photonic_snn.cli.hybrid import (
     HybridPipelineCallback,
+    HybridStages,
     make_chip,
     other_layers,
     probe_states,
-    save_stages,
     split_steps,
     stages_of_mapped_checkpoint,
 )
@@ -81,7 +81,7 @@ class PhotonicExperimentManager(ExperimentManager):
         self.pipeline, self.preset, self.overrides = pipeline, preset, list(args.hyperparams or [])
         self.hardware: dict[str, Any] = {}
         self.hybrid_callback: HybridPipelineCallback | None = None
-        self.resumed_stages: dict[str, Any] | None = None  # -i on a checkpoint already on the chip
+        self.resumed_stages: HybridStages | None = None  # -i on a checkpoint already on the chip
         self.split = (0, 0)
         self.states, self.probe_seed = None, None  # the hardware metrics' fixed states, and their seed
         self.wall_s = 0.0
@@ -172,7 +172,8 @@ class PhotonicExperimentManager(ExperimentManager):
                 CheckpointCallback(every, self.save_path, "rl_model", save_replay_buffer=buffers)
             )
         if self.photonic:  # a run resumed on the chip measures on the states its mapping recorded
-            self.probe_seed = (self.resumed_stages or {}).get("probe_seed", self.seed)
+            resumed = self.resumed_stages.probe_seed if self.resumed_stages is not None else None
+            self.probe_seed = self.seed if resumed is None else resumed
             self.states = probe_states(self.env_name.gym_id, self.probe_seed, 200, self.env_kwargs)
         if self.eval_freq > 0 and not self.optimize_hyperparameters:
             self.callbacks.append(self._eval_callback())
@@ -211,7 +212,7 @@ class PhotonicExperimentManager(ExperimentManager):
             shutil.rmtree(run)
 
     @property
-    def hybrid_stages(self) -> dict[str, Any] | None:
+    def hybrid_stages(self) -> HybridStages | None:
         """What the summary reports of the mapping: this run's, or that of the run it continues."""
         if self.resumed_stages is not None:
             return self.resumed_stages
@@ -220,12 +221,12 @@ class PhotonicExperimentManager(ExperimentManager):
     def _add_hybrid(self, model: PhotonicSNNTD3) -> None:
         pretrain, finetune = self.split
         if self.resumed_stages is not None:
-            at = self.resumed_stages["mapped_at_step"]
+            at = self.resumed_stages.mapped_at_step
             print(f"hybrid pipeline: {self.trained_agent} is already on the chip (mapped at step {at}): "
                   f"{finetune} more steps of fine-tuning")  # fmt: skip
             model.train_with_read_noise = bool(self.hardware.get("read_noise", False))
             model.threshold_margin = float(self.hardware.get("margin", 0.0))
-            save_stages(self.resumed_stages, Path(self.save_path))  # a later -i on this run finds it
+            self.resumed_stages.save(Path(self.save_path))  # a later -i on this run finds it
             return
         print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")
         staggered = int(self.hardware.get("layer_stagger", 0)) * len(other_layers(model, self.hardware))
@@ -245,7 +246,7 @@ class PhotonicExperimentManager(ExperimentManager):
             seed=self.seed + EVAL_SEED_OFFSET,
             verbose=self.verbose,
         )
-        self.hybrid_callback.stages["probe_seed"] = self.probe_seed  # the states of pre_mapping_actions
+        self.hybrid_callback.stages.probe_seed = self.probe_seed  # the states of pre_mapping_actions
         self.callbacks.append(self.hybrid_callback)
 
     # --- training: one learn(), steps keep counting on a resume ---

@@ -9,6 +9,7 @@ mapping goes on fine-tuning on the chip instead of mapping again.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -49,13 +50,45 @@ def split_steps(total: int, hw: dict[str, Any], resumed: bool = False) -> tuple[
     return total - finetune, finetune
 
 
-def save_stages(stages: dict[str, Any], run_dir: Path) -> None:
-    """The mapping's record (``HybridPipelineCallback.stages``) as JSON in ``run_dir``."""
-    data = {**stages, "pre_mapping_actions": np.asarray(stages["pre_mapping_actions"]).tolist()}
-    (run_dir / STAGES_FILE).write_text(json.dumps(data))
+@dataclasses.dataclass
+class HybridStages:
+    """What the hybrid pipeline records of its mapping, for the summary and for a resumed run
+    (``hybrid_stages.json`` in the run folder of the run that mapped).
+
+    :param before_mapping: the software path's deterministic episode rewards, right before mapping.
+    :param pre_mapping_actions: the software actions on the fixed probe states, right before mapping.
+    :param after_mapping: the episode rewards with the chip installed, right after mapping.
+    :param mapped_at_step: the step of the MZI layer's mapping.
+    :param probe_seed: the seed of the probe states (``probe_states(env, seed, 200)``).
+    :param other_layers: the layers ``hardware.layers`` added, by name: cosine, measurements, step (and
+        the reward right after, with ``layer_stagger``).
+    """
+
+    before_mapping: dict[str, Any] | None = None
+    pre_mapping_actions: np.ndarray | None = None
+    after_mapping: dict[str, Any] | None = None
+    mapped_at_step: int | None = None
+    probe_seed: int | None = None
+    other_layers: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+
+    def save(self, run_dir: Path) -> None:
+        """As JSON in ``run_dir`` (the actions as lists)."""
+        data = dataclasses.asdict(self)
+        if self.pre_mapping_actions is not None:
+            data["pre_mapping_actions"] = np.asarray(self.pre_mapping_actions).tolist()
+        (run_dir / STAGES_FILE).write_text(json.dumps(data))
+
+    @staticmethod
+    def from_json(data: dict[str, Any]) -> HybridStages:
+        """The record of :meth:`save` (an older record's missing fields are None)."""
+        known = {f.name for f in dataclasses.fields(HybridStages)}
+        stages = HybridStages(**{k: v for k, v in data.items() if k in known})
+        if stages.pre_mapping_actions is not None:
+            stages.pre_mapping_actions = np.asarray(stages.pre_mapping_actions)
+        return stages
 
 
-def stages_of_mapped_checkpoint(path: str) -> dict[str, Any] | None:
+def stages_of_mapped_checkpoint(path: str) -> HybridStages | None:
     """The mapping's record of the run that saved ``path``, when that model is already on the chip
     (a checkpoint of the fine-tuning stage); None for any other model, or no ``path``."""
     if not path:
@@ -74,10 +107,9 @@ def stages_of_mapped_checkpoint(path: str) -> dict[str, Any] | None:
         )
     try:
         data = json.loads(record.read_text())
-    except (OSError, ValueError) as err:
+        return HybridStages.from_json(data)
+    except (OSError, ValueError, TypeError, AttributeError) as err:
         raise ConfigError(f"cannot read {record}: {err}") from err
-    data["pre_mapping_actions"] = np.asarray(data["pre_mapping_actions"])
-    return data
 
 
 def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
@@ -148,10 +180,9 @@ def simulated_tiles(hw: dict[str, Any], shape: tuple[int, int]) -> TiledChip:
 
 
 class HybridPipelineCallback(MZIMappingCallback):
-    """Maps and installs the chip at ``at_step`` and keeps what the summary reports of the stages:
-    ``stages['before_mapping']`` and ``['after_mapping']`` (deterministic episode rewards),
-    ``['pre_mapping_actions']`` on ``states``, ``['mapped_at_step']``.  Saves the pretrained model to
-    ``pretrained_path`` first, so a failed mapping loses nothing."""
+    """Maps and installs the chip at ``at_step`` and keeps what the summary reports of the stages in
+    ``stages`` (:class:`HybridStages`).  Saves the pretrained model to ``pretrained_path`` first, so a
+    failed mapping loses nothing."""
 
     def __init__(
         self,
@@ -171,16 +202,16 @@ class HybridPipelineCallback(MZIMappingCallback):
         self.margin = float(hw.get("margin", 0.0))  # applies in static mode only (check_entry)
         self.env_id, self.states, self.pretrained_path = env_id, states, pretrained_path
         self.episodes, self.seed = max(episodes, 1), seed
-        self.stages: dict[str, Any] = {}
+        self.stages = HybridStages()
         self.stagger = int(hw.get("layer_stagger", 0))  # steps between the mappings of the layers
         self.pending: list[int] = []  # the other layers still to map, in order
 
     def _on_step(self) -> bool:
         super()._on_step()
-        done = len(self.stages.get("other_layers", {}))
+        done = len(self.stages.other_layers)
         if self.pending and self.num_timesteps - self.fired_at >= self.stagger * (done + 1):
             self._map_next(self.photonic)
-            save_stages(self.stages, self.pretrained_path.parent)
+            self.stages.save(self.pretrained_path.parent)
             self.logger.dump(self.num_timesteps)
         return True
 
@@ -189,8 +220,8 @@ class HybridPipelineCallback(MZIMappingCallback):
 
         model = self.photonic
         model.save(self.pretrained_path)
-        self.stages["before_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
-        self.stages["pre_mapping_actions"] = model.predict(self.states, deterministic=True)[0]
+        self.stages.before_mapping = episode_rewards(model, self.env_id, self.episodes, self.seed)
+        self.stages.pre_mapping_actions = model.predict(self.states, deterministic=True)[0]
         model.train_with_read_noise, model.threshold_margin = self.read_noise, self.margin
         self.result = model.map_to_chip(
             self.backend, install=self.mode, probe_states=self.probe_states, **self.calibration_kwargs
@@ -198,17 +229,17 @@ class HybridPipelineCallback(MZIMappingCallback):
         if self.verbose:
             r = self.result
             print(f"mapped the MZI layer: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
-        self.pending, self.stages["other_layers"] = other_layers(model, self.hw), {}
+        self.pending = other_layers(model, self.hw)
         while self.pending and not self.stagger:
             self._map_next(model)
-        self.stages["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
-        self.stages["mapped_at_step"] = model.num_timesteps
-        save_stages(self.stages, self.pretrained_path.parent)
+        self.stages.after_mapping = episode_rewards(model, self.env_id, self.episodes, self.seed)
+        self.stages.mapped_at_step = model.num_timesteps
+        self.stages.save(self.pretrained_path.parent)
         self.logger.dump(model.num_timesteps)  # the calibration's figures, at the step of the mapping
 
     def _map_next(self, model: PhotonicSNNTD3) -> None:
         """The next layer ``hardware.layers`` adds, mapped onto its own simulated chips and installed; its
-        cosine, measurements and step go to ``stages['other_layers']`` (with ``layer_stagger``, also
+        cosine, measurements and step go to ``stages.other_layers`` (with ``layer_stagger``, also
         the reward right after)."""
         from sb3_photonic_snn.evaluation import episode_rewards
 
@@ -224,7 +255,7 @@ class HybridPipelineCallback(MZIMappingCallback):
         record = {"cosine": r.cosine, "measurements": r.n_measurements, "mapped_at_step": model.num_timesteps}
         if self.stagger:
             record["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
-        self.stages["other_layers"][name] = record
+        self.stages.other_layers[name] = record
         if self.verbose:
             print(f"mapped {name} on {chip!r}: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
 

@@ -50,18 +50,18 @@ def summarize(manager, model) -> dict:
         with model.software_path() if spiking else contextlib.nullcontext():
             summary["software_reward"] = episode_rewards(model, manager.summary_env(model), n, seed)
     else:
-        summary["mapped_at_step"] = stages["mapped_at_step"]
-        summary["other_chip_layers"] = stages.get("other_layers", {})  # hardware.layers beyond the MZI's
+        summary["mapped_at_step"] = stages.mapped_at_step
+        summary["other_chip_layers"] = stages.other_layers  # hardware.layers beyond the MZI's
         summary["chip_mac_fraction"] = model.hardware.chip_fraction()
         summary["probe_seed"] = manager.probe_seed  # probe_states(env, seed, 200): the metrics' states
         summary["hardware_vs_twin"] = hardware_vs_twin(model, manager.states)  # the paper's metric
         twin = model.predict(manager.states, deterministic=True)[0]
         summary["change_from_mapping_and_finetuning"] = deviation_stats(
-            twin, stages["pre_mapping_actions"], model.action_space
+            twin, stages.pre_mapping_actions, model.action_space
         )
         summary["rewards"] = {
-            "software_before_mapping": stages["before_mapping"],
-            "chip_right_after_mapping": stages["after_mapping"],
+            "software_before_mapping": stages.before_mapping,
+            "chip_right_after_mapping": stages.after_mapping,
             "chip_after_finetuning_twin": episode_rewards(model, args.env, n, seed),
             "chip_after_finetuning_live": _live_rewards(model, args.env, n, seed),
         }
