@@ -100,10 +100,10 @@ HalfCheetah-v4: *best
       init: model
       offsets: characterize
       iterations: 500
-# tiles64_all (issues 28, 29): the same agent with its whole actor on tiles of typical 16x16 paper chips:
-# L2 (64x64: 16 tiles) at 800k, L1 (64x17: 8 tiles) 75k steps later, the output layer (6x64: 4 tiles)
-# 75k after that, each frozen once mapped while the layers after it adapt (hardware.layers: all; chip
-# seeds from chip_seed + 1000 (layer + 1)).
+# tiles64_all (issues 28, 29): the same agent with its whole actor on tiles of typical 16x16 paper chips,
+# mapped from input to output: L1 (64x17: 8 tiles) at 800k, L2 (64x64: 16 tiles) 75k steps later, the
+# output layer (6x64: 4 tiles) 75k after that, each frozen once mapped while the layers after it adapt
+# (hardware.layers: all; chip seeds from chip_seed + 1000 (layer + 1) for L1 and the output layer).
 "HalfCheetah-v4:tiles64_all":
   <<: *tiles64
   hardware:

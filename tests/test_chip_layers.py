@@ -8,7 +8,7 @@ from torch import nn
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli.config import ConfigError
-from sb3_photonic_snn.cli.hybrid import LAYER_SEED_STEP, make_layer_chip, other_layers
+from sb3_photonic_snn.cli.hybrid import LAYER_SEED_STEP, make_layer_chip, mapping_order, other_layers
 from sb3_photonic_snn.evaluation import hardware_vs_twin
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics import SimulatedChip, TiledChip
@@ -124,9 +124,11 @@ def test_a_phase_layer_is_for_the_mzi_slot_only():
 
 def test_the_hybrid_pipeline_picks_its_layers_and_their_chips():
     m = model()
-    assert other_layers(m, {}) == [] and other_layers(m, {"layers": "mzi"}) == []
+    assert mapping_order(m, {}) == [None] and mapping_order(m, {"layers": "mzi"}) == [None]
+    assert mapping_order(m, {"layers": "all"}) == [0, None, 2]  # input to output, None: the MZI layer
+    assert mapping_order(m, {"layers": [-1, 1]}) == [2, None]  # the list's own order
+    assert mapping_order(m, {"layers": [2, 0]}) == [None, 2, 0]  # the MZI layer first when left out
     assert other_layers(m, {"layers": "all"}) == [0, 2]
-    assert other_layers(m, {"layers": [-1, 1]}) == [2]  # the MZI layer is mapped anyway
     with pytest.raises(ConfigError, match=r"hardware\.layers"):
         other_layers(m, {"layers": [3]})
     one = make_layer_chip(m, {"preset": "typical", "chip_seed": 5}, 0)  # one chip as large as the layer

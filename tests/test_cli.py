@@ -245,8 +245,10 @@ def test_the_whole_actor_on_chips_from_the_command_line(tmp_path):
     run_dir = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
     summary = json.loads((run_dir / "summary.json").read_text())
     assert sorted(summary["other_chip_layers"]) == ["L1", "L3"] and summary["chip_mac_fraction"] == 1.0
-    at = summary["mapped_at_step"]  # L2 at the split (400), then L1 and L3 50 steps apart
-    assert [summary["other_chip_layers"][k]["mapped_at_step"] for k in ("L1", "L3")] == [at + 50, at + 100]
+    at = summary["mapped_at_step"]  # L1 at the split (400), then L2 and L3 50 steps apart
+    assert [summary["other_chip_layers"][k]["mapped_at_step"] for k in ("L1", "L3")] == [at, at + 100]
+    stages = json.loads((run_dir / "hybrid_stages.json").read_text())
+    assert stages["mzi_mapped_at_step"] == at + 50 and "after_mapping" in stages["other_layers"]["L3"]
     model = PhotonicSNNTD3.load(run_dir / "Pendulum-v1.zip")
     cosines = {s.name: s.calibration.cosine for s in model.hardware.mapped()}
     assert cosines == {

@@ -59,6 +59,10 @@ def _error(capsys, main, argv: list[str]) -> str:
         ("hardware:dict(tile_size=4, reprogram=True, mode='live')", "runs in static mode only"),
         ("hardware:dict(tile_size=4, backend='a:b')", "does not go with hardware.backend"),
         ("hardware.backend:nocolon", "hardware.backend must be a driver's import path 'module:factory'"),
+        ("hardware.layers:L1", "hardware.layers must be 'mzi' (the MZI layer only), 'all', or a list"),
+        ("hardware:dict(layers='all', backend='a:b')", "hardware.layers puts more layers on simulated chips"),
+        ("hardware.layers:[7]", "hardware.layers: layer 7 is not a layer of this actor"),
+        ("hardware:dict(layers='all', layer_stagger=600, finetune_steps=1000)", "past the 1000 steps"),
     ],
 )
 def test_bad_settings_fail_before_any_run_folder(capsys, tmp_path, override, message):

@@ -8,7 +8,13 @@ from collections.abc import Callable
 from typing import Any
 
 from sb3_photonic_snn.calibration import check_calibration_kwargs
-from sb3_photonic_snn.cli.config import IMPORT_PATH, SCHEDULE, ConfigError, resolve_hardware
+from sb3_photonic_snn.cli.config import (
+    IMPORT_PATH,
+    SCHEDULE,
+    ConfigError,
+    parse_dict_string,
+    resolve_hardware,
+)
 from sb3_photonic_snn.mzi_layers import HARDWARE_MODES
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES
 
@@ -116,11 +122,37 @@ def check_entry(entry: dict[str, Any], where: str) -> None:
             "hardware.tile_size puts L2 on tiles, which hardware-aware training (one chip's phases) cannot "
             f"train: set hardware.hardware_aware: false (in {where})"
         )
+    _check_layers(entry, hardware, where)
     calibration = hardware["calibration"]
     try:
         check_calibration_kwargs(calibration, phase_start=bool(hardware.get("hardware_aware")))
     except (ValueError, TypeError) as err:
         raise ConfigError(f"hardware.calibration in {where}: {err}") from err
+
+
+def _check_layers(entry: dict[str, Any], hardware: dict[str, Any], where: str) -> None:
+    """``hardware.layers`` indexes layers of the actor the entry builds (its ``net_arch``; the spiking
+    policy's default when it names none), and ``layer_stagger`` maps the last of them within the
+    fine-tuning steps."""
+    layers = hardware.get("layers", "mzi")
+    kwargs = parse_dict_string("policy_kwargs", entry.get("policy_kwargs") or {}) or {}
+    arch = kwargs.get("net_arch") or [16, 16]
+    n = len(arch["pi"] if isinstance(arch, dict) else arch) + 1
+    for layer in layers if isinstance(layers, list) else []:
+        if not -n <= layer < n:
+            raise ConfigError(
+                f"hardware.layers: layer {layer} is not a layer of this actor: choose 0 (L1) .. {n - 1} "
+                f"(the output layer), or -1 (in {where})"
+            )
+    chosen = range(n) if layers == "all" else [] if layers == "mzi" else layers
+    mzi = kwargs.get("mzi_layer", "auto")
+    later = len({int(i) % n for i in chosen} | {1 if mzi == "auto" else mzi}) - 1  # after the first
+    staggered = int(hardware.get("layer_stagger", 0)) * later
+    if staggered and "finetune_steps" in hardware and staggered >= int(hardware["finetune_steps"]):
+        raise ConfigError(
+            f"hardware.layer_stagger maps the last layer {staggered} steps after the MZI layer, past the "
+            f"{hardware['finetune_steps']} steps of fine-tuning: lower it or fine-tune longer (in {where})"
+        )
 
 
 def _check_all(block: dict[str, Any], checks: dict, prefix: str, where: str) -> None:

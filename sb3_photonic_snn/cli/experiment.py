@@ -48,7 +48,6 @@ from sb3_photonic_snn.cli.hybrid import (
     HybridPipelineCallback,
     HybridStages,
     make_chip,
-    other_layers,
     probe_states,
     split_steps,
     stages_of_mapped_checkpoint,
@@ -229,12 +228,6 @@ class PhotonicExperimentManager(ExperimentManager):
             self.resumed_stages.save(Path(self.save_path))  # a later -i on this run finds it
             return
         print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")
-        staggered = int(self.hardware.get("layer_stagger", 0)) * len(other_layers(model, self.hardware))
-        if staggered >= max(finetune, 1) and staggered:
-            raise ConfigError(
-                f"hardware.layer_stagger maps the last layer {staggered} steps after the MZI layer, past "
-                f"the {finetune} steps of fine-tuning: lower it or fine-tune longer"
-            )
         self.hybrid_callback = HybridPipelineCallback(
             make_chip(model, self.hardware),
             self.hardware,

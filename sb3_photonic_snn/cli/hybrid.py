@@ -62,6 +62,8 @@ class HybridStages:
     :param probe_seed: the seed of the probe states (``probe_states(env, seed, 200)``).
     :param other_layers: the layers ``hardware.layers`` added, by name: cosine, measurements, step (and
         the reward right after, with ``layer_stagger``).
+    :param mzi_mapped_at_step: the step of the MZI layer's mapping (later than ``mapped_at_step`` when
+        ``hardware.layers`` maps L1 first).
     """
 
     before_mapping: dict[str, Any] | None = None
@@ -70,6 +72,7 @@ class HybridStages:
     mapped_at_step: int | None = None
     probe_seed: int | None = None
     other_layers: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
+    mzi_mapped_at_step: int | None = None
 
     def save(self, run_dir: Path) -> None:
         """As JSON in ``run_dir`` (the actions as lists)."""
@@ -143,20 +146,29 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
 LAYER_SEED_STEP = 1000  # layer i other than the MZI layer: chip seeds from chip_seed + 1000 (i + 1)
 
 
-def other_layers(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int]:
-    """The layers besides the MZI layer that ``hardware.layers`` puts on chips (indices, 0 = L1)."""
+def mapping_order(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int | None]:
+    """The layers the hybrid pipeline maps, in order (None: the MZI layer, always mapped): ``mzi``, the
+    MZI layer alone; ``all``, every layer from L1 to the output layer, so that each mapping's error is
+    met by the layers after it while they still learn; a list, in its own order (the MZI layer first
+    when the list leaves it out)."""
     actor = model.spiking_policy.actor
     chosen = hw.get("layers", "mzi")
-    if chosen == "mzi":
-        return []
-    wanted = range(actor.n_layers) if chosen == "all" else chosen
-    found = set()
+    wanted = [] if chosen == "mzi" else range(actor.n_layers) if chosen == "all" else chosen
+    order: list[int | None] = []
     for i in wanted:
         try:
-            found.add(model.hardware.slot(int(i)).index)
+            index = model.hardware.slot(int(i)).index
         except ValueError as err:
             raise ConfigError(f"hardware.layers: {err}") from err
-    return sorted(found - {actor.mzi_index})
+        slot = None if index == actor.mzi_index else index
+        if slot not in order:
+            order.append(slot)
+    return order if None in order else [None, *order]
+
+
+def other_layers(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int]:
+    """The layers besides the MZI layer that ``hardware.layers`` puts on chips, in mapping order."""
+    return [i for i in mapping_order(model, hw) if i is not None]
 
 
 def make_layer_chip(model: PhotonicSNNTD3, hw: dict[str, Any], layer: int) -> TiledChip:
@@ -204,12 +216,12 @@ class HybridPipelineCallback(MZIMappingCallback):
         self.episodes, self.seed = max(episodes, 1), seed
         self.stages = HybridStages()
         self.stagger = int(hw.get("layer_stagger", 0))  # steps between the mappings of the layers
-        self.pending: list[int] = []  # the other layers still to map, in order
+        self.pending: list[int | None] = []  # the layers still to map, in order (None: the MZI layer)
+        self.n_mapped = 0
 
     def _on_step(self) -> bool:
         super()._on_step()
-        done = len(self.stages.other_layers)
-        if self.pending and self.num_timesteps - self.fired_at >= self.stagger * (done + 1):
+        if self.pending and self.num_timesteps - self.fired_at >= self.stagger * self.n_mapped:
             self._map_next(self.photonic)
             self.stages.save(self.pretrained_path.parent)
             self.logger.dump(self.num_timesteps)
@@ -223,13 +235,8 @@ class HybridPipelineCallback(MZIMappingCallback):
         self.stages.before_mapping = episode_rewards(model, self.env_id, self.episodes, self.seed)
         self.stages.pre_mapping_actions = model.predict(self.states, deterministic=True)[0]
         model.train_with_read_noise, model.threshold_margin = self.read_noise, self.margin
-        self.result = model.map_to_chip(
-            self.backend, install=self.mode, probe_states=self.probe_states, **self.calibration_kwargs
-        )
-        if self.verbose:
-            r = self.result
-            print(f"mapped the MZI layer: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
-        self.pending = other_layers(model, self.hw)
+        self.pending = mapping_order(model, self.hw)
+        self._map_next(model)  # the first layer at the split step; with layer_stagger the rest later
         while self.pending and not self.stagger:
             self._map_next(model)
         self.stages.after_mapping = episode_rewards(model, self.env_id, self.episodes, self.seed)
@@ -238,24 +245,35 @@ class HybridPipelineCallback(MZIMappingCallback):
         self.logger.dump(model.num_timesteps)  # the calibration's figures, at the step of the mapping
 
     def _map_next(self, model: PhotonicSNNTD3) -> None:
-        """The next layer ``hardware.layers`` adds, mapped onto its own simulated chips and installed; its
-        cosine, measurements and step go to ``stages.other_layers`` (with ``layer_stagger``, also
-        the reward right after)."""
+        """The next layer in :func:`mapping_order`, mapped and installed: the MZI layer onto the
+        pipeline's chip with its calibration settings (a phase layer starts from its phases), any other
+        onto simulated chips of its own.  A layer other than the MZI layer, and the MZI layer when it is
+        not first, gets a record in ``stages.other_layers`` / ``stages.mzi_mapped_at_step``; with
+        ``layer_stagger`` each later mapping also records the reward right after it."""
         from sb3_photonic_snn.evaluation import episode_rewards
 
-        settings = dict(self.calibration_kwargs)
-        if settings.get("offsets") == "characterize":  # no trained phases there: the characterized model
-            settings.setdefault("init", "model")
-        layer = self.pending.pop(0)
-        chip = make_layer_chip(model, self.hw, layer)
+        layer, self.n_mapped = self.pending.pop(0), self.n_mapped + 1
+        settings, chip = dict(self.calibration_kwargs), self.backend
+        if layer is not None:
+            if settings.get("offsets") == "characterize":  # no trained phases: the characterized model
+                settings.setdefault("init", "model")
+            chip = make_layer_chip(model, self.hw, layer)
         r = model.map_to_chip(
             chip, install=self.mode, layer=layer, probe_states=self.probe_states, **settings
         )
         name = model.hardware.slot(layer).name
-        record = {"cosine": r.cosine, "measurements": r.n_measurements, "mapped_at_step": model.num_timesteps}
-        if self.stagger:
-            record["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
-        self.stages.other_layers[name] = record
+        if layer is None:
+            self.result = r
+            self.stages.mzi_mapped_at_step = model.num_timesteps
+        else:
+            record = {
+                "cosine": r.cosine,
+                "measurements": r.n_measurements,
+                "mapped_at_step": model.num_timesteps,
+            }
+            if self.stagger and self.n_mapped > 1:
+                record["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
+            self.stages.other_layers[name] = record
         if self.verbose:
             print(f"mapped {name} on {chip!r}: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
 

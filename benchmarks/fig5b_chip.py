@@ -1,0 +1,94 @@
+"""Fig. 5(b) with L2 on the chip: the table of the two placement sweeps, from their run folders.
+
+    python benchmarks/fig5b_chip.py [--runs /work/runs/fig5b] [--out docs/benchmarks/fig5b_chip]
+
+Reads every finished hybrid run under ``--runs`` (the sweeps ``sweeps/fig5b_chip_one.yml`` and
+``sweeps/fig5b_chip_tiles.yml`` write them there with ``-f``): its ``config.yml`` (hidden size, tile
+size), ``args.yml`` (seed) and ``summary.json`` (the stages' rewards, the paper's metric, the mapping's
+cosine) and ``calibration/result.json`` (the ceiling).  One row per size and placement, mean +- std over
+the seeds found: the software reward right before mapping, the chip's after fine-tuning (live, and its
+static twin), hw vs twin (% of the action range), the mapping's cosine and its fraction of the ceiling,
+and the chip reward over the software one.  Writes ``results.md`` and ``results.json`` to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+
+def one_run(run: Path) -> dict | None:
+    summary_file = run / "summary.json"
+    if not summary_file.is_file():
+        return None
+    summary = json.loads(summary_file.read_text())
+    if summary.get("status") != "complete" or "rewards" not in summary:
+        return None
+    env_dir = next(p for p in run.iterdir() if (p / "config.yml").is_file())
+    config = yaml.safe_load((env_dir / "config.yml").read_text())
+    args = yaml.safe_load((env_dir / "args.yml").read_text())
+    cal = json.loads((run / "calibration" / "result.json").read_text())
+    r = summary["rewards"]
+    hidden = config["policy_kwargs"]["net_arch"]["pi"][0]
+    tile = config["hardware"].get("tile_size")
+    return {
+        "hidden": hidden,
+        "placement": "one chip" if not tile or tile == hidden else f"{(hidden // tile) ** 2} tiles of {tile}",
+        "seed": args["seed"],
+        "software_before_mapping": r["software_before_mapping"]["mean"],
+        "chip_live": r["chip_after_finetuning_live"]["mean"],
+        "chip_twin": r["chip_after_finetuning_twin"]["mean"],
+        "hw_vs_twin_pct": summary["hardware_vs_twin"]["mean_pct"],
+        "cosine": summary["calibration_cosine"],
+        "ceiling": cal.get("ceiling"),
+        "wall_s": summary["wall_s"],
+        "run": str(run),
+    }
+
+
+def _pm(values: list[float], digits: int = 0) -> str:
+    return f"{np.mean(values):.{digits}f} +- {np.std(values):.{digits}f}"
+
+
+def table(rows: list[dict]) -> list[str]:
+    lines = [
+        "| hidden | placement | seeds | software before mapping | chip (live) after fine-tuning | its twin "
+        "| chip / software | hw vs twin (%) | cosine | of the ceiling |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    keys = sorted({(r["hidden"], r["placement"]) for r in rows}, key=lambda k: (k[0], k[1] != "one chip"))
+    for hidden, placement in keys:
+        group = [r for r in rows if (r["hidden"], r["placement"]) == (hidden, placement)]
+        ratio = [r["chip_live"] / r["software_before_mapping"] for r in group]
+        fraction = [r["cosine"] / r["ceiling"] for r in group if r["ceiling"]]
+        software, live = [r["software_before_mapping"] for r in group], [r["chip_live"] for r in group]
+        lines.append(
+            f"| {hidden} | {placement} | {sorted(r['seed'] for r in group)} | {_pm(software)} | {_pm(live)} "
+            f"| {_pm([r['chip_twin'] for r in group])} | {_pm(ratio, 3)} "
+            f"| {_pm([r['hw_vs_twin_pct'] for r in group], 2)} | {_pm([r['cosine'] for r in group], 4)} "
+            f"| {_pm(fraction, 4) if fraction else '-'} |"
+        )
+    return lines
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--runs", default="/work/runs/fig5b")
+    p.add_argument("--out", default="docs/benchmarks/fig5b_chip")
+    args = p.parse_args()
+    runs = sorted(Path(args.runs).glob("photonic_snn_td3/HalfCheetah-v4_*"))
+    rows = [row for run in runs if (row := one_run(run)) is not None]
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps({"rows": rows}, indent=1))
+    text = [f"# Fig. 5(b) with L2 on the chip: {len(rows)} finished runs", "", *table(rows), ""]
+    (out / "results.md").write_text("\n".join(text))
+    print("\n".join(text))
+
+
+if __name__ == "__main__":
+    main()
