@@ -10,6 +10,8 @@ import importlib
 from typing import Any
 
 _PUBLIC = {
+    "ChipSlot": "sb3_photonic_snn.chip_slots",
+    "ChipSlots": "sb3_photonic_snn.chip_slots",
     "LIF": "sb3_photonic_snn.snn",
     "LIFConfig": "sb3_photonic_snn.snn",
     "PhotonicSNNTD3": "sb3_photonic_snn.td3",
@@ -17,6 +19,7 @@ _PUBLIC = {
     "SpaceError": "sb3_photonic_snn.policies",
     "SpikingMlpPolicy": "sb3_photonic_snn.policies",
     "SpikingMultiInputPolicy": "sb3_photonic_snn.policies",
+    "SpikingSettings": "sb3_photonic_snn.policies",
     "SpikingTD3Policy": "sb3_photonic_snn.policies",
 }
 __all__ = sorted(_PUBLIC)
