@@ -134,6 +134,9 @@ def test_the_hybrid_pipeline_picks_its_layers_and_their_chips():
     one = make_layer_chip(m, {"preset": "typical", "chip_seed": 5}, 0)  # one chip as large as the layer
     assert (one.shape, one.grid, one.tile_n) == ((8, 3), (1, 1), 8)
     assert one.chips[0].describe()["seed"] == 5 + LAYER_SEED_STEP
+    assert one.chips[0].describe()["topology"] == "paper"
+    svd = make_layer_chip(m, {"topology": "paper", "layers_topology": "svd"}, 0)
+    assert svd.chips[0].describe()["topology"] == "svd"
     tiled = make_layer_chip(m, {"tile_size": 4, "chip_seed": 0}, 2)
     assert (tiled.shape, tiled.grid) == ((1, 8), (1, 2))
     assert [c.describe()["seed"] for c in tiled.chips] == [3 * LAYER_SEED_STEP, 3 * LAYER_SEED_STEP + 1]

@@ -249,6 +249,7 @@ def test_the_whole_actor_on_chips_from_the_command_line(tmp_path):
     assert [summary["other_chip_layers"][k]["mapped_at_step"] for k in ("L1", "L3")] == [at, at + 100]
     stages = json.loads((run_dir / "hybrid_stages.json").read_text())
     assert stages["mzi_mapped_at_step"] == at + 50 and "after_mapping" in stages["other_layers"]["L3"]
+    assert stages["mzi_after_mapping"]["episodes"]  # the reward right after each later mapping
     model = PhotonicSNNTD3.load(run_dir / "Pendulum-v1.zip")
     cosines = {s.name: s.calibration.cosine for s in model.hardware.mapped()}
     assert cosines == {

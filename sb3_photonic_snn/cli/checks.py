@@ -83,6 +83,7 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
         "'mzi' (the MZI layer only), 'all', or a list of layer indices (0 = L1, -1 = the output layer)",
     ),
     "layer_stagger": (_at_least(0), "a whole number >= 0 (steps between the layers' mappings)"),
+    "layers_topology": (lambda v: v in TOPOLOGIES, f"one of {TOPOLOGIES}"),
     "backend": (
         lambda v: isinstance(v, str) and IMPORT_PATH.fullmatch(v) is not None,  # what -params keeps a string
         "a driver's import path 'module:factory' or a chip server 'grpc://host:port'",

@@ -64,6 +64,8 @@ class HybridStages:
         the reward right after, with ``layer_stagger``).
     :param mzi_mapped_at_step: the step of the MZI layer's mapping (later than ``mapped_at_step`` when
         ``hardware.layers`` maps L1 first).
+    :param mzi_after_mapping: the episode rewards right after the MZI layer's mapping, when it came
+        later than the first.
     """
 
     before_mapping: dict[str, Any] | None = None
@@ -73,6 +75,7 @@ class HybridStages:
     probe_seed: int | None = None
     other_layers: dict[str, dict[str, Any]] = dataclasses.field(default_factory=dict)
     mzi_mapped_at_step: int | None = None
+    mzi_after_mapping: dict[str, Any] | None = None
 
     def save(self, run_dir: Path) -> None:
         """As JSON in ``run_dir`` (the actions as lists)."""
@@ -174,10 +177,12 @@ def other_layers(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int]:
 def make_layer_chip(model: PhotonicSNNTD3, hw: dict[str, Any], layer: int) -> TiledChip:
     """Simulated chips for layer ``layer`` (not the MZI layer): tiles of ``tile_size``, or one chip as
     large as the layer's larger side (a 1 x 1 grid, zero-padded), seeds from
-    ``chip_seed + LAYER_SEED_STEP * (layer + 1)``."""
+    ``chip_seed + LAYER_SEED_STEP * (layer + 1)``, of ``layers_topology`` (default: ``topology``)."""
     shape = model.spiking_policy.actor.layer_shape(layer)
     seed = int(hw.get("chip_seed", 0)) + LAYER_SEED_STEP * (layer + 1)
-    return simulated_tiles({**hw, "tile_size": hw.get("tile_size") or max(shape), "chip_seed": seed}, shape)
+    topology = hw.get("layers_topology", hw.get("topology", "paper"))
+    size = hw.get("tile_size") or max(shape)
+    return simulated_tiles({**hw, "tile_size": size, "chip_seed": seed, "topology": topology}, shape)
 
 
 def simulated_tiles(hw: dict[str, Any], shape: tuple[int, int]) -> TiledChip:
@@ -265,6 +270,8 @@ class HybridPipelineCallback(MZIMappingCallback):
         if layer is None:
             self.result = r
             self.stages.mzi_mapped_at_step = model.num_timesteps
+            if self.stagger and self.n_mapped > 1:
+                self.stages.mzi_after_mapping = episode_rewards(model, self.env_id, self.episodes, self.seed)
         else:
             record = {
                 "cosine": r.cosine,
