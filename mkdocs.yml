@@ -36,6 +36,7 @@ nav:
       - benchmarks/calibration.md
       - benchmarks/characterization_sizes.md
       - benchmarks/calibration_scale.md
+      - benchmarks/whole_actor.md
       - benchmarks/identify.md
       - benchmarks/remote.md
       - benchmarks/chip_speed.md

@@ -140,3 +140,19 @@ def test_the_hybrid_pipeline_picks_its_layers_and_their_chips():
     tiled = make_layer_chip(m, {"tile_size": 4, "chip_seed": 0}, 2)
     assert (tiled.shape, tiled.grid) == ((1, 8), (1, 2))
     assert [c.describe()["seed"] for c in tiled.chips] == [3 * LAYER_SEED_STEP, 3 * LAYER_SEED_STEP + 1]
+
+
+def test_a_live_output_layer_comes_back_live_on_its_rebuilt_chips(tmp_path):
+    m = model()
+    m.map_to_chip(tiles((1, 8), preset="typical"), install="live", layer=-1, **FAST)
+    m.save(tmp_path / "m.zip")
+    back = PhotonicSNNTD3.load(tmp_path / "m.zip")
+    slot = back.hardware.slot(-1)
+    assert isinstance(slot.module(), LiveMZILayer) and slot.mode == "live"
+    assert slot.module().backend is slot.backend and isinstance(slot.backend, TiledChip)
+    saved = m.hardware.slot(-1)
+    np.testing.assert_array_equal(slot.backend.get_voltages(), saved.calibration.voltages)
+    assert slot.backend.describe()["chips"] == saved.backend.describe()["chips"]  # the same chips rebuilt
+    before = slot.backend.chips[0].n_measurements
+    back.predict(states(4))
+    assert slot.backend.chips[0].n_measurements > before  # every forward reads the chips

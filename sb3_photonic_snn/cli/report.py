@@ -147,7 +147,19 @@ def _layers(r: dict[str, Any]) -> list[str]:
             f"| {layer['layer']} | {shape} | {chips} | {c['cosine']:.4f} | {ceiling} | "
             f"{c['n_measurements']} | {power} | {tops_w} |"
         )
-    return [*lines, "", "The MZI layer's chips are in the energy table below.", ""]
+    energies = [
+        r["energy_estimate"],
+        *(layer["energy_estimate"] for layer in others if "energy_estimate" in layer),
+    ]
+    power = sum(e["power_w"]["total_w"] for e in energies)
+    tops = sum(e["throughput_tops"] for e in energies)
+    return [
+        *lines,
+        "",
+        f"Every chip of the actor together (the MZI layer's in the energy table below): {power:.2f} W, "
+        f"{tops:.2f} TOPS at peak, {tops / power:.2f} TOPS/W (model estimates).",
+        "",
+    ]
 
 
 def _training(r: dict[str, Any]) -> list[str]:
