@@ -113,13 +113,16 @@ class ChipSlot:
     def inputs(self, observations: np.ndarray) -> np.ndarray:
         """The vectors the layer receives for these observations (all T steps stacked where it runs T
         times), captured from the actor's own forward."""
+        actor = self.actor
         captured: list[th.Tensor] = []
         hook = self.module().register_forward_pre_hook(lambda _m, args: captured.append(args[0].detach()))
         try:
             with th.no_grad():
-                self.actor(th.as_tensor(observations, dtype=th.float32, device=self.model.device))
+                actor(th.as_tensor(observations, dtype=th.float32, device=self.model.device))
         finally:
             hook.remove()
+        if not captured:  # a software output layer is folded into the actor's last op: its input is the rate
+            captured.append(actor._last_spikes[-1].sum(0) * (1 / actor.time_steps))
         return captured[0].double().cpu().numpy()
 
     def replay_inputs(self, n: int) -> np.ndarray:

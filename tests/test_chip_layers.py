@@ -156,3 +156,14 @@ def test_a_live_output_layer_comes_back_live_on_its_rebuilt_chips(tmp_path):
     before = slot.backend.chips[0].n_measurements
     back.predict(states(4))
     assert slot.backend.chips[0].n_measurements > before  # every forward reads the chips
+
+
+def test_each_slot_sees_the_inputs_its_layer_receives():
+    m = model()
+    actor, x = m.policy.actor, states(5)
+    np.testing.assert_array_equal(m.hardware.slot(0).inputs(x), x.astype(np.float64))  # L1: observations
+    with th.no_grad():
+        spikes = actor.neurons[0](actor.linears[0](th.as_tensor(x)), time_steps=4)
+        rate = actor.neurons[1](actor.linears[1](spikes.reshape(20, -1)).reshape(4, 5, -1)).mean(0)
+    np.testing.assert_array_equal(m.hardware.slot(1).inputs(x), spikes.reshape(20, -1).double().numpy())
+    np.testing.assert_allclose(m.hardware.slot(-1).inputs(x), rate.double().numpy(), atol=1e-7)  # the rate
