@@ -1,14 +1,13 @@
 """PhotonicSNNTD3: SB3's TD3 with a spiking-actor policy alias, the fast update, and the chip slots.
 
 The algorithm is SB3's; :class:`~sb3_photonic_snn.fast.FastPath` runs the same math with fewer ops.  The
-chip verbs (:meth:`map_to_chip`, :meth:`install_hardware` ...) delegate to ``model.hardware``
-(:mod:`sb3_photonic_snn.chip_slots`); saving and loading them without pickle is
+chip verbs (``map_to_chip``, ``install_hardware`` ...: :mod:`sb3_photonic_snn.chip_verbs`) delegate to
+``model.hardware`` (:mod:`sb3_photonic_snn.chip_slots`); saving and loading them without pickle is
 :mod:`sb3_photonic_snn.persistence`.
 """
 
 from __future__ import annotations
 
-import contextlib
 import pathlib
 from typing import Any, ClassVar
 
@@ -17,16 +16,14 @@ import torch as th
 from stable_baselines3 import TD3
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
-from torch import nn
 
 from sb3_photonic_snn import persistence
 from sb3_photonic_snn.calibration import CalibrationResult
 from sb3_photonic_snn.chip_slots import ChipSlots
+from sb3_photonic_snn.chip_verbs import ChipVerbs
 from sb3_photonic_snn.fast import FastPath, kernels
 from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH
-from sb3_photonic_snn.mzi_layers import PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
-from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy, uncompiled
 from sb3_photonic_snn.safe_zip import MODEL_FLAGS
 
@@ -38,7 +35,7 @@ def _spec_id(env: Any) -> str | None:
     return getattr(spec, "id", None)
 
 
-class PhotonicSNNTD3(TD3):
+class PhotonicSNNTD3(ChipVerbs, TD3):
     """TD3 whose actor may be a spiking network with layers computed on photonic chips.
 
     ``"SpikingMlpPolicy"`` selects :class:`SpikingTD3Policy`; ``"MlpPolicy"`` is SB3's ANN ``TD3Policy``,
@@ -133,73 +130,6 @@ class PhotonicSNNTD3(TD3):
             for i, rate in enumerate(self.policy.firing_rates()):
                 self.logger.record(f"snn/firing_rate_lif{i + 1}", rate)
         super().dump_logs()
-
-    # --- the chip: delegates to the slots of model.hardware (sb3_photonic_snn.chip_slots) ---------------
-
-    @property
-    def spiking_policy(self) -> SpikingTD3Policy:
-        policy = uncompiled(self.policy)
-        if not isinstance(policy, SpikingTD3Policy):
-            raise ValueError("hardware features need the spiking policy ('SpikingMlpPolicy')")
-        return policy
-
-    def map_to_chip(
-        self,
-        backend: PhotonicBackend,
-        install: str | None = None,
-        probe_states: int = 256,
-        min_cosine: float | None = None,
-        layer: int | None = None,
-        **settings: Any,
-    ) -> CalibrationResult:
-        """Calibrate ``backend`` to a layer of the actor and keep the result and the backend on its
-        slot (:meth:`ChipSlot.map <sb3_photonic_snn.chip_slots.ChipSlot.map>`); a failed calibration
-        raises :class:`~sb3_photonic_snn.calibration.CalibrationFailed` and changes nothing.
-
-        :param backend: the chip: any ``PhotonicBackend``, a ``TiledChip`` or a ``RemoteChip``.
-        :param install: ``'static'`` or ``'live'`` puts the chip in the slot after mapping; None: not.
-        :param probe_states: replay-buffer states whose layer inputs ``probe='data'`` sends.
-        :param min_cosine: refuse a result whose cosine is not above this (None: no floor).
-        :param layer: None (the MZI layer, L2 by default), or 0 (L1) up to the output layer (-1).
-        :param settings: :func:`~sb3_photonic_snn.calibration.calibrate`'s settings.
-        :return: the calibration result (for the MZI layer also kept as ``model.calibration``).
-        """
-        if layer is None and not self.spiking_policy.has_mzi_layer:
-            raise ValueError("the actor has no hidden-to-hidden layer: there is nothing to map")
-        slot = self.hardware.slot(layer)
-        return slot.map(backend, install, probe_states, min_cosine, **settings)
-
-    def mzi_layer_inputs(self, observations: np.ndarray) -> np.ndarray:
-        """The spike vectors the MZI layer receives for these observations (all T steps stacked)."""
-        return self.hardware.mzi.inputs(observations)
-
-    def install_hardware(self, module: nn.Module, layer: int | None = None) -> None:
-        """A hardware module (static, live or phase) in a layer's slot (None: the MZI layer's)."""
-        self.hardware.slot(layer).install(module)
-
-    def remove_hardware(self, layer: int | None = None) -> None:
-        """Back to the software layer (the calibration and backend are kept); None: the MZI layer."""
-        self.hardware.slot(layer).remove()
-
-    def software_path(self, keep_phase_layer: bool = True) -> contextlib.AbstractContextManager[None]:
-        """Every layer in software within the block (:meth:`ChipSlots.software_path`)."""
-        return self.hardware.software_path(keep_phase_layer)
-
-    def hardware_layer(self, mode: str, layer: int | None = None) -> nn.Module:
-        """A static or live module from a slot's calibration (None: the MZI layer's)."""
-        return self.hardware.slot(layer).build(mode)
-
-    def enable_hardware_aware(self, topology: Topology | str) -> PhaseMZILayer:
-        """Train the MZI layer in the topology's phase parametrization from now on (beyond the paper)."""
-        return self.hardware.mzi.enable_phases(topology)
-
-    def mzi_target_weight(self) -> np.ndarray:
-        """The matrix the MZI layer's chip should realize (:meth:`ChipSlot.target_weight`)."""
-        return self.hardware.mzi.target_weight()
-
-    def mzi_target_bias(self) -> np.ndarray:
-        """The bias that goes with :meth:`mzi_target_weight`."""
-        return self.hardware.mzi.target_bias()
 
     # --- persistence --------------------------------------------------------------------------------------
 
