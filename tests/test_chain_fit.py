@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from sb3_photonic_snn.calibration import characterize_offsets
+from sb3_photonic_snn.calibration import characterize_offsets, spgd_calibrate
 from sb3_photonic_snn.calibration.chain_fit import Term, angle_grid, chain_minimum, term_table
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.photonics.chip import ChipConfig
@@ -70,16 +70,32 @@ def test_chain_minimum_is_the_brute_force_minimum_over_the_grid():
 
 
 @pytest.mark.slow
-def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip():
+@pytest.mark.parametrize("turn_inputs", [None, 32])
+def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip(turn_inputs):
     # Offsets only (no other error): the table must be the chip's hidden one, column by column.  The
-    # random restarts this fit replaced got 30 of 33 columns wrong here (errors up to 2.7 rad).
+    # random restarts this fit replaced got 30 of 33 columns wrong here (errors up to 2.7 rad).  Each
+    # MZI's quarter turn is read with 16 of the 32 Hadamard inputs by default, or with all of them.
     chip = SimulatedChip("paper", 32, ChipConfig(phase_offsets=True), seed=3)
-    found = characterize_offsets(chip, seed=0, attempts=1)
+    found = characterize_offsets(chip, seed=0, attempts=1, turn_inputs=turn_inputs)
     mesh = chip.topology.n_mesh_controls
     error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
     assert np.abs(error[:mesh]).max() < 1e-4
     assert found.residual < 1e-8
-    assert found.n_measurements == (32 * 3 + 1 + 32 * 33 // 2) * 32
+    per_turn = 16 if turn_inputs is None else 32
+    assert found.n_measurements == (32 * 3 + 1) * 32 + (32 * 33 // 2) * per_turn
+
+
+def test_turn_inputs_are_refused_where_they_cannot_apply():
+    svd = SimulatedChip("svd", 20, ChipConfig(phase_offsets=True), seed=0)
+    with pytest.raises(ValueError, match="paper topology and the Hadamard probe"):
+        characterize_offsets(svd, turn_inputs=8)  # svd turns are read as whole matrices
+    paper = SimulatedChip("paper", 20, ChipConfig(phase_offsets=True), seed=0)
+    with pytest.raises(ValueError, match="paper topology and the Hadamard probe"):
+        characterize_offsets(paper, probe="basis", turn_inputs=8)
+    with pytest.raises(ValueError, match="turn_inputs must be"):
+        characterize_offsets(paper, turn_inputs=1)
+    with pytest.raises(ValueError, match="turn_inputs must be"):
+        spgd_calibrate(paper, np.eye(20), init="model", offsets="characterize", turn_inputs=1.5)
 
 
 @pytest.mark.parametrize("n", [7, 10])  # odd N: the two columns beside the attenuators have one parity

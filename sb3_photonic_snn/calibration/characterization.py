@@ -31,9 +31,11 @@ is a chain, minimized exactly over a grid by dynamic programming and refined by 
 
 A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
 (e.g. a whole column shifted by 2 pi), which change no matrix.  Cost: ``N x 3 + 1`` settings plus one
-per mesh MZI (svd: one more, the second base), each of N inputs: at N = 16, svd 4,656 measurements,
-paper 2,960 (about 2 s of fitting per attempt); paper at N = 32, 20,000.  The attempts shift the fits'
-grids.  No RL imports.
+per mesh MZI (svd: one more, the second base), each of N inputs, except that a paper chip read with
+Hadamard inputs (past 16) reads each MZI's turn with ``turn_inputs`` of them (16): a turn changes the
+mesh by a rank-2 term with two unknown angles in its column's fit.  At N = 16, svd 4,656 measurements,
+paper 2,960 (about 2 s of fitting per attempt); paper at N = 32, 11,552 (20,000 with every input).  The
+attempts shift the fits' grids.  No RL imports.
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
 RESTARTS = 12
 ATTENUATOR_STEP = 2 * math.pi / 3  # drive phase of the svd's second base: transmission 1 -> 1/2
+TURN_INPUTS = 16  # Hadamard inputs that read each quarter turn of a paper chip (measured at N = 32 and 64)
 ATTEMPTS = 3  # peelings of the same measurements, each on grids shifted by a third of a step
 
 
@@ -88,6 +91,7 @@ def characterize_offsets(
     progress: Callable[[str, int], object] | None = None,
     attempts: int = ATTEMPTS,
     probe: str = "auto",
+    turn_inputs: int | None = None,
 ) -> Characterization:
     """Measure a phase-offset table of a chip of either topology (see the module docstring).
 
@@ -105,6 +109,11 @@ def characterize_offsets(
     :param probe: the inputs of each reading: ``"basis"``, ``"hadamard"`` (+-1 inputs, N times less noise
         variance), or ``"auto"``: hadamard past 16 inputs.  (A ``"data"`` probe of a calibration reads
         the matrix here from the unit inputs.)
+    :param turn_inputs: paper topology with the Hadamard probe: how many of its input vectors read each
+        MZI's quarter turn (a random subset of its rows, the same for every turn); None: ``TURN_INPUTS``
+        (16); N or more: all.  A turn changes the mesh by a rank-2 term whose column fit has two unknown
+        angles, so a few inputs pin it, and the turns are most of the cost (one reading per MZI).  The
+        unit inputs and the svd topology (whose turns are read as whole matrices) read every input.
     """
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
@@ -117,6 +126,7 @@ def characterize_offsets(
     coords = Coordinates(backend, phase_law, 0.0)
     if not coords.periodic:
         raise ValueError("characterization needs every shifter to span 4 pi of phase")
+    turns = _turn_count(meter, topology, turn_inputs)
 
     def read(drive: np.ndarray) -> np.ndarray:
         return meter.matrix(coords.wrapped_voltages(drive))
@@ -127,6 +137,14 @@ def characterize_offsets(
     if progress is not None:
         progress("attenuators", meter.count)
     base = read(drive)
+    turn_probe, read_turn = None, read
+    if turns is not None:  # a random subset: rows of a Sylvester matrix taken in order repeat columns
+        turn_probe = meter.inputs[np.sort(rng.choice(meter.inputs.shape[0], turns, replace=False))]
+        turn_meter = Meter(backend, inputs=turn_probe)
+
+        def read_turn(drive: np.ndarray) -> np.ndarray:  # M X^T: the subset's readings (outputs, inputs)
+            return turn_meter.readout(coords.wrapped_voltages(drive)).T
+
     # svd: a second base with every other attenuator at half transmission.  With all of them equal, the
     # 2x2 blocks of the two columns beside them (same parity for odd N) show only the sum of the two
     # angles; unequal transmissions pin each (one more setting)
@@ -135,10 +153,11 @@ def characterize_offsets(
         split = drive.copy()
         split[topology.n_mesh_controls :] += split_shift(topology.n)
         split = read(split)
-    sweeps = _measure_sweeps(read, topology, drive, base)
+    sweeps = _measure_sweeps(read_turn, topology, drive, base)
+    meter.count += 0 if turn_probe is None else turn_meter.count
     if progress is not None:
         progress("sweeps", meter.count)
-    fitter = _Peeling(topology, rng)
+    fitter = _Peeling(topology, rng, turn_probe)
     found = []
     for attempt in range(attempts):  # the fits differ per attempt: rank tables by how well they explain M1
         fitter.attempt = attempt
@@ -159,6 +178,21 @@ def characterize_offsets(
         residual=found[0][0],
         candidates=[f[1] for f in found],
     )
+
+
+def _turn_count(meter: Meter, topology: Topology, turn_inputs: int | None) -> int | None:
+    """How many of the meter's Hadamard inputs read each quarter turn (paper topology; default
+    ``TURN_INPUTS``); None: the whole probe (the unit inputs, the svd topology, or ``turn_inputs`` >= N).
+    Checked before anything is measured."""
+    n = meter.inputs.shape[0]
+    if turn_inputs is not None and not (isinstance(turn_inputs, int) and turn_inputs >= 2):
+        raise ValueError(f"turn_inputs must be None or an int >= 2, got {turn_inputs!r}")
+    if topology.name != "paper" or meter.basis:
+        if turn_inputs is not None and turn_inputs < n:
+            raise ValueError("turn_inputs < N needs the paper topology and the Hadamard probe")
+        return None
+    k = TURN_INPUTS if turn_inputs is None else turn_inputs
+    return None if k >= n else k
 
 
 def split_shift(n: int) -> np.ndarray:
@@ -218,8 +252,11 @@ def _measure_sweeps(
 class _Peeling:
     """The fits of :func:`characterize_offsets`, on one topology's layout."""
 
-    def __init__(self, topology: Topology, rng: np.random.Generator) -> None:
+    def __init__(
+        self, topology: Topology, rng: np.random.Generator, turn_probe: np.ndarray | None = None
+    ) -> None:
         self.topo, self.rng = topology, rng
+        self.turn_probe = turn_probe  # (k, N): the paper sweeps were read as M X^T
         self.layout = topology.meshes[0]  # the svd topology's two meshes share one layout
         self.n, self.nm, self.modes = topology.n, self.layout.n_mzis, self.layout.modes
         self.cols = self.layout.column_slices
@@ -293,6 +330,8 @@ class _Peeling:
         (j0, p0), (j1, p1) = modes[top], modes[top + 1]
         left = (p0, p1) if rows is None else (rows @ p0, rows @ p1)
         right = (p0, p1) if rows is None else (p0[: self.n], p1[: self.n])
+        if rows is not None and self.turn_probe is not None:
+            right = (self.turn_probe @ right[0], self.turn_probe @ right[1])
         return Term((j0, j1), left, right, self.quarter.numpy() - np.eye(2), measured)
 
     def _grid(self) -> np.ndarray:
@@ -411,8 +450,9 @@ class _Peeling:
         for c in stages:
             modes = self._mode_rows(c, before.numpy())
             seen = rows.numpy()
+            unturned = seen[:, :n] if self.turn_probe is None else seen[:, :n] @ self.turn_probe.T
             terms = [
-                self._term(modes, int(self.layout.top[k]), seen, turned[k].numpy() - seen[:, :n])
+                self._term(modes, int(self.layout.top[k]), seen, turned[k].numpy() - unturned)
                 for k in range(*cols[c + 1])
             ]
             angles = self._chain_fit(terms, c)

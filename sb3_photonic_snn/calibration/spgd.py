@@ -61,6 +61,7 @@ def spgd_calibrate(
     plateau_tol: float = 1e-4,
     flag_below: float = 0.9,
     newton_reads: int | None = None,
+    turn_inputs: int | None = None,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
 
@@ -114,6 +115,8 @@ def spgd_calibrate(
     :param plateau_tol: the smallest window gain that is not a plateau.
     :param flag_below: the fraction of the ceiling (or the start) under which the result is flagged.
     :param newton_reads: readings averaged into each Newton step's reading (default by size and probe).
+    :param turn_inputs: with ``offsets='characterize'``: the inputs that read each MZI's quarter turn
+        (:func:`~sb3_photonic_snn.calibration.characterize_offsets`; default by topology and probe).
     """
     t_start = time.perf_counter()
     if isinstance(init, str) and init == "identify":
@@ -125,7 +128,7 @@ def spgd_calibrate(
     settings = CalibrationSettings(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
         sweeps, sweep_points, newton, optimizer, tol, seed, reads, plateau, plateau_tol, flag_below,
-        newton_reads,
+        newton_reads, turn_inputs,
     ).resolve(has_table=offsets is not None, size=np.shape(target)[-1] if np.ndim(target) else 1)  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
@@ -137,7 +140,9 @@ def spgd_calibrate(
         raise ValueError("newton steps need the chip's topology (pass topology=, or a backend that has one)")
     found = offsets if isinstance(offsets, Characterization) else None
     if isinstance(offsets, str):
-        found = characterize_offsets(backend, topology, phase_law, seed=seed, probe=settings.probe)
+        found = characterize_offsets(
+            backend, topology, phase_law, seed=seed, probe=settings.probe, turn_inputs=settings.turn_inputs
+        )
     coords = Coordinates(backend, phase_law, settings.delta)
     inputs = probe_set(settings.probe, backend.n_inputs, probe_inputs)
     meter = Meter(backend, target, inputs)
