@@ -85,12 +85,21 @@ def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip(turn_inp
     assert found.n_measurements == (32 * 3 + 1) * 32 + (32 * 33 // 2) * per_turn
 
 
+def test_svd_turns_read_through_a_subset_of_hadamard_inputs_give_every_mesh_offset():
+    # U mesh: M_k X^T = (P B_k P^T) M1 X^T, seen through M1 X^T; V mesh: M1^-1 M_k X^T, through X
+    n, per_turn = 10, 8
+    chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True), seed=2)
+    found = characterize_offsets(chip, seed=0, attempts=1, probe="hadamard", turn_inputs=per_turn)
+    mesh = chip.topology.n_mesh_controls
+    error = np.abs(np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi)
+    assert error[:mesh].max() < 1e-4
+    hadamard = 16  # 2^ceil(log2 10) inputs per whole reading: attenuators, the base and the second base
+    assert found.n_measurements == (n * 3 + 2) * hadamard + 2 * (n * (n - 1) // 2) * per_turn
+
+
 def test_turn_inputs_are_refused_where_they_cannot_apply():
-    svd = SimulatedChip("svd", 20, ChipConfig(phase_offsets=True), seed=0)
-    with pytest.raises(ValueError, match="paper topology and the Hadamard probe"):
-        characterize_offsets(svd, turn_inputs=8)  # svd turns are read as whole matrices
     paper = SimulatedChip("paper", 20, ChipConfig(phase_offsets=True), seed=0)
-    with pytest.raises(ValueError, match="paper topology and the Hadamard probe"):
+    with pytest.raises(ValueError, match="the Hadamard probe"):
         characterize_offsets(paper, probe="basis", turn_inputs=8)
     with pytest.raises(ValueError, match="turn_inputs must be"):
         characterize_offsets(paper, turn_inputs=1)

@@ -31,9 +31,10 @@ is a chain, minimized exactly over a grid by dynamic programming and refined by 
 
 A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
 (e.g. a whole column shifted by 2 pi), which change no matrix.  Cost: ``N x 3 + 1`` settings plus one
-per mesh MZI (svd: one more, the second base), each of N inputs, except that a paper chip read with
-Hadamard inputs (past 16) reads each MZI's turn with ``turn_inputs`` of them (16): a turn changes the
-mesh by a rank-2 term with two unknown angles in its column's fit.  At N = 16, svd 4,656 measurements,
+per mesh MZI (svd: one more, the second base), each of N inputs, except that a chip read with Hadamard
+inputs (past 16) reads each MZI's turn with ``turn_inputs`` of them (16): a turn changes the mesh by a
+rank-2 term with two unknown angles in its column's fit (on svd the U mesh's turns are then seen through
+``M1 X^T``, the V mesh's through X after ``M1^-1``).  At N = 16, svd 4,656 measurements,
 paper 2,960 (about 2 s of fitting per attempt); paper at N = 32, 11,552 (20,000 with every input).  The
 attempts shift the fits' grids.  No RL imports.
 """
@@ -63,7 +64,7 @@ from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
 RESTARTS = 12
 ATTENUATOR_STEP = 2 * math.pi / 3  # drive phase of the svd's second base: transmission 1 -> 1/2
-TURN_INPUTS = 16  # Hadamard inputs that read each quarter turn of a paper chip (measured at N = 32 and 64)
+TURN_INPUTS = 16  # Hadamard inputs that read each quarter turn (measured at N = 32 and 64)
 ATTEMPTS = 3  # peelings of the same measurements, each on grids shifted by a third of a step
 
 
@@ -109,11 +110,11 @@ def characterize_offsets(
     :param probe: the inputs of each reading: ``"basis"``, ``"hadamard"`` (+-1 inputs, N times less noise
         variance), or ``"auto"``: hadamard past 16 inputs.  (A ``"data"`` probe of a calibration reads
         the matrix here from the unit inputs.)
-    :param turn_inputs: paper topology with the Hadamard probe: how many of its input vectors read each
-        MZI's quarter turn (a random subset of its rows, the same for every turn); None: ``TURN_INPUTS``
-        (16); N or more: all.  A turn changes the mesh by a rank-2 term whose column fit has two unknown
-        angles, so a few inputs pin it, and the turns are most of the cost (one reading per MZI).  The
-        unit inputs and the svd topology (whose turns are read as whole matrices) read every input.
+    :param turn_inputs: with the Hadamard probe: how many of its input vectors read each MZI's quarter
+        turn (a random subset of its rows, the same for every turn); None: ``TURN_INPUTS`` (16); N or
+        more: all.  A turn changes the mesh by a rank-2 term whose column fit has two unknown angles, so
+        a few inputs pin it, and the turns are most of the cost (one reading per MZI).  The unit inputs
+        read every input.
     """
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
@@ -181,15 +182,14 @@ def characterize_offsets(
 
 
 def _turn_count(meter: Meter, topology: Topology, turn_inputs: int | None) -> int | None:
-    """How many of the meter's Hadamard inputs read each quarter turn (paper topology; default
-    ``TURN_INPUTS``); None: the whole probe (the unit inputs, the svd topology, or ``turn_inputs`` >= N).
-    Checked before anything is measured."""
+    """How many of the meter's Hadamard inputs read each quarter turn (default ``TURN_INPUTS``); None:
+    the whole probe (the unit inputs, or ``turn_inputs`` >= N).  Checked before anything is measured."""
     n = meter.inputs.shape[0]
     if turn_inputs is not None and not (isinstance(turn_inputs, int) and turn_inputs >= 2):
         raise ValueError(f"turn_inputs must be None or an int >= 2, got {turn_inputs!r}")
-    if topology.name != "paper" or meter.basis:
+    if meter.basis:
         if turn_inputs is not None and turn_inputs < n:
-            raise ValueError("turn_inputs < N needs the paper topology and the Hadamard probe")
+            raise ValueError("turn_inputs < N needs the Hadamard probe")
         return None
     k = TURN_INPUTS if turn_inputs is None else turn_inputs
     return None if k >= n else k
@@ -230,8 +230,9 @@ def _measure_attenuators(
 def _measure_sweeps(
     read: Callable[[np.ndarray], np.ndarray], topo: Topology, drive: np.ndarray, base: np.ndarray
 ) -> list[dict]:
-    """Per mesh, each MZI's quarter-turn response: svd ``[M_k M1^-1 (U), M1^-1 M_k (V)]``,
-    paper ``[M_k]``."""
+    """Per mesh, each MZI's quarter-turn response as ``read`` gives it (``M_k``, or ``M_k X^T`` read
+    through a subset X of the inputs): paper ``[M_k]``; svd ``[M_k M1^-1 (U), M1^-1 M_k (V)]``, or with a
+    subset ``[M_k X^T (U), M1^-1 M_k X^T (V)]`` (the U mesh's change is then seen through ``M1 X^T``)."""
     base_inv = np.linalg.pinv(base) if topo.name == "svd" else None
     order = (1, 0) if topo.name == "svd" else (0,)
     nm = topo.meshes[0].n_mzis
@@ -242,8 +243,10 @@ def _measure_sweeps(
             trial = drive.copy()
             trial[mesh * nm + k] += SWEEP
             m = read(trial)
-            if base_inv is not None:
-                m = m @ base_inv if mesh == 1 else base_inv @ m
+            if base_inv is not None and mesh == 0:
+                m = base_inv @ m
+            elif base_inv is not None and m.shape[1] == base.shape[1]:  # whole matrices: P B_k P^T
+                m = m @ base_inv
             found[k] = th.as_tensor(m)
         out.append(found)
     return out
@@ -256,7 +259,7 @@ class _Peeling:
         self, topology: Topology, rng: np.random.Generator, turn_probe: np.ndarray | None = None
     ) -> None:
         self.topo, self.rng = topology, rng
-        self.turn_probe = turn_probe  # (k, N): the paper sweeps were read as M X^T
+        self.turn_probe = turn_probe  # (k, N): the turns were read as M_k X^T
         self.layout = topology.meshes[0]  # the svd topology's two meshes share one layout
         self.n, self.nm, self.modes = topology.n, self.layout.n_mzis, self.layout.modes
         self.cols = self.layout.column_slices
@@ -323,15 +326,18 @@ class _Peeling:
             out[r] = (j, np.stack(pair, 1))
         return out
 
-    def _term(self, modes: dict, top: int, rows: np.ndarray | None, measured: np.ndarray) -> Term:
+    def _term(
+        self, modes: dict, top: int, rows: np.ndarray | None, measured: np.ndarray, through: np.ndarray | None
+    ) -> Term:
         """The chain term of the sweep of the MZI on modes ``(top, top + 1)``: seen through ``rows`` on
         the left and the first N modes on the right (inputs side), or through the modes themselves on
-        both sides (``rows`` None: the svd U mesh, peeled from its outputs)."""
+        both sides (``rows`` None: the svd U mesh, peeled from its outputs); ``through`` (k, N), when
+        the turn was read through a subset of the inputs: what the right side is seen through."""
         (j0, p0), (j1, p1) = modes[top], modes[top + 1]
         left = (p0, p1) if rows is None else (rows @ p0, rows @ p1)
         right = (p0, p1) if rows is None else (p0[: self.n], p1[: self.n])
-        if rows is not None and self.turn_probe is not None:
-            right = (self.turn_probe @ right[0], self.turn_probe @ right[1])
+        if through is not None:
+            right = (through @ right[0], through @ right[1])
         return Term((j0, j1), left, right, self.quarter.numpy() - np.eye(2), measured)
 
     def _grid(self) -> np.ndarray:
@@ -349,11 +355,13 @@ class _Peeling:
         size = [b - a for a, b in cols]
         phases = np.zeros(self.topo.n_controls)
         after = th.eye(self.n, dtype=th.float64)  # U columns found so far, from the output side
-        identity = np.eye(self.n)
+        x = self.turn_probe  # read through X: M_k X^T = (P B_k P^T) M1 X^T, so the change is seen via M1 X^T
+        through = None if x is None else x @ base.T
+        unturned = np.eye(self.n) if x is None else base @ x.T
         for c in range(n_cols - 1, 0, -1):
             modes = self._mode_rows(c, after.numpy().T, transposed=True)
             terms = [
-                self._term(modes, int(self.layout.top[k]), None, sweeps_u[k].numpy() - identity)
+                self._term(modes, int(self.layout.top[k]), None, sweeps_u[k].numpy() - unturned, through)
                 for k in range(*cols[c - 1])
             ]
             y = th.as_tensor(self._chain_fit(terms, c))
@@ -450,9 +458,10 @@ class _Peeling:
         for c in stages:
             modes = self._mode_rows(c, before.numpy())
             seen = rows.numpy()
-            unturned = seen[:, :n] if self.turn_probe is None else seen[:, :n] @ self.turn_probe.T
+            x = self.turn_probe
+            unturned = seen[:, :n] if x is None else seen[:, :n] @ x.T
             terms = [
-                self._term(modes, int(self.layout.top[k]), seen, turned[k].numpy() - unturned)
+                self._term(modes, int(self.layout.top[k]), seen, turned[k].numpy() - unturned, x)
                 for k in range(*cols[c + 1])
             ]
             angles = self._chain_fit(terms, c)
