@@ -32,9 +32,9 @@ is a chain, minimized exactly over a grid by dynamic programming and refined by 
 A half-turn sweep would be blind to an angle's sign.  The table is right up to the mesh's symmetries
 (e.g. a whole column shifted by 2 pi), which change no matrix.  Cost: ``N x 3 + 1`` settings plus one
 per mesh MZI (svd: one more, the second base), each of N inputs, except that a chip read with Hadamard
-inputs (past 16) reads each MZI's turn with ``turn_inputs`` of them (16): a turn changes the mesh by a
-rank-2 term with two unknown angles in its column's fit (on svd the U mesh's turns are then seen through
-``M1 X^T``, the V mesh's through X after ``M1^-1``).  At N = 16, svd 4,656 measurements,
+inputs (past 16) reads each MZI's turn with ``turn_inputs`` of them (``max(16, N/4)``): a turn changes
+the mesh by a rank-2 term with two unknown angles in its column's fit (on svd the U mesh's turns are then
+seen through ``M1 X^T``, the V mesh's through X after ``M1^-1``).  At N = 16, svd 4,656 measurements,
 paper 2,960 (about 2 s of fitting per attempt); paper at N = 32, 11,552 (20,000 with every input).  The
 attempts shift the fits' grids.  No RL imports.
 """
@@ -64,7 +64,7 @@ from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
 RESTARTS = 12
 ATTENUATOR_STEP = 2 * math.pi / 3  # drive phase of the svd's second base: transmission 1 -> 1/2
-TURN_INPUTS = 16  # Hadamard inputs that read each quarter turn (measured at N = 32 and 64)
+TURN_INPUTS = 16  # the fewest Hadamard inputs that read a quarter turn by default; N/4 past N = 64
 ATTEMPTS = 3  # peelings of the same measurements, each on grids shifted by a third of a step
 
 
@@ -111,10 +111,11 @@ def characterize_offsets(
         variance), or ``"auto"``: hadamard past 16 inputs.  (A ``"data"`` probe of a calibration reads
         the matrix here from the unit inputs.)
     :param turn_inputs: with the Hadamard probe: how many of its input vectors read each MZI's quarter
-        turn (a random subset of its rows, the same for every turn); None: ``TURN_INPUTS`` (16); N or
-        more: all.  A turn changes the mesh by a rank-2 term whose column fit has two unknown angles, so
-        a few inputs pin it, and the turns are most of the cost (one reading per MZI).  The unit inputs
-        read every input.
+        turn (a random subset of its rows, the same for every turn); None: ``max(16, N / 4)``
+        (measured on typical paper chips: 16 at N = 64 reach 0.997 of the ceiling as every input does;
+        at N = 128, 16 reach 0.960 and 32 0.981); N or more: all.  A turn changes the mesh by a rank-2
+        term whose column fit has two unknown angles, so a few inputs pin it, and the turns are most of
+        the cost (one reading per MZI).  The unit inputs read every input.
     """
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
@@ -182,8 +183,9 @@ def characterize_offsets(
 
 
 def _turn_count(meter: Meter, topology: Topology, turn_inputs: int | None) -> int | None:
-    """How many of the meter's Hadamard inputs read each quarter turn (default ``TURN_INPUTS``); None:
-    the whole probe (the unit inputs, or ``turn_inputs`` >= N).  Checked before anything is measured."""
+    """How many of the meter's Hadamard inputs read each quarter turn (default ``max(TURN_INPUTS, N/4)``);
+    None: the whole probe (the unit inputs, or ``turn_inputs`` >= N).  Checked before anything is
+    measured."""
     n = meter.inputs.shape[0]
     if turn_inputs is not None and not (isinstance(turn_inputs, int) and turn_inputs >= 2):
         raise ValueError(f"turn_inputs must be None or an int >= 2, got {turn_inputs!r}")
@@ -191,7 +193,7 @@ def _turn_count(meter: Meter, topology: Topology, turn_inputs: int | None) -> in
         if turn_inputs is not None and turn_inputs < n:
             raise ValueError("turn_inputs < N needs the Hadamard probe")
         return None
-    k = TURN_INPUTS if turn_inputs is None else turn_inputs
+    k = max(TURN_INPUTS, meter.backend.n_inputs // 4) if turn_inputs is None else turn_inputs
     return None if k >= n else k
 
 
