@@ -8,7 +8,9 @@ size), ``args.yml`` (seed) and ``summary.json`` (the stages' rewards, the paper'
 cosine) and ``calibration/result.json`` (the ceiling).  One row per size and placement, mean +- std over
 the seeds found: the software reward right before mapping, the chip's after fine-tuning (live, and its
 static twin), hw vs twin (% of the action range), the mapping's cosine and its fraction of the ceiling,
-and the chip reward over the software one.  Writes ``results.md`` and ``results.json`` to ``--out``.
+and the chip reward over the software one.  Writes ``results.md`` and ``results.json`` to ``--out``,
+keeping the rows of an earlier ``results.json`` whose run folders are gone (a trial is one per hidden
+size, placement and seed; a run found again replaces its row), so a lost runs folder loses no row.
 """
 
 from __future__ import annotations
@@ -50,6 +52,14 @@ def one_run(run: Path) -> dict | None:
     }
 
 
+def merged(previous: Path, found: list[dict]) -> list[dict]:
+    """The rows found now, plus those of ``previous`` for trials not found again."""
+    key = lambda r: (r["hidden"], r["placement"], r["seed"])  # noqa: E731
+    old = json.loads(previous.read_text())["rows"] if previous.is_file() else []
+    new = {key(r) for r in found}
+    return sorted([*(r for r in old if key(r) not in new), *found], key=key)
+
+
 def _pm(values: list[float], digits: int = 0) -> str:
     return f"{np.mean(values):.{digits}f} +- {np.std(values):.{digits}f}"
 
@@ -81,8 +91,8 @@ def main() -> None:
     p.add_argument("--out", default="docs/benchmarks/fig5b_chip")
     args = p.parse_args()
     runs = sorted(Path(args.runs).glob("photonic_snn_td3/HalfCheetah-v4_*"))
-    rows = [row for run in runs if (row := one_run(run)) is not None]
     out = Path(args.out)
+    rows = merged(out / "results.json", [row for run in runs if (row := one_run(run)) is not None])
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps({"rows": rows}, indent=1))
     text = [f"# Fig. 5(b) with L2 on the chip: {len(rows)} finished runs", "", *table(rows), ""]
