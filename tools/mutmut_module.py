@@ -1,0 +1,144 @@
+"""Mutation testing of one module with mutmut 3, outside CI, on a copy of the committed tree.
+
+    pip install -e '.[mutation]'
+    python tools/mutmut_module.py sb3_photonic_snn/safe_zip.py [--work /tmp/mutmut] [--sample K]
+
+mutmut (https://mutmut.readthedocs.io) writes the mutants (every mutated function behind a trampoline
+that an environment variable switches) and maps each function to the tests that reach it (its "stats"
+run of the suite).  Two things are ours:
+
+* **One module.** mutmut's config cannot say "mutate this module and copy the rest": ``also_copy`` of
+  the package folder would overwrite the mutants, so the work copy's config lists every sibling at each
+  level of the module's path.
+* **A fresh pytest process per mutant.** mutmut 3.3 runs each mutant in a fork of the process that ran
+  the suite before; here that reports mutants as killed whose tests pass when run on their own (e.g.
+  ``_check_whole__mutmut_32``: 30 tests, all pass), so its kills cannot be trusted.  Each mutant's
+  tests run instead as ``MUTANT_UNDER_TEST=NAME python -m pytest -x TESTS`` (fastest first).  mutmut 3.3
+  also reads ``item._nodeid``, which pytest 9 no longer sets (the same break as pytest-benchmark issue
+  321): a three-line plugin, loaded with ``-p``, gives it back.
+
+The tests run with ``-m "not slow"``.  Writes ``{out}/{module}.json``: the status counts (killed,
+survived, no tests: a mutant no test reaches), the score (killed over all checked), every survivor's
+diff, and the wall times.  ``--sample K`` checks K mutants spread over the module (a quick estimate).
+Survivors are triaged on ``docs/benchmarks/mutation.md``: a test that kills each, or why it is
+equivalent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SHIM = "mutmut_pytest9"
+SHIM_CODE = """def pytest_collection_modifyitems(items):
+    for item in items:
+        item._nodeid = item.nodeid
+"""
+ADDOPTS = f'-m "not slow" -p no:cacheprovider -p {SHIM} -W ignore'
+# mutmut's own steps, on its pinned version (3.3.0): the mutants and the tests of each function
+PREPARE = """
+import os, sys
+import mutmut, mutmut.__main__ as mm
+mm.ensure_config_loaded()
+os.environ["MUTANT_UNDER_TEST"] = "mutant_generation"
+os.makedirs("mutants", exist_ok=True)
+mm.copy_src_dir()
+mm.create_mutants(1)
+mm.copy_also_copy_files()
+sys.path.insert(0, os.path.abspath("mutants"))
+runner = mm.PytestRunner()
+runner.prepare_main_test_run()
+mm.collect_or_load_stats(runner)
+"""
+
+
+def prepare(module: str, work: Path) -> None:
+    """A clean copy of the committed tree in ``work`` with mutmut's config for ``module``."""
+    if work.exists():
+        shutil.rmtree(work)
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(work)], check=True)
+    if not (work / module).is_file():
+        raise SystemExit(f"{module} is not a file of the committed checkout")
+    (work / f"{SHIM}.py").write_text(SHIM_CODE)
+    config = {"paths_to_mutate": [module], "also_copy": others(work, module)}
+    with open(work / "pyproject.toml", "a") as f:  # JSON lists are TOML arrays
+        f.write("\n[tool.mutmut]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in config.items()))
+
+
+def others(work: Path, module: str) -> list[str]:
+    """Everything beside the module's path at each level of it (whole folders where they do not hold
+    it): mutmut copies these after writing the mutants, into folders that must exist already."""
+    parts, out = Path(module).parts, []
+    for depth in range(len(parts)):
+        for entry in sorted(work.joinpath(*parts[:depth]).iterdir()):
+            rel = entry.relative_to(work)
+            if rel.parts != parts[: depth + 1] and rel.parts[0] not in (".git", "tests"):
+                out.append(str(rel))
+    return out
+
+
+def run_mutant(mutants: Path, name: str, tests: list[str], env: dict) -> str:
+    """``killed``, ``survived`` or ``no tests``: the mutant's tests in a fresh process."""
+    if not tests:
+        return "no tests"
+    command = [sys.executable, "-m", "pytest", "-x", "-q", *tests]
+    result = subprocess.run(command, cwd=mutants, env={**env, "MUTANT_UNDER_TEST": name}, capture_output=True)
+    return {0: "survived", 5: "no tests"}.get(result.returncode, "killed")
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("module", help="a file of the package, e.g. sb3_photonic_snn/safe_zip.py")
+    p.add_argument("--work", default="/tmp/mutmut")
+    p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mutation"))
+    p.add_argument("--sample", type=int, default=0, help="check only this many mutants, evenly spread")
+    p.add_argument("--reuse", action="store_true", help="keep a work copy that has its mutants and stats")
+    args = p.parse_args()
+    work = Path(args.work) / Path(args.module).stem
+    mutants = work / "mutants"
+    env = {**os.environ, "PYTEST_ADDOPTS": ADDOPTS, "OMP_NUM_THREADS": "1"}
+    t0 = time.perf_counter()
+    if not (args.reuse and (mutants / "mutmut-stats.json").is_file()):
+        prepare(args.module, work)
+        subprocess.run([sys.executable, "-c", PREPARE], cwd=work, env=env, check=True)
+    prepared = time.perf_counter() - t0
+    meta = json.loads((mutants / f"{args.module}.meta").read_text())
+    names = sorted(meta["exit_code_by_key"])
+    if args.sample:
+        names = names[:: max(1, len(names) // args.sample)][: args.sample]
+    stats = json.loads((mutants / "mutmut-stats.json").read_text())
+    by_function, duration = stats["tests_by_mangled_function_name"], stats["duration_by_test"]
+    status = {}
+    for i, name in enumerate(names):
+        tests = sorted(by_function.get(name.rsplit("__mutmut_", 1)[0], []), key=lambda t: duration.get(t, 0))
+        status[name] = run_mutant(mutants, name, tests, env)
+        print(f"{i + 1}/{len(names)} {status[name]:9s} {name}", flush=True)
+    survivors = sorted(n for n, s in status.items() if s != "killed")
+    shows = {n: subprocess.run([sys.executable, "-m", "mutmut", "show", n], cwd=work, capture_output=True,
+                               text=True).stdout for n in survivors}  # fmt: skip
+    counts = Counter(status.values())
+    record = {
+        "module": args.module,
+        "mutants": len(meta["exit_code_by_key"]),
+        "checked": len(names),
+        "counts": dict(counts),
+        "score": counts["killed"] / max(1, len(names)),
+        "wall_s": {"stats": round(prepared), "mutants": round(time.perf_counter() - t0 - prepared)},
+        "survivors": shows,
+    }  # fmt: skip
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{Path(args.module).stem}.json").write_text(json.dumps(record, indent=1))
+    print(json.dumps({k: v for k, v in record.items() if k != "survivors"}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
