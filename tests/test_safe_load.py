@@ -87,3 +87,30 @@ def test_the_safe_path_refuses_what_it_cannot_rebuild(tmp_path):
         PhotonicSNNTD3.load(old, safe=True)
     with pytest.raises(ValueError, match="file path, env and device only"):
         PhotonicSNNTD3.load(old, safe=True, custom_objects={})
+
+
+def test_the_safe_path_brings_back_named_classes_and_the_spaces_dtype(tmp_path):
+    # policy_kwargs naming an activation and an optimizer class, and a float64 observation space: what
+    # the safe path rebuilds must be the model's own (the default classes and dtype would also load)
+    import gymnasium as gym
+
+    env = gym.make("Pendulum-v1")
+    box = env.observation_space
+    wide = gym.spaces.Box(box.low.astype(np.float64), box.high.astype(np.float64), dtype=np.float64)
+    env = gym.wrappers.TransformObservation(env, lambda o: o.astype(np.float64), wide)
+    kwargs = dict(net_arch=dict(pi=[8], qf=[8]), activation_fn=th.nn.Tanh, optimizer_class=th.optim.AdamW)
+    model = PhotonicSNNTD3("MlpPolicy", env, learning_starts=10, policy_kwargs=kwargs, seed=0)
+    model.save(tmp_path / "m.zip")
+    back = PhotonicSNNTD3.load(tmp_path / "m.zip", safe=True)
+    assert back.policy_kwargs["activation_fn"] is th.nn.Tanh
+    assert isinstance(back.actor.optimizer, th.optim.AdamW)
+    assert back.observation_space == wide and back.observation_space.dtype == np.float64
+
+
+def test_a_cut_zip_says_it_was_cut(tmp_path):
+    model = PhotonicSNNTD3("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]), seed=0)
+    model.save(tmp_path / "m.zip")
+    data = (tmp_path / "m.zip").read_bytes()
+    (tmp_path / "cut.zip").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ValueError, match="does not end with its zip directory"):
+        PhotonicSNNTD3.load(tmp_path / "cut.zip", safe=True)
