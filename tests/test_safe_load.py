@@ -114,3 +114,17 @@ def test_a_cut_zip_says_it_was_cut(tmp_path):
     (tmp_path / "cut.zip").write_bytes(data[: len(data) // 2])
     with pytest.raises(ValueError, match="does not end with its zip directory"):
         PhotonicSNNTD3.load(tmp_path / "cut.zip", safe=True)
+
+
+def test_the_safe_path_keeps_a_schedules_value_at_the_save(tmp_path):
+    # a schedule has no JSON form: the safe file keeps its value where training stopped (SB3 calls the
+    # schedule with the progress remaining, 1 at the start and 0 at the end)
+    model = PhotonicSNNTD3(
+        "MlpPolicy", "Pendulum-v1", learning_rate=lambda p: 1e-3 * p, learning_starts=10,
+        policy_kwargs=dict(net_arch=[8]), seed=0,
+    )  # fmt: skip
+    model.learn(40)
+    model._current_progress_remaining = 0.25  # as after three quarters of a run
+    model.save(tmp_path / "m.zip")
+    back = PhotonicSNNTD3.load(tmp_path / "m.zip", safe=True)
+    assert back.learning_rate == pytest.approx(2.5e-4)
