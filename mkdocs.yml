@@ -46,6 +46,7 @@ nav:
       - benchmarks/convergence.md
       - benchmarks/energy.md
       - benchmarks/sweeps.md
+      - benchmarks/mutation.md
   - API reference:
       - api/algorithm.md
       - api/photonics.md

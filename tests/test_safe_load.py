@@ -87,6 +87,17 @@ def test_the_safe_path_refuses_what_it_cannot_rebuild(tmp_path):
         PhotonicSNNTD3.load(old, safe=True)
     with pytest.raises(ValueError, match="file path, env and device only"):
         PhotonicSNNTD3.load(old, safe=True, custom_objects={})
+    description = json.loads(zipfile.ZipFile(full).read("sb3_photonic_snn/model.json"))
+    for name, change in {
+        "newer.zip": {"format": "sb3_photonic_snn.model/99"},
+        "nopolicy.zip": {"policy": None},
+    }.items():
+        with zipfile.ZipFile(full) as src, zipfile.ZipFile(tmp_path / name, "w") as dst:
+            for item in src.infolist():
+                new = json.dumps({**description, **change}) if item.filename.endswith("model.json") else None
+                dst.writestr(item, new if new is not None else src.read(item.filename))
+        with pytest.raises(UnsafeContent, match="not a model description this version reads"):
+            PhotonicSNNTD3.load(tmp_path / name, safe=True)
 
 
 def test_the_safe_path_brings_back_named_classes_and_the_spaces_dtype(tmp_path):
