@@ -100,7 +100,7 @@ def test_the_safe_path_refuses_what_it_cannot_rebuild(tmp_path):
             PhotonicSNNTD3.load(tmp_path / name, safe=True)
 
 
-def test_the_safe_path_brings_back_named_classes_and_the_spaces_dtype(tmp_path):
+def test_the_safe_path_brings_back_hyperparameters_named_classes_and_the_spaces_dtype(tmp_path):
     # policy_kwargs naming an activation and an optimizer class, and a float64 observation space: what
     # the safe path rebuilds must be the model's own (the default classes and dtype would also load)
     import gymnasium as gym
@@ -110,9 +110,11 @@ def test_the_safe_path_brings_back_named_classes_and_the_spaces_dtype(tmp_path):
     wide = gym.spaces.Box(box.low.astype(np.float64), box.high.astype(np.float64), dtype=np.float64)
     env = gym.wrappers.TransformObservation(env, lambda o: o.astype(np.float64), wide)
     kwargs = dict(net_arch=dict(pi=[8], qf=[8]), activation_fn=th.nn.Tanh, optimizer_class=th.optim.AdamW)
-    model = PhotonicSNNTD3("MlpPolicy", env, learning_starts=10, policy_kwargs=kwargs, seed=0)
+    hyper = dict(gamma=0.9, tau=0.01, batch_size=32, policy_delay=3)  # none of them SB3's defaults
+    model = PhotonicSNNTD3("MlpPolicy", env, learning_starts=10, policy_kwargs=kwargs, seed=0, **hyper)
     model.save(tmp_path / "m.zip")
     back = PhotonicSNNTD3.load(tmp_path / "m.zip", safe=True)
+    assert {k: getattr(back, k) for k in hyper} == hyper
     assert back.policy_kwargs["activation_fn"] is th.nn.Tanh
     assert isinstance(back.actor.optimizer, th.optim.AdamW)
     assert back.observation_space == wide and back.observation_space.dtype == np.float64
