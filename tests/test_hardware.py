@@ -385,3 +385,17 @@ def test_mapping_a_trained_phase_layer_keeps_its_bias_and_the_file_acts_the_same
     states = np.random.default_rng(0).uniform(-1, 1, (64, 3)).astype(np.float32)
     loaded = PhotonicSNNTD3.load(tmp_path / "m.zip")
     np.testing.assert_array_equal(loaded.predict(states, True)[0], m.predict(states, True)[0])
+
+
+def test_a_phase_layer_starts_the_mapping_from_its_phases_unless_the_settings_name_a_start():
+    from sb3_photonic_snn.mzi_layers import phase_start
+
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    phases = np.random.default_rng(0).uniform(0, 2 * np.pi, chip.n_controls)
+    layer = PhaseMZILayer(chip.topology, phases, 1.0, np.zeros(4))
+    programmed = phase_start(layer, chip, {"iterations": 5})  # the cheapest equivalent heater setting
+    ideal = chip.topology.ideal_matrix
+    started = ideal(th.as_tensor(chip.phase_law.phase(programmed["init"])))
+    np.testing.assert_allclose(started.numpy(), ideal(th.as_tensor(phases)).numpy(), atol=1e-9)
+    named = {"iterations": 5, "init": "random"}
+    assert phase_start(layer, chip, named) == named
