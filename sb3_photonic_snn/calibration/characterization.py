@@ -142,10 +142,9 @@ def characterize_offsets(
     turn_probe, read_turn = None, read
     if turns is not None:  # a random subset: rows of a Sylvester matrix taken in order repeat columns
         turn_probe = meter.inputs[np.sort(rng.choice(meter.inputs.shape[0], turns, replace=False))]
-        turn_meter = Meter(backend, inputs=turn_probe)
 
         def read_turn(drive: np.ndarray) -> np.ndarray:  # M X^T: the subset's readings (outputs, inputs)
-            return turn_meter.readout(coords.wrapped_voltages(drive)).T
+            return meter.readout(coords.wrapped_voltages(drive), turn_probe).T
 
     # svd: a second base with every other attenuator at half transmission.  With all of them equal, the
     # 2x2 blocks of the two columns beside them (same parity for odd N) show only the sum of the two
@@ -155,8 +154,7 @@ def characterize_offsets(
         split = drive.copy()
         split[topology.n_mesh_controls :] += split_shift(topology.n)
         split = read(split)
-    sweeps = _measure_sweeps(read_turn, topology, drive, base)
-    meter.count += 0 if turn_probe is None else turn_meter.count
+    sweeps = _measure_sweeps(read_turn, topology, drive, base, whole=turn_probe is None)
     if progress is not None:
         progress("sweeps", meter.count)
     fitter = _Peeling(topology, rng, turn_probe)
@@ -230,11 +228,16 @@ def _measure_attenuators(
 
 
 def _measure_sweeps(
-    read: Callable[[np.ndarray], np.ndarray], topo: Topology, drive: np.ndarray, base: np.ndarray
+    read: Callable[[np.ndarray], np.ndarray],
+    topo: Topology,
+    drive: np.ndarray,
+    base: np.ndarray,
+    whole: bool = True,
 ) -> list[dict]:
-    """Per mesh, each MZI's quarter-turn response as ``read`` gives it (``M_k``, or ``M_k X^T`` read
-    through a subset X of the inputs): paper ``[M_k]``; svd ``[M_k M1^-1 (U), M1^-1 M_k (V)]``, or with a
-    subset ``[M_k X^T (U), M1^-1 M_k X^T (V)]`` (the U mesh's change is then seen through ``M1 X^T``)."""
+    """Per mesh, each MZI's quarter-turn response as ``read`` gives it (``M_k`` when ``whole``, else
+    ``M_k X^T`` read through a subset X of the inputs): paper ``[M_k]``; svd ``[M_k M1^-1 (U), M1^-1 M_k
+    (V)]``, or with a subset ``[M_k X^T (U), M1^-1 M_k X^T (V)]`` (the U mesh's change is then seen
+    through ``M1 X^T``)."""
     base_inv = np.linalg.pinv(base) if topo.name == "svd" else None
     order = (1, 0) if topo.name == "svd" else (0,)
     nm = topo.meshes[0].n_mzis
@@ -247,7 +250,7 @@ def _measure_sweeps(
             m = read(trial)
             if base_inv is not None and mesh == 0:
                 m = base_inv @ m
-            elif base_inv is not None and m.shape[1] == base.shape[1]:  # whole matrices: P B_k P^T
+            elif base_inv is not None and whole:  # P B_k P^T
                 m = m @ base_inv
             found[k] = th.as_tensor(m)
         out.append(found)

@@ -41,13 +41,15 @@ class Meter:
         self.reference = None if target is None else self.inputs @ target.T  # outputs, up to the gain
         self.count = 0
 
-    def readout(self, voltages: np.ndarray) -> np.ndarray:
-        """The readings ``(k, n_outputs)`` for the inputs at these voltages; :class:`ReadingError` when
-        the backend answers with the wrong shape or with non-finite values."""
+    def readout(self, voltages: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+        """The readings ``(k, n_outputs)`` for the probe inputs (or ``inputs``, e.g. a subset of them) at
+        these voltages, counted; :class:`ReadingError` when the backend answers with the wrong shape or
+        with non-finite values."""
+        inputs = self.inputs if inputs is None else inputs
         self.backend.set_voltages(voltages)
-        y = np.asarray(self.backend.measure(self.inputs), dtype=np.float64)
-        self.count += self.inputs.shape[0]
-        expected = (self.inputs.shape[0], self.backend.n_outputs)
+        y = np.asarray(self.backend.measure(inputs), dtype=np.float64)
+        self.count += inputs.shape[0]
+        expected = (inputs.shape[0], self.backend.n_outputs)
         if y.shape != expected:
             raise ReadingError(f"the backend returned readings of shape {y.shape}, expected {expected}")
         if not np.all(np.isfinite(y)):
