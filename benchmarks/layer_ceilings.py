@@ -35,10 +35,14 @@ MODEL = "/work/runs/t64_s0/photonic_snn_td3/HalfCheetah-v4_1/rl_model_800000_ste
 TOPOLOGY = Topology.build("paper", 16)
 
 
-def fitted(w: np.ndarray) -> tuple[np.ndarray, list[float]]:
+def ideal_tiles(shape: tuple[int, int]) -> TiledChip:
+    """A layer of this shape on tiles of ideal 16 x 16 paper chips."""
+    return TiledChip.of_chips(shape, lambda k: SimulatedChip("paper", 16, "ideal", seed=k), 16)
+
+
+def fitted(w: np.ndarray, tiled: TiledChip) -> tuple[np.ndarray, list[float]]:
     """The ideal paper tiles' best fit of ``w`` (each tile on its used part, its own gain) and each
     tile's cosine there."""
-    tiled = TiledChip.of_chips(w.shape, lambda k: SimulatedChip("paper", 16, "ideal", seed=k), 16)
     blocks, cosines = [], []
     for k in range(tiled.n_tiles):
         block = tiled.block(w, k)
@@ -68,10 +72,10 @@ def main() -> None:
     for layer in range(actor.n_layers):
         w = actor.software_layer(layer).weight.detach().double().numpy()
         x = model.hardware.slot(layer).inputs(states)
-        plain, cosines = fitted(w)
+        tiled = ideal_tiles(w.shape)
+        plain, cosines = fitted(w, tiled)
         scale = np.linalg.norm(w, axis=0)
-        scaled = fitted(w / scale)[0] * scale
-        tiled = TiledChip.of_chips(w.shape, lambda k: SimulatedChip("paper", 16, "ideal", seed=k), 16)
+        scaled = fitted(w / scale, tiled)[0] * scale
         blocks = [tiled.block(w, k) for k in range(tiled.n_tiles)]
         sv = np.linalg.svd(w, compute_uv=False)
 
