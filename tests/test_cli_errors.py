@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import io
 import json
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
+from zips import rewrite
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli import calibrate, evaluate, train
@@ -146,14 +146,6 @@ def test_resume_loads_only_the_checkpoints_own_buffer(capsys, tmp_path):
     )
 
 
-def _rewrite(src: Path, dst: Path, drop: str | None = None, replace: dict | None = None) -> Path:
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            if item.filename != drop:
-                zout.writestr(item, (replace or {}).get(item.filename, zin.read(item.filename)))
-    return dst
-
-
 def _npy(array: np.ndarray) -> bytes:
     buf = io.BytesIO()
     np.save(buf, array)
@@ -184,8 +176,8 @@ def test_broken_model_files_are_named(capsys, tmp_path):
     cases = {"truncated.zip": "not a readable model zip"}
     for name, (entry, value, message) in BROKEN.items():
         new = value if value is None or isinstance(value, bytes) else _npy(value)
-        _rewrite(
-            ZOO_MODEL, tmp_path / name, **({"drop": entry} if new is None else {"replace": {entry: new}})
+        rewrite(
+            ZOO_MODEL, tmp_path / name, **({"drop": (entry,)} if new is None else {"replace": {entry: new}})
         )
         cases[name] = message
     for name, message in cases.items():
@@ -248,15 +240,9 @@ def test_command_txt_records_the_given_arguments_not_the_callers():
 def test_evaluate_loads_without_pickle_unless_trusted(capsys, tmp_path):
     """A zip without its JSON description (as from before safe loading) is refused by default, with the
     flag to name; ``--trust-pickle`` loads it with SB3's loader."""
-    import zipfile
-
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0)
     model.save(tmp_path / "full.zip")
-    stripped = tmp_path / "old.zip"
-    with zipfile.ZipFile(tmp_path / "full.zip") as src, zipfile.ZipFile(stripped, "w") as dst:
-        for item in src.infolist():
-            if item.filename != "sb3_photonic_snn/model.json":
-                dst.writestr(item, src.read(item.filename))
+    stripped = rewrite(tmp_path / "full.zip", tmp_path / "old.zip", drop=("sb3_photonic_snn/model.json",))
     argv = ["--model", str(stripped), "--episodes", "1", "--states", "10", "--hardware", "static"]
     line = _error(capsys, evaluate.main, [*argv, "--iterations", "5", "--out", str(tmp_path / "r")])
     assert "cannot be loaded without pickle" in line and "--trust-pickle" in line

@@ -7,6 +7,7 @@ import zipfile
 import numpy as np
 import pytest
 import torch as th
+from zips import rewrite
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.callbacks import (
@@ -156,15 +157,6 @@ def test_phase_mode_trains_phases_and_round_trips(tmp_path):
     assert loaded.calibration.cosine > 0.99  # representable on the topology by construction
 
 
-def _rewrite(src, dst, drop=(), replace=None):
-    replace = replace or {}
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.namelist():
-            if item in drop:
-                continue
-            zout.writestr(item, replace.get(item, zin.read(item)))
-
-
 def test_hardware_aware_mapping_programs_the_trained_phases_with_a_characterized_table():
     m = model()
     m.enable_hardware_aware("paper")
@@ -193,7 +185,7 @@ def test_corrupt_or_missing_hardware_entry_names_it(tmp_path):
     ]
     for i, (entry, damage) in enumerate(cases):
         broken = tmp_path / f"broken{i}.zip"
-        _rewrite(tmp_path / "ok.zip", broken, **damage)
+        rewrite(tmp_path / "ok.zip", broken, **damage)
         with pytest.raises(ValueError, match=re.escape(entry)):
             PhotonicSNNTD3.load(broken)
 

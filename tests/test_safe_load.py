@@ -12,6 +12,7 @@ import zipfile
 import numpy as np
 import pytest
 import torch as th
+from zips import rewrite
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.photonics import SimulatedChip
@@ -31,15 +32,10 @@ class Payload:
 
 
 def _craft(src: pathlib.Path, dst: pathlib.Path, marker: pathlib.Path) -> None:
-    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
-        for item in zin.infolist():
-            content = zin.read(item.filename)
-            if item.filename == "data":
-                data = json.loads(content)
-                evil = base64.b64encode(pickle.dumps(Payload(marker))).decode()
-                data["observation_space"] = {":type:": "<class 'x'>", ":serialized:": evil}
-                content = json.dumps(data).encode()
-            zout.writestr(item, content)
+    data = json.loads(zipfile.ZipFile(src).read("data"))
+    evil = base64.b64encode(pickle.dumps(Payload(marker))).decode()
+    data["observation_space"] = {":type:": "<class 'x'>", ":serialized:": evil}
+    rewrite(src, dst, replace={"data": json.dumps(data).encode()})
 
 
 def test_a_crafted_zip_runs_nothing_on_the_safe_path(tmp_path):
@@ -74,28 +70,20 @@ def test_a_crafted_zip_runs_nothing_on_the_safe_path(tmp_path):
 
 
 def test_the_safe_path_refuses_what_it_cannot_rebuild(tmp_path):
-    import zipfile
-
     full = tmp_path / "full.zip"
     PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0).save(full)
-    old = tmp_path / "old.zip"  # as saved before the description existed: the same zip without it
-    with zipfile.ZipFile(full) as src, zipfile.ZipFile(old, "w") as dst:
-        for item in src.infolist():
-            if item.filename != "sb3_photonic_snn/model.json":
-                dst.writestr(item, src.read(item.filename))
+    entry = "sb3_photonic_snn/model.json"
+    old = rewrite(full, tmp_path / "old.zip", drop=(entry,))  # as saved before the description existed
     with pytest.raises(UnsafeContent, match="cannot be loaded without pickle"):
         PhotonicSNNTD3.load(old, safe=True)
     with pytest.raises(ValueError, match="file path, env and device only"):
         PhotonicSNNTD3.load(old, safe=True, custom_objects={})
-    description = json.loads(zipfile.ZipFile(full).read("sb3_photonic_snn/model.json"))
+    description = json.loads(zipfile.ZipFile(full).read(entry))
     for name, change in {
         "newer.zip": {"format": "sb3_photonic_snn.model/99"},
         "nopolicy.zip": {"policy": None},
     }.items():
-        with zipfile.ZipFile(full) as src, zipfile.ZipFile(tmp_path / name, "w") as dst:
-            for item in src.infolist():
-                new = json.dumps({**description, **change}) if item.filename.endswith("model.json") else None
-                dst.writestr(item, new if new is not None else src.read(item.filename))
+        rewrite(full, tmp_path / name, replace={entry: json.dumps({**description, **change})})
         with pytest.raises(UnsafeContent, match="not a model description this version reads"):
             PhotonicSNNTD3.load(tmp_path / name, safe=True)
 
