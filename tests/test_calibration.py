@@ -126,6 +126,7 @@ def test_save_load_round_trip_without_pickle(tmp_path):
     np.testing.assert_array_equal(np.load(d / "equivalent.npy", allow_pickle=False), result.equivalent)
     loaded = CalibrationResult.load(d)
     assert payload["read_noise_std"] == result.read_noise_std == loaded.read_noise_std
+    assert payload["read_snr"] == result.read_snr == loaded.read_snr > 0
     assert len(result.read_noise_std) == 3  # 16 reads by default: one std per output
     np.testing.assert_array_equal(loaded.voltages, result.voltages)
     np.testing.assert_array_equal(loaded.equivalent, result.equivalent)
@@ -361,8 +362,12 @@ def test_equivalent_averages_its_reads_to_cut_the_twins_noise():
             expected = noise * np.sqrt(n) * abs(result.gain)
             assert np.asarray(result.read_noise_std) == pytest.approx(np.full(n, expected), rel=0.25)
             assert np.mean(result.read_noise_std) == pytest.approx(expected, rel=0.05)
+            # one reading's signal-to-noise ratio: the rms of the true readings (the unit inputs read
+            # the matrix's entries) over the noise's std
+            snr = np.sqrt(np.mean((truth / result.gain) ** 2)) / (noise * np.sqrt(n))
+            assert result.read_snr == pytest.approx(snr, rel=0.05)
         else:
-            assert result.read_noise_std is None
+            assert result.read_noise_std is None and result.read_snr is None
     assert errors[1] == pytest.approx(noise * np.sqrt(n), rel=0.15)
     assert errors[16] == pytest.approx(noise * np.sqrt(n) / 4, rel=0.15)
     assert counts[16] - counts[1] == 15 * n  # 15 more readings of the 16 unit inputs
@@ -419,6 +424,11 @@ def test_a_calibration_far_below_its_ceiling_is_flagged(tmp_path):
     assert good.cosine > 0.99 and good.warning is None
     flagged_strictly = spgd_calibrate(chip, w, iterations=2, init="random", flag_below=0.0, seed=0)
     assert flagged_strictly.warning is None  # flag_below 0: never
+    assert bad.read_snr > 10 and "signal-to-noise" not in bad.warning  # a clean reading: no advice
+    noisy = SimulatedChip("svd", 4, ChipConfig(detector_noise=0.3), seed=0)
+    with pytest.warns(UserWarning, match="signal-to-noise ratio is"):
+        drowned = spgd_calibrate(noisy, w, iterations=2, init="random", seed=0)
+    assert drowned.read_snr < 10 and f"{drowned.read_snr:.1f}" in drowned.warning
 
 
 def test_newton_steps_average_more_readings_on_larger_targets():

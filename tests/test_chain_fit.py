@@ -97,6 +97,25 @@ def test_svd_turns_read_through_a_subset_of_hadamard_inputs_give_every_mesh_offs
     assert found.n_measurements == (n * 3 + 2) * hadamard + 2 * (n * (n - 1) // 2) * per_turn
 
 
+def test_averaged_readings_sharpen_the_table_of_a_noisy_svd_chip():
+    # read noise 0.01 of full scale: one reading's signal-to-noise ratio is about 8 at N = 8; averaging
+    # 16 readouts into each reading cuts the noise std 4 times, and so the table's errors
+    n = 8
+    errors, counts = {}, {}
+    for reads in (1, 16):
+        chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True, detector_noise=0.01), seed=2)
+        found = characterize_offsets(chip, seed=0, attempts=1, probe="hadamard", reads=reads)
+        mesh = chip.topology.n_mesh_controls
+        error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
+        errors[reads], counts[reads] = np.sqrt(np.mean(error[:mesh] ** 2)), found.n_measurements
+    assert counts[16] == 16 * counts[1] == 16 * ((n * 3 + 2) * n + 2 * (n * (n - 1) // 2) * n)
+    assert errors[16] < errors[1] / 2.5
+    with pytest.raises(ValueError, match="reads must be"):
+        characterize_offsets(chip, reads=0)
+    with pytest.raises(ValueError, match="characterize_reads must be"):
+        spgd_calibrate(chip, np.eye(n), init="model", offsets="characterize", characterize_reads=1.5)
+
+
 def test_turn_inputs_are_refused_where_they_cannot_apply():
     paper = SimulatedChip("paper", 20, ChipConfig(phase_offsets=True), seed=0)
     with pytest.raises(ValueError, match="the Hadamard probe"):

@@ -93,6 +93,7 @@ def characterize_offsets(
     attempts: int = ATTEMPTS,
     probe: str = "auto",
     turn_inputs: int | None = None,
+    reads: int = 1,
 ) -> Characterization:
     """Measure a phase-offset table of a chip of either topology (see the module docstring).
 
@@ -116,7 +117,13 @@ def characterize_offsets(
         at N = 128, 16 reach 0.960 and 32 0.981); N or more: all.  A turn changes the mesh by a rank-2
         term whose column fit has two unknown angles, so a few inputs pin it, and the turns are most of
         the cost (one reading per MZI).  The unit inputs read every input.
+    :param reads: readouts averaged into every reading (each costs ``reads`` times the measurements).
+        A reading's noise is a fixed fraction of the full scale while the signal falls with the path's
+        loss, so a long lossy mesh needs it: on a typical svd chip at N = 128 (257 MZIs, 25.7 dB) one
+        reading's signal-to-noise ratio is about 2 (``CalibrationResult.read_snr``).
     """
+    if not (isinstance(reads, int) and reads >= 1):
+        raise ValueError(f"reads must be an int >= 1, got {reads!r}")
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
     if not isinstance(topology, Topology) or phase_law is None:
@@ -131,7 +138,7 @@ def characterize_offsets(
     turns = _turn_count(meter, topology, turn_inputs)
 
     def read(drive: np.ndarray) -> np.ndarray:
-        return meter.matrix(coords.wrapped_voltages(drive))
+        return meter.as_matrix(meter.repeated(coords.wrapped_voltages(drive), reads)[0])
 
     rng = np.random.default_rng(seed)
     drive = rng.uniform(0, 4 * math.pi, topology.n_controls) + coords.lo
@@ -144,7 +151,7 @@ def characterize_offsets(
         turn_probe = meter.inputs[np.sort(rng.choice(meter.inputs.shape[0], turns, replace=False))]
 
         def read_turn(drive: np.ndarray) -> np.ndarray:  # M X^T: the subset's readings (outputs, inputs)
-            return meter.readout(coords.wrapped_voltages(drive), turn_probe).T
+            return meter.repeated(coords.wrapped_voltages(drive), reads, turn_probe)[0].T
 
     # svd: a second base with every other attenuator at half transmission.  With all of them equal, the
     # 2x2 blocks of the two columns beside them (same parity for odd N) show only the sum of the two

@@ -62,10 +62,12 @@ class Meter:
         y = self.readout(voltages)
         return cosine_similarity(y, self.reference), y
 
-    def repeated(self, voltages: np.ndarray, reads: int) -> tuple[np.ndarray, np.ndarray | None]:
-        """The mean of ``reads`` readouts, and the std of one reading of each output (pooled over the
-        inputs; None for a single read)."""
-        ys = np.stack([self.readout(voltages) for _ in range(reads)])
+    def repeated(
+        self, voltages: np.ndarray, reads: int, inputs: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The mean of ``reads`` readouts (of the probe, or of ``inputs``), and the std of one reading of
+        each output (pooled over the inputs; None for a single read)."""
+        ys = np.stack([self.readout(voltages, inputs) for _ in range(reads)])
         spread = np.sqrt(ys.var(axis=0, ddof=1).mean(axis=0)) if reads > 1 else None
         return ys.mean(axis=0), spread
 

@@ -41,6 +41,7 @@ class CalibrationResult:
     :param settings: the resolved settings.
     :param error: what the backend raised, when it failed mid-run (the best setting is kept).
     :param read_noise_std: each output's read-noise std in the equivalent's units.
+    :param read_snr: one reading's signal-to-noise ratio at the final setting (from its repeated reads).
     :param stop: what ended SPGD: ``iterations``, ``tol``, ``plateau at iteration K`` or ``error``.
     :param ceiling: the best cosine the topology allows this target, when known.
     :param warning: set when the result is far below its ceiling or its start.
@@ -62,6 +63,7 @@ class CalibrationResult:
     error: str | None = None
     # std of one reading of each output, in the equivalent's units (from the final reads; None if one)
     read_noise_std: list[float] | None = None
+    read_snr: float | None = None  # rms reading over rms noise of one reading (None: a single read)
     stop: str = "iterations"  # why SPGD ended: 'iterations', 'tol', 'plateau at iteration K' or 'error'
     ceiling: float | None = None  # the best cosine the topology allows this target (None: unknown)
     warning: str | None = None  # set when the result is far below its ceiling or its start
@@ -115,6 +117,7 @@ class CalibrationResult:
             "settings": self.settings,
             "error": self.error,
             "read_noise_std": self.read_noise_std,
+            "read_snr": self.read_snr,
             "stop": self.stop,
             "ceiling": self.ceiling,
             "warning": self.warning,
@@ -140,6 +143,7 @@ class CalibrationResult:
                 settings=dict(payload.get("settings", {})),
                 error=payload.get("error"),
                 read_noise_std=_floats_or_none(payload.get("read_noise_std")),
+                read_snr=None if payload.get("read_snr") is None else float(payload["read_snr"]),
                 stop=str(payload.get("stop", "iterations")),
                 ceiling=None if payload.get("ceiling") is None else float(payload["ceiling"]),
                 warning=payload.get("warning"),

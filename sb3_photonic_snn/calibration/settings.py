@@ -44,6 +44,7 @@ class CalibrationSettings:
     :param newton_reads: readings averaged into each Newton step's reading (default by size).
     :param turn_inputs: inputs that read each MZI's quarter turn in the characterization (default by
         topology and probe: :func:`~sb3_photonic_snn.calibration.characterize_offsets`).
+    :param characterize_reads: readouts averaged into each of the characterization's readings.
     """
 
     iterations: int = 1000
@@ -68,6 +69,7 @@ class CalibrationSettings:
     flag_below: float = 0.9
     newton_reads: int | None = None
     turn_inputs: int | None = None
+    characterize_reads: int = 1
 
     def resolve(self, has_table: bool, size: int = 16) -> CalibrationSettings:
         """Fill in the defaults.  A start programmed with an offset table (``init='model'``, or explicit
@@ -119,6 +121,8 @@ class CalibrationSettings:
             raise ValueError(f"reads must be an int >= 1, got {self.reads!r}")
         if not (_is_int(self.newton_reads) and self.newton_reads >= 1):
             raise ValueError(f"newton_reads must be an int >= 1, got {self.newton_reads!r}")
+        if not (_is_int(self.characterize_reads) and self.characterize_reads >= 1):
+            raise ValueError(f"characterize_reads must be an int >= 1, got {self.characterize_reads!r}")
         if self.turn_inputs is not None and not (_is_int(self.turn_inputs) and self.turn_inputs >= 2):
             raise ValueError(f"turn_inputs must be None or an int >= 2, got {self.turn_inputs!r}")
         if self.plateau is not None and not (_is_int(self.plateau) and self.plateau >= 1):

@@ -34,6 +34,10 @@ from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain, program
 
 ProgressFn = Callable[[int, float, int], Any]
+# a flagged result whose one reading has a signal-to-noise ratio under this says so: measured on svd
+# chips, N = 32 at 0.4 dB per MZI, one reading's ratio 1.6 / 2.9 / 5.2 / 10.6 (read noise 0.004 / 0.002
+# / 0.001 / 0.0005 of full scale) reach 0.40 / 0.85 / 0.93 / 0.99 of the ceiling
+NOISY_READS = 10.0
 
 
 def spgd_calibrate(
@@ -62,6 +66,7 @@ def spgd_calibrate(
     flag_below: float = 0.9,
     newton_reads: int | None = None,
     turn_inputs: int | None = None,
+    characterize_reads: int = 1,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
 
@@ -117,6 +122,9 @@ def spgd_calibrate(
     :param newton_reads: readings averaged into each Newton step's reading (default by size and probe).
     :param turn_inputs: with ``offsets='characterize'``: the inputs that read each MZI's quarter turn
         (:func:`~sb3_photonic_snn.calibration.characterize_offsets`; default by topology and probe).
+    :param characterize_reads: with ``offsets='characterize'``: readouts averaged into each of its
+        readings.  Where one reading's signal-to-noise ratio (``result.read_snr``) is low, raise it
+        together with ``newton_reads``.
     """
     t_start = time.perf_counter()
     if isinstance(init, str) and init == "identify":
@@ -128,7 +136,7 @@ def spgd_calibrate(
     settings = CalibrationSettings(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
         sweeps, sweep_points, newton, optimizer, tol, seed, reads, plateau, plateau_tol, flag_below,
-        newton_reads, turn_inputs,
+        newton_reads, turn_inputs, characterize_reads,
     ).resolve(has_table=offsets is not None, size=np.shape(target)[-1] if np.ndim(target) else 1)  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
@@ -141,7 +149,13 @@ def spgd_calibrate(
     found = offsets if isinstance(offsets, Characterization) else None
     if isinstance(offsets, str):
         found = characterize_offsets(
-            backend, topology, phase_law, seed=seed, probe=settings.probe, turn_inputs=settings.turn_inputs
+            backend,
+            topology,
+            phase_law,
+            seed=seed,
+            probe=settings.probe,
+            turn_inputs=settings.turn_inputs,
+            reads=settings.characterize_reads,
         )
     coords = Coordinates(backend, phase_law, settings.delta)
     inputs = probe_set(settings.probe, backend.n_inputs, probe_inputs)
@@ -193,6 +207,27 @@ def _ceiling(topology: Topology | None, ideal: Any, target: np.ndarray) -> float
     return None if ideal is None else float(ideal.cosine)
 
 
+def read_snr(y: np.ndarray | None, spread: np.ndarray | None) -> float | None:
+    """One reading's signal-to-noise ratio: the rms of the averaged readings over the rms of one
+    reading's noise (None without repeated readings).
+
+    :param y: the averaged readings (inputs, outputs).
+    :param spread: the std of one reading of each output (:meth:`Meter.repeated`).
+    """
+    if y is None or spread is None or not np.any(spread > 0):
+        return None
+    return float(np.sqrt(np.mean(y**2)) / np.sqrt(np.mean(spread**2)))
+
+
+def _snr_note(snr: float | None) -> str:
+    if snr is None or snr >= NOISY_READS:
+        return ""
+    return (
+        f"; one reading's signal-to-noise ratio is {snr:.1f}: average more readings "
+        "(characterize_reads=, newton_reads=)"
+    )
+
+
 def far_below(result: CalibrationResult, fraction: float) -> str | None:
     """Why ``result`` looks failed: its cosine under ``fraction`` of its ceiling (when known), else of
     its start (the first recorded cosine, when that is positive); None when neither holds."""
@@ -204,7 +239,7 @@ def far_below(result: CalibrationResult, fraction: float) -> str | None:
             return (
                 f"the calibration reached cosine {cos:.4f}, {cos / result.ceiling:.2f} of the "
                 f"topology's ceiling {result.ceiling:.4f} for this target (flagged below {fraction}): "
-                "it did not converge"
+                f"it did not converge{_snr_note(result.read_snr)}"
             )
         return None
     start = result.cosine_history[0] if result.cosine_history else None
@@ -362,6 +397,7 @@ def _result(
         settings=settings,
         error=error,
         read_noise_std=None if spread is None else (abs(g) * spread).tolist(),
+        read_snr=read_snr(y_final, spread),
         stop=run.stop,
     )
 
