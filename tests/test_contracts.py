@@ -188,6 +188,28 @@ def test_config_defaults_and_domains():
     check_entry({"gamma": 1.0, "learning_rate": 1e-3}, "test")  # the ends that are allowed
 
 
+def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
+    three = {"net_arch": {"pi": [16, 16, 16], "qf": [64, 64]}}  # four affine layers: 0 .. 3
+    for fine in (
+        {"hardware": {"margin": 0.1, "mode": "static"}},  # the threshold margin in static fine-tuning
+        {"hardware": {"backend": "grpc://host:1"}},  # a lab's chip for the MZI layer alone
+        {"policy_kwargs": three, "hardware": {"layers": [3, -4]}},  # the output layer and L1 of this actor
+        # only the MZI layer on a chip: nothing is mapped after it, so no stagger can run past fine-tuning
+        {"hardware": {"layers": [1], "layer_stagger": 5000, "finetune_steps": 1000}},
+    ):
+        check_entry(fine, "test")
+    for bad, message in (
+        ({"batch_size": 2.5}, "batch_size must be a whole number >= 1, got 2.5"),
+        ({"policy_kwargs": three, "hardware": {"layers": [4]}}, "layer 4 is not a layer of this actor"),
+        ({"fast": False, "hardware": {"margin": 0.1}}, "got mode 'static', fast False"),
+        ({"hardware": {"margin": 0.1, "mode": "live"}}, "got mode 'live', fast True"),
+        ({"hardware": {"layers": [0], "layer_stagger": 1000, "finetune_steps": 1000}}, "past the 1000"),
+    ):
+        with pytest.raises(ConfigError) as caught:
+            check_entry(bad, "test")
+        assert message in str(caught.value)
+
+
 class RecordingBackend(NoisyBackend):
     """A noiseless 3x3 'chip' W(v) = diag(cos v) (bounds [1, 6] V, no phase law) that records every
     setting it is given."""
