@@ -27,6 +27,8 @@ equivalent.
 from __future__ import annotations
 
 import argparse
+import ast
+import difflib
 import json
 import os
 import shutil
@@ -85,6 +87,20 @@ def others(work: Path, module: str) -> list[str]:
     return out
 
 
+def change(source: str, name: str) -> str:
+    """The lines a mutant changes, as ``-``/``+`` lines: its function in mutmut's mutants file against the
+    original (``NAME__mutmut_orig``), each with its name taken out.  (``mutmut show`` does the same from a
+    fresh process per mutant, a minute each on a busy machine.)"""
+    functions = {
+        node.name: ast.get_source_segment(source, node).replace(node.name, "F", 1).splitlines()
+        for node in ast.walk(ast.parse(source))
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
+    }
+    original = functions.get(name.rsplit("__mutmut_", 1)[0] + "__mutmut_orig", [])
+    diff = difflib.unified_diff(original, functions.get(name, []), lineterm="", n=0)
+    return "\n".join(line for line in diff if line[:1] in "+-" and line[:3] not in ("+++", "---"))
+
+
 def run_mutant(mutants: Path, name: str, tests: list[str], env: dict) -> str:
     """``killed``, ``survived`` or ``no tests``: the mutant's tests in a fresh process."""
     if not tests:
@@ -122,8 +138,8 @@ def main() -> None:
         status[name] = run_mutant(mutants, name, tests, env)
         print(f"{i + 1}/{len(names)} {status[name]:9s} {name}", flush=True)
     survivors = sorted(n for n, s in status.items() if s != "killed")
-    shows = {n: subprocess.run([sys.executable, "-m", "mutmut", "show", n], cwd=work, capture_output=True,
-                               text=True).stdout for n in survivors}  # fmt: skip
+    source = (mutants / args.module).read_text()
+    shows = {n: change(source, n.rsplit(".", 1)[-1]) for n in survivors}
     counts = Counter(status.values())
     record = {
         "module": args.module,
