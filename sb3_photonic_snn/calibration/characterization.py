@@ -120,7 +120,7 @@ def characterize_offsets(
     :param reads: readouts averaged into every reading (each costs ``reads`` times the measurements).
         A reading's noise is a fixed fraction of the full scale while the signal falls with the path's
         loss, so a long lossy mesh needs it: on a typical svd chip at N = 128 (257 MZIs, 25.7 dB) one
-        reading's signal-to-noise ratio is about 2 (``CalibrationResult.read_snr``).
+        reading's signal-to-noise ratio is about 1.4 (``CalibrationResult.read_snr``).
     """
     if not (isinstance(reads, int) and reads >= 1):
         raise ValueError(f"reads must be an int >= 1, got {reads!r}")
