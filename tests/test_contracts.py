@@ -188,6 +188,36 @@ def test_config_defaults_and_domains():
     check_entry({"gamma": 1.0, "learning_rate": 1e-3}, "test")  # the ends that are allowed
 
 
+def test_the_yaml_reader_keeps_each_entry_and_names_each_problem(tmp_path):
+    import yaml
+    from torch import nn
+
+    from sb3_photonic_snn.cli.config import DEFAULT_YAML, load_hyperparams, parse_kwargs
+
+    raw = yaml.safe_load(DEFAULT_YAML.read_text())["HalfCheetah-v4:best"]  # the file itself, no parser
+    entry, note = load_hyperparams("HalfCheetah-v4", preset="best")
+    assert entry["policy_kwargs"] == raw["policy_kwargs"] and "HalfCheetah-v4:best" in note
+    assert parse_kwargs(["a:3", "b:dict(c=1.5, d=nn.Tanh)"], "--env-kwargs") == {
+        "a": 3,
+        "b": {"c": 1.5, "d": nn.Tanh},
+    }
+    with pytest.raises(ConfigError, match=r"unsupported expression 'os\.system'"):
+        parse_value("dict(f=os.system)")
+    with pytest.raises(ConfigError) as caught:
+        load_hyperparams("HalfCheetah-v4", preset="fastest")
+    assert "no preset 'fastest'" in str(caught.value) and "'best'" in str(caught.value)  # the known ones
+    only_default = tmp_path / "d.yml"
+    only_default.write_text("default:\n  learning_starts: 5\n")
+    entry, note = load_hyperparams("Hopper-v4", only_default)
+    assert entry["learning_starts"] == 5 and "'default' entry" in note
+    listed = tmp_path / "l.yml"
+    listed.write_text("- 1\n- 2\n")
+    with pytest.raises(ConfigError, match="expected a mapping of env ids"):
+        load_hyperparams("Hopper-v4", listed)
+    with pytest.raises(ConfigError, match=r"hardware\.calibration must be a mapping"):
+        resolve_hardware({"calibration": 5})
+
+
 def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
     three = {"net_arch": {"pi": [16, 16, 16], "qf": [64, 64]}}  # four affine layers: 0 .. 3
     for fine in (
