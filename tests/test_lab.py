@@ -70,6 +70,20 @@ def test_load_without_the_lab_chip_warns_and_keeps_the_saved_matrix(mapped):
     np.testing.assert_array_equal(loaded.calibration.equivalent, model.calibration.equivalent)
 
 
+def test_a_live_model_loaded_without_its_lab_chip_comes_back_static_and_says_so(mapped, tmp_path):
+    path, _ = mapped
+    with pytest.warns(UserWarning) as said:  # saved static: nothing to say about the mode
+        PhotonicSNNTD3.load(path)
+    assert not any("in static mode" in str(w.message) for w in said)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=KW, seed=0)
+    model.map_to_chip(lab_driver.make_chip(), install="live", init="random", iterations=20, seed=0)
+    assert model.hardware_mode == "live"
+    model.save(tmp_path / "live.zip")
+    with pytest.warns(UserWarning, match="without its chip in static mode"):
+        loaded = PhotonicSNNTD3.load(tmp_path / "live.zip")
+    assert loaded.backend is None and loaded.hardware_mode == "static"  # live needs the chip
+
+
 def test_load_on_another_chip_warns_on_its_serial_and_refuses_other_sizes(mapped):
     path, model = mapped
     other = lab_driver.LabChip(serial="LAB-0002")
