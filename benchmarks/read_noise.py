@@ -3,7 +3,7 @@
     python benchmarks/read_noise.py [--snr 16 32 64 128] [--noise 0 0.0005 0.001 0.002 0.004] \
         [--reads 1 4 16 64]
 
-* ``--snr``: one Hadamard reading's signal-to-noise ratio (``calibration.read_snr`` of 8 readings) of a
+* ``--snr``: one Hadamard reading's signal-to-noise ratio (``calibration.meter.read_snr`` of 8 readings) of a
   `typical` chip (chip seed 3) of each topology and size, at random voltages.
 * ``--noise``: an svd chip at N = 32 with 0.4 dB per MZI (its paths then lose 25.7 dB, as those of a
   typical svd chip at N = 128 do) and the given read noise (fraction of full scale; typical: 0.002),
@@ -32,8 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
 
 from sb3_photonic_snn.calibration import spgd_calibrate
-from sb3_photonic_snn.calibration.meter import Meter, hadamard_inputs
-from sb3_photonic_snn.calibration.spgd import read_snr
+from sb3_photonic_snn.calibration.meter import Meter, hadamard_inputs, read_snr
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity
 
 SETTINGS = dict(init="model", offsets="characterize", iterations=500, seed=0)

@@ -82,6 +82,18 @@ class Meter:
         return np.linalg.lstsq(self.inputs, y, rcond=None)[0].T
 
 
+def read_snr(y: np.ndarray | None, spread: np.ndarray | None) -> float | None:
+    """One reading's signal-to-noise ratio: the rms of the averaged readings over the rms of one
+    reading's noise (None without repeated readings).
+
+    :param y: the averaged readings (inputs, outputs).
+    :param spread: the std of one reading of each output (:meth:`Meter.repeated`).
+    """
+    if y is None or spread is None or not np.any(spread > 0):
+        return None
+    return float(np.sqrt(np.mean(y**2)) / np.sqrt(np.mean(spread**2)))
+
+
 def hadamard_inputs(n: int) -> np.ndarray:
     """``2^ceil(log2 n)`` input vectors of +-1, the first ``n`` columns of a Sylvester Hadamard matrix.
 

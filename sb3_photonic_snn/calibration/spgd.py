@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from sb3_photonic_snn.calibration.characterization import Characterization, characterize_offsets
-from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, probe_set
+from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, probe_set, read_snr
 from sb3_photonic_snn.calibration.result import CalibrationResult
 from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inputs, check_offsets, plateaued
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
@@ -205,18 +205,6 @@ def _ceiling(topology: Topology | None, ideal: Any, target: np.ndarray) -> float
     if topology.name == "svd":
         return 1.0
     return None if ideal is None else float(ideal.cosine)
-
-
-def read_snr(y: np.ndarray | None, spread: np.ndarray | None) -> float | None:
-    """One reading's signal-to-noise ratio: the rms of the averaged readings over the rms of one
-    reading's noise (None without repeated readings).
-
-    :param y: the averaged readings (inputs, outputs).
-    :param spread: the std of one reading of each output (:meth:`Meter.repeated`).
-    """
-    if y is None or spread is None or not np.any(spread > 0):
-        return None
-    return float(np.sqrt(np.mean(y**2)) / np.sqrt(np.mean(spread**2)))
 
 
 def _snr_note(snr: float | None) -> str:
