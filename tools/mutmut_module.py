@@ -87,15 +87,19 @@ def others(work: Path, module: str) -> list[str]:
     return out
 
 
-def change(source: str, name: str) -> str:
-    """The lines a mutant changes, as ``-``/``+`` lines: its function in mutmut's mutants file against the
-    original (``NAME__mutmut_orig``), each with its name taken out.  (``mutmut show`` does the same from a
-    fresh process per mutant, a minute each on a busy machine.)"""
-    functions = {
+def functions(source: str) -> dict[str, list[str]]:
+    """Every function of mutmut's mutants file by name, its lines with the name taken out."""
+    return {
         node.name: ast.get_source_segment(source, node).replace(node.name, "F", 1).splitlines()
         for node in ast.walk(ast.parse(source))
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
     }
+
+
+def change(functions: dict[str, list[str]], name: str) -> str:
+    """The lines a mutant changes, as ``-``/``+`` lines: its function against the original
+    (``NAME__mutmut_orig``).  (``mutmut show`` does the same from a fresh process per mutant, a minute
+    each on a busy machine.)"""
     original = functions.get(name.rsplit("__mutmut_", 1)[0] + "__mutmut_orig", [])
     diff = difflib.unified_diff(original, functions.get(name, []), lineterm="", n=0)
     return "\n".join(line for line in diff if line[:1] in "+-" and line[:3] not in ("+++", "---"))
@@ -138,8 +142,8 @@ def main() -> None:
         status[name] = run_mutant(mutants, name, tests, env)
         print(f"{i + 1}/{len(names)} {status[name]:9s} {name}", flush=True)
     survivors = sorted(n for n, s in status.items() if s != "killed")
-    source = (mutants / args.module).read_text()
-    shows = {n: change(source, n.rsplit(".", 1)[-1]) for n in survivors}
+    found = functions((mutants / args.module).read_text())
+    shows = {n: change(found, n.rsplit(".", 1)[-1]) for n in survivors}
     counts = Counter(status.values())
     record = {
         "module": args.module,
