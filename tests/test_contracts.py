@@ -9,6 +9,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+import yaml
+from torch import nn
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
@@ -16,7 +18,14 @@ from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter
 from sb3_photonic_snn.calibration.settings import CalibrationSettings
 from sb3_photonic_snn.callbacks import MZIMappingCallback, RecalibrationCallback
 from sb3_photonic_snn.cli.checks import check_entry
-from sb3_photonic_snn.cli.config import ConfigError, parse_value, resolve_hardware
+from sb3_photonic_snn.cli.config import (
+    DEFAULT_YAML,
+    ConfigError,
+    load_hyperparams,
+    parse_kwargs,
+    parse_value,
+    resolve_hardware,
+)
 from sb3_photonic_snn.evaluation import collect_states, layer_output_error
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, Topology, cosine_similarity
@@ -175,7 +184,7 @@ def test_config_defaults_and_domains():
     # and so do the HalfCheetah-v4 presets (their zoo agents were measured with exact fine-tuning)
     assert resolve_hardware({})["read_noise"] is True
     assert resolve_hardware({"mapping": "paper"})["read_noise"] is False
-    from sb3_photonic_snn.cli.config import DEFAULT_YAML, read_yaml
+    from sb3_photonic_snn.cli.config import read_yaml
 
     entries = read_yaml(DEFAULT_YAML, "test")
     assert resolve_hardware(entries["Pendulum-v1"]["hardware"])["read_noise"] is True
@@ -189,11 +198,6 @@ def test_config_defaults_and_domains():
 
 
 def test_the_yaml_reader_keeps_each_entry_and_names_each_problem(tmp_path):
-    import yaml
-    from torch import nn
-
-    from sb3_photonic_snn.cli.config import DEFAULT_YAML, load_hyperparams, parse_kwargs
-
     raw = yaml.safe_load(DEFAULT_YAML.read_text())["HalfCheetah-v4:best"]  # the file itself, no parser
     entry, note = load_hyperparams("HalfCheetah-v4", preset="best")
     assert entry["policy_kwargs"] == raw["policy_kwargs"] and "HalfCheetah-v4:best" in note
