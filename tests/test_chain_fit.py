@@ -33,6 +33,12 @@ def _direct(term, angles):
     return float(np.sum((change - term.measured) ** 2))
 
 
+def _mesh_errors(found, chip):
+    """The table's error on each mesh MZI against the chip's hidden offsets, wrapped to (-pi, pi]."""
+    error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
+    return error[: chip.topology.n_mesh_controls]
+
+
 def test_term_table_is_the_term_at_every_grid_pair():
     rng = np.random.default_rng(0)
     grid = angle_grid(9)
@@ -77,9 +83,7 @@ def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip(turn_inp
     # MZI's quarter turn is read with 16 of the 32 Hadamard inputs by default, or with all of them.
     chip = SimulatedChip("paper", 32, ChipConfig(phase_offsets=True), seed=3)
     found = characterize_offsets(chip, seed=0, attempts=1, turn_inputs=turn_inputs)
-    mesh = chip.topology.n_mesh_controls
-    error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
-    assert np.abs(error[:mesh]).max() < 1e-4
+    assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
     assert found.residual < 1e-8
     per_turn = 16 if turn_inputs is None else 32
     assert found.n_measurements == (32 * 3 + 1) * 32 + (32 * 33 // 2) * per_turn
@@ -90,9 +94,7 @@ def test_svd_turns_read_through_a_subset_of_hadamard_inputs_give_every_mesh_offs
     n, per_turn = 10, 8
     chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True), seed=2)
     found = characterize_offsets(chip, seed=0, attempts=1, probe="hadamard", turn_inputs=per_turn)
-    mesh = chip.topology.n_mesh_controls
-    error = np.abs(np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi)
-    assert error[:mesh].max() < 1e-4
+    assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
     hadamard = 16  # 2^ceil(log2 10) inputs per whole reading: attenuators, the base and the second base
     assert found.n_measurements == (n * 3 + 2) * hadamard + 2 * (n * (n - 1) // 2) * per_turn
 
@@ -105,9 +107,8 @@ def test_averaged_readings_sharpen_the_table_of_a_noisy_svd_chip():
     for reads in (1, 16):
         chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True, detector_noise=0.01), seed=2)
         found = characterize_offsets(chip, seed=0, attempts=1, probe="hadamard", reads=reads)
-        mesh = chip.topology.n_mesh_controls
-        error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
-        errors[reads], counts[reads] = np.sqrt(np.mean(error[:mesh] ** 2)), found.n_measurements
+        errors[reads] = np.sqrt(np.mean(_mesh_errors(found, chip) ** 2))
+        counts[reads] = found.n_measurements
     assert counts[16] == 16 * counts[1] == 16 * ((n * 3 + 2) * n + 2 * (n * (n - 1) // 2) * n)
     assert errors[16] < errors[1] / 2.5
     with pytest.raises(ValueError, match="reads must be"):
@@ -133,7 +134,5 @@ def test_characterization_recovers_every_mesh_offset_of_an_svd_chip(n):
     # attenuator at half transmission: with all equal, odd N shows only the sum of those two angles).
     chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True), seed=2)
     found = characterize_offsets(chip, seed=0, attempts=1)
-    mesh = chip.topology.n_mesh_controls
-    error = np.abs(np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi)
-    assert error[:mesh].max() < 1e-4
+    assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
     assert found.n_measurements == (n * 3 + 2 + 2 * n * (n - 1) // 2) * n  # the second base: one setting
