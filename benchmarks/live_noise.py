@@ -1,93 +1,131 @@
-"""What makes live inference differ from static: each chip effect switched off in turn.
+"""What makes the live chip differ from its software twin: each chip effect switched off in turn, and
+readouts averaged per forward.
 
-    python benchmarks/live_noise.py [--model zoo/photonic_snn_td3/Pendulum-v1_best/seed_0/Pendulum-v1.zip]
+    python benchmarks/live_noise.py [--model ZIP ...] [--runs DIR] [--states 200] [--seed 0] [--deployed]
 
-Takes a fine-tuned model in static mode (any hybrid run's model zip; the figures in
-docs/benchmarks/live_noise.md came from the earlier pipeline script's ``benchmarks/out/tmp/`` models),
-collects states with that chip policy, and measures the static-vs-live action
-deviation with the model's own chip as simulated, then with read noise, ADC quantization and drift off
-(one at a time and all together), and with 4 and 16 reads averaged per forward.  Writes
-``benchmarks/out/live_noise.json``.
+For every fine-tuned hybrid model (``--model`` zips, and the ``<env>.zip`` of every run folder under
+``--runs``, e.g. a Fig. 5(b) sweep's ``-f`` folder), it takes the states the train command measures the
+metric on (``--states`` of the random-action walk of ``probe_states``, from the run's ``probe_seed``,
+else ``--seed``; ``--deployed``: states the chip policy visits) and measures the paper's metric, the
+live chip against its software twin (:func:`~sb3_photonic_snn.evaluation.hardware_vs_twin`, % of the
+action range), with the model's own chip as simulated; with read noise, ADC quantization and drift
+off (one at a time and all together: what is left is the twin's own error, the equivalent matrix's
+measurement); and with ``model.live_reads`` = 2, 4, 8 and 16 readouts averaged per live forward.
+Writes ``benchmarks/out/live_noise.json`` and ``live_noise.png`` (the metric against the readouts,
+one line per model).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
+from typing import Any
 
-import numpy as np
 import torch as th
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import write_json
+from _common import machine, write_json
 
 from sb3_photonic_snn import PhotonicSNNTD3
-from sb3_photonic_snn.evaluation import collect_states, compare_actions
-from sb3_photonic_snn.mzi_layers import LiveMZILayer
-from sb3_photonic_snn.photonics import SimulatedChip
+from sb3_photonic_snn.cli.hybrid import probe_states
+from sb3_photonic_snn.evaluation import collect_states, hardware_vs_twin
+from sb3_photonic_snn.photonics import PhotonicBackend, SimulatedChip, TiledChip
 
-VARIANTS = {
-    "as simulated": ({}, 1),
-    "no read noise": ({"detector_noise": 0.0}, 1),
-    "no ADC quantization": ({"adc_bits": None}, 1),
-    "no drift": ({"drift_std": 0.0}, 1),
-    "none of the three": ({"detector_noise": 0.0, "adc_bits": None, "drift_std": 0.0}, 1),
-    "4 reads averaged": ({}, 4),
-    "16 reads averaged": ({}, 16),
+CHANGES = {
+    "as simulated": {},
+    "no read noise": {"detector_noise": 0.0},
+    "no ADC quantization": {"adc_bits": None},
+    "no drift": {"drift_std": 0.0},
+    "none of the three": {"detector_noise": 0.0, "adc_bits": None, "drift_std": 0.0},
 }
+READS = (2, 4, 8, 16)
 
 
-class Averaged:
-    """A backend whose ``measure`` is the mean of ``reads`` measurements (everything else delegated)."""
+def changed(backend: PhotonicBackend, changes: dict[str, Any]) -> PhotonicBackend:
+    """The same simulated chip (or tiles of them), in its present state, with ``changes`` to its config."""
+    desc = backend.describe()
 
-    def __init__(self, backend: SimulatedChip, reads: int) -> None:
-        self._backend, self._reads = backend, reads
+    def one(d: dict[str, Any]) -> SimulatedChip:
+        return SimulatedChip.from_description({**d, "config": {**d["config"], **changes}})
 
-    def __getattr__(self, name: str):
-        return getattr(self._backend, name)
-
-    def measure(self, x: np.ndarray) -> np.ndarray:
-        return np.mean([self._backend.measure(x) for _ in range(self._reads)], axis=0)
+    return TiledChip.from_description(desc, one) if desc["backend"] == "TiledChip" else one(desc)
 
 
-def live_copy(path: Path, changes: dict, reads: int) -> PhotonicSNNTD3:
+def one_model(path: Path, args: argparse.Namespace) -> dict[str, Any]:
     model = PhotonicSNNTD3.load(path)
-    desc = dict(model.backend.describe())
-    desc["config"] = {**desc["config"], **changes}
-    backend = SimulatedChip.from_description(desc)
-    cal = model.calibration
-    backend.set_voltages(cal.voltages)
-    bias = model.spiking_policy.mzi_layer_weight()[1].numpy()
-    chip = backend if reads == 1 else Averaged(backend, reads)
-    model.install_hardware(LiveMZILayer(chip, cal.gain, cal.equivalent, bias))
-    return model
+    if model.hardware_mode != "static":
+        raise SystemExit(f"{path} is in mode {model.hardware_mode!r}; this needs a static-mode model")
+    summary = path.parent / "summary.json"
+    seed = json.loads(summary.read_text()).get("probe_seed", args.seed) if summary.is_file() else args.seed
+    if args.deployed:
+        states = collect_states(model, model.env_id, args.states, seed=seed, deployed=True)
+    else:
+        states = probe_states(model.env_id, seed, args.states)
+    chip = model.backend
+    rows = {}
+    for name, changes in CHANGES.items():
+        model.backend = changed(chip, changes)
+        rows[name] = hardware_vs_twin(model, states)
+    model.backend = chip
+    for reads in READS:
+        model.live_reads = reads
+        rows[f"{reads} readouts averaged"] = hardware_vs_twin(model, states)
+    shape = model.spiking_policy.actor.mzi_shape
+    return {"model": str(path), "layer": list(shape), "chip": repr(chip), "states_seed": seed, "rows": rows}
+
+
+def plot(results: list[dict[str, Any]], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    reads = [1, *READS]
+    for r in results:
+        rows = r["rows"]
+        y = [rows["as simulated"]["mean_pct"], *(rows[f"{k} readouts averaged"]["mean_pct"] for k in READS)]
+        line = ax.plot(reads, y, marker="o", label=f"{r['layer'][0]}x{r['layer'][1]} on {r['chip']}")
+        ax.axhline(rows["none of the three"]["mean_pct"], ls=":", color=line[0].get_color())
+    ax.axhline(2.2, color="k", lw=0.8)
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("readouts averaged per live forward")
+    ax.set_ylabel("hw vs twin, % of the action range")
+    ax.set_title("the live chip against its twin (dotted: a noiseless chip)")
+    ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--model", default="zoo/photonic_snn_td3/Pendulum-v1_best/seed_0/Pendulum-v1.zip")
-    p.add_argument("--env", default=None, help="default: the model's own")
-    p.add_argument("--states", type=int, default=1000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--model", nargs="*", default=[], help="fine-tuned hybrid model zips")
+    p.add_argument("--runs", default=None, help="a folder of run folders (each one's <env>.zip)")
+    p.add_argument("--states", type=int, default=200, help="the train command's 200 by default")
+    p.add_argument("--seed", type=int, default=0, help="the states' seed when the run records none")
+    p.add_argument("--deployed", action="store_true", help="states the chip policy visits instead")
     args = p.parse_args()
     th.set_num_threads(1)
-    path = Path(args.model)
-    if not path.is_file():
-        raise SystemExit(f"{path} not found: run benchmarks/pipeline.py first (it leaves the models there)")
-    static = PhotonicSNNTD3.load(path)
-    if static.hardware_mode != "static":
-        raise SystemExit(f"{path} is in mode {static.hardware_mode!r}; this needs a static-mode model")
-    env_id = args.env or static.env_id
-    states = collect_states(static, env_id, args.states, seed=args.seed, deployed=True)
-    rows = {}
-    for name, (changes, reads) in VARIANTS.items():
-        rows[name] = compare_actions(static, live_copy(path, changes, reads), states)
-        print(
-            f"{name:22s} mean {rows[name]['mean_pct']:.2f} %  p95 {rows[name]['p95_pct']:.2f} %", flush=True
-        )
-    out = write_json("live_noise.json", {"command": " ".join(sys.argv), "args": vars(args), "rows": rows})
-    print(f"wrote {out}")
+    paths = [Path(m) for m in args.model]
+    if args.runs:
+        found = Path(args.runs).glob("*/*/*.zip")  # algo/env_N/env.zip, the run's final model
+        paths += sorted(z for z in found if z.stem == z.parent.name.rsplit("_", 1)[0])
+    if not paths:
+        raise SystemExit("no model: pass --model ZIP or --runs DIR")
+    results = []
+    for path in paths:
+        results.append(one_model(path, args))
+        print(results[-1]["chip"], results[-1]["layer"], flush=True)
+        for name, row in results[-1]["rows"].items():
+            flips = row["spike_flip_fraction"]
+            print(f"  {name:22s} mean {row['mean_pct']:.2f} %  flips {flips:.3f}", flush=True)
+    payload = {"command": " ".join(sys.argv), "args": vars(args), "machine": machine(), "models": results}
+    out = write_json("live_noise.json", payload)
+    plot(results, out.with_suffix(".png"))
+    print(f"wrote {out} and {out.with_suffix('.png')}")
 
 
 if __name__ == "__main__":

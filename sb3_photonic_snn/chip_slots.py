@@ -179,7 +179,7 @@ class ChipSlot:
                     f"{self.backend!r} runs in static mode only (one chip reprogrammed per tile)"
                 )
             self.backend.set_voltages(cal.voltages)
-            return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias)
+            return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias, self.model.live_reads)
         raise ValueError(f"unknown hardware mode {mode!r}; choose one of {HARDWARE_MODES}")
 
     def install(self, module: nn.Module) -> None:

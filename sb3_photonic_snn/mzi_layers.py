@@ -58,22 +58,38 @@ class LiveMZILayer(nn.Module):
 
     The chip is not differentiable, so the backward pass uses the static equivalent matrix
     (a straight-through estimate): forward = chip reading, gradient = that of ``x @ W_eq^T``.
+
+    :param backend: the chip, programmed with the calibration's voltages.
+    :param gain: the calibration's gain (chip readings to the layer's units).
+    :param equivalent: the hardware-equivalent matrix (out, in), for the backward pass.
+    :param bias: the software bias, added to the reading.
+    :param reads: readouts averaged into each forward's reading: the read noise falls as 1/sqrt(reads),
+        and the chip's time and energy per forward grow ``reads`` times.
     """
 
     mode = "live"
 
     def __init__(
-        self, backend: PhotonicBackend, gain: float, equivalent: np.ndarray, bias: np.ndarray
+        self,
+        backend: PhotonicBackend,
+        gain: float,
+        equivalent: np.ndarray,
+        bias: np.ndarray,
+        reads: int = 1,
     ) -> None:
         super().__init__()
+        if not (isinstance(reads, int | np.integer) and not isinstance(reads, bool) and reads >= 1):
+            raise ValueError(f"reads must be an int >= 1, got {reads!r}")
         self.backend = backend
         self.gain = float(gain)
+        self.reads = int(reads)
         self.register_buffer("equivalent", th.as_tensor(np.asarray(equivalent), dtype=th.float32).clone())
         self.register_buffer("bias", th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
         self.calls = 0
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        reading = self.backend.measure(x.detach().cpu().double().numpy())
+        inputs = x.detach().cpu().double().numpy()
+        reading = np.mean([self.backend.measure(inputs) for _ in range(self.reads)], axis=0)
         self.calls += 1
         chip = th.as_tensor(np.asarray(reading) * self.gain, dtype=x.dtype, device=x.device)
         linear = x @ self.equivalent.T

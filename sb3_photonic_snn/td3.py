@@ -57,6 +57,9 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
     :param threshold_margin: weight ``w`` (> 0) of a hinge that pushes the membranes a static chip layer
         feeds out of the band where the live chip's noise flips spikes (fast path only,
         :class:`~sb3_photonic_snn.fast.passes.Margin`); 0, off, by default: no gain measured at 2 and 10.
+    :param live_reads: readouts a live chip layer averages into each forward (1, the paper's chip: one
+        reading per input vector); the read noise falls as 1/sqrt(live_reads), the chip's time and
+        energy per forward grow as many times.
     :param kwargs: SB3's TD3 keyword arguments (``learning_rate``, ``buffer_size``, ``policy_kwargs``...).
     """
 
@@ -76,6 +79,7 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         fast: bool = MODEL_FLAGS["fast"][1],
         train_with_read_noise: bool = MODEL_FLAGS["train_with_read_noise"][1],
         threshold_margin: float = MODEL_FLAGS["threshold_margin"][1],
+        live_reads: int = MODEL_FLAGS["live_reads"][1],
         **kwargs: Any,
     ) -> None:
         self.fast = fast
@@ -87,6 +91,9 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         self.mzi_optimizers: list[th.optim.Optimizer] = []  # a phase layer's own, one per dtype
         self.train_with_read_noise = train_with_read_noise
         self.threshold_margin = float(threshold_margin)
+        if not (isinstance(live_reads, int) and not isinstance(live_reads, bool) and live_reads >= 1):
+            raise ValueError(f"live_reads must be an int >= 1, got {live_reads!r}")
+        self.live_reads = live_reads
         self.env_id: str | None = env if isinstance(env, str) else _spec_id(env)
         try:
             super().__init__(policy, env, *args, **kwargs)

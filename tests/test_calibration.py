@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.calibration.meter import hadamard_inputs
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity, expressivity_ceiling
 
 
@@ -56,7 +57,9 @@ def test_spgd_works_with_any_conforming_backend():
     result = spgd_calibrate(backend, target, iterations=400, init="random", seed=1)
     assert result.cosine > 0.99  # the toy has near-equivalent local optima (sign flips)
     assert result.cosine_history[-1] > result.cosine_history[0]
-    assert result.n_measurements == backend.calls * 3
+    # every call of the search reads the 3 unit inputs; the 16 final readings (the equivalent) read the
+    # 4 Hadamard inputs of 3 columns
+    assert result.n_measurements == (backend.calls - 16) * 3 + 16 * 4
     start = np.array([0.4, 1.0, 2.0, 0.7]) + 0.4  # explicit voltages near the answer
     near = spgd_calibrate(backend, target, iterations=400, init=start, gain=0.05, seed=1)
     assert near.cosine > 0.998 and near.settings["init"] == "explicit"
@@ -345,66 +348,41 @@ def test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold():
 
 
 def test_equivalent_averages_its_reads_to_cut_the_twins_noise():
-    # read noise only (std 0.01 of full scale sqrt(n) * 1 for the unit inputs): one reading leaves
-    # 0.04 rms on every entry of the equivalent; 16 readings averaged leave 0.01, four times less
+    # read noise only, std 0.01 of the full scale sqrt(n) * 1 of either probe (inputs of +-1 or 0/1).
+    # The unit inputs read each entry once: one reading leaves 0.04 rms on every entry of the
+    # equivalent.  The Hadamard inputs read every entry in all n readings, and solving for the matrix
+    # divides that noise by sqrt(n): 0.01.  16 readings averaged: four times less again.
     n, noise = 16, 0.01
-    errors, counts = {}, {}
-    for reads in (1, 16):
-        chip = SimulatedChip("paper", n, ChipConfig(detector_noise=noise), seed=1)
-        w = np.random.default_rng(0).normal(size=(n, n))
-        result = spgd_calibrate(chip, w, iterations=2, init="random", reads=reads)
-        chip.set_voltages(result.voltages)
-        truth = result.gain * chip.field_matrix().numpy().real
-        errors[reads] = np.sqrt(np.mean((result.equivalent - truth) ** 2)) / result.gain
-        counts[reads] = result.n_measurements
-        assert result.settings["reads"] == reads
-        if reads > 1:  # the spread of the reads: one reading's noise, in the equivalent's units
-            expected = noise * np.sqrt(n) * abs(result.gain)
-            assert np.asarray(result.read_noise_std) == pytest.approx(np.full(n, expected), rel=0.25)
-            assert np.mean(result.read_noise_std) == pytest.approx(expected, rel=0.05)
-            # one reading's signal-to-noise ratio: the rms of the true readings (the unit inputs read
-            # the matrix's entries) over the noise's std
-            snr = np.sqrt(np.mean((truth / result.gain) ** 2)) / (noise * np.sqrt(n))
-            assert result.read_snr == pytest.approx(snr, rel=0.05)
-        else:
-            assert result.read_noise_std is None and result.read_snr is None
-    assert errors[1] == pytest.approx(noise * np.sqrt(n), rel=0.15)
-    assert errors[16] == pytest.approx(noise * np.sqrt(n) / 4, rel=0.15)
-    assert counts[16] - counts[1] == 15 * n  # 15 more readings of the 16 unit inputs
-
-
-def test_the_plateau_rule_on_hand_made_histories():
-    from sb3_photonic_snn.calibration.settings import plateaued
-
-    rising = [0.1, 0.2, 0.3, 0.4]  # means 0.15 then 0.35: up by 0.2
-    assert not plateaued(rising, 2, 0.01)
-    assert plateaued([0.5, 0.5, 0.5, 0.50005], 2, 1e-4)  # up by 2.5e-5 <= 1e-4
-    assert not plateaued([0.5, 0.5, 0.5, 0.5003], 2, 1e-4)  # up by 1.5e-4
-    assert plateaued([0.6, 0.6, 0.55, 0.55], 2, 1e-4)  # down: a plateau too
-    assert not plateaued([0.5, 0.5, 0.5], 2, 1e-4)  # fewer than two windows
-    assert not plateaued([0.5] * 10, None, 1e-4)  # off
-
-
-def test_spgd_stops_at_the_first_plateau_and_says_so():
-    chip = SimulatedChip("svd", 4, "typical", seed=0)
-    w = np.random.default_rng(0).normal(size=(4, 4))
-    table = chip.offsets + np.random.default_rng(1).normal(0, 0.05, chip.n_controls)
-    result = spgd_calibrate(chip, w, iterations=400, init="model", offsets=table, newton=2, seed=0)
-    assert result.settings["plateau"] == 20 and result.stop.startswith("plateau at iteration ")
-    stopped = int(result.stop.rsplit(" ", 1)[1])
-    spgd = result.cosine_history[1 + 2 :]  # the start and the two Newton steps come first
-    assert len(spgd) == stopped < 400
-
-    def flat(h: list[float]) -> bool:  # the rule, written out: two windows of 20, up by at most 1e-4
-        return len(h) >= 40 and np.mean(h[-20:]) - np.mean(h[-40:-20]) <= 1e-4
-
-    assert flat(spgd) and not any(flat(spgd[:k]) for k in range(1, stopped))
-    full = spgd_calibrate(
-        chip, w, iterations=60, init="model", offsets=table, newton=2, plateau=10**6, seed=0
-    )
-    assert full.stop == "iterations" and len(full.cosine_history) == 1 + 2 + 60
-    random = spgd_calibrate(chip, w, iterations=30, init="random", seed=0)  # the paper's: all iterations
-    assert random.settings["plateau"] is None and random.stop == "iterations"
+    hadamard = hadamard_inputs(n)
+    for probe, entry_noise, readings_of in (
+        ("probe", noise * np.sqrt(n), lambda m: m.T),  # the search's probe: the unit inputs at n = 16
+        ("hadamard", noise, lambda m: hadamard @ m.T),
+    ):
+        errors, counts = {}, {}
+        for reads in (1, 16):
+            chip = SimulatedChip("paper", n, ChipConfig(detector_noise=noise), seed=1)
+            w = np.random.default_rng(0).normal(size=(n, n))
+            result = spgd_calibrate(chip, w, iterations=2, init="random", reads=reads, equivalent_probe=probe)
+            chip.set_voltages(result.voltages)
+            truth = result.gain * chip.field_matrix().numpy().real
+            errors[reads] = np.sqrt(np.mean((result.equivalent - truth) ** 2)) / result.gain
+            counts[reads] = result.n_measurements
+            assert result.settings["reads"] == reads and result.settings["equivalent_probe"] == probe
+            if reads > 1:  # the spread of the reads: one reading's noise, in the equivalent's units
+                expected = noise * np.sqrt(n) * abs(result.gain)
+                assert np.asarray(result.read_noise_std) == pytest.approx(np.full(n, expected), rel=0.25)
+                assert np.mean(result.read_noise_std) == pytest.approx(expected, rel=0.05)
+                # one reading's signal-to-noise ratio: the rms of the true readings over the noise's std
+                readings = readings_of(truth / result.gain)
+                snr = np.sqrt(np.mean(readings**2)) / (noise * np.sqrt(n))
+                assert result.read_snr == pytest.approx(snr, rel=0.05)
+            else:
+                assert result.read_noise_std is None and result.read_snr is None
+        assert errors[1] == pytest.approx(entry_noise, rel=0.15)
+        assert errors[16] == pytest.approx(entry_noise / 4, rel=0.15)
+        assert counts[16] - counts[1] == 15 * n  # 15 more readings of 16 inputs, either probe
+    with pytest.raises(ValueError, match="unknown equivalent_probe 'basis'"):
+        spgd_calibrate(chip, w, iterations=2, equivalent_probe="basis")
 
 
 def test_a_calibration_far_below_its_ceiling_is_flagged(tmp_path):

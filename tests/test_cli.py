@@ -26,6 +26,7 @@ TINY = [
     "learning_starts:200",
     "hardware.finetune_steps:200",
     "hardware.calibration:dict(iterations=20)",
+    "hardware.live_reads:2",  # the live chip averages two readouts per forward
     "policy_kwargs:dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16]))",  # the best mapping, fast
     "--eval-freq",
     "500",  # once before the mapping at 400 would not show the chip's metrics: once after it
@@ -108,6 +109,7 @@ def test_train_writes_the_zoo_layout(trained):
     assert summary["mapping"] == "best" and summary["calibration_cosine"] > 0.9  # aware + characterized
     hardware = summary["hardware"]  # what "best" meant for this run: the preset under the yaml's own keys
     assert hardware["hardware_aware"] is True and hardware["read_noise"] is True
+    assert PhotonicSNNTD3.load(trained / "Pendulum-v1.zip").live_reads == hardware["live_reads"] == 2
     assert hardware["calibration"] == {"offsets": "characterize", "iterations": 20}  # -params over the preset
     result = json.loads((trained / "calibration" / "result.json").read_text())
     assert result["settings"]["characterization_measurements"] == (8 * 3 + 1 + 36) * 8

@@ -227,6 +227,7 @@ def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
     for fine in (
         {"hardware": {"margin": 0.1, "mode": "static"}},  # the threshold margin in static fine-tuning
         {"hardware": {"backend": "grpc://host:1"}},  # a lab's chip for the MZI layer alone
+        {"hardware": {"live_reads": 4}},  # the live chip averages 4 readouts per forward
         {"policy_kwargs": three, "hardware": {"layers": [3, -4]}},  # the output layer and L1 of this actor
         # only the MZI layer on a chip: nothing is mapped after it, so no stagger can run past fine-tuning
         {"hardware": {"layers": [1], "layer_stagger": 5000, "finetune_steps": 1000}},
@@ -234,6 +235,7 @@ def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
         check_entry(fine, "test")
     for bad, message in (
         ({"batch_size": 2.5}, "batch_size must be a whole number >= 1, got 2.5"),
+        ({"hardware": {"live_reads": 0}}, "hardware.live_reads must be a whole number >= 1"),
         ({"policy_kwargs": three, "hardware": {"layers": [4]}}, "layer 4 is not a layer of this actor"),
         ({"fast": False, "hardware": {"margin": 0.1}}, "got mode 'static', fast False"),
         ({"hardware": {"margin": 0.1, "mode": "live"}}, "got mode 'live', fast True"),

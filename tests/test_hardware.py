@@ -104,6 +104,36 @@ def test_live_mode_calls_the_backend():
     assert diff.std() == pytest.approx(sigma, rel=0.15) and np.abs(diff).max() < 6 * sigma
 
 
+def test_a_live_layer_that_averages_readouts_cuts_the_read_noise_as_one_over_their_root(tmp_path):
+    # read noise only (std 0.01 of the full scale sqrt(8) * 1 for spikes): R readouts averaged leave
+    # 0.01 sqrt(8) / sqrt(R) on every output, in chip units, times the gain in the layer's
+    chip = CountingChip("paper", 8, ChipConfig(detector_noise=0.01), seed=0)
+    chip.set_voltages(np.full(chip.n_controls, 2.0))
+    gain, bias = 2.5, np.zeros(8)
+    equivalent = gain * chip.field_matrix().real.numpy()
+    x = th.as_tensor(np.random.default_rng(0).integers(0, 2, (2000, 8)), dtype=th.float32)
+    truth = x.double() @ th.as_tensor(equivalent).T
+    for reads in (1, 16):
+        layer = LiveMZILayer(chip, gain, equivalent, bias, reads=reads)
+        before = chip.measure_calls
+        with th.no_grad():
+            spread = (layer(x).double() - truth).std().item()
+        assert chip.measure_calls - before == reads and layer.calls == 1  # one forward, R readouts
+        assert spread == pytest.approx(gain * 0.01 * np.sqrt(8) / np.sqrt(reads), rel=0.05)
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="reads must be an int >= 1"):
+            LiveMZILayer(chip, gain, equivalent, bias, reads=bad)
+    # the model's flag builds its live layers with it, and a saved model keeps it (both loaders)
+    m = model(live_reads=4)
+    m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=1), iterations=5)
+    assert m.hardware_layer("live").reads == 4
+    m.save(tmp_path / "m")
+    for safe in (True, False):
+        assert PhotonicSNNTD3.load(tmp_path / "m.zip", safe=safe).hardware_layer("live").reads == 4
+    with pytest.raises(ValueError, match="live_reads must be an int >= 1"):
+        model(live_reads=0)
+
+
 def test_static_save_load_round_trip(tmp_path):
     m = model()
     m.learn(150, callback=HybridFineTuneCallback(SimulatedChip("svd", 8, "typical", seed=2), **FAST))

@@ -132,10 +132,21 @@ def test_evaluate_on_the_driver_runs_live_through_it(mapped, capsys, tmp_path):
         "source": "--backend",
         "backend": chip.describe(),
         "modes": ["static", "live"],
+        "live_reads": 1,
     }
     # live: every forward went through the lab chip (20 states + 1 episode of 200 steps, at least)
     assert chip.measured_vectors >= 220 and "hardware_vs_twin" in report
     np.testing.assert_array_equal(chip.get_voltages(), model.calibration.voltages)
+    # three readouts averaged per live forward: three times the chip's vectors, the same forwards (a
+    # Pendulum episode has no early end), and three times the energy per op
+    code, averaged, _ = _evaluate(capsys, path, tmp_path / "r3", "--backend", DRIVER, "--live-reads", "3")
+    assert code == 0 and averaged["chip"]["live_reads"] == 3
+    assert "averages 3 readouts per forward" in (tmp_path / "r3" / "report.md").read_text()
+    assert lab_driver.BUILT[before + 1].measured_vectors == 3 * chip.measured_vectors
+    energy, once = averaged["energy_estimate"], report["energy_estimate"]
+    assert energy["energy_per_op_pj"] == pytest.approx(3 * once["energy_per_op_pj"])
+    code, _, said = _evaluate(capsys, path, tmp_path / "r0", "--backend", DRIVER, "--live-reads", "0")
+    assert code == 2 and "--live-reads must be >= 1" in said and not (tmp_path / "r0").exists()
 
 
 def _cli(module: str, *args: str, cwd: Path) -> subprocess.CompletedProcess:

@@ -122,6 +122,22 @@ def test_the_energy_table_counts_every_chip_or_the_reprogramming():
     assert again["throughput_tops"] == pytest.approx(2 * 16**2 * 4 / forward / 1e12)
     assert again["power_w"]["total_w"] == pytest.approx(one["power_w"]["total_w"])  # one chip
     assert again["duty"] == pytest.approx(4 / spec.modulation_rate_hz / forward)
+    # three readouts averaged per forward: three vectors per tile, a third of the useful throughput
+    period = 1 / spec.modulation_rate_hz
+    averaged = tiled_estimate(spec, 4, reads=3)
+    assert averaged["latency_per_forward_s"] == pytest.approx(four["latency_per_forward_s"] + 2 * period)
+    assert averaged["throughput_tops"] == pytest.approx(four["throughput_tops"] / 3)
+    assert averaged["energy_per_op_pj"] == pytest.approx(3 * four["energy_per_op_pj"])
+    assert averaged["power_w"] == four["power_w"]  # the same chips, on all the time
+    reprogrammed = tiled_estimate(spec, 4, reprogram=True, reprogram_s=1e-4, reads=3)
+    assert reprogrammed["latency_per_forward_s"] == pytest.approx(forward + 4 * 2 * period)
+    one_averaged = estimate(spec, reads=3)
+    assert one_averaged["latency_ps"]["averaging"] == pytest.approx(2 * period * 1e12)
+    assert one_averaged["latency_ps"]["total"] == pytest.approx(
+        one["latency_ps"]["total"] + 2 * period * 1e12
+    )
+    with pytest.raises(ValueError, match="reads must be an int >= 1"):
+        estimate(spec, reads=0)
 
 
 @pytest.mark.slow

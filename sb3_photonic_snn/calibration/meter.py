@@ -75,11 +75,12 @@ class Meter:
         """The measured matrix (out, in) at these voltages."""
         return self.as_matrix(self.readout(voltages))
 
-    def as_matrix(self, y: np.ndarray) -> np.ndarray:
-        """The measured matrix (out, in): straight from a basis probe, by least squares from data."""
-        if self.basis:
+    def as_matrix(self, y: np.ndarray, inputs: np.ndarray | None = None) -> np.ndarray:
+        """The measured matrix (out, in) from the readings ``y`` of the probe (or of ``inputs``):
+        straight from the unit inputs, by least squares from any others."""
+        if inputs is None and self.basis:
             return y.T.copy()
-        return np.linalg.lstsq(self.inputs, y, rcond=None)[0].T
+        return np.linalg.lstsq(self.inputs if inputs is None else inputs, y, rcond=None)[0].T
 
 
 def read_snr(y: np.ndarray | None, spread: np.ndarray | None) -> float | None:
@@ -116,6 +117,16 @@ def probe_set(probe: str, n_inputs: int, probe_inputs: np.ndarray | None = None)
     if probe == "hadamard":
         return hadamard_inputs(n_inputs)
     return np.asarray(probe_inputs, dtype=np.float64)
+
+
+def equivalent_inputs(equivalent_probe: str, n_inputs: int, meter: Meter) -> np.ndarray | None:
+    """The inputs the equivalent matrix is read with: :func:`hadamard_inputs` for ``"hadamard"``
+    (None when the meter's probe already is that set), None (the meter's own probe) for ``"probe"``."""
+    if equivalent_probe == "probe":
+        return None
+    inputs = hadamard_inputs(n_inputs)
+    same = not meter.basis and np.array_equal(meter.inputs, inputs)
+    return None if same else inputs
 
 
 def auto_probe(probe: str, n_inputs: int) -> str:

@@ -14,6 +14,8 @@ from sb3_photonic_snn.calibration.meter import auto_probe
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 
 PROBES = ("auto", "basis", "hadamard", "data")
+# the inputs the equivalent matrix is read with: Hadamard ones, or the calibration's own probe
+EQUIVALENT_PROBES = ("hadamard", "probe")
 INITS = ("random", "model", "identify")  # identify: calibrate()'s, for a device with no known model
 OBJECTIVES = ("cosine", "nmse")
 OPTIMIZERS = ("adam", "decay")
@@ -45,6 +47,9 @@ class CalibrationSettings:
     :param turn_inputs: inputs that read each MZI's quarter turn in the characterization (default by
         topology and probe: :func:`~sb3_photonic_snn.calibration.characterize_offsets`).
     :param characterize_reads: readouts averaged into each of the characterization's readings.
+    :param equivalent_probe: the inputs of the final readings the equivalent matrix comes from:
+        ``"hadamard"`` (every input lit: N times less noise variance than the unit inputs; the inputs
+        must be signed) or ``"probe"`` (the calibration's own probe).
     """
 
     iterations: int = 1000
@@ -70,6 +75,7 @@ class CalibrationSettings:
     newton_reads: int | None = None
     turn_inputs: int | None = None
     characterize_reads: int = 1
+    equivalent_probe: str = "hadamard"
 
     def resolve(self, has_table: bool, size: int = 16) -> CalibrationSettings:
         """Fill in the defaults.  A start programmed with an offset table (``init='model'``, or explicit
@@ -133,6 +139,10 @@ class CalibrationSettings:
             raise ValueError(f"flag_below must be a number in [0, 1], got {self.flag_below!r}")
         if self.probe not in PROBES:
             raise ValueError(f"unknown probe {self.probe!r}; choose one of {PROBES}")
+        if self.equivalent_probe not in EQUIVALENT_PROBES:
+            raise ValueError(
+                f"unknown equivalent_probe {self.equivalent_probe!r}; choose one of {EQUIVALENT_PROBES}"
+            )
         if self.init not in (*INITS, "explicit"):
             raise ValueError(f"unknown init {self.init!r}; choose one of {INITS} or pass voltages")
         if self.objective not in OBJECTIVES:

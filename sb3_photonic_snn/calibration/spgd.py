@@ -22,7 +22,14 @@ from typing import Any
 import numpy as np
 
 from sb3_photonic_snn.calibration.characterization import Characterization, characterize_offsets
-from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, probe_set, read_snr
+from sb3_photonic_snn.calibration.meter import (
+    PERIOD,
+    Coordinates,
+    Meter,
+    equivalent_inputs,
+    probe_set,
+    read_snr,
+)
 from sb3_photonic_snn.calibration.result import CalibrationResult
 from sb3_photonic_snn.calibration.settings import CalibrationSettings, check_inputs, check_offsets, plateaued
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
@@ -67,6 +74,7 @@ def spgd_calibrate(
     newton_reads: int | None = None,
     turn_inputs: int | None = None,
     characterize_reads: int = 1,
+    equivalent_probe: str = "hadamard",
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
 
@@ -82,7 +90,9 @@ def spgd_calibrate(
       through ``optimizer`` ('adam' or 'decay'); both in radians of drive phase when a ``phase_law`` is
       known, else in units of each control's voltage range scaled to 4 pi (the same defaults then fit
       any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
-    * ``reads``: readings of the final setting averaged into the equivalent matrix; ``newton_reads``:
+    * ``reads``: readings of the final setting averaged into the equivalent matrix (the software twin's
+      weights), read with Hadamard inputs (``equivalent_probe``) whatever the search's probe;
+      ``newton_reads``:
       into each Newton step's reading (default ``(N / 16)^2`` with unit inputs, ``N / 16`` with Hadamard
       ones, N the target's inputs).
     * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
@@ -125,6 +135,9 @@ def spgd_calibrate(
     :param characterize_reads: with ``offsets='characterize'``: readouts averaged into each of its
         readings.  Where one reading's signal-to-noise ratio (``result.read_snr``) is low, raise it
         together with ``newton_reads``.
+    :param equivalent_probe: ``"hadamard"``: the equivalent matrix is read with Hadamard inputs (N
+        times less noise variance than unit inputs at the same count; the chip must take signed
+        inputs); ``"probe"``: with the search's own probe.
     """
     t_start = time.perf_counter()
     if isinstance(init, str) and init == "identify":
@@ -136,7 +149,7 @@ def spgd_calibrate(
     settings = CalibrationSettings(
         iterations, delta, gain, probe, "explicit" if explicit else init, objective,
         sweeps, sweep_points, newton, optimizer, tol, seed, reads, plateau, plateau_tol, flag_below,
-        newton_reads, turn_inputs, characterize_reads,
+        newton_reads, turn_inputs, characterize_reads, equivalent_probe,
     ).resolve(has_table=offsets is not None, size=np.shape(target)[-1] if np.ndim(target) else 1)  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
@@ -182,14 +195,15 @@ def spgd_calibrate(
         final_u = run.best_u
         # a fresh look at the chosen setting, averaged over `reads` readings: the equivalent matrix (the
         # software twin's weights) then carries 1/sqrt(reads) of one reading's noise
-        y_final, spread = meter.repeated(coords.voltages(final_u), settings.reads)
-        cos_final = cosine_similarity(y_final, meter.reference)
+        final_inputs = equivalent_inputs(settings.equivalent_probe, backend.n_inputs, meter)
+        y_final, spread = meter.repeated(coords.voltages(final_u), settings.reads, final_inputs)
     except Exception as err:  # a lab driver can fail mid-run: keep what was measured
         error = f"{type(err).__name__}: {err}"
-        final_u, y_final, cos_final = run.best_u, run.best_y, run.best_cos
+        final_u, y_final, final_inputs = run.best_u, run.best_y, None
         run.stop = "error"
     record = settings.record(coords.units, 0 if found is None else found.n_measurements)
-    result = _result(run, final_u, y_final, spread, cos_final, record, error, time.perf_counter() - t_start)
+    wall = time.perf_counter() - t_start
+    result = _result(run, final_u, y_final, final_inputs, spread, record, error, wall)
     result.ceiling = _ceiling(topology, ideal, target)
     result.warning = far_below(result, flag_below)
     if result.warning is not None:
@@ -359,22 +373,21 @@ def _result(
     run: _Run,
     final_u: np.ndarray,
     y_final: np.ndarray | None,
+    final_inputs: np.ndarray | None,
     spread: np.ndarray | None,
-    cos_final: float,
     settings: dict[str, Any],
     error: str | None,
     wall_time_s: float,
 ) -> CalibrationResult:
+    """The result from the final readings ``y_final`` (of ``final_inputs``; None: the meter's probe)."""
     meter, target = run.meter, run.target
-    measured = meter.as_matrix(y_final) if y_final is not None else np.zeros_like(target)
+    measured = meter.as_matrix(y_final, final_inputs) if y_final is not None else np.zeros_like(target)
     g = fit_gain(measured, target)
-    if y_final is not None and not meter.basis:
-        cos_final = cosine_similarity(measured, target)
     return CalibrationResult(
         voltages=run.coords.voltages(final_u),
         equivalent=g * measured,
         gain=g,
-        cosine=float(cos_final) if y_final is not None else float("nan"),
+        cosine=float(cosine_similarity(measured, target)) if y_final is not None else float("nan"),
         cosine_history=run.cos_hist,
         nmse_history=run.nmse_hist,
         measurements_history=run.meas_hist,

@@ -75,6 +75,7 @@ HARDWARE_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "hardware_aware": (lambda v: isinstance(v, bool), "true or false"),
     "read_noise": (lambda v: isinstance(v, bool), "true or false"),
     "margin": (_at_least(0, whole=False), "a finite number >= 0"),
+    "live_reads": (_at_least(1), "a whole number >= 1 (readouts averaged per live forward)"),
     "tile_size": (_at_least(1), "a whole number >= 1 (the N of the N x N tiles)"),
     "reprogram": (lambda v: isinstance(v, bool), "true or false"),
     "reprogram_s": (_at_least(0, whole=False), "a finite number >= 0 (seconds)"),

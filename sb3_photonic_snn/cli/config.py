@@ -40,7 +40,8 @@ TD3_KEYS = {
     name for name in inspect.signature(TD3.__init__).parameters
     if name not in {"self", "env", "verbose", "seed", "device", "_init_setup_model", "tensorboard_log"}
 } | {"n_timesteps", "noise_type", "noise_std", "hardware"}  # fmt: skip
-TD3_KEYS |= set(MODEL_FLAGS) - {"threshold_margin"}  # the model's own flags (the margin: hardware.margin)
+# the model's own flags (the margin and the live readouts: hardware.margin, hardware.live_reads)
+TD3_KEYS |= set(MODEL_FLAGS) - {"threshold_margin", "live_reads"}
 ZOO_KEYS = {
     "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback", "monitor_kwargs",
     "env_kwargs",

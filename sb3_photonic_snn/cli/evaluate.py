@@ -54,6 +54,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations when mapping here")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument(
+        "--live-reads",
+        type=int,
+        default=None,
+        metavar="R",
+        help="readouts the live chip averages per forward (default: the model's, 1 unless trained with more)",
+    )
+    p.add_argument(
         "--trust-pickle",
         action="store_true",
         help="load with SB3's unpickling loader (default: without, from the file's JSON description)",
@@ -148,11 +155,16 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
 
     if args.episodes < 1 or args.states < 1:
         raise ConfigError("--episodes and --states must be >= 1")
+    if args.live_reads is not None and args.live_reads < 1:
+        raise ConfigError(f"--live-reads must be >= 1, got {args.live_reads}")
     backend = chip_from_flag(args.backend)
     model = load_model(args.model, safe=not args.trust_pickle, backend=backend)
     env_id = resolve_env(model, args.env)
     out = writable_folder(args.out)  # after the model loads: a failed load leaves no folder behind
     chip = attach_chip(model, backend, args)
+    if args.live_reads is not None:
+        model.live_reads = args.live_reads
+    chip["live_reads"] = model.live_reads
     states = collect_states(model, env_id, args.states, seed=args.seed)
     modes = chip["modes"]
     report: dict[str, Any] = {
@@ -196,7 +208,7 @@ def _energy(slot: Any, out: Path | None) -> dict[str, Any]:
     """The energy estimate of one layer's chips with their programmed heater power, and that power per
     control beside the naive expectation (offsets uniform over a period, no use of the symmetries) when
     the backend reports its heaters (else the energy model's assumed mean); the heater histogram goes
-    to ``out`` when given."""
+    to ``out`` when given.  A chip that averages readouts (``model.live_reads``) pays for each of them."""
     from sb3_photonic_snn.cli import plots
     from sb3_photonic_snn.photonics.heater_power import naive_heater_power_w
 
@@ -205,11 +217,12 @@ def _energy(slot: Any, out: Path | None) -> dict[str, Any]:
     tiles = chip.n_tiles if tiled else 1
     n = chip.tile_n if tiled else slot.actor.layer_shape(slot.index)[0]
     spec = EnergySpec(n=n, n_heaters=len(slot.calibration.voltages) // tiles)
+    reads = slot.model.live_reads
 
     def figure(heater_w: float | None = None) -> dict[str, Any]:
         if tiled:
-            return tiled_estimate(spec, tiles, chip.reprogram, chip.reprogram_s, heater_w)
-        return estimate(spec, heater_w)
+            return tiled_estimate(spec, tiles, chip.reprogram, chip.reprogram_s, heater_w, reads)
+        return estimate(spec, heater_w, reads)
 
     try:
         per_control = chip.heater_powers_w()

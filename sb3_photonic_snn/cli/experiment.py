@@ -47,6 +47,7 @@ from sb3_photonic_snn.cli.config import (
 from sb3_photonic_snn.cli.hybrid import (
     HybridPipelineCallback,
     HybridStages,
+    chip_settings,
     make_chip,
     probe_states,
     split_steps,
@@ -223,8 +224,7 @@ class PhotonicExperimentManager(ExperimentManager):
             at = self.resumed_stages.mapped_at_step
             print(f"hybrid pipeline: {self.trained_agent} is already on the chip (mapped at step {at}): "
                   f"{finetune} more steps of fine-tuning")  # fmt: skip
-            model.train_with_read_noise = bool(self.hardware.get("read_noise", False))
-            model.threshold_margin = float(self.hardware.get("margin", 0.0))
+            chip_settings(model, self.hardware)
             self.resumed_stages.save(Path(self.save_path))  # a later -i on this run finds it
             return
         print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")

@@ -149,6 +149,15 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
 LAYER_SEED_STEP = 1000  # layer i other than the MZI layer: chip seeds from chip_seed + 1000 (i + 1)
 
 
+def chip_settings(model: PhotonicSNNTD3, hw: dict[str, Any]) -> None:
+    """The model's flags a hardware block sets for the chip stage: fine-tuning with the read noise
+    (``read_noise``), the membrane margin (``margin``) and the live chip's averaged readouts
+    (``live_reads``)."""
+    model.train_with_read_noise = bool(hw.get("read_noise", False))
+    model.threshold_margin = float(hw.get("margin", 0.0))  # applies in static mode only (check_entry)
+    model.live_reads = int(hw.get("live_reads", 1))
+
+
 def mapping_order(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int | None]:
     """The layers the hybrid pipeline maps, in order (None: the MZI layer, always mapped): ``mzi``, the
     MZI layer alone; ``all``, every layer from L1 to the output layer, so that each mapping's error is
@@ -215,8 +224,7 @@ class HybridPipelineCallback(MZIMappingCallback):
     ) -> None:
         super().__init__(backend, at_step=at_step, verbose=verbose, **dict(hw["calibration"]))
         self.hw = hw
-        self.mode, self.read_noise = hw.get("mode", "static"), bool(hw.get("read_noise", False))
-        self.margin = float(hw.get("margin", 0.0))  # applies in static mode only (check_entry)
+        self.mode = hw.get("mode", "static")
         self.env_id, self.states, self.pretrained_path = env_id, states, pretrained_path
         self.episodes, self.seed = max(episodes, 1), seed
         self.stages = HybridStages()
@@ -239,7 +247,7 @@ class HybridPipelineCallback(MZIMappingCallback):
         model.save(self.pretrained_path)
         self.stages.before_mapping = episode_rewards(model, self.env_id, self.episodes, self.seed)
         self.stages.pre_mapping_actions = model.predict(self.states, deterministic=True)[0]
-        model.train_with_read_noise, model.threshold_margin = self.read_noise, self.margin
+        chip_settings(model, self.hw)
         self.pending = mapping_order(model, self.hw)
         self._map_next(model)  # the first layer at the split step; with layer_stagger the rest later
         while self.pending and not self.stagger:

@@ -44,7 +44,9 @@ def _chip(r: dict[str, Any]) -> list[str]:
         return []
     chip = r["chip"]
     fields = ", ".join(f"{k} {v}" for k, v in chip["backend"].items())
-    return [f"Chip: {chip['source']} ({fields}); modes run: {', '.join(chip['modes'])}.", ""]
+    reads = chip.get("live_reads", 1)
+    averaged = f"; the live chip averages {reads} readouts per forward" if reads > 1 else ""
+    return [f"Chip: {chip['source']} ({fields}); modes run: {', '.join(chip['modes'])}{averaged}.", ""]
 
 
 def _rewards(r: dict[str, Any]) -> list[str]:

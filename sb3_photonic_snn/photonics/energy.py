@@ -65,15 +65,24 @@ class EnergySpec:
         raise ValueError(f"unknown energy preset {name!r}; choose 'paper'")
 
 
-def estimate(spec: EnergySpec, heater_power_w: float | None = None) -> dict[str, Any]:
+def _check_reads(reads: int) -> None:
+    if not (isinstance(reads, int | np.integer) and not isinstance(reads, bool) and reads >= 1):
+        raise ValueError(f"reads must be an int >= 1, got {reads!r}")
+
+
+def estimate(spec: EnergySpec, heater_power_w: float | None = None, reads: int = 1) -> dict[str, Any]:
     """Model estimates for one chip; ``heater_power_w`` (from the programmed voltages) overrides the
     spec's mean heater power.
 
     :param spec: the chip's parameters.
     :param heater_power_w: the programmed heaters' total power (None: the spec's mean per heater).
+    :param reads: input vectors sent per forward, their readouts averaged (a live layer's
+        ``live_reads``): the useful throughput falls ``reads`` times, the energy per op grows as many
+        times, and a forward waits ``reads - 1`` more vector periods (``latency_ps["averaging"]``).
     :return: throughput, power by part, efficiency, density, energy per op and latency.
     """
-    ops = 2 * spec.n**2 * spec.modulation_rate_hz
+    _check_reads(reads)
+    ops = 2 * spec.n**2 * spec.modulation_rate_hz / reads
     heaters = (
         spec.n_heaters * spec.heater_power_mw * 1e-3 if heater_power_w is None else float(heater_power_w)
     )
@@ -86,6 +95,7 @@ def estimate(spec: EnergySpec, heater_power_w: float | None = None) -> dict[str,
     }
     total = sum(power.values())
     optical_ps = spec.optical_path_mm * 1e-3 * spec.group_index / C_M_PER_S * 1e12
+    averaging_ps = (reads - 1) / spec.modulation_rate_hz * 1e12
     return {
         "kind": "estimate",
         "throughput_tops": ops / 1e12,
@@ -96,8 +106,10 @@ def estimate(spec: EnergySpec, heater_power_w: float | None = None) -> dict[str,
         "latency_ps": {
             "optical": optical_ps,
             "electronics": spec.electronics_latency_ps,
-            "total": optical_ps + spec.electronics_latency_ps,
+            "averaging": averaging_ps,
+            "total": optical_ps + spec.electronics_latency_ps + averaging_ps,
         },
+        "reads": reads,
         "spec": dataclasses.asdict(spec),
     }
 
@@ -108,6 +120,7 @@ def tiled_estimate(
     reprogram: bool = False,
     reprogram_s: float = 0.0,
     heater_power_w: float | None = None,
+    reads: int = 1,
 ) -> dict[str, Any]:
     """Model estimates for a layer on ``n_tiles`` tiles of the chip ``spec`` describes.
 
@@ -118,6 +131,7 @@ def tiled_estimate(
         ``n_tiles * (reprogram_s + 1 / modulation_rate)``; one chip's power.
     :param reprogram_s: seconds per reprogramming (settling included), when ``reprogram``.
     :param heater_power_w: the programmed heaters' power of all tiles together (None: the spec's mean).
+    :param reads: input vectors per forward and tile, their readouts averaged (see :func:`estimate`).
     :return: :func:`estimate`'s fields for the whole layer, plus ``tiles``, ``chips``,
         ``latency_per_forward_s`` and, for a reprogrammed chip, its ``duty`` (time computing / time).
     """
@@ -125,17 +139,17 @@ def tiled_estimate(
         raise ValueError(f"n_tiles must be >= 1, got {n_tiles}")
     chips = 1 if reprogram else n_tiles
     mean_heaters = None if heater_power_w is None else float(heater_power_w) / n_tiles
-    one = estimate(spec, mean_heaters)
+    one = estimate(spec, mean_heaters, reads)
     power = {k: v * chips for k, v in one["power_w"].items()}
-    chip_latency_s = one["latency_ps"]["total"] * 1e-12
+    chip_latency_s = (one["latency_ps"]["optical"] + one["latency_ps"]["electronics"]) * 1e-12
     if reprogram:
-        compute_s = n_tiles / spec.modulation_rate_hz
+        compute_s = reads * n_tiles / spec.modulation_rate_hz
         forward_s = n_tiles * reprogram_s + compute_s + n_tiles * chip_latency_s
         ops_per_s = 2 * spec.n**2 * n_tiles / forward_s
         extra = {"duty": compute_s / forward_s, "reprogram_s": reprogram_s}
     else:
-        forward_s = 1 / spec.modulation_rate_hz + chip_latency_s
-        ops_per_s = 2 * spec.n**2 * spec.modulation_rate_hz * n_tiles
+        forward_s = reads / spec.modulation_rate_hz + chip_latency_s
+        ops_per_s = 2 * spec.n**2 * spec.modulation_rate_hz * n_tiles / reads
         extra = {}
     tops = ops_per_s / 1e12
     return {
