@@ -26,7 +26,7 @@ from typing import Any
 import torch as th
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import machine, write_json
+from _common import write_json
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli.hybrid import probe_states
@@ -122,7 +122,7 @@ def main() -> None:
         for name, row in results[-1]["rows"].items():
             flips = row["spike_flip_fraction"]
             print(f"  {name:22s} mean {row['mean_pct']:.2f} %  flips {flips:.3f}", flush=True)
-    payload = {"command": " ".join(sys.argv), "args": vars(args), "machine": machine(), "models": results}
+    payload = {"command": " ".join(sys.argv), "args": vars(args), "models": results}
     out = write_json("live_noise.json", payload)
     plot(results, out.with_suffix(".png"))
     print(f"wrote {out} and {out.with_suffix('.png')}")
