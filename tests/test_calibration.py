@@ -407,6 +407,16 @@ def test_a_calibration_far_below_its_ceiling_is_flagged(tmp_path):
     with pytest.warns(UserWarning, match="signal-to-noise ratio is"):
         drowned = spgd_calibrate(noisy, w, iterations=2, init="random", seed=0)
     assert drowned.read_snr < 10 and f"{drowned.read_snr:.1f}" in drowned.warning
+    # a chip of no known topology is flagged against its start, with the same advice when noisy
+    from types import SimpleNamespace
+
+    from sb3_photonic_snn.calibration.spgd import far_below
+
+    ended = dict(cosine=0.3, ceiling=None, cosine_history=[0.6, 0.5])
+    noisy_note = far_below(SimpleNamespace(**ended, read_snr=2.0), 0.9)
+    assert "0.50 of its start 0.6000" in noisy_note and "signal-to-noise ratio is 2.0" in noisy_note
+    assert "signal-to-noise" not in far_below(SimpleNamespace(**ended, read_snr=50.0), 0.9)
+    assert far_below(SimpleNamespace(**ended, read_snr=2.0), 0.4) is None  # 0.3 >= 0.4 x 0.6
 
 
 def test_newton_steps_average_more_readings_on_larger_targets():

@@ -111,8 +111,9 @@ def test_averaged_readings_sharpen_the_table_of_a_noisy_svd_chip():
         counts[reads] = found.n_measurements
     assert counts[16] == 16 * counts[1] == 16 * ((n * 3 + 2) * n + 2 * (n * (n - 1) // 2) * n)
     assert errors[16] < errors[1] / 2.5
-    with pytest.raises(ValueError, match="reads must be"):
-        characterize_offsets(chip, reads=0)
+    for bad in (0, True):  # a bool is no count of readouts
+        with pytest.raises(ValueError, match="reads must be"):
+            characterize_offsets(chip, reads=bad)
     with pytest.raises(ValueError, match="characterize_reads must be"):
         spgd_calibrate(chip, np.eye(n), init="model", offsets="characterize", characterize_reads=1.5)
 

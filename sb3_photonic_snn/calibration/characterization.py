@@ -122,7 +122,7 @@ def characterize_offsets(
         loss, so a long lossy mesh needs it: on a typical svd chip at N = 128 (257 MZIs, 25.7 dB) one
         reading's signal-to-noise ratio is about 1.4 (``CalibrationResult.read_snr``).
     """
-    if not (isinstance(reads, int) and reads >= 1):
+    if not (isinstance(reads, int | np.integer) and not isinstance(reads, bool) and reads >= 1):
         raise ValueError(f"reads must be an int >= 1, got {reads!r}")
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)

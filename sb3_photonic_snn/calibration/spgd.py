@@ -246,7 +246,10 @@ def far_below(result: CalibrationResult, fraction: float) -> str | None:
         return None
     start = result.cosine_history[0] if result.cosine_history else None
     if start is not None and start > 0 and cos < fraction * start:
-        return f"the calibration ended at cosine {cos:.4f}, {cos / start:.2f} of its start {start:.4f}"
+        return (
+            f"the calibration ended at cosine {cos:.4f}, {cos / start:.2f} of its start {start:.4f}"
+            f"{_snr_note(result.read_snr)}"
+        )
     return None
 
 
