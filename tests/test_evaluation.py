@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_photonic_snn import PhotonicSNNTD3
-from sb3_photonic_snn.evaluation import episode_rewards
+from sb3_photonic_snn.evaluation import collect_states, episode_rewards
 
 KW = dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 
@@ -37,3 +39,16 @@ def test_a_falling_hopper_counts_its_falls_and_pendulum_never_falls():
     got = episode_rewards(pendulum, "Pendulum-v1", 2, seed=0)
     assert got["lengths"] == [200, 200] and got["falls"] == 0
     assert np.isclose(got["mean"], np.mean(got["episodes"]))
+
+
+def test_a_vec_env_counts_its_falls_and_states_come_back_float32():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Hopper-v4", policy_kwargs=KW, seed=0)  # untrained: it falls
+    vec = DummyVecEnv([lambda: Monitor(gym.make("Hopper-v4"))])  # the time limit sits inside the VecEnv
+    got = episode_rewards(model, vec, 3, seed=0)
+    lengths, falls = _by_hand(model, "Hopper-v4", 3, seed=0)
+    assert got["lengths"] == lengths and got["falls"] == falls == 3
+    states = collect_states(model, "Hopper-v4", 5, seed=0)  # MuJoCo observes in float64
+    env = gym.make("Hopper-v4")
+    first, _ = env.reset(seed=0)
+    assert first.dtype == np.float64 and states.dtype == np.float32
+    np.testing.assert_array_equal(states[0], first.astype(np.float32))

@@ -228,8 +228,12 @@ def test_evaluation_metrics(tmp_path):
     deployed = collect_states(m, "Pendulum-v1", n=50, deployed=True)
     assert deployed.shape == (50, 3) and np.array_equal(deployed[0], states[0])  # same seed, same start
     dev = action_deviation(m, states)
-    assert all(np.isfinite(dev[k]) and dev[k] >= 0 for k in ("mean_pct", "p95_pct", "max_pct"))
-    assert dev["mean_pct"] <= dev["max_pct"] <= 100
+    hw = m.predict(states, deterministic=True)[0]  # the chip path, against the software path by hand
+    with m.software_path():
+        sw = m.predict(states, deterministic=True)[0]
+    by_hand = 100 * np.abs(hw - sw) / 4.0  # Pendulum's torque range: [-2, 2]
+    assert dev["mean_pct"] == pytest.approx(by_hand.mean()) and dev["max_pct"] == pytest.approx(by_hand.max())
+    assert dev["n_states"] == 50 and dev["per_dimension_mean_pct"] == pytest.approx([by_hand.mean()])
     err = layer_output_error(m, states)
     assert err["errors"].shape == (50 * KW["time_steps"], 8) and np.isfinite(err["std"])
     rewards = compare_rewards(m, "Pendulum-v1", n_episodes=2)
