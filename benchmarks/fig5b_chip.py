@@ -1,6 +1,6 @@
 """Fig. 5(b) with L2 on the chip: the table of the two placement sweeps, from their run folders.
 
-    python benchmarks/fig5b_chip.py [--runs /work/runs/fig5b] [--out docs/benchmarks/fig5b_chip]
+    python benchmarks/fig5b_chip.py [--runs /work/runs/fig5b] [--out docs/benchmarks/fig5b_chip] [--reads 4]
 
 Reads every finished hybrid run under ``--runs`` (the sweeps ``sweeps/fig5b_chip_one.yml`` and
 ``sweeps/fig5b_chip_tiles.yml`` write them there with ``-f``): its ``config.yml`` (hidden size, tile
@@ -8,7 +8,9 @@ size), ``args.yml`` (seed) and ``summary.json`` (the stages' rewards, the paper'
 cosine) and ``calibration/result.json`` (the ceiling).  One row per size and placement, mean +- std over
 the seeds found: the software reward right before mapping, the chip's after fine-tuning (live, and its
 static twin), hw vs twin (% of the action range), the mapping's cosine and its fraction of the ceiling,
-and the chip reward over the software one.  Writes ``results.md`` and ``results.json`` to ``--out``,
+and the chip reward over the software one; and hw vs twin again with the live chip averaging ``--reads``
+readouts per forward (``model.live_reads``; the run's model on the summary's own 200 states, its
+``probe_seed``; 0: skipped).  Writes ``results.md`` and ``results.json`` to ``--out``,
 keeping the rows of an earlier ``results.json`` whose run folders are gone (a trial is one per hidden
 size, placement and seed; a run found again replaces its row), so a lost runs folder loses no row.
 """
@@ -23,7 +25,18 @@ import numpy as np
 import yaml
 
 
-def one_run(run: Path) -> dict | None:
+def averaged_metric(run: Path, env_id: str, probe_seed: int, reads: int) -> float:
+    """hw vs twin (%) of the run's final model with the live chip averaging ``reads`` readouts."""
+    from sb3_photonic_snn import PhotonicSNNTD3
+    from sb3_photonic_snn.cli.hybrid import probe_states
+    from sb3_photonic_snn.evaluation import hardware_vs_twin
+
+    model = PhotonicSNNTD3.load(run / f"{env_id}.zip")
+    model.live_reads = reads
+    return hardware_vs_twin(model, probe_states(env_id, probe_seed, 200))["mean_pct"]
+
+
+def one_run(run: Path, reads: int = 0) -> dict | None:
     summary_file = run / "summary.json"
     if not summary_file.is_file():
         return None
@@ -49,6 +62,14 @@ def one_run(run: Path) -> dict | None:
         "ceiling": cal.get("ceiling"),
         "wall_s": summary["wall_s"],
         "run": str(run),
+        **(
+            {
+                "reads": reads,
+                "hw_vs_twin_reads_pct": averaged_metric(run, summary["env"], summary["probe_seed"], reads),
+            }
+            if reads
+            else {}
+        ),
     }
 
 
@@ -67,19 +88,23 @@ def _pm(values: list[float], digits: int = 0) -> str:
 def table(rows: list[dict]) -> list[str]:
     lines = [
         "| hidden | placement | seeds | software before mapping | chip (live) after fine-tuning | its twin "
-        "| chip / software | hw vs twin (%) | cosine | of the ceiling |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| chip / software | hw vs twin (%) | hw vs twin, R readouts (%) | cosine | of the ceiling |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     keys = sorted({(r["hidden"], r["placement"]) for r in rows}, key=lambda k: (k[0], k[1] != "one chip"))
     for hidden, placement in keys:
         group = [r for r in rows if (r["hidden"], r["placement"]) == (hidden, placement)]
         ratio = [r["chip_live"] / r["software_before_mapping"] for r in group]
         fraction = [r["cosine"] / r["ceiling"] for r in group if r["ceiling"]]
+        averaged = [r["hw_vs_twin_reads_pct"] for r in group if "reads" in r]
+        reads = sorted({r["reads"] for r in group if "reads" in r})
+        at_reads = f"{_pm(averaged, 2)} (R = {', '.join(map(str, reads))})" if averaged else "-"
         software, live = [r["software_before_mapping"] for r in group], [r["chip_live"] for r in group]
         lines.append(
             f"| {hidden} | {placement} | {sorted(r['seed'] for r in group)} | {_pm(software)} | {_pm(live)} "
             f"| {_pm([r['chip_twin'] for r in group])} | {_pm(ratio, 3)} "
-            f"| {_pm([r['hw_vs_twin_pct'] for r in group], 2)} | {_pm([r['cosine'] for r in group], 4)} "
+            f"| {_pm([r['hw_vs_twin_pct'] for r in group], 2)} | {at_reads} "
+            f"| {_pm([r['cosine'] for r in group], 4)} "
             f"| {_pm(fraction, 4) if fraction else '-'} |"
         )
     return lines
@@ -89,10 +114,13 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--runs", default="/work/runs/fig5b")
     p.add_argument("--out", default="docs/benchmarks/fig5b_chip")
+    p.add_argument("--reads", type=int, default=4, help="live readouts for the averaged column (0: none)")
     args = p.parse_args()
     runs = sorted(Path(args.runs).glob("photonic_snn_td3/HalfCheetah-v4_*"))
     out = Path(args.out)
-    rows = merged(out / "results.json", [row for run in runs if (row := one_run(run)) is not None])
+    rows = merged(
+        out / "results.json", [row for run in runs if (row := one_run(run, args.reads)) is not None]
+    )
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps({"rows": rows}, indent=1))
     text = [f"# Fig. 5(b) with L2 on the chip: {len(rows)} finished runs", "", *table(rows), ""]

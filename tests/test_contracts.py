@@ -324,3 +324,22 @@ def test_characterization_keeps_the_table_that_best_explains_the_base_matrix():
         residuals.append(1 - abs(cosine_similarity(model, base)))
     assert found.residual == pytest.approx(residuals[0], rel=1e-6)
     assert residuals == sorted(residuals) and residuals[-1] > residuals[0]  # best first, and they differ
+
+
+def test_the_hardware_metrics_states_are_the_same_in_every_process(tmp_path):
+    import subprocess
+    import sys
+
+    import gymnasium as gym
+
+    from sb3_photonic_snn.cli.hybrid import probe_states
+
+    here = probe_states("Pendulum-v1", 3, 30)
+    code = "import numpy as np, sys; from sb3_photonic_snn.cli.hybrid import probe_states; "
+    code += "np.save(sys.argv[1], probe_states('Pendulum-v1', 3, 30))"
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "s.npy")], check=True, timeout=120)
+    np.testing.assert_array_equal(np.load(tmp_path / "s.npy"), here)  # a summary's probe_seed re-makes them
+    first, _ = gym.make("Pendulum-v1").reset(seed=2003)
+    np.testing.assert_array_equal(here[0], first)  # the walk starts where the env's seed puts it
+    assert len({tuple(s) for s in here}) == 30  # and moves: a random action each step
+    assert not np.array_equal(probe_states("Pendulum-v1", 4, 30), here)

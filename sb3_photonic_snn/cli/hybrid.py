@@ -294,9 +294,11 @@ class HybridPipelineCallback(MZIMappingCallback):
 
 
 def probe_states(env_id: str, seed: int, n: int, env_kwargs: dict | None = None) -> np.ndarray:
-    """``n`` states of a random-action walk: the fixed states the hardware metrics are measured on."""
+    """``n`` states of a random-action walk from ``seed`` (the env's and the actions'): the fixed states
+    the hardware metrics are measured on, the same in every process."""
     env = gym.make(env_id, **(env_kwargs or {}))
     obs, _ = env.reset(seed=seed + 2000)
+    env.action_space.seed(seed + 2000)
     out = []
     for _ in range(n):
         out.append(obs)
