@@ -1,6 +1,7 @@
 """Fig. 5(b) with L2 on the chip: the table of the two placement sweeps, from their run folders.
 
-    python benchmarks/fig5b_chip.py [--runs /work/runs/fig5b] [--out docs/benchmarks/fig5b_chip] [--reads 4]
+    python benchmarks/fig5b_chip.py [--runs /work/runs/fig5b] [--out docs/benchmarks/fig5b_chip] \
+        [--reads 1 4]
 
 Reads every finished hybrid run under ``--runs`` (the sweeps ``sweeps/fig5b_chip_one.yml`` and
 ``sweeps/fig5b_chip_tiles.yml`` write them there with ``-f``): its ``config.yml`` (hidden size, tile
@@ -8,11 +9,13 @@ size), ``args.yml`` (seed) and ``summary.json`` (the stages' rewards, the paper'
 cosine) and ``calibration/result.json`` (the ceiling).  One row per size and placement, mean +- std over
 the seeds found: the software reward right before mapping, the chip's after fine-tuning (live, and its
 static twin), hw vs twin (% of the action range), the mapping's cosine and its fraction of the ceiling,
-and the chip reward over the software one; and hw vs twin again with the live chip averaging ``--reads``
-readouts per forward (``model.live_reads``; the run's model on the summary's own 200 states, its
-``probe_seed``; 0: skipped).  Writes ``results.md`` and ``results.json`` to ``--out``,
-keeping the rows of an earlier ``results.json`` whose run folders are gone (a trial is one per hidden
-size, placement and seed; a run found again replaces its row), so a lost runs folder loses no row.
+and the chip reward over the software one; and hw vs twin measured again for each of ``--reads``, with the
+live chip averaging that many readouts per forward (``model.live_reads``): the run's model on the 200
+states of the summary's ``probe_seed``, which every process re-makes since ``probe_states`` seeds its
+actions (runs of code before that measured theirs on other states; none: skipped).  Writes
+``results.md`` and ``results.json`` to ``--out``, keeping the rows of an earlier ``results.json``
+whose run folders are gone (a trial is one per hidden size, placement and seed; a run found again
+replaces its row), so a lost runs folder loses no row.
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ def averaged_metric(run: Path, env_id: str, probe_seed: int, reads: int) -> floa
     return hardware_vs_twin(model, probe_states(env_id, probe_seed, 200))["mean_pct"]
 
 
-def one_run(run: Path, reads: int = 0) -> dict | None:
+def one_run(run: Path, reads: tuple[int, ...] = ()) -> dict | None:
     summary_file = run / "summary.json"
     if not summary_file.is_file():
         return None
@@ -62,14 +65,9 @@ def one_run(run: Path, reads: int = 0) -> dict | None:
         "ceiling": cal.get("ceiling"),
         "wall_s": summary["wall_s"],
         "run": str(run),
-        **(
-            {
-                "reads": reads,
-                "hw_vs_twin_reads_pct": averaged_metric(run, summary["env"], summary["probe_seed"], reads),
-            }
-            if reads
-            else {}
-        ),
+        "hw_vs_twin_by_reads": {
+            str(k): averaged_metric(run, summary["env"], summary["probe_seed"], k) for k in reads
+        },
     }
 
 
@@ -86,25 +84,28 @@ def _pm(values: list[float], digits: int = 0) -> str:
 
 
 def table(rows: list[dict]) -> list[str]:
+    reads = sorted({int(k) for r in rows for k in r.get("hw_vs_twin_by_reads", {})})
     lines = [
         "| hidden | placement | seeds | software before mapping | chip (live) after fine-tuning | its twin "
-        "| chip / software | hw vs twin (%) | hw vs twin, R readouts (%) | cosine | of the ceiling |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| chip / software | hw vs twin (%) | "
+        + "".join(f"R = {k} (%) | " for k in reads)
+        + "cosine | of the ceiling |",
+        "|---" * (10 + len(reads)) + "|",
     ]
     keys = sorted({(r["hidden"], r["placement"]) for r in rows}, key=lambda k: (k[0], k[1] != "one chip"))
     for hidden, placement in keys:
         group = [r for r in rows if (r["hidden"], r["placement"]) == (hidden, placement)]
         ratio = [r["chip_live"] / r["software_before_mapping"] for r in group]
         fraction = [r["cosine"] / r["ceiling"] for r in group if r["ceiling"]]
-        averaged = [r["hw_vs_twin_reads_pct"] for r in group if "reads" in r]
-        reads = sorted({r["reads"] for r in group if "reads" in r})
-        at_reads = f"{_pm(averaged, 2)} (R = {', '.join(map(str, reads))})" if averaged else "-"
+        measured = [r.get("hw_vs_twin_by_reads", {}) for r in group]
+        by_reads = [[m[str(k)] for m in measured if str(k) in m] for k in reads]
+        at_reads = "".join(f"{_pm(v, 2) if v else '-'} | " for v in by_reads)
         software, live = [r["software_before_mapping"] for r in group], [r["chip_live"] for r in group]
         lines.append(
             f"| {hidden} | {placement} | {sorted(r['seed'] for r in group)} | {_pm(software)} | {_pm(live)} "
             f"| {_pm([r['chip_twin'] for r in group])} | {_pm(ratio, 3)} "
-            f"| {_pm([r['hw_vs_twin_pct'] for r in group], 2)} | {at_reads} "
-            f"| {_pm([r['cosine'] for r in group], 4)} "
+            f"| {_pm([r['hw_vs_twin_pct'] for r in group], 2)} | {at_reads}"
+            f"{_pm([r['cosine'] for r in group], 4)} "
             f"| {_pm(fraction, 4) if fraction else '-'} |"
         )
     return lines
@@ -114,12 +115,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--runs", default="/work/runs/fig5b")
     p.add_argument("--out", default="docs/benchmarks/fig5b_chip")
-    p.add_argument("--reads", type=int, default=4, help="live readouts for the averaged column (0: none)")
+    p.add_argument("--reads", type=int, nargs="*", default=[1, 4], help="live readouts, a column each")
     args = p.parse_args()
     runs = sorted(Path(args.runs).glob("photonic_snn_td3/HalfCheetah-v4_*"))
     out = Path(args.out)
     rows = merged(
-        out / "results.json", [row for run in runs if (row := one_run(run, args.reads)) is not None]
+        out / "results.json", [row for run in runs if (row := one_run(run, tuple(args.reads))) is not None]
     )
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.json").write_text(json.dumps({"rows": rows}, indent=1))
