@@ -1,7 +1,7 @@
 """What makes the live chip differ from its software twin: each chip effect switched off in turn, and
 readouts averaged per forward.
 
-    python benchmarks/live_noise.py [--model ZIP ...] [--runs DIR] [--states 200] [--seed 0] [--deployed]
+    python benchmarks/live_noise.py [--model ZIP ...] [--runs DIR ...] [--states 200] [--seed 0] [--deployed]
 
 For every fine-tuned hybrid model (``--model`` zips, and the ``<env>.zip`` of every run folder under
 ``--runs``, e.g. a Fig. 5(b) sweep's ``-f`` folder), it takes the states the train command measures the
@@ -103,15 +103,15 @@ def plot(results: list[dict[str, Any]], out: Path) -> None:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", nargs="*", default=[], help="fine-tuned hybrid model zips")
-    p.add_argument("--runs", default=None, help="a folder of run folders (each one's <env>.zip)")
+    p.add_argument("--runs", nargs="*", default=[], help="folders of run folders (each one's <env>.zip)")
     p.add_argument("--states", type=int, default=200, help="the train command's 200 by default")
     p.add_argument("--seed", type=int, default=0, help="the states' seed when the run records none")
     p.add_argument("--deployed", action="store_true", help="states the chip policy visits instead")
     args = p.parse_args()
     th.set_num_threads(1)
     paths = [Path(m) for m in args.model]
-    if args.runs:
-        found = Path(args.runs).glob("*/*/*.zip")  # algo/env_N/env.zip, the run's final model
+    for runs in args.runs:
+        found = Path(runs).glob("*/*/*.zip")  # algo/env_N/env.zip, the run's final model
         paths += sorted(z for z in found if z.stem == z.parent.name.rsplit("_", 1)[0])
     if not paths:
         raise SystemExit("no model: pass --model ZIP or --runs DIR")
