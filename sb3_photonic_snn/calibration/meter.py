@@ -121,7 +121,12 @@ def probe_set(probe: str, n_inputs: int, probe_inputs: np.ndarray | None = None)
 
 def equivalent_inputs(equivalent_probe: str, n_inputs: int, meter: Meter) -> np.ndarray | None:
     """The inputs the equivalent matrix is read with: :func:`hadamard_inputs` for ``"hadamard"``
-    (None when the meter's probe already is that set), None (the meter's own probe) for ``"probe"``."""
+    (None when the meter's probe already is that set), None (the meter's own probe) for ``"probe"``.
+
+    :param equivalent_probe: ``"hadamard"`` or ``"probe"``.
+    :param n_inputs: the chip's inputs.
+    :param meter: the calibration's meter (its probe).
+    """
     if equivalent_probe == "probe":
         return None
     inputs = hadamard_inputs(n_inputs)
