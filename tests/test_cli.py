@@ -229,10 +229,13 @@ def test_evaluate_report(trained, tmp_path):
     parts = {k: v for k, v in energy["power_w"].items() if k != "total_w"}
     assert parts["heaters_w"] == pytest.approx(heaters["programmed_w"])
     assert energy["power_w"]["total_w"] == pytest.approx(sum(parts.values()))
-    assert energy["throughput_tops"] == pytest.approx(2 * 8**2 * 4.883e9 / 1e12)
+    # the fixture's live chip averages 2 readouts per forward (hardware.live_reads:2): half the useful ops
+    assert report["chip"]["live_reads"] == 2 and energy["reads"] == 2
+    assert energy["throughput_tops"] == pytest.approx(2 * 8**2 * 4.883e9 / 2 / 1e12)
     assert energy["tops_per_w"] == pytest.approx(energy["throughput_tops"] / energy["power_w"]["total_w"])
     text = (out / "report.md").read_text()
     assert "hardware (live)" in text and "estimates" in text and "naive expectation" in text
+    assert "the live chip averages 2 readouts per forward" in text
     pngs = ("rewards.png", "action_deviation.png", "layer_error.png", "channels.png", "similarity.png")
     for png in (*pngs, "heaters.png", "training_curve.png"):
         assert (out / png).stat().st_size > 5000, png
