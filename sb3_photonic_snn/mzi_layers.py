@@ -15,6 +15,7 @@ from torch import nn
 
 from sb3_photonic_snn.calibration import characterize_offsets
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
+from sb3_photonic_snn.photonics.counts import is_count
 from sb3_photonic_snn.photonics.heater_power import cheapest_phases
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import program
@@ -78,7 +79,7 @@ class LiveMZILayer(nn.Module):
         reads: int = 1,
     ) -> None:
         super().__init__()
-        if not (isinstance(reads, int | np.integer) and not isinstance(reads, bool) and reads >= 1):
+        if not is_count(reads):
             raise ValueError(f"reads must be an int >= 1, got {reads!r}")
         self.backend = backend
         self.gain = float(gain)

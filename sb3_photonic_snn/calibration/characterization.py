@@ -59,6 +59,7 @@ from sb3_photonic_snn.calibration.chain_fit import (
 from sb3_photonic_snn.calibration.meter import Coordinates, Meter, auto_probe, probe_set
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
+from sb3_photonic_snn.photonics.counts import is_count
 from sb3_photonic_snn.photonics.mesh import Topology, rotation_blocks
 
 SWEEP = math.pi / 2  # drive phase of each MZI sweep
@@ -122,7 +123,7 @@ def characterize_offsets(
         loss, so a long lossy mesh needs it: on a typical svd chip at N = 128 (257 MZIs, 25.7 dB) one
         reading's signal-to-noise ratio is about 1.4 (``CalibrationResult.read_snr``).
     """
-    if not (isinstance(reads, int | np.integer) and not isinstance(reads, bool) and reads >= 1):
+    if not is_count(reads):
         raise ValueError(f"reads must be an int >= 1, got {reads!r}")
     topology = topology if topology is not None else getattr(backend, "topology", None)
     phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)

@@ -12,6 +12,7 @@ import numpy as np
 from sb3_photonic_snn.calibration.characterization import Characterization
 from sb3_photonic_snn.calibration.meter import auto_probe
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
+from sb3_photonic_snn.photonics.counts import is_count
 
 PROBES = ("auto", "basis", "hadamard", "data")
 # the inputs the equivalent matrix is read with: Hadamard ones, or the calibration's own probe
@@ -109,7 +110,7 @@ class CalibrationSettings:
 
     def check(self) -> None:
         """ValueError for any setting out of its domain (after :meth:`resolve`)."""
-        if not (_is_int(self.iterations) and self.iterations >= 1):
+        if not is_count(self.iterations):
             raise ValueError(f"iterations must be an int >= 1, got {self.iterations!r}")
         if not (_positive(self.delta) and _positive(self.gain)):
             raise ValueError(
@@ -123,15 +124,15 @@ class CalibrationSettings:
             raise ValueError(f"tol must be None or a finite number > 0, got {self.tol!r}")
         if not _is_int(self.seed):
             raise ValueError(f"seed must be an int, got {self.seed!r}")
-        if not (_is_int(self.reads) and self.reads >= 1):
+        if not is_count(self.reads):
             raise ValueError(f"reads must be an int >= 1, got {self.reads!r}")
-        if not (_is_int(self.newton_reads) and self.newton_reads >= 1):
+        if not is_count(self.newton_reads):
             raise ValueError(f"newton_reads must be an int >= 1, got {self.newton_reads!r}")
-        if not (_is_int(self.characterize_reads) and self.characterize_reads >= 1):
+        if not is_count(self.characterize_reads):
             raise ValueError(f"characterize_reads must be an int >= 1, got {self.characterize_reads!r}")
         if self.turn_inputs is not None and not (_is_int(self.turn_inputs) and self.turn_inputs >= 2):
             raise ValueError(f"turn_inputs must be None or an int >= 2, got {self.turn_inputs!r}")
-        if self.plateau is not None and not (_is_int(self.plateau) and self.plateau >= 1):
+        if self.plateau is not None and not is_count(self.plateau):
             raise ValueError(f"plateau must be None or an int >= 1 (iterations), got {self.plateau!r}")
         if not (_is_number(self.plateau_tol) and 0 <= self.plateau_tol < math.inf):
             raise ValueError(f"plateau_tol must be a finite number >= 0, got {self.plateau_tol!r}")
@@ -248,5 +249,5 @@ def check_calibration_kwargs(kwargs: dict[str, Any], phase_start: bool = False) 
     if min_cosine is not None and not (_is_number(min_cosine) and -1 <= min_cosine < 1):
         raise ValueError(f"min_cosine must be None or a number in [-1, 1), got {min_cosine!r}")
     probe_states = kwargs.get("probe_states", 256)
-    if not (_is_int(probe_states) and probe_states >= 1):
+    if not is_count(probe_states):
         raise ValueError(f"probe_states must be an int >= 1, got {probe_states!r}")

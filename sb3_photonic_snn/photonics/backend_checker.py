@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_photonic_snn.photonics.counts import is_count
+
 MEMBERS = ("n_inputs", "n_outputs", "n_controls", "voltage_bounds", "set_voltages", "get_voltages", "measure")
 
 
@@ -76,7 +78,7 @@ def _sizes(backend: Any) -> list[str]:
     problems = []
     for name in ("n_inputs", "n_outputs", "n_controls"):
         value = getattr(backend, name)
-        if not (isinstance(value, int | np.integer) and not isinstance(value, bool) and value >= 1):
+        if not is_count(value):
             problems.append(f"{name} must be an int >= 1, got {value!r}")
     return problems
 

@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 
+from sb3_photonic_snn.photonics.counts import is_count
+
 C_M_PER_S = 299_792_458.0
 
 
@@ -65,11 +67,6 @@ class EnergySpec:
         raise ValueError(f"unknown energy preset {name!r}; choose 'paper'")
 
 
-def _check_reads(reads: int) -> None:
-    if not (isinstance(reads, int | np.integer) and not isinstance(reads, bool) and reads >= 1):
-        raise ValueError(f"reads must be an int >= 1, got {reads!r}")
-
-
 def estimate(spec: EnergySpec, heater_power_w: float | None = None, reads: int = 1) -> dict[str, Any]:
     """Model estimates for one chip; ``heater_power_w`` (from the programmed voltages) overrides the
     spec's mean heater power.
@@ -81,7 +78,8 @@ def estimate(spec: EnergySpec, heater_power_w: float | None = None, reads: int =
         times, and a forward waits ``reads - 1`` more vector periods (``latency_ps["averaging"]``).
     :return: throughput, power by part, efficiency, density, energy per op and latency.
     """
-    _check_reads(reads)
+    if not is_count(reads):
+        raise ValueError(f"reads must be an int >= 1, got {reads!r}")
     ops = 2 * spec.n**2 * spec.modulation_rate_hz / reads
     heaters = (
         spec.n_heaters * spec.heater_power_mw * 1e-3 if heater_power_w is None else float(heater_power_w)
