@@ -119,17 +119,16 @@ def probe_set(probe: str, n_inputs: int, probe_inputs: np.ndarray | None = None)
     return np.asarray(probe_inputs, dtype=np.float64)
 
 
-def equivalent_inputs(equivalent_probe: str, n_inputs: int, meter: Meter) -> np.ndarray | None:
+def equivalent_inputs(equivalent_probe: str, meter: Meter) -> np.ndarray | None:
     """The inputs the equivalent matrix is read with: :func:`hadamard_inputs` for ``"hadamard"``
     (None when the meter's probe already is that set), None (the meter's own probe) for ``"probe"``.
 
     :param equivalent_probe: ``"hadamard"`` or ``"probe"``.
-    :param n_inputs: the chip's inputs.
-    :param meter: the calibration's meter (its probe).
+    :param meter: the calibration's meter (its chip and probe).
     """
     if equivalent_probe == "probe":
         return None
-    inputs = hadamard_inputs(n_inputs)
+    inputs = hadamard_inputs(meter.backend.n_inputs)
     same = not meter.basis and np.array_equal(meter.inputs, inputs)
     return None if same else inputs
 

@@ -195,7 +195,7 @@ def spgd_calibrate(
         final_u = run.best_u
         # a fresh look at the chosen setting, averaged over `reads` readings: the equivalent matrix (the
         # software twin's weights) then carries 1/sqrt(reads) of one reading's noise
-        final_inputs = equivalent_inputs(settings.equivalent_probe, backend.n_inputs, meter)
+        final_inputs = equivalent_inputs(settings.equivalent_probe, meter)
         y_final, spread = meter.repeated(coords.voltages(final_u), settings.reads, final_inputs)
     except Exception as err:  # a lab driver can fail mid-run: keep what was measured
         error = f"{type(err).__name__}: {err}"
