@@ -1,15 +1,17 @@
-"""Mutation testing of one module with mutmut 3, outside CI, on a copy of the committed tree.
+"""Mutation testing of modules with mutmut 3, outside CI, on a copy of the committed tree.
 
     pip install -e '.[mutation]'
-    python tools/mutmut_module.py sb3_photonic_snn/safe_zip.py [--work /tmp/mutmut] [--sample K]
+    python tools/mutmut_module.py sb3_photonic_snn/safe_zip.py [MORE ...] [--work /tmp/mutmut] [--sample K]
 
+Each argument is a file of the package or a folder of it (a unit: ``sb3_photonic_snn/photonics`` is every
+file in it); all of them are mutated in one work copy, so one "stats" run of the suite serves them all.
 mutmut (https://mutmut.readthedocs.io) writes the mutants (every mutated function behind a trampoline
 that an environment variable switches) and maps each function to the tests that reach it (its "stats"
 run of the suite).  Two things are ours:
 
-* **One module.** mutmut's config cannot say "mutate this module and copy the rest": ``also_copy`` of
-  the package folder would overwrite the mutants, so the work copy's config lists every sibling at each
-  level of the module's path.
+* **Some modules.** mutmut's config cannot say "mutate these modules and copy the rest": ``also_copy``
+  of the package folder would overwrite the mutants, so the work copy's config lists every sibling at
+  each level of the modules' paths that holds none of them.
 * **A fresh pytest process per mutant.** mutmut 3.3 runs each mutant in a fork of the process that ran
   the suite before; here that reports mutants as killed whose tests pass when run on their own (e.g.
   ``_check_whole__mutmut_32``: 30 tests, all pass), so its kills cannot be trusted.  Each mutant's
@@ -17,11 +19,12 @@ run of the suite).  Two things are ours:
   also reads ``item._nodeid``, which pytest 9 no longer sets (the same break as pytest-benchmark issue
   321): a three-line plugin, loaded with ``-p``, gives it back.
 
-The tests run with ``-m "not slow"``.  Writes ``{out}/{module}.json``: the status counts (killed,
-survived, no tests: a mutant no test reaches), the score (killed over all checked), every survivor's
-diff, and the wall times.  ``--sample K`` checks K mutants spread over the module (a quick estimate).
-Survivors are triaged on ``docs/benchmarks/mutation.md``: a test that kills each, or why it is
-equivalent.
+The tests run with ``-m "not slow"``.  Writes ``{out}/{unit}.json`` per unit (a file's stem or a
+folder's name, with ``_sampleK``): the status counts (killed, survived, no tests: a mutant no test
+reaches), the score (killed over all checked), every survivor's diff, and the wall times (the stats run
+is shared by the units of one call).  ``--sample K`` checks K mutants spread over each unit (a quick
+estimate).  Survivors are triaged on ``docs/benchmarks/mutation.md``: a test that kills each, or why it
+is equivalent.
 """
 
 from __future__ import annotations
@@ -62,29 +65,44 @@ mm.collect_or_load_stats(runner)
 """
 
 
-def prepare(module: str, work: Path) -> None:
-    """A clean copy of the committed tree in ``work`` with mutmut's config for ``module``."""
+def prepare(units: list[str], work: Path) -> None:
+    """A clean copy of the committed tree in ``work`` with mutmut's config for ``units``."""
     if work.exists():
         shutil.rmtree(work)
     subprocess.run(["git", "clone", "-q", str(ROOT), str(work)], check=True)
-    if not (work / module).is_file():
-        raise SystemExit(f"{module} is not a file of the committed checkout")
+    for unit in units:
+        if not files(work, unit):
+            raise SystemExit(f"{unit} is neither a .py file nor a folder of them in the committed checkout")
     (work / f"{SHIM}.py").write_text(SHIM_CODE)
-    config = {"paths_to_mutate": [module], "also_copy": others(work, module)}
+    config = {"paths_to_mutate": units, "also_copy": others(work, units)}
     with open(work / "pyproject.toml", "a") as f:  # JSON lists are TOML arrays
         f.write("\n[tool.mutmut]\n" + "".join(f"{k} = {json.dumps(v)}\n" for k, v in config.items()))
 
 
-def others(work: Path, module: str) -> list[str]:
-    """Everything beside the module's path at each level of it (whole folders where they do not hold
-    it): mutmut copies these after writing the mutants, into folders that must exist already."""
-    parts, out = Path(module).parts, []
-    for depth in range(len(parts)):
-        for entry in sorted(work.joinpath(*parts[:depth]).iterdir()):
-            rel = entry.relative_to(work)
-            if rel.parts != parts[: depth + 1] and rel.parts[0] not in (".git", "tests"):
-                out.append(str(rel))
-    return out
+def files(work: Path, unit: str) -> list[str]:
+    """The .py files of a unit (itself, or those under its folder), relative to ``work``."""
+    path = work / unit
+    found = [path] if path.is_file() and path.suffix == ".py" else sorted(path.rglob("*.py"))
+    return [str(f.relative_to(work)) for f in found if "__pycache__" not in f.parts]
+
+
+def others(work: Path, units: list[str]) -> list[str]:
+    """Everything beside the units' paths at each level of them that holds none of them (whole folders
+    where they do not): mutmut copies these after writing the mutants, into folders that must exist."""
+    paths = [Path(u).parts for u in units]
+    out = set()
+    for parts in paths:
+        for depth in range(len(parts)):
+            for entry in work.joinpath(*parts[:depth]).iterdir():
+                rel = entry.relative_to(work).parts
+                holds = any(p[: len(rel)] == rel or rel[: len(p)] == p for p in paths)
+                if not holds and rel[0] not in (".git", "tests") and "__pycache__" not in rel:
+                    out.add(str(Path(*rel)))
+    return sorted(out)
+
+
+def unit_name(unit: str, sample: int) -> str:
+    return Path(unit).stem + (f"_sample{sample}" if sample else "")
 
 
 def functions(source: str) -> dict[str, list[str]]:
@@ -114,50 +132,66 @@ def run_mutant(mutants: Path, name: str, tests: list[str], env: dict) -> str:
     return {0: "survived", 5: "no tests"}.get(result.returncode, "killed")
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("module", help="a file of the package, e.g. sb3_photonic_snn/safe_zip.py")
-    p.add_argument("--work", default="/tmp/mutmut")
-    p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mutation"))
-    p.add_argument("--sample", type=int, default=0, help="check only this many mutants, evenly spread")
-    p.add_argument("--reuse", action="store_true", help="keep a work copy that has its mutants and stats")
-    args = p.parse_args()
-    work = Path(args.work) / Path(args.module).stem
-    mutants = work / "mutants"
-    env = {**os.environ, "PYTEST_ADDOPTS": ADDOPTS, "OMP_NUM_THREADS": "1"}
+def check_unit(unit: str, mutants: Path, stats: dict, env: dict, sample: int) -> dict:
+    """Run the (sampled) mutants of one unit; its record for the json file."""
     t0 = time.perf_counter()
-    if not (args.reuse and (mutants / "mutmut-stats.json").is_file()):
-        prepare(args.module, work)
-        subprocess.run([sys.executable, "-c", PREPARE], cwd=work, env=env, check=True)
-    prepared = time.perf_counter() - t0
-    meta = json.loads((mutants / f"{args.module}.meta").read_text())
-    names = sorted(meta["exit_code_by_key"])
-    if args.sample:
-        names = names[:: max(1, len(names) // args.sample)][: args.sample]
-    stats = json.loads((mutants / "mutmut-stats.json").read_text())
+    metas = {f: json.loads((mutants / f"{f}.meta").read_text()) for f in files(mutants, unit)
+             if (mutants / f"{f}.meta").is_file()}  # fmt: skip
+    names = sorted(n for meta in metas.values() for n in meta["exit_code_by_key"])
+    total = len(names)
+    if sample:
+        names = names[:: max(1, len(names) // sample)][:sample]
     by_function, duration = stats["tests_by_mangled_function_name"], stats["duration_by_test"]
     status = {}
     for i, name in enumerate(names):
         tests = sorted(by_function.get(name.rsplit("__mutmut_", 1)[0], []), key=lambda t: duration.get(t, 0))
         status[name] = run_mutant(mutants, name, tests, env)
-        print(f"{i + 1}/{len(names)} {status[name]:9s} {name}", flush=True)
+        print(f"{unit} {i + 1}/{len(names)} {status[name]:9s} {name}", flush=True)
     survivors = sorted(n for n, s in status.items() if s != "killed")
-    found = functions((mutants / args.module).read_text())
-    shows = {n: change(found, n.rsplit(".", 1)[-1]) for n in survivors}
+    found = {}
+    for f in metas:
+        found.update(functions((mutants / f).read_text()))
     counts = Counter(status.values())
-    record = {
-        "module": args.module,
-        "mutants": len(meta["exit_code_by_key"]),
+    return {
+        "module": unit,
+        "mutants": total,
         "checked": len(names),
         "counts": dict(counts),
         "score": counts["killed"] / max(1, len(names)),
-        "wall_s": {"stats": round(prepared), "mutants": round(time.perf_counter() - t0 - prepared)},
-        "survivors": shows,
-    }  # fmt: skip
+        "wall_s": {"mutants": round(time.perf_counter() - t0)},
+        "survivors": {n: change(found, n.rsplit(".", 1)[-1]) for n in survivors},
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument(
+        "units", nargs="+", help="files or folders of the package, e.g. sb3_photonic_snn/safe_zip.py"
+    )
+    p.add_argument("--work", default="/tmp/mutmut")
+    p.add_argument("--out", default=str(ROOT / "docs" / "benchmarks" / "mutation"))
+    p.add_argument(
+        "--sample", type=int, default=0, help="check only this many mutants of each unit, evenly spread"
+    )
+    p.add_argument("--reuse", action="store_true", help="keep a work copy that has its mutants and stats")
+    args = p.parse_args()
+    work = Path(args.work) / "+".join(Path(u).stem for u in args.units)
+    mutants = work / "mutants"
+    env = {**os.environ, "PYTEST_ADDOPTS": ADDOPTS, "OMP_NUM_THREADS": "1"}
+    t0 = time.perf_counter()
+    if not (args.reuse and (mutants / "mutmut-stats.json").is_file()):
+        prepare([u.rstrip("/") for u in args.units], work)
+        subprocess.run([sys.executable, "-c", PREPARE], cwd=work, env=env, check=True)
+    prepared = round(time.perf_counter() - t0)
+    stats = json.loads((mutants / "mutmut-stats.json").read_text())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{Path(args.module).stem}.json").write_text(json.dumps(record, indent=1))
-    print(json.dumps({k: v for k, v in record.items() if k != "survivors"}, indent=1))
+    for unit in args.units:
+        record = check_unit(unit.rstrip("/"), mutants, stats, env, args.sample)
+        record["wall_s"]["stats"] = prepared
+        record["wall_s"]["stats_shared_with"] = [u for u in args.units if u != unit]
+        (out / f"{unit_name(unit, args.sample)}.json").write_text(json.dumps(record, indent=1))
+        print(json.dumps({k: v for k, v in record.items() if k != "survivors"}, indent=1), flush=True)
 
 
 if __name__ == "__main__":
