@@ -19,7 +19,8 @@ run of the suite).  Two things are ours:
   also reads ``item._nodeid``, which pytest 9 no longer sets (the same break as pytest-benchmark issue
   321): a three-line plugin, loaded with ``-p``, gives it back.
 
-The tests run with ``-m "not slow"``.  Writes ``{out}/{unit}.json`` per unit (a file's stem or a
+The tests run with ``-m "not slow"``, without ``tests/test_docs.py`` (it reads docstrings and signatures,
+which the trampolines hide).  Writes ``{out}/{unit}.json`` per unit (a file's stem or a
 folder's name, with ``_sampleK``): the status counts (killed, survived, no tests: a mutant no test
 reaches), the score (killed over all checked), every survivor's diff, and the wall times (the stats run
 is shared by the units of one call).  ``--sample K`` checks K mutants spread over each unit (a quick
@@ -47,7 +48,8 @@ SHIM_CODE = """def pytest_collection_modifyitems(items):
     for item in items:
         item._nodeid = item.nodeid
 """
-ADDOPTS = f'-m "not slow" -p no:cacheprovider -p {SHIM} -W ignore'
+# tests/test_docs.py reads the functions' signatures and docstrings, which mutmut's trampolines replace
+ADDOPTS = f'-m "not slow" -p no:cacheprovider -p {SHIM} -W ignore --ignore=tests/test_docs.py'
 # mutmut's own steps, on its pinned version (3.3.0): the mutants and the tests of each function
 PREPARE = """
 import os, sys
