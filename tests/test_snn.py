@@ -5,7 +5,7 @@ import math
 import pytest
 import torch as th
 
-from sb3_photonic_snn.snn import LIF, LIFConfig, spike
+from sb3_photonic_snn.snn import LIF, LIFConfig, lif_unroll, spike
 
 
 def test_hard_and_soft_reset_dynamics():
@@ -44,3 +44,35 @@ def test_reset_is_detached():
     s = th.sigmoid(th.tensor(4 * 0.2))
     expected = 2 * 4 * s * (1 - s)
     th.testing.assert_close(cur.grad.flatten()[0], expected.float())
+
+
+@pytest.mark.parametrize("dtype", [th.float32, th.float64])
+def test_spikes_come_back_as_zeros_and_ones_of_the_input_dtype_without_gradients(dtype):
+    # inference (no surrogate): the step itself, as the input's float dtype, not a bool mask
+    x = th.linspace(-1, 1, 9, dtype=dtype)
+    with th.no_grad():
+        s = spike(x)
+        out = LIF()(th.full((2, 3), 1.5, dtype=dtype), time_steps=2)
+    assert s.dtype == dtype and s.tolist() == [0.0] * 4 + [1.0] * 5
+    assert (
+        out.dtype == dtype and out.numel() == 12 and th.equal(out, th.ones_like(out))
+    )  # 1.5 fires every step
+
+
+@pytest.mark.parametrize("v_reset", [0.0, 0.5, 1.0, -1.0, None])
+def test_the_membranes_rebuilt_for_autograd_follow_the_recursion_by_hand(v_reset):
+    # v_t = beta v_{t-1} + I_t from v_{-1} = v_reset (0 when soft); after a spike v restarts from v_reset
+    # (hard) or drops by v_th (soft): the graph's membranes and the array kernel's alike
+    config = LIFConfig(tau_mem=2.5, v_threshold=2.0, v_reset=v_reset)
+    current = th.tensor([[1.5], [1.8], [0.2], [2.4], [0.9]], dtype=th.float64).reshape(5, 1, 1)
+    prev, expected = v_reset or 0.0, []
+    for i in current.flatten().tolist():
+        v = config.beta * prev + i
+        expected.append(v)
+        prev = (v - config.v_threshold if v_reset is None else v_reset) if v >= config.v_threshold else v
+    graph_current = current.clone().requires_grad_(True)
+    spikes, membranes, _ = lif_unroll(graph_current, None, config)
+    values = lif_unroll(current, None, config)[1]
+    th.testing.assert_close(membranes.detach().flatten(), th.tensor(expected, dtype=th.float64))
+    th.testing.assert_close(values.flatten(), th.tensor(expected, dtype=th.float64))
+    assert spikes.flatten().tolist() == [float(x >= config.v_threshold) for x in expected]
