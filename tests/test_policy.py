@@ -126,6 +126,34 @@ def test_non_box_action_space_raises_value_error():
         PhotonicSNNTD3("SpikingMlpPolicy", gym.make("CartPole-v1"))
 
 
+def test_the_actor_alone_predicts_and_saves_as_sb3_actors_do(tmp_path):
+    # SB3's BasePolicy API on the actor itself: predict unscales its tanh output into the action space's
+    # bounds (squash_output), and save / load rebuild it from its constructor parameters
+    th.manual_seed(0)
+    policy = make_policy(time_steps=2, v_threshold=0.2, net_arch=dict(pi=[12, 10], qf=[8]), tau_mem=3.0)
+    obs = np.stack([OBS.sample() for _ in range(16)])
+    actions, _ = policy.actor.predict(obs, deterministic=True)
+    with th.no_grad():
+        squashed = policy.actor(th.as_tensor(obs)).numpy()
+    low, high = ACT.low, ACT.high
+    np.testing.assert_allclose(actions, low + (squashed + 1) / 2 * (high - low), rtol=1e-6, atol=1e-6)
+    np.testing.assert_array_equal(actions, policy.predict(obs, deterministic=True)[0])
+    policy.actor.save(tmp_path / "actor.pt")
+    loaded = type(policy.actor).load(tmp_path / "actor.pt")
+    assert (loaded.net_arch, loaded.time_steps, loaded.lif_config) == ([12, 10], 2, policy.actor.lif_config)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
+
+
+@pytest.mark.parametrize(("arch", "index"), [([16, 16], 1), ([8, 12, 10], 1), ([8, 12, 10], 2)])
+def test_an_explicit_mzi_layer_names_that_hidden_to_hidden_linear(arch, index):
+    policy = make_policy(net_arch=dict(pi=arch, qf=[8]), mzi_layer=index)
+    assert policy.actor.mzi_index == index
+    weight, _ = policy.mzi_layer_weight()
+    assert tuple(weight.shape) == (arch[index], arch[index - 1])  # Linear(arch[i-1] -> arch[i])
+    with pytest.raises(ValueError, match="an int, 'auto' or None"):
+        make_policy(net_arch=dict(pi=arch, qf=[8]), mzi_layer="first")
+
+
 @pytest.mark.parametrize("arch", [[64], [400, 300], [], [8, 8, 8]])
 def test_any_net_arch_works(arch):
     policy = make_policy(net_arch=dict(pi=arch, qf=[8]), time_steps=2)

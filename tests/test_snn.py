@@ -76,3 +76,21 @@ def test_the_membranes_rebuilt_for_autograd_follow_the_recursion_by_hand(v_reset
     th.testing.assert_close(membranes.detach().flatten(), th.tensor(expected, dtype=th.float64))
     th.testing.assert_close(values.flatten(), th.tensor(expected, dtype=th.float64))
     assert spikes.flatten().tolist() == [float(x >= config.v_threshold) for x in expected]
+
+
+@pytest.mark.parametrize(("surrogate", "alpha"), [("atan", 3.0), ("sigmoid", 1.5)])
+def test_a_lif_populations_gradient_uses_its_configured_sharpness(surrogate, alpha):
+    # one step from rest 0: v = I, so d spike / d I is the surrogate at I - v_th with the config's alpha
+    current = th.linspace(0.0, 2.0, 21, dtype=th.float64).reshape(1, 21).requires_grad_(True)
+    LIF(LIFConfig(surrogate=surrogate, alpha=alpha))(current, time_steps=1).sum().backward()
+    x = current.detach() - 1.0
+    reference = th.linspace(-1.0, 1.0, 21, dtype=th.float64, requires_grad=True)
+    spike(reference, surrogate, alpha).sum().backward()
+    th.testing.assert_close(current.grad.flatten(), reference.grad)
+    assert not th.allclose(current.grad.flatten(), _default_alpha_grad(x.flatten(), surrogate))
+
+
+def _default_alpha_grad(x, surrogate):
+    x = x.clone().requires_grad_(True)
+    spike(x, surrogate).sum().backward()
+    return x.grad
