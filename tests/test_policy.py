@@ -102,7 +102,9 @@ def test_set_mzi_layer_with_fixed_matrix():
     policy.restore_software_mzi_layer()
     np.testing.assert_allclose(policy.actor(obs).detach(), before, atol=1e-6)
     # a misspelt target is refused, naming the choices and what was given, and nothing is swapped
-    with pytest.raises(ValueError, match=r"which must be one of \('both', 'actor', 'target'\), got 'targets'"):
+    with pytest.raises(
+        ValueError, match=r"which must be one of \('both', 'actor', 'target'\), got 'targets'"
+    ):
         policy.set_mzi_layer(FixedMatrix(weight, bias), which="targets")
     assert not isinstance(policy.actor.mzi_layer, FixedMatrix)
 

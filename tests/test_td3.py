@@ -1,12 +1,37 @@
 """PhotonicSNNTD3 end to end: learn without NaN, save/load round trip, learn after load."""
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_photonic_snn import PhotonicSNNTD3, SpikingTD3Policy
 
 SPIKING = dict(time_steps=4, tau_mem=3.0, v_threshold=0.8, v_reset=None, surrogate="sigmoid")
+
+
+class _SpeclessWrapper(gym.Wrapper):
+    spec = None  # a wrapper whose spec could not be copied (gymnasium then gives None)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: gym.make("Pendulum-v1"),
+        lambda: DummyVecEnv([lambda: gym.make("Pendulum-v1")]),
+        lambda: _SpeclessWrapper(gym.make("Pendulum-v1")),
+    ],
+    ids=["env", "vec-env", "wrapper-without-spec"],
+)
+def test_a_model_built_on_an_env_object_records_its_gymnasium_id(make, tmp_path):
+    # evaluate checks a zip's env against --env with this id: it survives a save as well
+    model = PhotonicSNNTD3("SpikingMlpPolicy", make(), learning_starts=10)
+    assert model.env_id == "Pendulum-v1"
+    model.save(tmp_path / "m.zip")
+    assert PhotonicSNNTD3.load(tmp_path / "m.zip").env_id == "Pendulum-v1"
+    unregistered = gym.wrappers.TimeLimit(type(gym.make("Pendulum-v1").unwrapped)(), 50)
+    assert PhotonicSNNTD3("SpikingMlpPolicy", unregistered).env_id is None
 
 
 def params_finite(model) -> bool:
