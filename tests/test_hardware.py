@@ -30,6 +30,23 @@ KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 FAST = dict(iterations=30)
 
 
+def sb3_data_with_chip_state(m: PhotonicSNNTD3, zip_path) -> list[str]:
+    """The entries of SB3's ``data`` (cloudpickled where not JSON) whose model attribute is chip state: a
+    chip, a calibration, the slots, or optimizers of the chip's phases; all belong in the hardware/ entries."""
+    import json
+
+    from sb3_photonic_snn.calibration import CalibrationResult
+    from sb3_photonic_snn.chip_slots import ChipSlots
+
+    def chip_state(value) -> bool:
+        if isinstance(value, list):
+            return any(isinstance(v, th.optim.Optimizer) for v in value)
+        return isinstance(value, SimulatedChip | CalibrationResult | ChipSlots)
+
+    data = json.loads(zipfile.ZipFile(zip_path).read("data"))
+    return [key for key in data if chip_state(getattr(m, key, None))]
+
+
 def model(**kw) -> PhotonicSNNTD3:
     return PhotonicSNNTD3(
         "SpikingMlpPolicy", "Pendulum-v1", learning_starts=100, policy_kwargs=KW, seed=0, **kw
@@ -141,6 +158,7 @@ def test_static_save_load_round_trip(tmp_path):
     m.save(path)
     names = zipfile.ZipFile(tmp_path / "hw.zip").namelist()
     assert {"hardware/state.json", "hardware/voltages.npy", "hardware/equivalent.npy"} <= set(names)
+    assert sb3_data_with_chip_state(m, tmp_path / "hw.zip") == []  # none pickled into SB3's data
     loaded = PhotonicSNNTD3.load(path)
     assert loaded.hardware_mode == "static"
     assert isinstance(loaded.policy.actor.mzi_layer, StaticMZILayer)
@@ -168,6 +186,7 @@ def test_phase_mode_trains_phases_and_round_trips(tmp_path):
     m.learn(400)
     assert not th.allclose(layer.phases, phases)
     m.save(tmp_path / "phase.zip")
+    assert m.mzi_optimizers and sb3_data_with_chip_state(m, tmp_path / "phase.zip") == []
     loaded = PhotonicSNNTD3.load(tmp_path / "phase.zip", env=m.get_env())
     assert loaded.hardware_mode == "phase"
     obs = np.stack([m.observation_space.sample() for _ in range(32)])
@@ -314,6 +333,21 @@ def test_get_and_set_parameters_round_trip_on_the_chip(tmp_path):
     third.calibration = m.calibration
     third.set_parameters(str(tmp_path / "m.zip"))
     np.testing.assert_array_equal(third.predict(states, deterministic=True)[0], expected_chip)
+
+
+@pytest.mark.parametrize("on_chip", [False, True], ids=["software", "on-the-chip"])
+def test_set_parameters_keeps_sb3s_exact_match(on_chip):
+    # SB3: a dict that leaves out some of the saved objects is refused unless exact_match=False
+    m = model()
+    if on_chip:
+        m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=1), install="static", iterations=2)
+    partial = {"policy": {k: v + 0.5 for k, v in model().get_parameters()["policy"].items()}}
+    with pytest.raises(ValueError, match="do not match"):
+        m.set_parameters(partial)
+    m.set_parameters(partial, exact_match=False)
+    assert m.hardware_mode == ("static" if on_chip else None)
+    for name, value in m.get_parameters()["policy"].items():
+        th.testing.assert_close(value, partial["policy"][name])
 
 
 def test_the_papers_metric_compares_the_live_chip_with_its_software_twin():
