@@ -4,13 +4,16 @@ import dataclasses
 import re
 import zipfile
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.logger import KVWriter, Logger
 from zips import rewrite
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.callbacks import (
+    HardwareEvalCallback,
     HardwareSwapCallback,
     HybridFineTuneCallback,
     MZIMappingCallback,
@@ -21,6 +24,7 @@ from sb3_photonic_snn.evaluation import (
     collect_states,
     compare_actions,
     compare_rewards,
+    hardware_vs_twin,
     layer_output_error,
 )
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
@@ -31,8 +35,8 @@ FAST = dict(iterations=30)
 
 
 def sb3_data_with_chip_state(m: PhotonicSNNTD3, zip_path) -> list[str]:
-    """The entries of SB3's ``data`` (cloudpickled where not JSON) whose model attribute is chip state: a
-    chip, a calibration, the slots, or optimizers of the chip's phases; all belong in the hardware/ entries."""
+    """The entries of SB3's ``data`` (cloudpickled where not JSON) whose model attribute is chip state (a
+    chip, a calibration, the slots, or optimizers of the chip's phases): all belong in hardware/ entries."""
     import json
 
     from sb3_photonic_snn.calibration import CalibrationResult
@@ -350,6 +354,41 @@ def test_set_parameters_keeps_sb3s_exact_match(on_chip):
         th.testing.assert_close(value, partial["policy"][name])
 
 
+class _Recorded(KVWriter):
+    def __init__(self) -> None:
+        self.dumps: list[dict] = []
+
+    def write(self, key_values, key_excluded, step=0) -> None:
+        self.dumps.append(dict(key_values))
+
+
+@pytest.mark.parametrize("states_given", [True, False])
+def test_the_hardware_eval_callback_logs_the_papers_metric_of_the_chip(states_given):
+    # an ideal chip whose programmed voltages drift from the calibrated ones: the live chip and its twin
+    # differ, deterministically; no gradient step within learning_starts, so the metric stays put
+    m = model()
+    m.map_to_chip(SimulatedChip("paper", 8, "ideal", seed=0), install="static", iterations=5)
+    m.calibration.voltages[:] += 0.5
+    states = collect_states(m, "Pendulum-v1", 30)
+    writer = _Recorded()
+    m.set_logger(Logger(None, [writer]))
+    cb = HardwareEvalCallback(gym.make("Pendulum-v1"), eval_freq=30, n_eval_episodes=1,
+                              states=states if states_given else None)  # fmt: skip
+    m.learn(60, callback=cb)
+    m.logger.dump(m.num_timesteps)
+    expected = hardware_vs_twin(m, states)
+    logged = [d for d in writer.dumps if "eval/hw_vs_twin_pct" in d]
+    assert m._n_updates == 0 and expected["mean_pct"] > 0.1 and 0 < expected["spike_flip_fraction"]
+    assert sum("eval/mean_reward" in d for d in writer.dumps) == 2  # SB3's evaluations at 30 and 60
+    if not states_given:
+        assert logged == []
+        return
+    assert len(logged) == 2
+    for d in logged:
+        assert d["eval/hw_vs_twin_pct"] == expected["mean_pct"]
+        assert d["eval/spike_flip_fraction"] == expected["spike_flip_fraction"]
+
+
 def test_the_papers_metric_compares_the_live_chip_with_its_software_twin():
     m = model()
     m.learn(120)
@@ -357,8 +396,6 @@ def test_the_papers_metric_compares_the_live_chip_with_its_software_twin():
     m.map_to_chip(ideal, install="static", iterations=5)
     installed = m.policy.actor.mzi_layer
     states = collect_states(m, "Pendulum-v1", 40)
-    from sb3_photonic_snn.evaluation import hardware_vs_twin
-
     exact = hardware_vs_twin(m, states)  # a noiseless chip is its own twin
     assert exact["mean_pct"] == exact["max_pct"] == 0.0 and exact["spike_flip_fraction"] == 0.0
     assert m.policy.actor.mzi_layer is installed and m.hardware_mode == "static"
