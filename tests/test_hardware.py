@@ -155,6 +155,20 @@ def test_a_live_layer_that_averages_readouts_cuts_the_read_noise_as_one_over_the
         model(live_reads=0)
 
 
+def test_the_hybrid_callback_passes_its_mode_and_verbosity_to_both_steps(capsys):
+    m = model()
+    cb = HybridFineTuneCallback(
+        SimulatedChip("paper", 8, "ideal"), at_step=20, mode="live", verbose=1, **FAST
+    )
+    m.learn(40, callback=cb)
+    assert isinstance(m.policy.actor.mzi_layer, LiveMZILayer) and m.hardware_mode == "live"
+    printed = capsys.readouterr().out
+    assert (
+        f"cosine {cb.result.cosine:.4f}" in printed and "(live)" in printed
+    )  # the mapping's line, the swap's
+    assert cb.mapping.fired_at == cb.swap.fired_at == 20
+
+
 def test_static_save_load_round_trip(tmp_path):
     m = model()
     m.learn(150, callback=HybridFineTuneCallback(SimulatedChip("svd", 8, "typical", seed=2), **FAST))
