@@ -281,12 +281,18 @@ def test_evaluation_metrics(tmp_path):
         action_deviation(m, states)
 
 
-def test_recalibration_on_drift():
+def test_recalibration_on_drift(capsys):
     chip = SimulatedChip("paper", 8, ChipConfig(drift_std=0.05), seed=0)
     m = model()
-    recal = RecalibrationCallback(every=50, threshold=0.999, iterations=5)
+    writer = _Recorded()
+    m.set_logger(Logger(None, [writer]))
+    recal = RecalibrationCallback(every=50, threshold=0.999, iterations=5, verbose=1)
     m.learn(200, callback=[HybridFineTuneCallback(chip, **FAST), recal])
+    m.logger.dump(m.num_timesteps)
     assert recal.recalibrations >= 1 and recal.last_cosine is not None
+    # the last check's cosine is in the log, and verbose=1 printed each recalibration
+    assert writer.dumps[-1]["hardware/measured_cosine"] == recal.last_cosine
+    assert capsys.readouterr().out.count("recalibrated at step") == recal.recalibrations
 
 
 def test_recalibration_counts_environment_steps_and_reinstalls_the_new_matrix():
