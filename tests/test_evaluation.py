@@ -9,7 +9,8 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_photonic_snn import PhotonicSNNTD3
-from sb3_photonic_snn.evaluation import collect_states, episode_rewards
+from sb3_photonic_snn.evaluation import collect_states, compare_rewards, episode_rewards
+from sb3_photonic_snn.photonics import SimulatedChip
 
 KW = dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 
@@ -52,3 +53,14 @@ def test_a_vec_env_counts_its_falls_and_states_come_back_float32():
     first, _ = env.reset(seed=0)
     assert first.dtype == np.float64 and states.dtype == np.float32
     np.testing.assert_array_equal(states[0], first.astype(np.float32))
+
+
+def test_compare_rewards_runs_both_paths_on_the_same_seeded_episodes():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=KW, seed=0)
+    model.map_to_chip(SimulatedChip("paper", 8, "typical", seed=1), install="static", iterations=3)
+    got = compare_rewards(model, "Pendulum-v1", seed=3)
+    assert len(got["software"]["episodes"]) == len(got["hardware"]["episodes"]) == 10  # the default count
+    assert got["hardware"]["episodes"] == episode_rewards(model, "Pendulum-v1", 10, seed=3)["episodes"]
+    with model.software_path():
+        assert got["software"]["episodes"] == episode_rewards(model, "Pendulum-v1", 10, seed=3)["episodes"]
+    assert got["hardware"]["episodes"] != episode_rewards(model, "Pendulum-v1", 10, seed=0)["episodes"]
