@@ -62,6 +62,13 @@ def test_spiking_actor_pass_matches_autograd(T, neuron):
     _compare_actor(policy.actor)
 
 
+@pytest.mark.parametrize("pi", [[], [12], [12, 10, 8]], ids=["no-hidden-layer", "one", "three"])
+def test_spiking_actor_pass_matches_autograd_at_any_depth(pi):
+    th.manual_seed(2)
+    arch = dict(pi=pi, qf=[32, 32])
+    _compare_actor(SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=arch, time_steps=2).actor)
+
+
 def test_spiking_actor_pass_with_a_static_chip_layer_leaves_it_frozen():
     th.manual_seed(2)
     policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=4)
