@@ -46,3 +46,40 @@ def test_the_table_file_loads_into_mutations(tmp_path):
     row = {"name": "a", "file": "td3.py", "original": "x", "mutated": "y", "tests": ["tests/test_td3.py"]}
     path.write_text(json.dumps([row]))
     assert mutate.load(path) == [mutate.Mutation("a", "td3.py", "x", "y", ["tests/test_td3.py"])]
+
+
+_spec2 = importlib.util.spec_from_file_location("mutmut_module", ROOT / "tools" / "mutmut_module.py")
+mutmut_module = importlib.util.module_from_spec(_spec2)
+_spec2.loader.exec_module(mutmut_module)
+
+
+def test_the_mutmut_work_copy_mutates_the_units_and_copies_all_the_rest(tmp_path):
+    # pkg/a.py and pkg/sub/ mutated: everything else at each level of their paths is copied whole, and
+    # nothing that holds a unit is (mutmut would overwrite its mutants with the originals)
+    for f in [
+        "pkg/a.py",
+        "pkg/b.py",
+        "pkg/sub/c.py",
+        "pkg/sub/d.py",
+        "pkg/other/e.py",
+        "top.toml",
+        "tests/t.py",
+    ]:
+        (tmp_path / f).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / f).write_text("")
+    units = ["pkg/a.py", "pkg/sub"]
+    assert mutmut_module.others(tmp_path, units) == ["pkg/b.py", "pkg/other", "top.toml"]
+    assert mutmut_module.files(tmp_path, "pkg/sub") == ["pkg/sub/c.py", "pkg/sub/d.py"]
+    assert mutmut_module.files(tmp_path, "pkg/a.py") == ["pkg/a.py"]
+
+
+def test_the_mutmut_samples_are_spread_and_the_held_out_one_is_disjoint():
+    names = [f"m{i:03d}" for i in range(335)]
+    first, held_out = mutmut_module.spread(names, 20), mutmut_module.spread(names, 20, held_out=True)
+    assert first[:3] == ["m000", "m016", "m032"] and held_out[:3] == [
+        "m008",
+        "m024",
+        "m040",
+    ]  # step 335 // 20
+    assert len(first) == len(held_out) == 20 and not set(first) & set(held_out)
+    assert mutmut_module.spread(names[:5], 20) == names[:5]  # fewer than asked: all of them
