@@ -328,3 +328,18 @@ def test_photonics_and_calibration_have_no_rl_imports():
     )
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "[]"
+
+
+def test_couplers_are_50_50_at_zero_error_and_batch_over_any_leading_shape():
+    from sb3_photonic_snn.photonics.mesh import couplers
+
+    half = couplers(th.zeros(1))[0]
+    th.testing.assert_close(half, th.tensor([[1, 1j], [1j, 1]], dtype=th.complex128) / math.sqrt(2))
+    eps = th.linspace(-0.1, 0.1, 12, dtype=th.float64).reshape(3, 4)
+    batched = couplers(eps)
+    assert batched.shape == (3, 4, 2, 2)
+    for i in range(3):
+        for j in range(4):
+            a = math.pi / 4 + eps[i, j].item()
+            by_hand = th.tensor([[math.cos(a), 1j * math.sin(a)], [1j * math.sin(a), math.cos(a)]])
+            th.testing.assert_close(batched[i, j], by_hand.to(th.complex128))

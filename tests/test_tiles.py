@@ -55,6 +55,13 @@ def test_one_chip_reprogrammed_per_tile_computes_the_same_layer():
         TiledChip(tiles[:3], (4, 4))
 
 
+def test_a_tiled_chips_description_rebuilds_it_with_its_reprogramming_time():
+    one = TiledChip.reprogrammed(SimulatedChip("paper", 3, "typical", seed=0), (6, 3), reprogram_s=2.5e-4)
+    again = TiledChip.from_description(one.describe(), SimulatedChip.from_description)
+    assert (again.reprogram, again.reprogram_s, again.grid) == (True, 2.5e-4, one.grid)
+    assert again.describe() == one.describe()
+
+
 def test_the_tiled_ceiling_is_the_norm_weighted_root_mean_square_of_the_tiles():
     blocks = [np.full((1, 1), 3.0), np.full((1, 1), 4.0)]  # |W| = 5
     assert tiled_ceiling(blocks, [1.0, 0.5]) == pytest.approx(math.sqrt(9 + 4) / 5)
@@ -107,8 +114,9 @@ def test_a_model_maps_onto_tiles_runs_live_and_comes_back_on_them(tmp_path):
         model.hardware_layer("live")
 
 
-def test_the_energy_table_counts_every_chip_or_the_reprogramming():
-    spec = EnergySpec(n=16, n_heaters=152)
+@pytest.mark.parametrize("electronics_ps", [0.0, 350.0])
+def test_the_energy_table_counts_every_chip_or_the_reprogramming(electronics_ps):
+    spec = EnergySpec(n=16, n_heaters=152, electronics_latency_ps=electronics_ps)
     one = estimate(spec)
     four = tiled_estimate(spec, 4)
     assert four["throughput_tops"] == pytest.approx(4 * one["throughput_tops"])
