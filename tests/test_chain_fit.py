@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from sb3_photonic_snn.calibration import characterize_offsets, spgd_calibrate
-from sb3_photonic_snn.calibration.chain_fit import Term, angle_grid, chain_minimum, term_table
+from sb3_photonic_snn.calibration.chain_fit import Term, angle_grid, chain_minimum, chain_refine, term_table
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.photonics.chip import ChipConfig
 
@@ -73,6 +73,22 @@ def test_chain_minimum_is_the_brute_force_minimum_over_the_grid():
     np.testing.assert_allclose(found, brute)
     with pytest.raises(ValueError, match="not neighbours"):
         chain_minimum([_random_term(rng, (0, 2))], 3, grid)
+
+
+def test_chain_refine_goes_from_the_grid_minimum_to_a_stationary_point_of_the_definition():
+    rng = np.random.default_rng(2)
+    terms = [_random_term(rng, (None, 0)), _random_term(rng, (0, 1)), _random_term(rng, (1, 2))]
+
+    def total(angles):
+        return sum(_direct(t, [0.0 if m is None else angles[m] for m in t.mzis]) for t in terms)
+
+    start = chain_minimum(terms, 3, angle_grid(12))
+    refined = chain_refine(terms, start.astype(np.float32))  # a float32 start is refined in float64
+    assert refined.dtype == np.float64 and total(refined) <= total(start)
+    h = 1e-6  # the definition's own gradient there, by central differences
+    gradient = [(total(refined + h * e) - total(refined - h * e)) / (2 * h) for e in np.eye(3)]
+    np.testing.assert_allclose(gradient, 0.0, atol=1e-5 * max(1.0, total(refined)))
+    assert chain_refine([_random_term(rng, (None, None))], start).tolist() == start.tolist()  # no angle
 
 
 @pytest.mark.slow
