@@ -83,3 +83,5 @@ def test_the_mutmut_samples_are_spread_and_the_held_out_one_is_disjoint():
     ]  # step 335 // 20
     assert len(first) == len(held_out) == 20 and not set(first) & set(held_out)
     assert mutmut_module.spread(names[:5], 20) == names[:5]  # fewer than asked: all of them
+    ten = mutmut_module.spread(names, 20, held_out=True, take=10)
+    assert ten == held_out[::2] and not set(ten) & set(first)  # 10 of the held-out 20, still disjoint

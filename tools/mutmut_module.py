@@ -26,7 +26,8 @@ folder's name, with ``_sampleK``): the status counts (killed, survived, no tests
 reaches), the score (killed over all checked), every survivor's diff, and the wall times (the stats run
 is shared by the units of one call).  ``--sample K`` checks K mutants spread over each unit (a quick
 estimate); ``--held-out`` takes the K halfway between those (``_heldoutK``): none of them was seen when
-the tests for the first sample's survivors were written, so it measures the suite afresh.  Survivors
+the tests for the first sample's survivors were written, so it measures the suite afresh (``--take M``:
+M of those K, evenly spread).  Survivors
 are triaged on ``docs/benchmarks/mutation.md``: a test that kills each, or why it is equivalent.
 """
 
@@ -105,15 +106,18 @@ def others(work: Path, units: list[str]) -> list[str]:
     return sorted(out)
 
 
-def unit_name(unit: str, sample: int, held_out: bool = False) -> str:
-    return Path(unit).stem + (f"_{'heldout' if held_out else 'sample'}{sample}" if sample else "")
+def unit_name(unit: str, sample: int, held_out: bool = False, take: int = 0) -> str:
+    if not sample:
+        return Path(unit).stem
+    return Path(unit).stem + (f"_heldout{take or sample}" if held_out else f"_sample{sample}")
 
 
-def spread(names: list[str], k: int, held_out: bool = False) -> list[str]:
+def spread(names: list[str], k: int, held_out: bool = False, take: int = 0) -> list[str]:
     """``k`` of ``names`` evenly spread; ``held_out``: those halfway between them (disjoint when
-    there are at least ``2 k``)."""
+    there are at least ``2 k``); ``take``: only that many of the ``k``, evenly spread."""
     step = max(1, len(names) // k)
-    return names[step // 2 if held_out else 0 :: step][:k]
+    picked = names[step // 2 if held_out else 0 :: step][:k]
+    return picked[:: max(1, len(picked) // take)][:take] if take else picked
 
 
 def functions(source: str) -> dict[str, list[str]]:
@@ -143,15 +147,15 @@ def run_mutant(mutants: Path, name: str, tests: list[str], env: dict) -> str:
     return {0: "survived", 5: "no tests"}.get(result.returncode, "killed")
 
 
-def check_unit(unit: str, mutants: Path, stats: dict, env: dict, sample: int, held_out: bool) -> dict:
+def check_unit(unit: str, mutants: Path, stats: dict, env: dict, args: argparse.Namespace) -> dict:
     """Run the (sampled) mutants of one unit; its record for the json file."""
     t0 = time.perf_counter()
     metas = {f: json.loads((mutants / f"{f}.meta").read_text()) for f in files(mutants, unit)
              if (mutants / f"{f}.meta").is_file()}  # fmt: skip
     names = sorted(n for meta in metas.values() for n in meta["exit_code_by_key"])
     total = len(names)
-    if sample:
-        names = spread(names, sample, held_out)
+    if args.sample:
+        names = spread(names, args.sample, args.held_out, args.take)
     by_function, duration = stats["tests_by_mangled_function_name"], stats["duration_by_test"]
     status = {}
     for i, name in enumerate(names):
@@ -185,6 +189,7 @@ def main() -> None:
         "--sample", type=int, default=0, help="check only this many mutants of each unit, evenly spread"
     )
     p.add_argument("--held-out", action="store_true", help="the sample halfway between --sample's")
+    p.add_argument("--take", type=int, default=0, help="with --held-out: check only this many of them")
     p.add_argument("--reuse", action="store_true", help="keep a work copy that has its mutants and stats")
     args = p.parse_args()
     work = Path(args.work) / "+".join(Path(u).stem for u in args.units)
@@ -199,10 +204,12 @@ def main() -> None:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for unit in args.units:
-        record = check_unit(unit.rstrip("/"), mutants, stats, env, args.sample, args.held_out)
+        record = check_unit(unit.rstrip("/"), mutants, stats, env, args)
         record["wall_s"]["stats"] = prepared
         record["wall_s"]["stats_shared_with"] = [u for u in args.units if u != unit]
-        (out / f"{unit_name(unit, args.sample, args.held_out)}.json").write_text(json.dumps(record, indent=1))
+        (out / f"{unit_name(unit, args.sample, args.held_out, args.take)}.json").write_text(
+            json.dumps(record, indent=1)
+        )
         print(json.dumps({k: v for k, v in record.items() if k != "survivors"}, indent=1), flush=True)
 
 
