@@ -79,6 +79,7 @@ def test_tiles_are_calibrated_one_by_one_as_single_chips_are():
     alone = [spgd_calibrate(c, tiled.block(w, k), **kwargs) for k, c in enumerate(chips())]
     np.testing.assert_array_equal(result.equivalent, tiled.assemble([r.equivalent for r in alone]))
     assert [t["cosine"] for t in result.tiles] == [r.cosine for r in alone]
+    assert [t["tile"] for t in result.tiles] == [[0, 0], [0, 1], [1, 0], [1, 1]]  # (row, column), row-major
     assert result.n_measurements == sum(r.n_measurements for r in alone)
     gains = np.array([r.gain for r in alone])
     np.testing.assert_allclose(tiled.scales * result.gain, gains)  # one layer gain, a scale per tile
