@@ -14,6 +14,7 @@ from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.calibration import CalibrationFailed, spgd_calibrate
 from sb3_photonic_snn.callbacks import HybridFineTuneCallback
 from sb3_photonic_snn.photonics import BackendError, SimulatedChip, check_backend
+from sb3_photonic_snn.photonics.programming import cosine_similarity
 
 KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 
@@ -65,6 +66,48 @@ def test_bad_readings_are_recorded_as_errors(fault, message):
     assert "voltages must be finite" not in result.error
     assert np.isnan(result.cosine) and result.n_measurements == 8  # the first reading already failed
     assert result.problem() is not None
+
+
+class LostAt(SimulatedChip):
+    """A driver that loses the chip at its ``lost_at``-th measurement (counted from 1), or never."""
+
+    def __init__(self, lost_at: int | None, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.lost_at, self.calls = lost_at, 0
+
+    def measure(self, x):
+        self.calls += 1
+        if self.lost_at is not None and self.calls >= self.lost_at:
+            raise RuntimeError("the driver lost the chip")
+        return super().measure(x)
+
+
+@pytest.mark.parametrize(
+    ("preset", "seed", "lost"),
+    [
+        ("ideal", 0, "after the sweep"),
+        ("ideal", 0, "at the final reading"),
+        ("typical", 2, "after the sweep"),
+    ],
+)
+def test_a_chip_lost_mid_calibration_keeps_the_best_setting_and_its_reading(preset, seed, lost):
+    # the result is the best setting the search saw and that setting's own reading (on the noisy chip of
+    # seed 2 the best is one of the sweep's trial points, read once); on an ideal chip that reading is
+    # exact, so the kept matrix is what a fresh chip measures at those voltages
+    w = np.random.default_rng(seed).normal(size=(4, 4))
+    whole, after_sweep = LostAt(None, "paper", 4, preset, seed=seed), []
+    kwargs = dict(iterations=5, sweeps=1, init="random", seed=seed)
+    spgd_calibrate(whole, w, progress=lambda *_: after_sweep.append(whole.calls), **kwargs)
+    lost_at = after_sweep[0] + 1 if lost == "after the sweep" else whole.calls
+    cut = spgd_calibrate(LostAt(lost_at, "paper", 4, preset, seed=seed), w, **kwargs)
+    assert cut.stop == "error" and "RuntimeError: the driver lost the chip" in cut.error
+    assert cut.cosine >= max(cut.cosine_history)  # the best setting seen, the sweep's trial points included
+    assert cut.cosine == pytest.approx(cosine_similarity(cut.equivalent, w), abs=1e-12)
+    if preset == "ideal":
+        fresh = SimulatedChip("paper", 4, "ideal", seed=seed)
+        fresh.set_voltages(cut.voltages)
+        exact = cut.gain * np.asarray(fresh.measure(np.eye(4))).T
+        np.testing.assert_allclose(cut.equivalent, exact, atol=1e-12)
 
 
 def test_a_failed_calibration_is_never_installed():
