@@ -61,3 +61,15 @@ def test_a_model_maps_onto_a_lab_driver_through_an_identified_model():
     assert result.settings["init"] == "identify" and result.cosine > 0.99
     with pytest.raises(ValueError, match=r"use sb3_photonic_snn\.calibration\.calibrate"):
         spgd_calibrate(lab_driver.LabChip(), np.eye(8), init="identify")
+
+
+def test_the_model_start_moves_a_control_whose_response_saturates_at_the_middle():
+    # control 0 gives nothing above its middle (0 is the top of its range): the first start must still
+    # lie inside the range, where the fit can move it down; the optimum is W = [-1.5, 1.5], cosine 1
+    from sb3_photonic_snn.calibration.identify import SeparableModel, model_start
+
+    levels = np.tile(np.linspace(-1.0, 1.0, 5), (2, 1))
+    responses = np.array([[-2.0, -1.0, 0.0, 0.0, 0.0], [-1.0, -0.5, 0.0, 0.5, 1.0]])
+    model = SeparableModel(levels, responses, np.eye(2), np.array([[0.5, 0.5]]), np.zeros(2), 0)
+    v = model_start(model, np.array([[-1.0, 1.0]]), restarts=1)
+    np.testing.assert_allclose(model.features(v), [-2.0, 1.0], atol=1e-3)
