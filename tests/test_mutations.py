@@ -85,3 +85,12 @@ def test_the_mutmut_samples_are_spread_and_the_held_out_one_is_disjoint():
     assert mutmut_module.spread(names[:5], 20) == names[:5]  # fewer than asked: all of them
     ten = mutmut_module.spread(names, 20, held_out=True, take=10)
     assert ten == held_out[::2] and not set(ten) & set(first)  # 10 of the held-out 20, still disjoint
+
+
+def test_a_mutants_change_is_its_lines_against_the_original_function():
+    source = (
+        "def x_f__mutmut_orig(a):\n    b = a + 1\n    return b\n\n"
+        "def x_f__mutmut_1(a):\n    b = a - 1\n    return b\n"
+    )
+    found = mutmut_module.functions(source)
+    assert mutmut_module.change(found, "x_f__mutmut_1") == "-    b = a + 1\n+    b = a - 1"

@@ -122,8 +122,9 @@ def spread(names: list[str], k: int, held_out: bool = False, take: int = 0) -> l
 
 def functions(source: str) -> dict[str, list[str]]:
     """Every function of mutmut's mutants file by name, its lines with the name taken out."""
+    lines = source.splitlines()  # sliced by line numbers: get_source_segment rescans the file per node
     return {
-        node.name: ast.get_source_segment(source, node).replace(node.name, "F", 1).splitlines()
+        node.name: "\n".join(lines[node.lineno - 1 : node.end_lineno]).replace(node.name, "F", 1).splitlines()
         for node in ast.walk(ast.parse(source))
         if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
     }
