@@ -1,5 +1,7 @@
 """The spiking actor and SpikingTD3Policy: shapes, ranges, gradients, the MZI hook and bad input."""
 
+import re
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -132,11 +134,14 @@ def test_non_box_action_space_raises_value_error():
         PhotonicSNNTD3("SpikingMlpPolicy", gym.make("CartPole-v1"))
 
 
-def test_the_actor_alone_predicts_and_saves_as_sb3_actors_do(tmp_path):
+@pytest.mark.parametrize("encoding", [dict(), dict(encoding="population", pop_size=4, pop_range=2.0)])
+def test_the_actor_alone_predicts_and_saves_as_sb3_actors_do(tmp_path, encoding):
     # SB3's BasePolicy API on the actor itself: predict unscales its tanh output into the action space's
     # bounds (squash_output), and save / load rebuild it from its constructor parameters
     th.manual_seed(0)
-    policy = make_policy(time_steps=2, v_threshold=0.2, net_arch=dict(pi=[12, 10], qf=[8]), tau_mem=3.0)
+    policy = make_policy(
+        time_steps=2, v_threshold=0.2, net_arch=dict(pi=[12, 10], qf=[8]), tau_mem=3.0, **encoding
+    )
     obs = np.stack([OBS.sample() for _ in range(16)])
     actions, _ = policy.actor.predict(obs, deterministic=True)
     with th.no_grad():
@@ -145,8 +150,10 @@ def test_the_actor_alone_predicts_and_saves_as_sb3_actors_do(tmp_path):
     np.testing.assert_allclose(actions, low + (squashed + 1) / 2 * (high - low), rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(actions, policy.predict(obs, deterministic=True)[0])
     policy.actor.save(tmp_path / "actor.pt")
-    loaded = type(policy.actor).load(tmp_path / "actor.pt")
+    a = policy.actor
+    loaded = type(a).load(tmp_path / "actor.pt")
     assert (loaded.net_arch, loaded.time_steps, loaded.lif_config) == ([12, 10], 2, policy.actor.lif_config)
+    assert (loaded.encoding, loaded.pop_size, loaded.pop_range) == (a.encoding, a.pop_size, a.pop_range)
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
 
 
@@ -158,6 +165,10 @@ def test_an_explicit_mzi_layer_names_that_hidden_to_hidden_linear(arch, index):
     assert tuple(weight.shape) == (arch[index], arch[index - 1])  # Linear(arch[i-1] -> arch[i])
     with pytest.raises(ValueError, match="an int, 'auto' or None"):
         make_policy(net_arch=dict(pi=arch, qf=[8]), mzi_layer="first")
+    # an index past the hidden-to-hidden Linears names the valid ones
+    valid = f"valid indices for net_arch with {len(arch)} hidden layers: 1..{len(arch) - 1}"
+    with pytest.raises(ValueError, match=re.escape(valid)):
+        make_policy(net_arch=dict(pi=arch, qf=[8]), mzi_layer=len(arch))
 
 
 @pytest.mark.parametrize("arch", [[64], [400, 300], [], [8, 8, 8]])
