@@ -169,6 +169,16 @@ def test_the_hybrid_callback_passes_its_mode_and_verbosity_to_both_steps(capsys)
     assert cb.mapping.fired_at == cb.swap.fired_at == 20
 
 
+def test_the_callbacks_are_silent_by_default(capsys):
+    # SB3's convention: verbose=0 unless asked; every step here would print at verbose=1
+    m = model()
+    recal = RecalibrationCallback(every=30, threshold=1.01, iterations=2)  # every check recalibrates
+    m.learn(90, callback=[MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), at_step=10, **FAST),
+                          HardwareSwapCallback("static", at_step=10), recal])  # fmt: skip
+    assert m.hardware_mode == "static" and recal.recalibrations >= 2
+    assert capsys.readouterr().out == ""
+
+
 def test_static_save_load_round_trip(tmp_path):
     m = model()
     m.learn(150, callback=HybridFineTuneCallback(SimulatedChip("svd", 8, "typical", seed=2), **FAST))
@@ -360,7 +370,7 @@ def test_get_and_set_parameters_round_trip_on_the_chip(tmp_path):
 
 
 @pytest.mark.parametrize("on_chip", [False, True], ids=["software", "on-the-chip"])
-def test_set_parameters_keeps_sb3s_exact_match(on_chip):
+def test_set_parameters_keeps_sb3s_exact_match_and_device(on_chip, tmp_path):
     # SB3: a dict that leaves out some of the saved objects is refused unless exact_match=False
     m = model()
     if on_chip:
@@ -372,6 +382,10 @@ def test_set_parameters_keeps_sb3s_exact_match(on_chip):
     assert m.hardware_mode == ("static" if on_chip else None)
     for name, value in m.get_parameters()["policy"].items():
         th.testing.assert_close(value, partial["policy"][name])
+    # the device is SB3's too: a zip read onto the meta device has no data to copy into the network
+    model().save(tmp_path / "other.zip")
+    with pytest.raises(RuntimeError, match="meta"):
+        m.set_parameters(str(tmp_path / "other.zip"), device="meta")
 
 
 class _Recorded(KVWriter):
@@ -386,17 +400,20 @@ class _Recorded(KVWriter):
 def test_the_hardware_eval_callback_logs_the_papers_metric_of_the_chip(states_given):
     # an ideal chip whose programmed voltages drift from the calibrated ones: the live chip and its twin
     # differ, deterministically; no gradient step within learning_starts, so the metric stays put
-    m = model()
-    m.map_to_chip(SimulatedChip("paper", 8, "ideal", seed=0), install="static", iterations=5)
+    m, chip = model(), CountingChip("paper", 8, "ideal", seed=0)
+    m.map_to_chip(chip, install="static", iterations=5)
     m.calibration.voltages[:] += 0.5
     states = collect_states(m, "Pendulum-v1", 30)
     writer = _Recorded()
     m.set_logger(Logger(None, [writer]))
     cb = HardwareEvalCallback(gym.make("Pendulum-v1"), eval_freq=30, n_eval_episodes=1,
                               states=states if states_given else None)  # fmt: skip
-    m.learn(60, callback=cb)
+    chip.measure_calls = 0
+    m.learn(60, callback=cb)  # the static chip layer reads no chip: only the metric does
+    during, chip.measure_calls = chip.measure_calls, 0
     m.logger.dump(m.num_timesteps)
     expected = hardware_vs_twin(m, states)
+    assert during == (2 * chip.measure_calls if states_given else 0)  # computed at each evaluation only
     logged = [d for d in writer.dumps if "eval/hw_vs_twin_pct" in d]
     assert m._n_updates == 0 and expected["mean_pct"] > 0.1 and 0 < expected["spike_flip_fraction"]
     assert sum("eval/mean_reward" in d for d in writer.dumps) == 2  # SB3's evaluations at 30 and 60

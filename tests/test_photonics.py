@@ -343,3 +343,13 @@ def test_couplers_are_50_50_at_zero_error_and_batch_over_any_leading_shape():
             a = math.pi / 4 + eps[i, j].item()
             by_hand = th.tensor([[math.cos(a), 1j * math.sin(a)], [1j * math.sin(a), math.cos(a)]])
             th.testing.assert_close(batched[i, j], by_hand.to(th.complex128))
+
+
+def test_same_chip_names_each_identity_field_that_differs():
+    from sb3_photonic_snn.photonics.backend import describe_backend, same_chip
+
+    saved = describe_backend(SimulatedChip("paper", 8, "typical", seed=1))
+    assert same_chip(saved, SimulatedChip("paper", 8, "typical", seed=1)) == []
+    differ = same_chip(saved, SimulatedChip("paper", 16, "ideal", seed=2))
+    assert {line.split(":")[0] for line in differ} == {"n", "preset", "seed"}  # a SimulatedChip's identity
+    assert "n: saved 8, now 16" in differ
