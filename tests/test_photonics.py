@@ -353,3 +353,21 @@ def test_same_chip_names_each_identity_field_that_differs():
     differ = same_chip(saved, SimulatedChip("paper", 16, "ideal", seed=2))
     assert {line.split(":")[0] for line in differ} == {"n", "preset", "seed"}  # a SimulatedChip's identity
     assert "n: saved 8, now 16" in differ
+
+
+@pytest.mark.parametrize("restarts", [1, 3])
+def test_fit_paper_returns_the_best_of_its_restarts(monkeypatch, restarts):
+    # the polar start and restarts - 1 random ones, each fitted; the best cosine of them is returned
+    from sb3_photonic_snn.photonics import programming
+
+    w = np.random.default_rng(4).normal(size=(5, 5))
+    fitted, fit = [], programming._fit_from
+
+    def spy(o0, wt, *args):
+        o, d = fit(o0, wt, *args)
+        fitted.append(programming.cosine_similarity(d[:, None] * o[:5, :5], w))
+        return o, d
+
+    monkeypatch.setattr(programming, "_fit_from", spy)
+    _, _, cos = programming.fit_paper(w, 5, restarts=restarts, iterations=40, seed=1)
+    assert len(fitted) == restarts and cos == max(fitted)
