@@ -22,8 +22,10 @@ from sb3_photonic_snn.cli.config import (
     DEFAULT_YAML,
     ConfigError,
     load_hyperparams,
+    parse_dict_string,
     parse_kwargs,
     parse_value,
+    read_yaml,
     resolve_hardware,
 )
 from sb3_photonic_snn.evaluation import collect_states, layer_output_error
@@ -220,6 +222,16 @@ def test_the_yaml_reader_keeps_each_entry_and_names_each_problem(tmp_path):
         load_hyperparams("Hopper-v4", listed)
     with pytest.raises(ConfigError, match=r"hardware\.calibration must be a mapping"):
         resolve_hardware({"calibration": 5})
+    # a brace dict (as -params "policy_kwargs.net_arch:{...}" gives) and its errors, which quote the text
+    assert parse_value("{'pi': [64, 64], 'qf': (8,)}") == {"pi": [64, 64], "qf": (8,)}
+    with pytest.raises(ConfigError, match=r"unsupported expression 'f\(\)' in \"\{'pi': f\(\)\}\""):
+        parse_value("{'pi': f()}")
+    # normalize (VecNormalize) may be a bool, other dict keys may not
+    assert parse_dict_string("normalize", True) is True and parse_dict_string("normalize", "False") is False
+    with pytest.raises(ConfigError, match="policy_kwargs must be a mapping or a dict"):
+        parse_dict_string("policy_kwargs", True)
+    with pytest.raises(ConfigError, match=r"hyperparameters file not found: .*absent\.yml"):
+        read_yaml(tmp_path / "absent.yml", "hyperparameters file")
 
 
 def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():

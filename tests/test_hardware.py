@@ -533,3 +533,16 @@ def test_a_phase_layer_starts_the_mapping_from_its_phases_unless_the_settings_na
     np.testing.assert_allclose(started.numpy(), ideal(th.as_tensor(phases)).numpy(), atol=1e-9)
     named = {"iterations": 5, "init": "random"}
     assert phase_start(layer, chip, named) == named
+
+    # a backend with a phase law and no topology (a lab driver's): the trained phases programmed as they are
+    class LawOnly:
+        phase_law = chip.phase_law
+
+    np.testing.assert_array_equal(
+        phase_start(layer, LawOnly(), {})["init"], chip.phase_law.voltage_for(phases, 0.0)
+    )
+    # the layer keeps its gain in double precision, as its phases
+    assert layer.log_gain.dtype == layer.phases.dtype == th.float64
+    assert float(PhaseMZILayer(chip.topology, phases, 1.7, np.zeros(4)).log_gain.exp()) == pytest.approx(
+        1.7, rel=1e-14
+    )
