@@ -238,6 +238,9 @@ def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
     three = {"net_arch": {"pi": [16, 16, 16], "qf": [64, 64]}}  # four affine layers: 0 .. 3
     for fine in (
         {"hardware": {"margin": 0.1, "mode": "static"}},  # the threshold margin in static fine-tuning
+        {"hardware": {"margin": 0.1}},  # the same: static is the default mode
+        {"train_freq": [1, "episode"]},  # SB3's (frequency, unit) forms
+        {"train_freq": [2, "step"]},
         {"hardware": {"backend": "grpc://host:1"}},  # a lab's chip for the MZI layer alone
         {"hardware": {"live_reads": 4}},  # the live chip averages 4 readouts per forward
         {"policy_kwargs": three, "hardware": {"layers": [3, -4]}},  # the output layer and L1 of this actor
@@ -247,6 +250,7 @@ def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
         check_entry(fine, "test")
     for bad, message in (
         ({"batch_size": 2.5}, "batch_size must be a whole number >= 1, got 2.5"),
+        ({"train_freq": [1, "hour"]}, "train_freq must be"),
         ({"hardware": {"live_reads": 0}}, "hardware.live_reads must be a whole number >= 1"),
         ({"policy_kwargs": three, "hardware": {"layers": [4]}}, "layer 4 is not a layer of this actor"),
         ({"fast": False, "hardware": {"margin": 0.1}}, "got mode 'static', fast False"),
