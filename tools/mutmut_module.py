@@ -123,11 +123,16 @@ def spread(names: list[str], k: int, held_out: bool = False, take: int = 0) -> l
 def functions(source: str) -> dict[str, list[str]]:
     """Every function of mutmut's mutants file by name, its lines with the name taken out."""
     lines = source.splitlines()  # sliced by line numbers: get_source_segment rescans the file per node
-    return {
-        node.name: "\n".join(lines[node.lineno - 1 : node.end_lineno]).replace(node.name, "F", 1).splitlines()
-        for node in ast.walk(ast.parse(source))
-        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef)
-    }
+    found = {}
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            body = lines[
+                node.lineno - 1 : node.end_lineno
+            ]  # cut at the node's columns, as get_source_segment
+            body[-1] = body[-1].encode()[: node.end_col_offset].decode()  # offsets count UTF-8 bytes
+            body[0] = body[0].encode()[node.col_offset :].decode().replace(node.name, "F", 1)  # the def line
+            found[node.name] = body
+    return found
 
 
 def change(functions: dict[str, list[str]], name: str) -> str:
@@ -165,8 +170,9 @@ def check_unit(unit: str, mutants: Path, stats: dict, env: dict, args: argparse.
         print(f"{unit} {i + 1}/{len(names)} {status[name]:9s} {name}", flush=True)
     survivors = sorted(n for n, s in status.items() if s != "killed")
     found = {}
-    for f in metas:
-        found.update(functions((mutants / f).read_text()))
+    for f, meta in metas.items():  # only the files that hold a survivor: a mutants file can be megabytes
+        if any(n in meta["exit_code_by_key"] for n in survivors):
+            found.update(functions((mutants / f).read_text()))
     counts = Counter(status.values())
     return {
         "module": unit,
@@ -193,21 +199,22 @@ def main() -> None:
     p.add_argument("--take", type=int, default=0, help="with --held-out: check only this many of them")
     p.add_argument("--reuse", action="store_true", help="keep a work copy that has its mutants and stats")
     args = p.parse_args()
-    work = Path(args.work) / "+".join(Path(u).stem for u in args.units)
+    units = [u.rstrip("/") for u in args.units]
+    work = Path(args.work) / "+".join(Path(u).stem for u in units)
     mutants = work / "mutants"
     env = {**os.environ, "PYTEST_ADDOPTS": ADDOPTS, "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
     if not (args.reuse and (mutants / "mutmut-stats.json").is_file()):
-        prepare([u.rstrip("/") for u in args.units], work)
+        prepare(units, work)
         subprocess.run([sys.executable, "-c", PREPARE], cwd=work, env=env, check=True)
     prepared = round(time.perf_counter() - t0)
     stats = json.loads((mutants / "mutmut-stats.json").read_text())
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    for unit in args.units:
-        record = check_unit(unit.rstrip("/"), mutants, stats, env, args)
+    for unit in units:
+        record = check_unit(unit, mutants, stats, env, args)
         record["wall_s"]["stats"] = prepared
-        record["wall_s"]["stats_shared_with"] = [u for u in args.units if u != unit]
+        record["wall_s"]["stats_shared_with"] = [u for u in units if u != unit]
         (out / f"{unit_name(unit, args.sample, args.held_out, args.take)}.json").write_text(
             json.dumps(record, indent=1)
         )
