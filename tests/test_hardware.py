@@ -1,6 +1,7 @@
 """Hardware in the loop: callbacks, frozen chip layer, live mode, persistence, evaluation."""
 
 import dataclasses
+import json
 import re
 import zipfile
 
@@ -37,8 +38,6 @@ FAST = dict(iterations=30)
 def sb3_data_with_chip_state(m: PhotonicSNNTD3, zip_path) -> list[str]:
     """The entries of SB3's ``data`` (cloudpickled where not JSON) whose model attribute is chip state (a
     chip, a calibration, the slots, or optimizers of the chip's phases): all belong in hardware/ entries."""
-    import json
-
     from sb3_photonic_snn.calibration import CalibrationResult
     from sb3_photonic_snn.chip_slots import ChipSlots
 
@@ -162,10 +161,8 @@ def test_the_hybrid_callback_passes_its_mode_and_verbosity_to_both_steps(capsys)
     )
     m.learn(40, callback=cb)
     assert isinstance(m.policy.actor.mzi_layer, LiveMZILayer) and m.hardware_mode == "live"
-    printed = capsys.readouterr().out
-    assert (
-        f"cosine {cb.result.cosine:.4f}" in printed and "(live)" in printed
-    )  # the mapping's line, the swap's
+    printed = capsys.readouterr().out  # the mapping's line and the swap's
+    assert f"cosine {cb.result.cosine:.4f}" in printed and "(live)" in printed
     assert cb.mapping.fired_at == cb.swap.fired_at == 20
 
 

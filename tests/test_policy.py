@@ -142,18 +142,22 @@ def test_the_actor_alone_predicts_and_saves_as_sb3_actors_do(tmp_path, encoding)
     policy = make_policy(
         time_steps=2, v_threshold=0.2, net_arch=dict(pi=[12, 10], qf=[8]), tau_mem=3.0, **encoding
     )
+    actor = policy.actor
     obs = np.stack([OBS.sample() for _ in range(16)])
-    actions, _ = policy.actor.predict(obs, deterministic=True)
+    actions, _ = actor.predict(obs, deterministic=True)
     with th.no_grad():
-        squashed = policy.actor(th.as_tensor(obs)).numpy()
+        squashed = actor(th.as_tensor(obs)).numpy()
     low, high = ACT.low, ACT.high
     np.testing.assert_allclose(actions, low + (squashed + 1) / 2 * (high - low), rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(actions, policy.predict(obs, deterministic=True)[0])
-    policy.actor.save(tmp_path / "actor.pt")
-    a = policy.actor
-    loaded = type(a).load(tmp_path / "actor.pt")
-    assert (loaded.net_arch, loaded.time_steps, loaded.lif_config) == ([12, 10], 2, policy.actor.lif_config)
-    assert (loaded.encoding, loaded.pop_size, loaded.pop_range) == (a.encoding, a.pop_size, a.pop_range)
+    actor.save(tmp_path / "actor.pt")
+    loaded = type(actor).load(tmp_path / "actor.pt")
+    assert (loaded.net_arch, loaded.time_steps, loaded.lif_config) == ([12, 10], 2, actor.lif_config)
+    assert (loaded.encoding, loaded.pop_size, loaded.pop_range) == (
+        actor.encoding,
+        actor.pop_size,
+        actor.pop_range,
+    )
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
 
 

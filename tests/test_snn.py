@@ -54,9 +54,8 @@ def test_spikes_come_back_as_zeros_and_ones_of_the_input_dtype_without_gradients
         s = spike(x)
         out = LIF()(th.full((2, 3), 1.5, dtype=dtype), time_steps=2)
     assert s.dtype == dtype and s.tolist() == [0.0] * 4 + [1.0] * 5
-    assert (
-        out.dtype == dtype and out.numel() == 12 and th.equal(out, th.ones_like(out))
-    )  # 1.5 fires every step
+    assert out.dtype == dtype and out.numel() == 12
+    assert th.equal(out, th.ones_like(out))  # 1.5 fires every step
 
 
 @pytest.mark.parametrize("v_reset", [0.0, 0.5, 1.0, -1.0, None])
@@ -83,14 +82,11 @@ def test_a_lif_populations_gradient_uses_its_configured_sharpness(surrogate, alp
     # one step from rest 0: v = I, so d spike / d I is the surrogate at I - v_th with the config's alpha
     current = th.linspace(0.0, 2.0, 21, dtype=th.float64).reshape(1, 21).requires_grad_(True)
     LIF(LIFConfig(surrogate=surrogate, alpha=alpha))(current, time_steps=1).sum().backward()
-    x = current.detach() - 1.0
-    reference = th.linspace(-1.0, 1.0, 21, dtype=th.float64, requires_grad=True)
-    spike(reference, surrogate, alpha).sum().backward()
-    th.testing.assert_close(current.grad.flatten(), reference.grad)
-    assert not th.allclose(current.grad.flatten(), _default_alpha_grad(x.flatten(), surrogate))
 
+    def spike_grad(sharpness):  # d spike / d x at x = I - v_th, straight from spike()
+        x = th.linspace(-1.0, 1.0, 21, dtype=th.float64, requires_grad=True)
+        spike(x, surrogate, sharpness).sum().backward()
+        return x.grad
 
-def _default_alpha_grad(x, surrogate):
-    x = x.clone().requires_grad_(True)
-    spike(x, surrogate).sum().backward()
-    return x.grad
+    th.testing.assert_close(current.grad.flatten(), spike_grad(alpha))
+    assert not th.allclose(current.grad.flatten(), spike_grad(None))  # not the default sharpness
