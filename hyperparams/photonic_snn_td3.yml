@@ -96,6 +96,7 @@ HalfCheetah-v4: *best
     mapping: best
     hardware_aware: false
     read_noise: false
+    live_reads: 4
     calibration:
       init: model
       offsets: characterize
