@@ -167,3 +167,52 @@ def test_each_slot_sees_the_inputs_its_layer_receives():
         rate = actor.neurons[1](actor.linears[1](spikes.reshape(20, -1)).reshape(4, 5, -1)).mean(0)
     np.testing.assert_array_equal(m.hardware.slot(1).inputs(x), spikes.reshape(20, -1).double().numpy())
     np.testing.assert_allclose(m.hardware.slot(-1).inputs(x), rate.double().numpy(), atol=1e-7)  # the rate
+
+
+def test_a_phase_start_programs_the_cheapest_heaters_and_measures_its_table_with_the_runs_seed():
+    """``phase_start`` (after hardware-aware training): the trained phases, moved to the equivalent
+    setting of least heater power (sum of V^2 never above the phases as trained), and with
+    ``offsets='characterize'`` the table measured as ``characterize_offsets`` measures it with the
+    settings' seed (0 when none is given)."""
+    from sb3_photonic_snn.calibration import characterize_offsets
+    from sb3_photonic_snn.mzi_layers import PhaseMZILayer, phase_start
+
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    phases = np.random.default_rng(1).uniform(0, 2 * np.pi, chip.n_controls)
+    layer = PhaseMZILayer(chip.topology, phases, 1.0, np.zeros(4))
+    cheapest = phase_start(layer, chip, {})["init"]
+    as_trained = chip.phase_law.voltage_for(phases, 0.0)
+    assert np.sum(cheapest**2) < np.sum(as_trained**2)  # random phases: some heater has a cheaper twin
+    for settings, seed in (({}, 0), ({"seed": 3}, 3)):
+        measured = phase_start(
+            layer, SimulatedChip("paper", 4, "typical", seed=5), {**settings, "offsets": "characterize"}
+        )["offsets"]
+        reference = characterize_offsets(SimulatedChip("paper", 4, "typical", seed=5), seed=seed)
+        np.testing.assert_array_equal(measured.offsets, reference.offsets)
+        assert measured.n_measurements == reference.n_measurements
+
+
+def test_chip_layers_copy_their_matrices_and_keep_the_inputs_dtype():
+    """A layer holds its own float32 copy of the calibration's matrix and bias (a later change of the
+    caller's arrays does not reach it), and a live layer answers in the actor's float32."""
+    from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+
+    equivalent, bias = np.eye(4), np.arange(4.0)
+    static = StaticMZILayer(equivalent, bias)
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    live = LiveMZILayer(chip, 1.0, equivalent, bias)
+    equivalent[:] = 0.0
+    bias[:] = 0.0
+    for layer in (static, live):
+        assert layer.equivalent.dtype == layer.bias.dtype == th.float32
+        np.testing.assert_array_equal(layer.equivalent.numpy(), np.eye(4))
+        np.testing.assert_array_equal(layer.bias.numpy(), np.arange(4.0))
+    assert live(th.ones(2, 4)).dtype == th.float32  # the chip reads in float64
+    # a phase layer's weight is float32 (the actor's dtype) from float64 phases, for any gain > 0
+    phase = PhaseMZILayer(chip.topology, np.zeros(chip.n_controls), 0.5, np.zeros(4))
+    assert phase.weight().dtype == th.float32 and phase.bias.dtype == th.float32
+    np.testing.assert_allclose(
+        phase.weight().detach().numpy(),
+        0.5 * chip.topology.ideal_matrix(th.zeros(chip.n_controls)).numpy(),
+        rtol=1e-6,
+    )
