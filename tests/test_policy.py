@@ -183,3 +183,78 @@ def test_any_net_arch_works(arch):
     if len(arch) < 2:
         with pytest.raises(ValueError, match="nothing to map"):
             policy.mzi_layer_weight()
+
+
+def test_the_spiking_defaults_are_the_neurons_and_encoders_own():
+    """With no spiking kwargs the policy builds what ``SpikingSettings()`` names, whose neuron is
+    ``LIFConfig()`` and whose population is ``PopulationEncoder``'s default; an actor built directly
+    (as ``SpikingActor.load`` does from its saved parameters) takes the same defaults; and ``net_arch``
+    left out is the paper's actor 16x16 with a 32x32 critic (the README's example)."""
+    import inspect
+
+    from sb3_photonic_snn.policies import SpikingActor, SpikingSettings
+    from sb3_photonic_snn.snn import LIFConfig, PopulationEncoder
+
+    settings = SpikingSettings()
+    assert settings.lif() == LIFConfig() and settings.time_steps == 1 and settings.mzi_layer == "auto"
+    encoder = inspect.signature(PopulationEncoder).parameters
+    assert (settings.encoding, settings.pop_size, settings.pop_range) == (
+        "direct",
+        encoder["pop_size"].default,
+        encoder["value_range"].default,
+    )
+    policy = make_policy()
+    actor = policy.actor
+    assert actor.lif_config == LIFConfig() and actor.time_steps == 1 and actor.mzi_index == 1
+    assert actor.net_arch == [16, 16] and [m.out_features for m in policy.critic.q_networks[0][:-1:2]] == [
+        32,
+        32,
+    ]
+    direct = SpikingActor(OBS, ACT, [16, 16], nn.Flatten(), 6)
+    for name in (
+        "time_steps",
+        "lif_config",
+        "encoding",
+        "pop_size",
+        "pop_range",
+        "mzi_index",
+        "normalize_images",
+    ):
+        assert getattr(direct, name) == getattr(actor, name), name
+    population = make_policy(encoding="population").actor.encoder
+    assert population.out_dim == 6 * encoder["pop_size"].default
+
+
+def test_sb3s_policy_arguments_build_what_td3policy_builds():
+    """Every argument SpikingTD3Policy hands on to SB3's TD3Policy reaches the critics and the
+    optimizers as it does for SB3's own policy (the reference): activation, critics, sharing,
+    optimizer class and kwargs, features extractor kwargs, image normalization."""
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+    from stable_baselines3.td3.policies import TD3Policy
+
+    kwargs = dict(
+        net_arch=dict(pi=[8, 8], qf=[12, 10]),
+        activation_fn=nn.Tanh,
+        features_extractor_class=FlattenExtractor,
+        features_extractor_kwargs={},
+        normalize_images=False,
+        optimizer_class=th.optim.SGD,
+        optimizer_kwargs=dict(momentum=0.5),
+        n_critics=3,
+        share_features_extractor=True,
+    )
+    ours, sb3 = make_policy(**kwargs), TD3Policy(OBS, ACT, ConstantSchedule(1e-3), **kwargs)
+
+    def critics(policy):
+        return [[type(m) for m in q] for q in policy.critic.q_networks]
+
+    assert critics(ours) == critics(sb3) and len(critics(ours)) == 3
+    for a, b in ((ours.critic.optimizer, sb3.critic.optimizer), (ours.actor.optimizer, sb3.actor.optimizer)):
+        assert type(a) is type(b) is th.optim.SGD
+        assert a.defaults["momentum"] == b.defaults["momentum"] == 0.5
+    assert ours.share_features_extractor and ours.critic.features_extractor is ours.actor.features_extractor
+    assert ours.normalize_images is False and ours.actor.normalize_images is False
+    assert ours.critic.normalize_images is False
+    # the constructor parameters a saved policy is rebuilt from hold them too
+    data = ours._get_constructor_parameters()
+    assert (data["n_critics"], data["activation_fn"], data["optimizer_class"]) == (3, nn.Tanh, th.optim.SGD)
