@@ -258,3 +258,24 @@ def test_sb3s_policy_arguments_build_what_td3policy_builds():
     # the constructor parameters a saved policy is rebuilt from hold them too
     data = ours._get_constructor_parameters()
     assert (data["n_critics"], data["activation_fn"], data["optimizer_class"]) == (3, nn.Tanh, th.optim.SGD)
+
+
+@pytest.mark.parametrize("which", ["actor", "target"])
+def test_one_side_of_the_hook_swaps_and_restores_only_that_actor(which):
+    """``which='actor'`` or ``'target'`` puts the module in that actor's slot alone, and the layer-level
+    hook (``set_layer`` / ``restore_layer`` of any slot) does the same; restoring gives back the very
+    software Linear, and the other actor never changed."""
+    policy = make_policy(time_steps=2, net_arch=dict(pi=[16, 16], qf=[8]))
+    chosen, other = (policy.actor, policy.actor_target)[:: 1 if which == "actor" else -1]
+    software, untouched = chosen.layer(2), other.layer(2)  # the output layer's slot
+    module = FixedMatrix(*policy.mzi_layer_weight())
+    policy.set_mzi_layer(module, which=which)
+    assert chosen.mzi_layer is module and isinstance(other.mzi_layer, nn.Linear)
+    policy.restore_software_mzi_layer(which=which)
+    assert isinstance(chosen.mzi_layer, nn.Linear)
+    head = FixedMatrix(software.weight.detach(), software.bias.detach())
+    policy.set_layer(2, head, which=which)
+    assert chosen.layer(2) is head and other.layer(2) is untouched
+    assert chosen.software_layer(2) is software and chosen.layer_shape(2) == (3, 16)
+    policy.restore_layer(2, which=which)
+    assert chosen.layer(2) is software and other.layer(2) is untouched
