@@ -112,6 +112,7 @@ HalfCheetah-v4: *best
     finetune_steps: 200000
     layers: all
     layer_stagger: 75000
+    live_reads: 1  # as its measured run (docs/benchmarks/whole_actor.md), before tiles64 took 4
 HalfCheetah-v5: *mujoco
 
 # The rest of the MuJoCo suite: the paper's actor and chip, rl-zoo's TD3 settings for these envs (td3.yml's
