@@ -237,7 +237,7 @@ class HardwareEvalCallback(EvalCallback):
         self.states = states
 
     def _on_step(self) -> bool:
-        result = super()._on_step()
+        # recorded before SB3's evaluation, which dumps the logger: both are written at this step
         due = self.eval_freq > 0 and self.n_calls % self.eval_freq == 0
         model = self.model
         on_chip = getattr(model, "hardware_mode", None) in HARDWARE_MODES and model.backend is not None
@@ -247,4 +247,4 @@ class HardwareEvalCallback(EvalCallback):
             twin = hardware_vs_twin(model, self.states)
             self.logger.record("eval/hw_vs_twin_pct", twin["mean_pct"])
             self.logger.record("eval/spike_flip_fraction", twin["spike_flip_fraction"])
-        return result
+        return super()._on_step()

@@ -19,6 +19,7 @@ from sb3_photonic_snn.callbacks import (
     HybridFineTuneCallback,
     MZIMappingCallback,
     RecalibrationCallback,
+    _AtStep,
 )
 from sb3_photonic_snn.evaluation import (
     action_deviation,
@@ -543,3 +544,244 @@ def test_a_phase_layer_starts_the_mapping_from_its_phases_unless_the_settings_na
     assert float(PhaseMZILayer(chip.topology, phases, 1.7, np.zeros(4)).log_gain.exp()) == pytest.approx(
         1.7, rel=1e-14
     )
+
+
+# --- the callbacks' defaults, boundaries and refusals ------------------------------------------------------
+
+
+class _Acts(_AtStep):
+    """An ``_AtStep`` that records the step of each of its actions."""
+
+    def __init__(self, at_step: int) -> None:
+        super().__init__(at_step)
+        self.acts: list[int] = []
+
+    def _act(self) -> None:
+        self.acts.append(self.num_timesteps)
+
+
+def test_at_step_acts_once_on_the_first_step_that_reaches_it():
+    # the module's docstring: at_step counts environment steps of this learn(), 0 acts at training start;
+    # with two envs the count moves by 2, so an odd at_step is first reached one step past it
+    from stable_baselines3.common.env_util import make_vec_env
+
+    m = model()
+    for at_step, expected in ((0, [0]), (1, [1]), (3, [3])):
+        cb = _Acts(at_step)
+        m.learn(5, callback=cb)
+        assert cb.acts == expected and cb.fired_at == expected[0]
+    two = PhotonicSNNTD3("SpikingMlpPolicy", make_vec_env("Pendulum-v1", n_envs=2, seed=0), policy_kwargs=KW)
+    for at_step, expected in ((3, [4]), (2, [2])):
+        cb = _Acts(at_step)
+        two.learn(10, callback=cb)
+        assert cb.acts == expected
+
+
+def test_a_hardware_callback_on_another_algorithm_names_what_it_needs():
+    from stable_baselines3 import TD3
+
+    sb3 = TD3("MlpPolicy", "Pendulum-v1", learning_starts=100, policy_kwargs=dict(net_arch=[8, 8]))
+    for cb in (MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), **FAST), HardwareSwapCallback()):
+        with pytest.raises(ValueError, match="needs a PhotonicSNNTD3 model, got TD3"):
+            sb3.learn(2, callback=cb)
+
+
+def test_the_mapping_callback_probes_256_replay_states_by_default_or_as_many_as_asked():
+    # probe='data' sends each probe state's T spike vectors (time_steps=2): the start's measurement
+    # count is 2 * probe_states (the docstring's default: 256), for the callback as for map_to_chip
+    m = model()
+    chip = SimulatedChip("paper", 8, "ideal")
+    default = MZIMappingCallback(chip, at_step=2, probe="data", iterations=1)
+    m.learn(3, callback=default)
+    assert default.result.measurements_history[0] == 2 * 256
+    few = MZIMappingCallback(chip, at_step=2, probe="data", iterations=1, probe_states=5)
+    m.learn(3, callback=few)
+    assert few.result.measurements_history[0] == 2 * 5
+    # the hybrid callback hands its settings, probe_states among them, to its mapping
+    hybrid = HybridFineTuneCallback(chip, at_step=2, probe="data", iterations=1, probe_states=3)
+    m.learn(3, callback=hybrid)
+    assert hybrid.result.measurements_history[0] == 2 * 3 and hybrid.result.settings["iterations"] == 1
+
+
+def test_the_mapping_callback_checks_its_settings_and_chip_at_learn_start_without_measuring():
+    m = model()
+    bad = [
+        (dict(bogus=1), "unknown calibration setting"),
+        (dict(probe_states=0), "probe_states must be an int >= 1"),
+        (dict(iterations=0), "iterations must be an int >= 1"),
+    ]
+    for kwargs, message in bad:
+        with pytest.raises(ValueError, match=message):
+            m.learn(60, callback=MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), at_step=50, **kwargs))
+        assert m.num_timesteps == 0  # refused before the first step
+    from sb3_photonic_snn.photonics import BackendError
+
+    with pytest.raises(BackendError, match="lacks protocol member"):
+        m.learn(60, callback=MZIMappingCallback(object(), at_step=50))
+    chip = CountingChip("paper", 8, "ideal")
+    m.learn(5, callback=MZIMappingCallback(chip, at_step=1000))  # the check reads no chip
+    assert chip.measure_calls == 0
+
+
+def test_the_swap_and_hybrid_callbacks_default_to_static_at_training_start_and_refuse_other_modes():
+    m = model()
+    m.map_to_chip(SimulatedChip("paper", 8, "ideal"), iterations=2)
+    swap = HardwareSwapCallback()  # the docstring: mode 'static', at_step 0 (training start)
+    m.learn(1, callback=swap)
+    assert swap.fired_at == 0 and m.hardware_mode == "static"
+    assert isinstance(m.policy.actor.mzi_layer, StaticMZILayer)
+    hybrid = HybridFineTuneCallback(SimulatedChip("paper", 8, "ideal"), iterations=2)
+    m.learn(3, callback=hybrid)
+    assert hybrid.mapping.fired_at == hybrid.swap.fired_at == 0  # training start
+    assert m.hardware_mode == "static" and m.calibration is hybrid.result
+    assert HardwareSwapCallback("live").mode == "live"
+    for bad in ("phase", "Static", None):
+        with pytest.raises(ValueError, match="mode must be 'static' or 'live'"):
+            HardwareSwapCallback(bad)
+        with pytest.raises(ValueError, match="mode must be 'static' or 'live'"):
+            HybridFineTuneCallback(SimulatedChip("paper", 8, "ideal"), mode=bad)
+
+
+def _on_svd_chip(shift: float = 0.0) -> tuple[PhotonicSNNTD3, SimulatedChip]:
+    """A model whose MZI layer is on an ideal SVD chip (cosine 1), its calibrated voltages moved by
+    ``shift`` times a fixed normal draw (0.1: a cosine of 0.973, 0.2: 0.899)."""
+    m, chip = model(), SimulatedChip("svd", 8, "ideal", seed=0)
+    m.map_to_chip(chip, install="static", iterations=2, init="model")
+    moved = m.calibration.voltages + shift * np.random.default_rng(1).standard_normal(chip.n_controls)
+    m.calibration = dataclasses.replace(m.calibration, voltages=moved)
+    return m, chip
+
+
+def test_recalibration_keeps_a_cosine_at_its_threshold_of_0_95_by_default():
+    # the docstring: it re-calibrates when the cosine drops *below* threshold (default 0.95)
+    m, _ = _on_svd_chip(0.1)
+    before = m.calibration
+    default = RecalibrationCallback(every=5, iterations=2)
+    m.learn(5, callback=default, reset_num_timesteps=False)
+    cosine = default.last_cosine
+    assert 0.95 < cosine < 0.99 and default.recalibrations == 0 and m.calibration is before
+    at = RecalibrationCallback(every=5, threshold=cosine, iterations=2)  # equal: kept
+    m.learn(5, callback=at, reset_num_timesteps=False)
+    assert at.last_cosine == cosine and at.recalibrations == 0
+    above = RecalibrationCallback(every=5, threshold=np.nextafter(cosine, 2.0), iterations=2)
+    m.learn(5, callback=above, reset_num_timesteps=False)
+    assert above.recalibrations == 1 and m.calibration is not before
+    m, _ = _on_svd_chip(0.2)
+    default = RecalibrationCallback(every=5, iterations=2)
+    m.learn(5, callback=default, reset_num_timesteps=False)
+    assert default.last_cosine < 0.95 and default.recalibrations == 1
+
+
+def test_recalibration_runs_200_spgd_iterations_from_the_present_voltages_unless_told():
+    # the docstring: default 200 SPGD iterations; cosine_history holds the start and one per iteration,
+    # and the start is the present voltages (the cosine the check just measured, not a fresh random start)
+    for kwargs, iterations in ((dict(), 200), (dict(iterations=3), 3)):
+        m, _ = _on_svd_chip(0.2)
+        recal = RecalibrationCallback(every=5, threshold=1.01, **kwargs)
+        m.learn(5, callback=recal, reset_num_timesteps=False)
+        assert recal.recalibrations == 1 and m.calibration.settings["iterations"] == iterations
+        assert len(m.calibration.cosine_history) == iterations + 1
+        assert m.calibration.cosine_history[0] == pytest.approx(recal.last_cosine, abs=1e-9)
+
+
+def test_recalibration_refuses_a_period_under_one_and_bad_settings_at_construction():
+    for bad in (0, -1):
+        with pytest.raises(ValueError, match="every must be >= 1"):
+            RecalibrationCallback(every=bad)
+    with pytest.raises(ValueError, match="unknown calibration setting"):
+        RecalibrationCallback(every=5, bogus=1)
+    with pytest.raises(ValueError, match="iterations must be an int >= 1"):
+        RecalibrationCallback(every=5, iterations=0)
+    RecalibrationCallback(every=5, newton=2)  # Newton steps need a programmed start: the present voltages
+    checked_at = []
+
+    class Spy(RecalibrationCallback):
+        def _check(self, model):
+            checked_at.append(self.num_timesteps)
+            super()._check(model)
+
+    m, _ = _on_svd_chip()
+    m.learn(3, callback=Spy(every=1, threshold=-1.0), reset_num_timesteps=False)  # every=1: each step
+    assert checked_at == [1, 2, 3]
+
+
+def test_recalibration_leaves_a_model_without_both_a_chip_and_a_calibration_alone():
+    from stable_baselines3 import TD3
+
+    sb3 = TD3("MlpPolicy", "Pendulum-v1", learning_starts=100, policy_kwargs=dict(net_arch=[8, 8]))
+    unmapped = model()
+    chip_only = model()
+    chip_only.backend = SimulatedChip("paper", 8, "ideal")
+    calibration_only, _ = _on_svd_chip()
+    calibration_only.backend = None
+    for m in (sb3, unmapped, chip_only, calibration_only):
+        recal = RecalibrationCallback(every=1, threshold=1.01, iterations=2)
+        m.learn(3, callback=recal)
+        assert recal.last_cosine is None and recal.recalibrations == 0
+
+
+def test_recalibration_puts_back_what_the_slot_held():
+    # a mapped layer left in software stays in software, a live layer comes back live on the new setting,
+    # a phase layer (hardware-aware training) stays
+    m, _ = _on_svd_chip(0.2)
+    m.remove_hardware()
+    recal = RecalibrationCallback(every=5, threshold=1.01, iterations=2)
+    m.learn(5, callback=recal, reset_num_timesteps=False)
+    assert recal.recalibrations == 1 and m.hardware_mode is None
+    assert isinstance(m.policy.actor.mzi_layer, th.nn.Linear)
+    m.install_hardware(m.hardware_layer("live"))
+    before = m.calibration
+    m.learn(
+        5, callback=RecalibrationCallback(every=5, threshold=1.01, iterations=2), reset_num_timesteps=False
+    )
+    layer = m.policy.actor.mzi_layer
+    assert m.calibration is not before and m.hardware_mode == "live" and isinstance(layer, LiveMZILayer)
+    th.testing.assert_close(
+        layer.equivalent, th.as_tensor(m.calibration.equivalent, dtype=layer.equivalent.dtype)
+    )
+    phase = model()
+    trained = phase.enable_hardware_aware("paper")
+    phase.map_to_chip(SimulatedChip("paper", 8, "ideal"), iterations=2)
+    recal = RecalibrationCallback(every=5, threshold=1.01, iterations=2)
+    phase.learn(5, callback=recal, reset_num_timesteps=False)
+    assert recal.recalibrations == 1 and phase.hardware_mode == "phase"
+    assert phase.policy.actor.mzi_layer is trained
+
+
+def test_the_hardware_eval_metric_is_written_with_sb3s_evaluations_on_a_chip_layer_only():
+    # SB3's rule: an evaluation every eval_freq calls, none for eval_freq 0, each dumped at its step; the
+    # paper's metric goes into that dump, and needs a static or live layer on a backend (a mapped layer
+    # left in software has no chip path to compare)
+    from stable_baselines3 import TD3
+
+    class Stepped(KVWriter):
+        def __init__(self) -> None:
+            self.rows: list[tuple[int, dict]] = []
+
+        def write(self, key_values, key_excluded, step=0) -> None:
+            self.rows.append((step, dict(key_values)))
+
+    m, chip = model(), CountingChip("paper", 8, "ideal", seed=0)
+    m.map_to_chip(chip, iterations=2)
+    states = np.random.default_rng(0).uniform(-1, 1, (8, 3)).astype(np.float32)
+
+    def run(algo, eval_freq: int) -> tuple[list[int], list[int]]:
+        """The steps of SB3's evaluations in two steps, and of the dumps with the paper's metric."""
+        writer = Stepped()
+        algo.set_logger(Logger(None, [writer]))
+        cb = HardwareEvalCallback(
+            gym.make("Pendulum-v1"), eval_freq=eval_freq, n_eval_episodes=1, states=states
+        )
+        algo.learn(2, callback=cb, reset_num_timesteps=False)
+        algo.logger.dump(algo.num_timesteps)  # whatever is left
+        evaluations = [step for step, d in writer.rows if "eval/mean_reward" in d]
+        return evaluations, [step for step, d in writer.rows if "eval/hw_vs_twin_pct" in d]
+
+    chip.measure_calls = 0
+    assert run(m, 1) == ([1, 2], []) and chip.measure_calls == 0  # mapped, not on the chip
+    m.install_hardware(m.hardware_layer("static"))
+    assert run(m, 1) == ([3, 4], [3, 4]) and chip.measure_calls > 0
+    chip.measure_calls = 0
+    assert run(m, 0) == ([], []) and chip.measure_calls == 0
+    sb3 = TD3("MlpPolicy", "Pendulum-v1", learning_starts=100, policy_kwargs=dict(net_arch=[8, 8]))
+    assert run(sb3, 1) == ([1, 2], [])  # SB3's own model: SB3's evaluation alone
