@@ -203,3 +203,113 @@ def test_hardware_aware_training_on_the_fast_path_matches_sb3s_train(tmp_path, m
     pairs = zip(fast.policy.state_dict().items(), slow.policy.state_dict().items(), strict=True)
     for (name, p), (_, q) in pairs:
         th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+
+
+SMALL = dict(time_steps=2, net_arch=dict(pi=[8, 8], qf=[8, 8]))
+
+
+def test_the_model_flags_default_as_documented_and_live_reads_takes_counts_only():
+    # the docstring: the fast path on, no read noise in training, no margin (0), one readout per forward
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL)
+    assert model.fast is True and model._fast.ok
+    assert model.train_with_read_noise is False and model.live_reads == 1
+    assert model.threshold_margin == 0.0 and type(model.threshold_margin) is float
+    assert model.env_id == "Pendulum-v1"  # an id string is its own id
+    # the fast path trains with the fused Adam kernel; fast=False keeps SB3's optimizers and update
+    assert all(o.param_groups[0]["fused"] for o in (model.actor.optimizer, model.critic.optimizer))
+    other = PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, fast=False, live_reads=2, threshold_margin=1
+    )
+    assert not other._fast.ok and other.live_reads == 2
+    assert not any(o.param_groups[0]["fused"] for o in (other.actor.optimizer, other.critic.optimizer))
+    assert other.threshold_margin == 1.0 and type(other.threshold_margin) is float
+    for bad in (0, -1, True, 1.5, 2.0, "2", None):
+        with pytest.raises(ValueError, match="live_reads must be an int >= 1"):
+            PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, live_reads=bad)
+
+
+def test_an_error_the_policy_raises_reaches_the_caller_as_raised():
+    # only SB3's action-space assertion becomes a SpaceError; any other assertion, or a SpaceError
+    # already, is raised as it is
+    from stable_baselines3.td3.policies import TD3Policy
+
+    from sb3_photonic_snn import SpaceError
+
+    for error in (AssertionError("the policy's own check"), SpaceError("an action space the policy refuses")):
+
+        class Refusing(TD3Policy):
+            def __init__(self, *args, **kwargs) -> None:
+                raise error  # noqa: B023 (bound at each pass, used in it)
+
+        with pytest.raises(AssertionError) as raised:
+            PhotonicSNNTD3(Refusing, "Pendulum-v1")
+        assert raised.value is error
+
+
+@pytest.mark.parametrize("policy", ["MlpPolicy", "SpikingMlpPolicy"])
+def test_rollouts_draw_sb3s_actions_in_warm_up_and_after(policy):
+    # SB3's TD3 on the same seed: uniform actions until learning_starts, then the policy's, both plus the
+    # exploration noise; two envs (one action each per step); no gradient step, so the weights stay equal
+    from stable_baselines3 import TD3
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    arch = SMALL if policy == "SpikingMlpPolicy" else dict(net_arch=SMALL["net_arch"])
+    kwargs = dict(learning_starts=20, gradient_steps=0, seed=0, policy_kwargs=arch)
+    actions = []
+    for cls, name in ((PhotonicSNNTD3, policy), (TD3, SpikingTD3Policy if policy != "MlpPolicy" else policy)):
+        noise = NormalActionNoise(np.zeros(1), np.full(1, 0.3))
+        model = cls(name, make_vec_env("Pendulum-v1", n_envs=2, seed=0), action_noise=noise, **kwargs)
+        model.learn(40)
+        actions.append(model.replay_buffer.actions[:20].copy())
+    ours, sb3 = actions
+    assert ours.shape == (20, 2, 1) and np.abs(ours - sb3).max() < 1e-5
+    assert not np.allclose(ours[:10], ours[10:])  # the policy's actions, after the uniform ones
+
+
+def test_save_needs_a_file_path_and_pickles_only_what_sb3s_td3_does(tmp_path):
+    import io
+    import json
+    import zipfile
+
+    from stable_baselines3 import TD3
+
+    def pickled(path) -> set[str]:  # the entries of SB3's data that are cloudpickled, not plain JSON
+        data = json.loads(zipfile.ZipFile(path).read("data"))
+        return {k for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
+
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0)
+    with pytest.raises(ValueError, match="needs a file path"):
+        model.save(io.BytesIO())
+    model.save(tmp_path / "ours.zip")
+    TD3(SpikingTD3Policy, "Pendulum-v1", policy_kwargs=SMALL, seed=0).save(tmp_path / "sb3.zip")
+    assert pickled(tmp_path / "ours.zip") == pickled(tmp_path / "sb3.zip")  # no fast path, no chip state
+
+
+def test_a_phase_layer_model_gives_and_takes_sb3s_parameters():
+    # get_parameters: SB3's keys of the software network; set_parameters loads them under the phase layer,
+    # which stays (it is the trained layer, not a chip module)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0)
+    software = {k: set(v) for k, v in model.get_parameters().items()}
+    layer = model.enable_hardware_aware("paper")
+    params = model.get_parameters()
+    assert {k: set(v) for k, v in params.items()} == software
+    params["policy"] = {k: v + 0.25 for k, v in params["policy"].items()}
+    model.set_parameters(params)
+    assert model.hardware_mode == "phase" and model.policy.actor.mzi_layer is layer
+    for name, value in model.get_parameters()["policy"].items():
+        th.testing.assert_close(value, params["policy"][name])
+
+
+def test_sb3s_update_trains_a_margin_model_while_no_static_chip_layer_is_in():
+    # the margin is the fast path's: SB3's own train refuses it only with a static chip layer in the slot
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy",
+        "Pendulum-v1",
+        policy_kwargs=SMALL,
+        fast=False,
+        threshold_margin=0.5,
+        learning_starts=10,
+    )
+    model.learn(15)
+    assert model._n_updates == 5
