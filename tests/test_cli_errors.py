@@ -248,3 +248,48 @@ def test_evaluate_loads_without_pickle_unless_trusted(capsys, tmp_path):
     assert "cannot be loaded without pickle" in line and "--trust-pickle" in line
     assert not (tmp_path / "r").exists()  # a failed load leaves no report folder
     assert evaluate.main([*argv, "--iterations", "5", "--trust-pickle", "--out", str(tmp_path / "r")]) == 0
+
+
+def test_params_and_env_kwargs_name_a_malformed_item():
+    """``-params``/``--env-kwargs`` items are ``key:value``: an item without its colon or its key is
+    refused with the flag named; none given is None (the flag left out), an empty list no settings."""
+    from sb3_photonic_snn.cli.config import ConfigError, apply_overrides, parse_kwargs
+
+    assert parse_kwargs(None, "--env-kwargs") is None and parse_kwargs([], "--env-kwargs") == {}
+    for item in ("g9.81", ":9.81"):
+        with pytest.raises(ConfigError, match=rf"--env-kwargs: expected key:value, got '{item}'"):
+            parse_kwargs([item], "--env-kwargs")
+        with pytest.raises(ConfigError, match=rf"bad override '{item}'"):
+            apply_overrides({}, [item])
+
+
+def test_overrides_reach_into_the_hardware_and_policy_blocks_only():
+    from sb3_photonic_snn.cli.config import ConfigError, apply_overrides
+
+    entry = {"gamma": 0.9, "hardware": {"mode": "static", "chip_seed": 1}, "policy_kwargs": {"time_steps": 1}}
+    new = apply_overrides(
+        entry, ["hardware.mode:live", "policy_kwargs.time_steps:4", "gamma:0.95", "callback:"]
+    )
+    assert new == {
+        "gamma": 0.95,
+        "hardware": {"mode": "live", "chip_seed": 1},
+        "policy_kwargs": {"time_steps": 4},
+        "callback": "",  # an empty value stays empty, not a parse error
+    }
+    assert entry["hardware"]["mode"] == "static" and entry["policy_kwargs"]["time_steps"] == 1  # a copy
+    # an absent or empty block is made; a whole block replaces the entry's
+    assert apply_overrides({"hardware": None}, ["hardware.mode:live"])["hardware"] == {"mode": "live"}
+    assert apply_overrides({}, ["policy_kwargs.time_steps:2"])["policy_kwargs"] == {"time_steps": 2}
+    assert apply_overrides(entry, ["hardware:dict(mode='live')"])["hardware"] == {"mode": "live"}
+    # the dict keys take a dict(...) string (normalize a bool as well), and nothing else
+    both = apply_overrides({}, ["policy_kwargs:dict(time_steps=4)", "normalize:true", "env_kwargs:None"])
+    assert both == {"policy_kwargs": {"time_steps": 4}, "normalize": True, "env_kwargs": None}
+    with pytest.raises(ConfigError, match="policy_kwargs must be a mapping or a dict"):
+        apply_overrides({}, ["policy_kwargs:3"])
+    # other dotted keys are no blocks: an unknown key, as is an unknown hardware setting
+    with pytest.raises(
+        ConfigError, match=r"unknown hyperparameter\(s\) \['env_kwargs\.g'\] in the overrides"
+    ):
+        apply_overrides({}, ["env_kwargs.g:9.81"])
+    with pytest.raises(ConfigError, match=r"unknown hardware setting\(s\) \['bogus'\] in the overrides"):
+        apply_overrides({}, ["hardware.bogus:1"])

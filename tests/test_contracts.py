@@ -262,6 +262,413 @@ def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
         assert message in str(caught.value)
 
 
+def _refusal(entry: dict) -> str | None:
+    """``check_entry``'s message for ``entry``, None when it accepts it."""
+    try:
+        check_entry(entry, "test")
+    except ConfigError as err:
+        return str(err)
+    return None
+
+
+def test_params_values_parse_as_rl_zoos_store_dict_evaluates_them():
+    """The reference: rl_zoo3's own ``-params`` action (``StoreDict``, which ``eval``s each value in a
+    namespace holding ``nn``), on every Python-literal form both accept; ``repr`` tells 1 from 1.0 and True,
+    and a tuple from a list."""
+    import argparse
+
+    from rl_zoo3.utils import StoreDict
+
+    items = [
+        "a:3",
+        "b:-2.5e-3",
+        "c:+4",
+        "d:True",
+        "e:False",
+        "f:None",
+        "g:[1, 2.5, 'x']",
+        "h:(1, 'episode')",
+        "i:dict(net_arch=dict(pi=[64, 64], qf=[400, 300]), activation_fn=nn.ReLU)",
+        "j:{'pi': [8], 'qf': (8,)}",
+        "k:nn.Tanh",
+        "l:nn.ELU",
+        "m:nn.LeakyReLU",
+        "n:1e6",
+        "o:-1",
+        "p:[]",
+        "q:dict()",
+        "r:dict(x='a:b')",  # a colon in the value: only the first one splits
+        "s: 7",  # the space the shell keeps after the colon
+        "t:'lin_0.5'",
+        "u:-(-3)",
+        "v:[True, None, 0.0]",
+    ]
+    parser = argparse.ArgumentParser()
+    parser.add_argument("-params", nargs="+", action=StoreDict)
+    zoo = parser.parse_args(["-params", *items]).params
+    ours = parse_kwargs(items, "-params")
+    assert list(ours) == list(zoo)
+    for key in zoo:
+        assert repr(ours[key]) == repr(zoo[key]), key
+
+
+def test_params_values_the_zoo_would_not_evaluate_are_read_as_yaml_or_kept_as_words():
+    # yaml's words, in any case (the zoo's eval fails on them), and Python's None
+    for text, value in (("true", True), ("TRUE", True), ("False", False), ("null", None), ("Null", None)):
+        assert parse_value(text) is value, text
+    assert parse_value("None") is None
+    # a bare word, a schedule (the zoo's lin_<value>), a driver's import path and a chip server stay strings
+    for word in (
+        "ideal",
+        "yes",
+        "lin_1e-3",
+        "lin_0.001",
+        "LIN_7.3E-4",
+        "my_lab.chips:make_chip",
+        "grpc://localhost:50051",
+        "grpcs://lab.example.org:443",
+        "grpc://[::1]:50051",
+    ):
+        assert parse_value(f" {word} ") == word, word
+    for bad in (
+        "b'x'",
+        "1j",
+        "...",
+        "1 + 2",
+        "f(1)",
+        "dict([(1, 2)])",
+        "torch.nn.ReLU",
+        "-'a'",
+        "(1, os)",
+        "os.dict(a=1)",
+    ):
+        with pytest.raises(ConfigError, match="unsupported expression"):
+            parse_value(bad)
+    with pytest.raises(ConfigError, match=r"cannot parse '\[1,'"):
+        parse_value("[1,")
+
+
+def test_unpacked_dicts_are_refused_not_dropped():
+    """The zoo's eval would merge ``**{...}``; the literal parser cannot, so it must say so (it used to drop
+    the unpacked keys in ``dict(...)`` without a word, and to fail with an AttributeError in ``{...}``)."""
+    for text in ("dict(a=1, **{'b': 2})", "dict(**{'b': 2})", "{'a': 1, **{'b': 2}}"):
+        with pytest.raises(ConfigError, match="unsupported expression"):
+            parse_value(text)
+
+
+def test_the_mapping_presets_are_those_docs_cli_md_lists():
+    """docs/cli.md's table: best trains hardware-aware, characterizes the offsets, 500 SPGD iterations and
+    read-noise fine-tuning; paper: 2000 iterations from random voltages, exact fine-tuning."""
+    best = {
+        "hardware_aware": True,
+        "read_noise": True,
+        "mapping": "best",
+        "calibration": {"offsets": "characterize", "iterations": 500},
+    }
+    paper = {
+        "hardware_aware": False,
+        "read_noise": False,
+        "mapping": "paper",
+        "calibration": {"init": "random", "iterations": 2000},
+    }
+    assert resolve_hardware({}) == best and resolve_hardware({"mapping": "best"}) == best
+    assert resolve_hardware({"mapping": "paper"}) == paper
+    assert resolve_hardware({"calibration": None}) == best  # an empty calibration: the preset's
+    # the block's own keys override the preset's, one calibration setting at a time
+    mine = resolve_hardware({"hardware_aware": False, "mode": "live", "calibration": {"iterations": 5}})
+    assert mine == {
+        **best,
+        "hardware_aware": False,
+        "mode": "live",
+        "calibration": {**best["calibration"], "iterations": 5},
+    }
+    assert resolve_hardware({}) == best  # the preset itself was not changed by the override
+    with pytest.raises(
+        ConfigError, match=r"hardware\.mapping must be one of \['best', 'paper'\], got 'fast'"
+    ):
+        resolve_hardware({"mapping": "fast"})
+
+
+def test_an_entry_holds_td3s_arguments_the_zoos_keys_and_the_hardware_block():
+    from sb3_photonic_snn.cli.config import validate
+
+    td3 = [  # TD3.__init__'s arguments that a yaml entry sets (SB3's docs)
+        "policy", "learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma",
+        "train_freq", "gradient_steps", "action_noise", "replay_buffer_class", "replay_buffer_kwargs",
+        "optimize_memory_usage", "policy_delay", "target_policy_noise", "target_noise_clip",
+        "stats_window_size", "policy_kwargs",
+    ]  # fmt: skip
+    zoo = ["n_timesteps", "noise_type", "noise_std", "n_envs", "normalize", "env_wrapper", "vec_env_wrapper"]
+    zoo += ["frame_stack", "callback", "monitor_kwargs", "env_kwargs"]
+    ours = ["hardware", "fast", "train_with_read_noise"]  # the model's flags
+    hardware = ["topology", "preset", "chip_seed", "map_step", "finetune_steps", "mode", "hardware_aware"]
+    hardware += ["read_noise", "margin", "live_reads", "tile_size", "reprogram", "reprogram_s", "layers"]
+    hardware += ["layer_stagger", "layers_topology", "backend", "mapping", "calibration"]
+    validate({key: None for key in td3 + zoo + ours} | {"hardware": dict.fromkeys(hardware)}, "test")
+    validate({"hardware": None}, "test")  # an empty block
+    # what the command line's flags set, and the model flags that live in the hardware block, are refused
+    for key in ("env", "verbose", "seed", "device", "_init_setup_model", "tensorboard_log", "self"):
+        with pytest.raises(ConfigError, match=rf"unknown hyperparameter\(s\) \['{key}'\] in test"):
+            validate({key: 1, "gamma": 0.9}, "test")
+    for key in ("threshold_margin", "live_reads"):
+        with pytest.raises(ConfigError, match=rf"\['{key}'\]"):
+            validate({key: 1}, "test")
+    with pytest.raises(ConfigError, match=r"unknown hardware setting\(s\) \['bogus'\] in test"):
+        validate({"hardware": {"mode": "live", "bogus": 1}}, "test")
+    with pytest.raises(ConfigError, match="'hardware' must be a mapping in test"):
+        validate({"hardware": "live"}, "test")
+
+
+def test_the_yaml_reader_finds_each_entry_and_preset(tmp_path):
+    path = tmp_path / "h.yaml"  # .yaml as well as .yml
+    path.write_text(
+        "A: {gamma: 0.1}\n'A:x': {gamma: 0.2}\n'A:y': {gamma: 0.3}\n'B:z': {gamma: 0.4}\n"
+        "default: {gamma: 0.5}\n"
+    )
+    for env, preset, gamma, key in (("A", None, 0.1, "A"), ("A", "x", 0.2, "A:x"), ("B", "z", 0.4, "B:z")):
+        entry, note = load_hyperparams(env, path, preset)
+        assert entry == {"gamma": gamma, "policy_kwargs": {}} and f"h.yaml[{key}]" in note
+    entry, note = load_hyperparams("C", str(path))  # a str path too
+    assert entry["gamma"] == 0.5 and "C is not in h.yaml" in note
+    with pytest.raises(ConfigError, match=r"no preset 'w' for A.*\['x', 'y'\]$"):
+        load_hyperparams("A", path, "w")  # A's own presets only (not B's z)
+    with pytest.raises(ConfigError, match=r"no preset 'x' for C.*: none"):
+        load_hyperparams("C", path, "x")  # a named preset never falls back to the default entry
+    path.write_text("A: {gamma: 0.1}\nB: 3\n")
+    with pytest.raises(ConfigError, match=r"C is not in .*no 'default' entry"):
+        load_hyperparams("C", path)
+    with pytest.raises(ConfigError, match="the entry for B is not a mapping"):
+        load_hyperparams("B", path)
+    path.write_text("A: {gamma: 0.1, verbose: 1}\n")
+    with pytest.raises(ConfigError, match=r"unknown hyperparameter\(s\) \['verbose'\] in .*h\.yaml"):
+        load_hyperparams("A", path)
+    path.write_text("A: {gamma: [0.1\n")
+    with pytest.raises(yaml.YAMLError) as raw:
+        yaml.safe_load(path.read_text())
+    with pytest.raises(ConfigError, match=r"malformed yaml in .*h\.yaml") as caught:
+        load_hyperparams("A", path)
+    first = str(raw.value).splitlines()[0]  # one line: the first of yaml's own message
+    assert str(caught.value).endswith(f": {first}") and "\n" not in str(caught.value)
+    (tmp_path / "h.py").write_text("A = {}\n")
+    with pytest.raises(ConfigError, match=r"h\.py: hyperparameters come from a \.yml file"):
+        load_hyperparams("A", tmp_path / "h.py")
+    with pytest.raises(ConfigError, match="not found"):
+        read_yaml(tmp_path, "a folder")  # a folder is not a file
+    # no path: the shipped file
+    entry, note = load_hyperparams("Pendulum-v1")
+    assert note == f"hyperparameters: {DEFAULT_YAML.name}[Pendulum-v1]" and entry["gamma"] == 0.98
+
+
+def test_the_forms_rl_zoo_yaml_files_write_are_read_and_accepted(tmp_path):
+    """rl-zoo's td3.yml writes counts as ``!!float 1e6`` (a plain ``1e6`` is a string to yaml 1.1), SB3's
+    (n, unit) train_freq as a list, and the kwargs blocks as "dict(...)" strings or mappings."""
+    path = tmp_path / "zoo.yml"
+    path.write_text(
+        "Env-v0:\n"
+        "  n_timesteps: !!float 1e6\n"
+        "  buffer_size: !!float 1e6\n"
+        "  learning_rate: !!float 7.3e-4\n"
+        "  train_freq: [1, 'episode']\n"
+        "  gradient_steps: -1\n"
+        "  noise_type: ornstein-uhlenbeck\n"
+        "  noise_std: 0.5\n"
+        '  policy_kwargs: "dict(net_arch=[400, 300], activation_fn=nn.ReLU)"\n'
+        '  replay_buffer_kwargs: "dict(handle_timeout_termination=True)"\n'
+        '  env_kwargs: "dict(g=9.81)"\n'
+        "  monitor_kwargs: \"dict(info_keywords=('is_success',))\"\n"
+        '  normalize: "dict(norm_obs=True, norm_reward=False)"\n'
+        "Other-v0:\n"
+        "  n_timesteps: 1e6\n"
+        "  normalize: true\n"
+        "  policy_kwargs: {net_arch: [8, 8, 8]}\n"
+    )
+    entry, _ = load_hyperparams("Env-v0", path)
+    assert entry["n_timesteps"] == 1e6 and entry["train_freq"] == [1, "episode"]
+    assert entry["policy_kwargs"] == {"net_arch": [400, 300], "activation_fn": nn.ReLU}
+    assert entry["replay_buffer_kwargs"] == {"handle_timeout_termination": True}
+    assert entry["env_kwargs"] == {"g": 9.81} and entry["monitor_kwargs"] == {
+        "info_keywords": ("is_success",)
+    }
+    assert entry["normalize"] == {"norm_obs": True, "norm_reward": False}
+    check_entry(entry, "test")
+    other, _ = load_hyperparams("Other-v0", path)
+    assert other["normalize"] is True and other["policy_kwargs"] == {"net_arch": [8, 8, 8]}
+    assert "n_timesteps must be a whole number >= 1, got '1e6'" in _refusal(other)
+
+
+def test_td3s_values_are_checked_at_their_bounds():
+    """Each domain at its edge: the value on the boundary accepted, the one just past it refused; a bool
+    is not a number, and a float with an integral value is a whole number (the zoo writes 1e6)."""
+    fine = {
+        "n_timesteps": [1, 1e6],
+        "learning_rate": [1e-12, "lin_7.3e-4", "lin_1"],
+        "gamma": [1, 1e-9],
+        "tau": [1, 1e-9],
+        "buffer_size": [1, 2.0],
+        "learning_starts": [0],
+        "batch_size": [1],
+        "train_freq": [1, (1, "step"), [4, "episode"], (2.0, "step")],
+        "gradient_steps": [1, -1],
+        "policy_delay": [1],
+        "target_policy_noise": [0, 0.2],
+        "target_noise_clip": [0],
+        "noise_std": [0, 0.5],
+        "noise_type": [None, "none", "normal", "ornstein-uhlenbeck"],
+        "policy": [
+            "SpikingMlpPolicy",
+            "SpikingMultiInputPolicy",
+            "MlpPolicy",
+            "MultiInputPolicy",
+            "CnnPolicy",
+        ],
+    }
+    bad = {
+        "n_timesteps": [0, 2.5, True, "100", math.inf, math.nan],
+        "learning_rate": [0, True, "lin_", "cos_1e-3", math.nan],
+        "gamma": [0, 1.0001, True, -0.5],
+        "tau": [0, 1.0001],
+        "buffer_size": [0, False],
+        "learning_starts": [-1, 0.5],
+        "batch_size": [0],
+        "train_freq": [
+            0,
+            True,
+            1.5,
+            (0, "step"),
+            (1, "hour"),
+            (1, "step", 1),
+            [1],
+            ("1", "step"),
+            (True, "step"),
+        ],
+        "gradient_steps": [0, -2, 1.5, True],
+        "policy_delay": [0],
+        "target_policy_noise": [-0.01, math.inf],
+        "target_noise_clip": [-1e-9],
+        "noise_std": [-0.1, True],
+        "noise_type": ["gaussian", "Normal"],
+        "policy": ["TD3Policy"],
+    }
+    for key, values in fine.items():
+        for value in values:
+            assert _refusal({key: value}) is None, (key, value)
+    for key, values in bad.items():
+        for value in values:
+            message = _refusal({key: value})
+            assert message is not None and message.startswith(f"{key} must be "), (key, value)
+            assert message.endswith(f"got {value!r} (in test)"), message
+
+
+def test_the_hardware_blocks_values_are_checked_at_their_bounds():
+    """As for TD3's: each hardware key at its edge, on the paper mapping (no hardware-aware training, so
+    that tiles are allowed too)."""
+    fine = {
+        "topology": ["paper", "svd"],
+        "preset": ["ideal", "typical", "paper"],
+        "chip_seed": [0, 3.0],
+        "map_step": [0],
+        "finetune_steps": [0],
+        "mode": ["static", "live"],
+        "hardware_aware": [True, False],
+        "read_noise": [True, False],
+        "margin": [0, 0.25],
+        "live_reads": [1],
+        "tile_size": [1],
+        "reprogram": [True, False],
+        "reprogram_s": [0, 0.5],
+        "layers": ["mzi", "all", [0], [-1, 2]],
+        "layer_stagger": [0],
+        "layers_topology": ["paper", "svd"],
+        "backend": ["my_lab.chips:make_chip", "grpc://localhost:50051", "grpcs://lab.example.org:443"],
+    }
+    bad = {
+        "topology": ["mesh"],
+        "preset": ["Typical"],
+        "chip_seed": [-1, True, 1.5],
+        "map_step": [-1],
+        "finetune_steps": [-1, 0.5],
+        "mode": ["LIVE"],
+        "hardware_aware": [1, "true"],
+        "read_noise": [0],
+        "margin": [-0.1, math.inf, True],
+        "live_reads": [0, True, 1.5],
+        "tile_size": [0, True],
+        "reprogram": [1],
+        "reprogram_s": [-1],
+        "layers": [[], "ALL", [1.5], [True], (1,)],
+        "layer_stagger": [-1, 0.5],
+        "layers_topology": ["mesh"],
+        "backend": [3, "nocolon", "http://host:1"],
+    }
+    for key, values in fine.items():
+        for value in values:
+            assert _refusal({"hardware": {"mapping": "paper", key: value}}) is None, (key, value)
+    for key, values in bad.items():
+        for value in values:
+            message = _refusal({"hardware": {"mapping": "paper", key: value}})
+            assert message is not None and message.startswith(f"hardware.{key} must be "), (key, value)
+            assert message.endswith(f"got {value!r} (in test)"), message
+
+
+def test_hardware_settings_that_do_not_go_together_are_refused_and_the_rest_accepted():
+    for fine in (
+        {"fast": True, "margin": 0.1},  # fast explicitly on
+        {"margin": 0, "mode": "live"},  # a zero margin is no margin
+        {"reprogram": True, "mode": "static"},
+        {"reprogram": False, "mode": "live"},
+        {"tile_size": 4, "mapping": "paper"},  # tiles without hardware-aware training
+        {"tile_size": 4, "hardware_aware": False, "calibration": {"init": "model"}},
+        {"layers": "mzi", "backend": "a:b"},
+        # a phase start needs no init='model' for the characterized offset table
+        {"mapping": "paper", "hardware_aware": True, "calibration": {"offsets": "characterize"}},
+    ):
+        top = {"fast": fine.pop("fast")} if "fast" in fine else {}
+        assert _refusal({**top, "hardware": fine}) is None, fine
+    for bad, words in (
+        ({"reprogram": True, "mode": "live"}, "static mode only"),
+        ({"tile_size": 4}, "hardware_aware: false"),  # best trains hardware-aware
+        ({"layers": [1], "backend": "a:b"}, "does not go with hardware.backend"),
+        ({"hardware_aware": False}, "needs init='model'"),  # best's characterized table, no phase start
+    ):
+        message = _refusal({"hardware": bad})
+        assert message is not None and words in message and "test" in message, (bad, message)
+
+
+def test_hardware_layers_index_the_actor_the_entry_builds():
+    """An actor with h hidden layers has h + 1 affine layers: indices -(h + 1) .. h; its net_arch from
+    policy_kwargs as a mapping or a string, a list (shared) or pi's; the spiking default 16x16 otherwise."""
+    for kwargs, n in (
+        (None, 3),
+        ({"time_steps": 2}, 3),
+        ("dict(net_arch=[8, 8, 8])", 4),
+        ({"net_arch": {"pi": [8], "qf": [64, 64, 64]}}, 2),
+        ("dict(net_arch=dict(pi=[8, 8, 8, 8], qf=[8]))", 5),
+    ):
+        for layer, fine in ((n - 1, True), (-n, True), (n, False), (-n - 1, False)):
+            message = _refusal({"policy_kwargs": kwargs, "hardware": {"layers": [layer]}})
+            assert (message is None) == fine, (kwargs, layer, message)
+            assert fine or f"choose 0 (L1) .. {n - 1}" in message
+
+
+def test_the_layer_stagger_must_map_the_last_layer_within_the_fine_tuning():
+    """The k layers mapped after the MZI layer are done k * layer_stagger steps after it: refused from
+    that many steps equal to finetune_steps on. The default actor has 3 layers; its MZI layer is 1."""
+
+    def staggered(stagger, layers="all", **kwargs):
+        hardware = {"layers": layers, "layer_stagger": stagger, "finetune_steps": 1000}
+        return _refusal({"policy_kwargs": kwargs, "hardware": hardware})
+
+    assert staggered(499) is None  # two layers after L2: 998 < 1000
+    assert "maps the last layer 1000 steps after the MZI layer" in staggered(500)
+    assert staggered(999, [0]) is None and staggered(1000, [0]) is not None  # one layer after it
+    assert staggered(10**6, [1, -2]) is None  # both name the MZI layer itself: nothing after it
+    assert staggered(999, [1], mzi_layer=0) is None and staggered(1000, [1], mzi_layer=0) is not None
+    assert staggered(10**6, [0], mzi_layer=0) is None  # the chosen MZI layer alone
+    unlimited = {"layers": "all", "layer_stagger": 10**6}  # no finetune_steps: nothing to run past
+    assert _refusal({"hardware": unlimited}) is None
+    assert _refusal({"hardware": {"layers": "all", "finetune_steps": 1}}) is None  # no stagger: all at once
+
+
 class RecordingBackend(NoisyBackend):
     """A noiseless 3x3 'chip' W(v) = diag(cos v) (bounds [1, 6] V, no phase law) that records every
     setting it is given."""

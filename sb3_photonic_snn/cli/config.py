@@ -90,7 +90,7 @@ def _literal(node: ast.AST, text: str) -> Any:
     if isinstance(node, ast.List | ast.Tuple):
         items = [_literal(e, text) for e in node.elts]
         return items if isinstance(node, ast.List) else tuple(items)
-    if isinstance(node, ast.Dict):
+    if isinstance(node, ast.Dict) and None not in node.keys:  # {**x} unpacks: refused, not dropped
         return {_literal(k, text): _literal(v, text) for k, v in zip(node.keys, node.values, strict=True)}
     if isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub | ast.UAdd):
         value = _literal(node.operand, text)
@@ -101,8 +101,9 @@ def _literal(node: ast.AST, text: str) -> Any:
         and isinstance(node.func, ast.Name)
         and node.func.id == "dict"
         and not node.args
+        and all(kw.arg is not None for kw in node.keywords)  # dict(**x) unpacks: refused, not dropped
     ):
-        return {kw.arg: _literal(kw.value, text) for kw in node.keywords if kw.arg is not None}
+        return {kw.arg: _literal(kw.value, text) for kw in node.keywords}
     name = ast.unparse(node) if isinstance(node, ast.Name | ast.Attribute) else None
     if name in NAMES:
         return NAMES[name]
