@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 _spec = importlib.util.spec_from_file_location("mutate", ROOT / "tools" / "mutate.py")
 mutate = importlib.util.module_from_spec(_spec)
@@ -85,6 +87,22 @@ def test_the_mutmut_samples_are_spread_and_the_held_out_one_is_disjoint():
     assert mutmut_module.spread(names[:5], 20) == names[:5]  # fewer than asked: all of them
     ten = mutmut_module.spread(names, 20, held_out=True, take=10)
     assert ten == held_out[::2] and not set(ten) & set(first)  # 10 of the held-out 20, still disjoint
+
+
+def test_a_random_sample_is_uniform_reproducible_and_named_for_its_seed():
+    names = [f"m{i:03d}" for i in range(300)]
+    draw = mutmut_module.random_sample(names, 7, seed=21)
+    assert draw == mutmut_module.random_sample(list(reversed(names)), 7, seed=21)  # order-free
+    assert len(set(draw)) == 7 and draw == sorted(draw) and set(draw) <= set(names)
+    assert draw != mutmut_module.random_sample(names, 7, seed=22)
+    assert mutmut_module.random_sample(names[:3], 7, seed=21) == names[:3]  # fewer than asked: all
+    # uniform: over many seeds each name is drawn about 7/300 of the time (binomial, 6 sigma)
+    counts = np.zeros(300)
+    for seed in range(3000):
+        counts[[int(n[1:]) for n in mutmut_module.random_sample(names, 7, seed)]] += 1
+    expected = 3000 * 7 / 300
+    assert np.abs(counts - expected).max() < 6 * np.sqrt(expected)
+    assert mutmut_module.unit_name("sb3_photonic_snn/cli/checks.py", 7, seed=21) == "checks_random7_seed21"
 
 
 def test_a_mutants_change_is_its_lines_against_the_original_function():

@@ -27,7 +27,8 @@ reaches), the score (killed over all checked), every survivor's diff, and the wa
 is shared by the units of one call).  ``--sample K`` checks K mutants spread over each unit (a quick
 estimate); ``--held-out`` takes the K halfway between those (``_heldoutK``): none of them was seen when
 the tests for the first sample's survivors were written, so it measures the suite afresh (``--take M``:
-M of those K, evenly spread).  Survivors
+M of those K, evenly spread).  ``--random SEED`` draws the K at random instead (``_randomK_seedS``):
+an unbiased estimate of the whole unit, the same draw for the same mutants and seed.  Survivors
 are triaged on ``docs/benchmarks/mutation.md``: a test that kills each, or why it is equivalent.
 """
 
@@ -38,6 +39,7 @@ import ast
 import difflib
 import json
 import os
+import random
 import shutil
 import subprocess
 import sys
@@ -106,9 +108,11 @@ def others(work: Path, units: list[str]) -> list[str]:
     return sorted(out)
 
 
-def unit_name(unit: str, sample: int, held_out: bool = False, take: int = 0) -> str:
+def unit_name(unit: str, sample: int, held_out: bool = False, take: int = 0, seed: int | None = None) -> str:
     if not sample:
         return Path(unit).stem
+    if seed is not None:
+        return f"{Path(unit).stem}_random{sample}_seed{seed}"
     return Path(unit).stem + (f"_heldout{take or sample}" if held_out else f"_sample{sample}")
 
 
@@ -118,6 +122,12 @@ def spread(names: list[str], k: int, held_out: bool = False, take: int = 0) -> l
     step = max(1, len(names) // k)
     picked = names[step // 2 if held_out else 0 :: step][:k]
     return picked[:: max(1, len(picked) // take)][:take] if take else picked
+
+
+def random_sample(names: list[str], k: int, seed: int) -> list[str]:
+    """``k`` of ``names`` drawn uniformly without replacement (all when fewer), in name order: an
+    unbiased estimate of the whole unit's score, whichever mutants earlier samples checked."""
+    return sorted(random.Random(seed).sample(sorted(names), min(k, len(names))))
 
 
 def functions(source: str) -> dict[str, list[str]]:
@@ -160,7 +170,9 @@ def check_unit(unit: str, mutants: Path, stats: dict, env: dict, args: argparse.
              if (mutants / f"{f}.meta").is_file()}  # fmt: skip
     names = sorted(n for meta in metas.values() for n in meta["exit_code_by_key"])
     total = len(names)
-    if args.sample:
+    if args.sample and args.random is not None:
+        names = random_sample(names, args.sample, args.random)
+    elif args.sample:
         names = spread(names, args.sample, args.held_out, args.take)
     by_function, duration = stats["tests_by_mangled_function_name"], stats["duration_by_test"]
     status = {}
@@ -178,6 +190,7 @@ def check_unit(unit: str, mutants: Path, stats: dict, env: dict, args: argparse.
         "module": unit,
         "mutants": total,
         "checked": len(names),
+        "checked_names": names,
         "counts": dict(counts),
         "score": counts["killed"] / max(1, len(names)),
         "wall_s": {"mutants": round(time.perf_counter() - t0)},
@@ -197,6 +210,13 @@ def main() -> None:
     )
     p.add_argument("--held-out", action="store_true", help="the sample halfway between --sample's")
     p.add_argument("--take", type=int, default=0, help="with --held-out: check only this many of them")
+    p.add_argument(
+        "--random",
+        type=int,
+        default=None,
+        metavar="SEED",
+        help="with --sample K: K mutants drawn at random with this seed (_randomK_seedS)",
+    )
     p.add_argument("--reuse", action="store_true", help="keep a work copy that has its mutants and stats")
     args = p.parse_args()
     units = [u.rstrip("/") for u in args.units]
@@ -215,7 +235,7 @@ def main() -> None:
         record = check_unit(unit, mutants, stats, env, args)
         record["wall_s"]["stats"] = prepared
         record["wall_s"]["stats_shared_with"] = [u for u in units if u != unit]
-        (out / f"{unit_name(unit, args.sample, args.held_out, args.take)}.json").write_text(
+        (out / f"{unit_name(unit, args.sample, args.held_out, args.take, args.random)}.json").write_text(
             json.dumps(record, indent=1)
         )
         print(json.dumps({k: v for k, v in record.items() if k != "survivors"}, indent=1), flush=True)
