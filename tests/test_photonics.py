@@ -1,7 +1,9 @@
 """The chip: mesh exactness, Clements, topologies, non-idealities, the protocol's checks, energy."""
 
+import dataclasses
 import math
 
+import lab_driver
 import numpy as np
 import pytest
 import torch as th
@@ -19,6 +21,7 @@ from sb3_photonic_snn.photonics import (
     estimate,
     expressivity_ceiling,
     program,
+    tiled_estimate,
 )
 from sb3_photonic_snn.photonics.chip import PhaseLaw
 from sb3_photonic_snn.photonics.heater_power import cheapest_phases, drive_power_w, naive_heater_power_w
@@ -371,3 +374,536 @@ def test_fit_paper_returns_the_best_of_its_restarts(monkeypatch, restarts):
     monkeypatch.setattr(programming, "_fit_from", spy)
     _, _, cos = programming.fit_paper(w, 5, restarts=restarts, iterations=40, seed=1)
     assert len(fitted) == restarts and cos == max(fitted)
+
+
+# --- chip.py: the phase law, the config and its presets, the simulated chip's non-idealities -----------
+
+
+def test_phase_law_defaults_and_both_laws_by_hand():
+    # docs/design.md: power law, V_pi 4.36 V; phase = pi (V/V_pi)^2 or pi V/V_pi
+    assert PhaseLaw() == PhaseLaw("power", 4.36)
+    power, linear = PhaseLaw("power", 2.0), PhaseLaw("linear", 2.0)
+    assert power.phase(4.0) == pytest.approx(4 * math.pi) and linear.phase(4.0) == pytest.approx(2 * math.pi)
+    assert power.voltage(np.array([0.0, math.pi, 4 * math.pi])) == pytest.approx([0.0, 2.0, 4.0])
+    assert linear.voltage(np.array([0.0, math.pi, 4 * math.pi])) == pytest.approx([0.0, 2.0, 8.0])
+    # (0.5 pi - pi) mod 4 pi = 3.5 pi of drive; no offset: 5 pi mod 4 pi = pi
+    assert power.voltage_for(0.5 * math.pi, math.pi) == pytest.approx(2.0 * math.sqrt(3.5))
+    assert power.voltage_for(5 * math.pi) == pytest.approx(2.0)
+    with pytest.raises(ValueError, match=">= 0"):
+        power.voltage(np.array([-1e-9]))
+    for v_pi in (0.0, -1.0):
+        with pytest.raises(ValueError, match="v_pi must be > 0"):
+            PhaseLaw("power", v_pi)
+
+
+def test_chip_config_defaults_are_the_ideal_preset_with_the_documented_drive():
+    # docs/design.md's table: power law, V_pi 4.36 V, V_max 10.8 V, P_pi 25 mW; every effect off
+    cfg = ChipConfig()
+    assert ChipConfig.preset("ideal") == cfg
+    assert (cfg.phase_law, cfg.v_pi, cfg.v_max, cfg.p_pi_mw) == ("power", 4.36, 10.8, 25.0)
+    assert not cfg.phase_offsets and cfg.dac_bits is None and cfg.adc_bits is None
+    effects = ("split_error_std", "loss_db_per_mzi", "crosstalk", "detector_noise", "drift_std")
+    assert all(getattr(cfg, name) == 0 for name in effects)
+    assert cfg.law == PhaseLaw("power", 4.36)
+    assert cfg.phase_span == pytest.approx(math.pi * (10.8 / 4.36) ** 2)
+    other = ChipConfig(v_pi=2.0, v_max=4.5)  # the span and the law follow v_pi
+    assert other.phase_span == pytest.approx(math.pi * 2.25**2) and other.law.v_pi == 2.0
+
+
+def test_typical_and_paper_presets_hold_the_documented_figures():
+    # docs/design.md's table (typical) and ChipConfig.preset's note (paper: drift off, P_pi 4 mW)
+    typical = ChipConfig.preset("typical")
+    expected = dict(
+        phase_law="power",
+        v_pi=4.36,
+        v_max=10.8,
+        p_pi_mw=25.0,
+        phase_offsets=True,
+        split_error_std=0.03,
+        loss_db_per_mzi=0.1,
+        crosstalk=0.01,
+        dac_bits=16,
+        detector_noise=0.002,
+        adc_bits=12,
+        drift_std=1e-5,
+    )
+    assert typical.to_dict() == expected
+    assert ChipConfig.preset("paper").to_dict() == {**expected, "drift_std": 0.0, "p_pi_mw": 4.0}
+    assert ChipConfig.from_dict(typical.to_dict()) == typical
+    with pytest.raises(ValueError, match="unknown ChipConfig fields"):
+        ChipConfig.from_dict({**expected, "gain": 2.0})
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(v_max=-11.0), "v_max must be > 0"),  # a negative range squares to a long span
+        (dict(v_max=0.0), "v_max must be > 0"),
+        (dict(split_error_std=-0.01), "split_error_std"),
+        (dict(loss_db_per_mzi=-0.1), "loss_db_per_mzi"),
+        (dict(crosstalk=-0.01), "crosstalk"),
+        (dict(detector_noise=-0.01), "detector_noise"),
+        (dict(drift_std=-1e-5), "drift_std"),
+        (dict(dac_bits=1), "dac_bits"),
+        (dict(dac_bits=33), "dac_bits"),
+        (dict(dac_bits=8.0), "dac_bits"),
+        (dict(adc_bits=1), "adc_bits"),
+        (dict(adc_bits=33), "adc_bits"),
+        (dict(v_pi=0.0), "v_pi"),
+    ],
+)
+def test_chip_config_refuses_each_out_of_range_field(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ChipConfig(**kwargs)
+
+
+def test_chip_config_accepts_the_edges_of_its_ranges():
+    ChipConfig(v_max=2 * 4.36)  # exactly the 4 pi an MZI needs
+    for bits in (2, 32):
+        assert ChipConfig(dac_bits=bits, adc_bits=bits).dac_bits == bits
+
+
+def test_simulated_chip_defaults_are_the_documented_ones():
+    # SimulatedChip's signature: topology "paper", n 16, the "typical" preset, seed 0
+    chip = SimulatedChip()
+    assert chip.describe() == SimulatedChip("paper", 16, "typical", 0).describe()
+    assert chip.config == ChipConfig.preset("typical") and chip.preset == "typical"
+    assert (chip.n_inputs, chip.n_outputs, chip.n_controls) == (16, 16, 152)
+    custom = SimulatedChip("svd", 4, ChipConfig(), seed=3)
+    assert custom.preset == "custom" and custom.seed == 3
+    assert (custom.n_inputs, custom.n_outputs, custom.n_controls) == (4, 4, 16)
+    text = repr(custom)
+    assert all(part in text for part in ("'svd'", "n=4", "preset='custom'", "seed=3"))
+
+
+def test_fabrication_offsets_are_uniform_over_one_period():
+    # ChipConfig: offsets uniform in [0, 2 pi): 152 draws reach near both ends, none outside
+    offsets = SimulatedChip("paper", 16, ChipConfig(phase_offsets=True), seed=0).offsets
+    assert offsets.shape == (152,) and np.all((offsets >= 0) & (offsets < 2 * math.pi))
+    assert offsets.min() < 0.2 and offsets.max() > 2 * math.pi - 0.2
+    assert abs(offsets.mean() - math.pi) < 0.3
+    assert np.all(SimulatedChip("paper", 16, ChipConfig(), seed=0).offsets == 0)
+
+
+def test_coupler_errors_build_the_physical_mesh_of_the_seeds_draws():
+    """The chip with split errors is mzi_blocks with errors N(0, std), drawn by the seed's generator
+    (offsets first, then in/out coupler errors), the attenuators being the bar port of one such MZI."""
+    from sb3_photonic_snn.photonics.mesh import mzi_blocks
+
+    std = 0.05
+    for topology in ("paper", "svd"):
+        chip = SimulatedChip(topology, 4, ChipConfig(split_error_std=std), seed=4)
+        v = np.random.default_rng(0).uniform(0, chip.config.v_max, chip.n_controls)
+        chip.set_voltages(v)
+        eps = np.random.default_rng(4).normal(0.0, std, (2, chip.n_controls))
+        phases = th.as_tensor(chip.config.law.phase(v))
+        blocks = mzi_blocks(phases, th.as_tensor(eps[0]), th.as_tensor(eps[1]))
+        mesh_blocks, atten = chip.topology.split(blocks.movedim(0, -1))
+        expected = chip.topology.compose([b.movedim(-1, 0) for b in mesh_blocks], atten[0, 0])
+        th.testing.assert_close(chip.field_matrix(), expected)
+        np.testing.assert_allclose(chip.measure(np.eye(4)), expected.real.numpy().T, atol=1e-12)
+
+
+def test_insertion_loss_is_an_amplitude_factor_per_mzi_by_hand():
+    # paper n=2 at zero voltages: every block is I, the attenuators pass 1; mode 0 crosses two MZIs and
+    # its attenuator, mode 1 three and its attenuator: diag(a^3, a^4) with a = 10^(-dB/20)
+    a = 10 ** (-0.5 / 20)
+    chip = SimulatedChip("paper", 2, ChipConfig(loss_db_per_mzi=0.5))
+    np.testing.assert_allclose(chip.measure(np.eye(2)), np.diag([a**3, a**4]), atol=1e-12)
+
+
+def test_one_dimensional_and_tensor_inputs_are_one_batch_and_are_counted():
+    chip = _programmed(ChipConfig(), "svd")
+    x = np.random.default_rng(0).normal(size=8)
+    y = chip.measure(x)
+    assert y.shape == (1, 8)
+    np.testing.assert_array_equal(chip.measure(th.as_tensor(x[None])), y)
+    chip.measure(np.ones((3, 8)))
+    assert chip.n_measurements == 5
+    with pytest.raises(ValueError, match=r"shape \(batch, 8\)"):
+        chip.measure(np.ones((2, 8, 8)))  # three dimensions, though the last is N
+
+
+def test_voltage_bounds_are_zero_to_v_max_and_both_ends_are_accepted():
+    chip = SimulatedChip("svd", 4, "ideal")
+    lo, hi = chip.voltage_bounds
+    np.testing.assert_array_equal(lo, np.zeros(16))
+    np.testing.assert_array_equal(hi, np.full(16, 10.8))
+    for v in (lo, hi):
+        chip.set_voltages(v)
+        np.testing.assert_array_equal(chip.get_voltages(), v)
+
+
+def test_read_noise_scales_with_the_inputs_full_scale():
+    # docs/design.md: read noise std = detector_noise * sqrt(N) * max|x|; here max|x| = 3
+    noisy = _programmed(ChipConfig(detector_noise=0.01), "svd")
+    x = 3 * np.eye(8)
+    diff = noisy.measure(x) - noisy.measure(x)
+    assert np.std(diff) == pytest.approx(0.01 * math.sqrt(8) * 3 * math.sqrt(2), rel=0.3)
+
+
+def test_adc_readings_are_whole_steps_of_the_full_scale_and_clip_at_the_lowest_code():
+    # step = 2 full_scale / (2^bits - 1), full_scale = sqrt(N) max|x|; codes never below -2^(bits-1)
+    chip = _programmed(ChipConfig(adc_bits=6), "svd")
+    x = np.random.default_rng(0).uniform(-2, 2, (16, 8))
+    step = 2 * math.sqrt(8) * np.abs(x).max() / 63
+    exact = _programmed(ChipConfig(), "svd").measure(x)
+    codes = chip.measure(x) / step
+    np.testing.assert_allclose(codes, np.round(codes), atol=1e-9)
+    assert np.abs(codes * step - exact).max() <= step / 2 + 1e-12
+    loud = _programmed(ChipConfig(adc_bits=4, detector_noise=1.0), "svd")
+    codes = loud.measure(np.eye(8) * np.ones((8, 1))) / (2 * math.sqrt(8) / 15)
+    assert codes.min() == pytest.approx(-8) and codes.max() <= 8 + 1e-9
+
+
+def test_dac_rounds_each_voltage_to_its_nearest_code():
+    # 4 bits over 0 to 10.8 V: step 0.72 V; 1.0 V -> 0.72, 1.1 V -> 1.44, 10.8 V stays
+    chip = SimulatedChip("svd", 2, ChipConfig(dac_bits=4))
+    chip.set_voltages(np.array([1.0, 1.1, 10.8, 0.0]))
+    assert chip.applied_voltages() == pytest.approx([0.72, 1.44, 10.8, 0.0])
+    np.testing.assert_array_equal(chip.get_voltages(), [1.0, 1.1, 10.8, 0.0])  # what was set, unquantized
+
+
+def test_drift_is_a_random_walk_of_std_drift_times_root_vectors():
+    # ChipConfig: drift_std rad per measured input vector: 100 vectors move each offset N(0, 0.01 * 10)
+    chip = SimulatedChip("paper", 16, ChipConfig(drift_std=0.01), seed=0)
+    before = chip.offsets.copy()
+    chip.measure(np.ones((100, 16)))
+    moved = chip.offsets - before
+    assert np.std(moved) == pytest.approx(0.1, rel=0.2) and abs(np.mean(moved)) < 0.03
+    still = SimulatedChip("paper", 16, ChipConfig(), seed=0)
+    still.measure(np.ones((100, 16)))
+    assert np.all(still.offsets == 0)
+
+
+def test_heater_power_is_p_pi_times_v_squared_over_v_pi_squared():
+    # P = V^2 / R with R = V_pi^2 / P_pi: at V_max, P_pi (V_max / V_pi)^2
+    chip = SimulatedChip("svd", 2, ChipConfig(p_pi_mw=10.0))
+    chip.set_voltages(np.array([0.0, 4.36, 10.8, 4.36]))
+    assert chip.heater_powers_w() == pytest.approx([0.0, 0.010, 0.010 * (10.8 / 4.36) ** 2, 0.010])
+    assert chip.heater_power_w() == pytest.approx(0.010 * (2 + (10.8 / 4.36) ** 2))
+
+
+def test_a_description_rebuilds_the_drifted_chip_and_refuses_bad_offsets():
+    chip = SimulatedChip("svd", 4, ChipConfig(phase_offsets=True, drift_std=0.05), seed=2)
+    chip.set_voltages(np.full(16, 3.0))
+    chip.measure(np.eye(4))  # the offsets drift
+    desc = chip.describe()
+    assert desc["offsets"] == chip.offsets.tolist() and desc["preset"] == "custom"
+    again = SimulatedChip.from_description(desc)
+    np.testing.assert_array_equal(again.offsets, chip.offsets)
+    fresh = SimulatedChip.from_description({k: v for k, v in desc.items() if k not in ("offsets", "preset")})
+    np.testing.assert_array_equal(fresh.offsets, SimulatedChip("svd", 4, chip.config, seed=2).offsets)
+    assert fresh.preset == "custom"
+    assert SimulatedChip.from_description(SimulatedChip().describe()).preset == "typical"
+    for offsets in (desc["offsets"][:-1], [np.nan] * 16):
+        with pytest.raises(ValueError, match="offsets"):
+            SimulatedChip.from_description({**desc, "offsets": offsets})
+
+
+# --- counts.py, energy.py, heater_power.py --------------------------------------------------------------
+
+
+def test_is_count_takes_whole_numbers_from_one_and_never_a_bool():
+    from sb3_photonic_snn.photonics.counts import is_count
+
+    assert is_count(1) and is_count(16) and is_count(np.int64(3)) and is_count(np.uint8(1))
+    for value in (0, -2, True, False, 2.0, np.float64(3.0), "4", None, np.int64(0)):
+        assert not is_count(value), value
+
+
+def test_energy_spec_defaults_give_the_papers_chip_part_by_part():
+    """By hand from EnergySpec's defaults: 2 * 16^2 * 4.883e9 ops/s; heaters 152 * 4 mW, laser
+    100 mW / 0.2, modulators 16 * 20 mW, detectors 16 * 10 mW, DAC/ADC 16 * 13.25 mW (1.8 W in all);
+    light over 8.25 mm at group index 4.36 (about 120 ps); 2.37 x 8.25 mm^2."""
+    spec = EnergySpec()
+    assert EnergySpec.preset("paper") == spec
+    e = estimate(spec)
+    ops = 2 * 16**2 * 4.883e9
+    assert e["throughput_tops"] == pytest.approx(ops / 1e12, rel=1e-12)
+    parts = dict(heaters_w=0.608, laser_w=0.5, modulators_w=0.32, detectors_tia_w=0.16, dac_adc_w=0.212)
+    assert e["power_w"] == pytest.approx({**parts, "total_w": 1.8}, rel=1e-12)
+    assert e["tops_per_w"] == pytest.approx(ops / 1e12 / 1.8, rel=1e-12)
+    assert e["tops_per_mm2"] == pytest.approx(ops / 1e12 / (2.37 * 8.25), rel=1e-12)
+    assert e["energy_per_op_pj"] == pytest.approx(1.8 / ops * 1e12, rel=1e-12)
+    optical = 8.25e-3 * 4.36 / 299_792_458.0 * 1e12
+    assert e["latency_ps"] == pytest.approx(
+        dict(optical=optical, electronics=0.0, averaging=0.0, total=optical), rel=1e-12
+    )
+    assert e["reads"] == 1 and e["spec"] == dataclasses.asdict(spec)
+    assert estimate(spec) == estimate(spec, None, 1)  # the defaults spelt out
+    assert estimate(spec, 1.0)["power_w"]["total_w"] == pytest.approx(1.8 - 0.608 + 1.0)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(n=0),
+        dict(modulation_rate_hz=0.0),
+        dict(area_mm2=0.0),
+        dict(laser_wall_plug_efficiency=0.0),
+        dict(laser_wall_plug_efficiency=1.5),
+        dict(n_heaters=-1),
+        dict(group_index=float("inf")),
+        dict(heater_power_mw=float("nan")),
+    ],
+)
+def test_energy_spec_refuses_each_impossible_field(kwargs):
+    with pytest.raises(ValueError, match=r"EnergySpec|laser_wall_plug_efficiency"):
+        EnergySpec(**kwargs)
+
+
+def test_energy_spec_accepts_its_edges_and_names_its_one_preset():
+    assert EnergySpec(laser_wall_plug_efficiency=1.0, n=1, n_heaters=0).n == 1
+    with pytest.raises(ValueError, match="unknown energy preset"):
+        EnergySpec.preset("typical")
+    for reads in (True, 2.0, 0):
+        with pytest.raises(ValueError, match="reads must be an int >= 1"):
+            estimate(EnergySpec(), reads=reads)
+
+
+def test_tiled_estimate_defaults_and_the_heaters_of_all_tiles():
+    spec = EnergySpec()
+    one, single = estimate(spec), tiled_estimate(spec, 1)  # one tile is one chip
+    for key in ("throughput_tops", "tops_per_w", "tops_per_mm2", "energy_per_op_pj", "power_w"):
+        assert single[key] == pytest.approx(one[key])
+    assert single["chips"] == 1 and single["tiles"] == 1
+    with pytest.raises(ValueError, match="n_tiles must be >= 1"):
+        tiled_estimate(spec, 0)
+    # the heaters' power given is all tiles' together: four chips hold it all, one reprogrammed chip
+    # holds one tile's share at a time
+    four = tiled_estimate(spec, 4, heater_power_w=2.0)
+    assert four["power_w"]["heaters_w"] == pytest.approx(2.0)
+    again = tiled_estimate(spec, 4, reprogram=True, heater_power_w=2.0)
+    assert again["power_w"]["heaters_w"] == pytest.approx(0.5)
+    # reprogram_s defaults to 0: a forward is the four tiles' vectors and their optical latencies
+    chip_s = one["latency_ps"]["optical"] * 1e-12
+    assert again["latency_per_forward_s"] == pytest.approx(4 / spec.modulation_rate_hz + 4 * chip_s)
+    assert again["reprogram_s"] == 0.0 and "duty" not in four and "reprogram_s" not in four
+    assert again == tiled_estimate(spec, 4, True, 0.0, 2.0, 1)
+    # density: four chips' area, or one
+    assert four["tops_per_mm2"] == pytest.approx(four["throughput_tops"] / (4 * spec.area_mm2))
+    assert again["tops_per_mm2"] == pytest.approx(again["throughput_tops"] / spec.area_mm2)
+    ops = 2 * 16**2 * spec.modulation_rate_hz
+    assert four["power_w"]["total_w"] == pytest.approx(4 * (1.8 - 0.608 + 0.5))
+    assert four["energy_per_op_pj"] == pytest.approx(4 * (1.8 - 0.608 + 0.5) / (4 * ops) * 1e12)
+
+
+def test_drive_power_by_hand_under_both_laws():
+    # P = V^2 / R, R = V_pi^2 / P_pi: the power law drives pi, 2 pi at P_pi, 2 P_pi; the linear law at
+    # P_pi, 4 P_pi
+    drives = np.array([0.0, math.pi, 2 * math.pi])
+    assert drive_power_w(PhaseLaw("power", 3.0), 10.0, drives) == pytest.approx([0.0, 0.010, 0.020])
+    assert drive_power_w(PhaseLaw("linear", 3.0), 10.0, drives) == pytest.approx([0.0, 0.010, 0.040])
+
+
+def test_naive_heater_power_by_hand_with_two_samples():
+    # two midpoints of [0, 4 pi): pi and 3 pi; under the linear law (d/pi)^2 is 1 and 9: 5 P_pi a heater
+    linear = ChipConfig(phase_law="linear", v_max=4 * 4.36)
+    assert naive_heater_power_w(linear, 3, samples=2) == pytest.approx(3 * 5 * 0.025)
+    assert naive_heater_power_w(linear, 3) == naive_heater_power_w(linear, 3, samples=4096)
+
+
+def test_cheapest_phases_defaults_are_no_offsets_and_the_default_law():
+    # the hand-worked n=2 case of test_cheapest_phases_by_hand_on_the_smallest_paper_mesh, defaults omitted
+    topo = Topology.build("paper", 2)
+    phases = np.array([3, 0.25, 1, 0.5, 3.5]) * np.pi
+    assert np.mod(cheapest_phases(topo, phases), 4 * np.pi) == pytest.approx(
+        np.array([1, 0.25, 1, 1.5, 1.5]) * np.pi
+    )
+    with pytest.raises(ValueError, match="expected 5 phases"):
+        cheapest_phases(topo, phases[:4])
+
+
+# --- backend.py, backend_checker.py ---------------------------------------------------------------------
+
+
+class _Plain:
+    """A protocol backend with no describe(): y = x @ W.T with W fixed, bounds [lo, hi] per control."""
+
+    def __init__(self, n_in=3, n_out=2, lo=None, hi=None):
+        self.n_inputs, self.n_outputs, self.n_controls = n_in, n_out, 4
+        self.lo = np.zeros(4) if lo is None else np.asarray(lo, dtype=np.float64)
+        self.hi = np.full(4, 10.8) if hi is None else np.asarray(hi, dtype=np.float64)
+        self._v = self.lo.copy()
+        self.measured = 0
+
+    @property
+    def voltage_bounds(self):
+        return self.lo, self.hi
+
+    def set_voltages(self, v):
+        v = np.asarray(v, dtype=np.float64)
+        if v.shape != (4,) or np.any(v < self.lo) or np.any(v > self.hi):
+            raise ValueError("out of bounds")
+        self._v = v.copy()
+
+    def get_voltages(self):
+        return self._v.copy()
+
+    def measure(self, x):
+        x = np.asarray(x, dtype=np.float64)
+        self.measured += len(x)
+        return x @ np.ones((self.n_outputs, self.n_inputs)).T
+
+
+def test_describe_backend_gives_the_sizes_of_a_backend_without_describe():
+    from sb3_photonic_snn.photonics.backend import describe_backend
+
+    assert describe_backend(_Plain()) == {"backend": "_Plain", "n_inputs": 3, "n_outputs": 2, "n_controls": 4}
+    chip = SimulatedChip("svd", 4, "ideal")
+    assert describe_backend(chip) == chip.describe()
+
+
+def test_same_chip_compares_every_identity_field_both_descriptions_hold():
+    from sb3_photonic_snn.photonics.backend import describe_backend, same_chip
+
+    def fields(saved, backend):
+        return [line.split(":")[0] for line in same_chip(saved, backend)]
+
+    saved = describe_backend(_Plain())
+    assert fields(saved, _Plain()) == []
+    assert fields(saved, _Plain(n_in=5, n_out=1)) == ["n_inputs", "n_outputs"]
+    other = {**saved, "backend": "Other", "n_controls": 9, "serial": "X"}  # serial: the backend has none
+    assert fields(other, _Plain()) == ["backend", "n_controls"]
+    lab = describe_backend(lab_driver.LabChip(n=2))
+    assert fields(lab, lab_driver.LabChip(n=2, serial="LAB-0002")) == ["serial"]
+    svd = describe_backend(SimulatedChip("svd", 8, "typical", seed=1))
+    assert fields(svd, SimulatedChip("paper", 8, "typical", seed=1)) == ["topology"]
+
+
+def test_load_backend_refuses_each_malformed_spec_and_a_failing_factory():
+    from sb3_photonic_snn.photonics import BackendError
+    from sb3_photonic_snn.photonics.backend import load_backend
+
+    for spec, says in (
+        ("lab_driver:", "module:factory"),
+        (":make_chip", "module:factory"),
+        ("math:pi", "no callable 'pi'"),
+        ("math:sqrt", r"math:sqrt\(\) failed: TypeError"),
+        ("builtins:object", "lacks protocol member"),
+    ):
+        with pytest.raises(BackendError, match=says):
+            load_backend(spec)
+    chip = load_backend("lab_driver:make_chip")  # checked without measurements
+    assert chip.measured_vectors == 0
+
+
+def test_check_backend_measures_by_default_and_not_when_told_not_to():
+    from sb3_photonic_snn.photonics import check_backend
+
+    backend = _Plain()
+    check_backend(backend, measure=False)
+    assert backend.measured == 0
+    check_backend(backend)
+    assert backend.measured == 3 + 3  # the unit inputs, then a batch of three
+
+
+def _checker_error(backend, **kwargs):
+    from sb3_photonic_snn.photonics import BackendError, check_backend
+
+    with pytest.raises(BackendError) as err:
+        check_backend(backend, **kwargs)
+    return str(err.value)
+
+
+def test_check_backend_names_every_bad_size_and_bad_bounds():
+    bad = _Plain()
+    bad.n_inputs, bad.n_controls = 0, True
+    said = _checker_error(bad)
+    assert "n_inputs must be an int >= 1" in said and "n_controls must be an int >= 1" in said
+    assert "n_outputs" not in said and "; " in said
+    short = _Plain(hi=np.full(3, 1.0))  # only the upper bounds of the wrong shape
+    short.hi = np.full(3, 1.0)
+    assert "voltage_bounds must be two arrays of shape (4,)" in _checker_error(short)
+    assert "must be finite" in _checker_error(_Plain(hi=[1.0, 1.0, 1.0, np.inf]))
+    assert "(1 are not)" in _checker_error(_Plain(lo=[2.0, 0, 0, 0], hi=[1.0, 1, 1, 1]))
+
+
+def test_check_backend_finds_a_backend_that_accepts_values_below_its_bounds():
+    class LowClamp(_Plain):
+        def set_voltages(self, v):
+            v = np.asarray(v, dtype=np.float64)
+            if np.any(v > self.hi):
+                raise RuntimeError("above")  # any exception is a refusal
+            self._v = np.maximum(v, self.lo)
+
+    said = _checker_error(LowClamp())
+    assert "below the lower bound" in said and "above the upper" not in said
+
+
+def test_check_backend_reads_back_voltages_to_a_relative_1e_6():
+    class Float32(_Plain):  # a driver that keeps single precision: well within the tolerance
+        def get_voltages(self):
+            return self._v.astype(np.float32)
+
+    class Off(_Plain):  # one that reads back 1e-4 off
+        def get_voltages(self):
+            return self._v * (1 + 1e-4)
+
+    class Short(_Plain):  # one that reads back too few values
+        def get_voltages(self):
+            return self._v[:3]
+
+    from sb3_photonic_snn.photonics import check_backend
+
+    check_backend(Float32())
+    assert "get_voltages does not return" in _checker_error(Off())
+    assert "get_voltages does not return" in _checker_error(Short())
+
+
+def test_check_backend_checks_a_batch_of_three_and_lists_every_problem():
+    class FixedRows(_Plain):  # as many readings as inputs: right for the unit inputs only
+        def measure(self, x):
+            return np.zeros((self.n_inputs, self.n_outputs))
+
+    said = _checker_error(FixedRows(n_in=4))
+    assert "measure of 3 inputs returned shape (4, 2), not (3, 2)" in said
+    assert "measure of 4 inputs" not in said
+
+    class Both(_Plain):  # clamps and returns one reading too few
+        def set_voltages(self, v):
+            self._v = np.clip(np.asarray(v, dtype=np.float64), self.lo, self.hi)
+
+        def measure(self, x):
+            return super().measure(x)[:-1]
+
+    said = _checker_error(Both())
+    assert all(part in said for part in ("above the upper", "below the lower", "measure of 3 inputs"))
+
+
+def test_check_backend_leaves_a_chip_whose_voltages_it_cannot_restore_at_the_midpoint():
+    from sb3_photonic_snn.photonics import check_backend
+
+    class Unset(_Plain):  # reports no voltages until some are set
+        def __init__(self):
+            super().__init__()
+            self._v = np.zeros(0)
+
+    backend = Unset()
+    check_backend(backend)
+    np.testing.assert_array_equal(backend.get_voltages(), np.full(4, 5.4))
+
+
+def test_short_span_warnings_count_the_short_controls_from_their_own_lower_bounds():
+    from sb3_photonic_snn.photonics import check_backend
+
+    v_pi = 2.0
+    # the power law from lo = v_pi sqrt(2): to v_pi sqrt(5.5) spans 3.5 pi, to v_pi sqrt(7) 5 pi
+    backend = _Plain(lo=np.full(4, v_pi * math.sqrt(2)), hi=v_pi * np.sqrt([5.5, 7.0, 7.0, 7.0]))
+    backend.phase_law = PhaseLaw("power", v_pi)
+    with pytest.warns(UserWarning, match=r"1 of 4 controls span only 3\.50 pi") as said:
+        check_backend(backend)
+    assert said[0].filename == __file__  # attributed to the caller of check_backend
+    import warnings
+
+    backend.phase_law = object()  # no phase(): nothing to check
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_backend(backend)
+    # 4 pi short by round-off only (a relative 1e-12) is the full turn
+    backend.hi = v_pi * np.sqrt(np.full(4, 2 + 4 * (1 - 1e-12)))
+    backend.phase_law = PhaseLaw("power", v_pi)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_backend(backend)
