@@ -907,3 +907,188 @@ def test_short_span_warnings_count_the_short_controls_from_their_own_lower_bound
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_backend(backend)
+
+
+# --- mesh.py, clements.py, programming.py ---------------------------------------------------------------
+
+
+def test_rectangular_layout_by_hand_and_its_counts():
+    # 4 modes: columns of MZIs on modes (0,1),(2,3) | (1,2) | (0,1),(2,3) | (1,2)
+    layout = MeshLayout.rectangular(4)
+    assert layout.top.tolist() == [0, 2, 1, 0, 2, 1]
+    assert layout.column_slices == ((0, 2), (2, 3), (3, 5), (5, 6))
+    assert layout.column_of.tolist() == [0, 0, 1, 2, 2, 3]
+    assert MeshLayout.rectangular(2).column_slices == ((0, 1),)  # the empty second column dropped
+    for modes in range(2, 10):  # N(N-1)/2 MZIs in N columns (one for N = 2)
+        layout = MeshLayout.rectangular(modes)
+        assert layout.n_mzis == modes * (modes - 1) // 2 and layout.modes == modes
+        assert len(layout.column_slices) == (modes if modes > 2 else 1)
+    for n in (2, 3, 5):
+        assert Topology.build("paper", n).n_mesh_controls == n * (n + 1) // 2
+        assert Topology.build("paper", n).n_controls == n * (n + 1) // 2 + n
+        assert Topology.build("svd", n).n_controls == n * (n - 1) + n
+
+
+def test_rotation_and_physical_mzi_blocks_by_hand():
+    # R(theta/2) = [[cos, -sin], [sin, cos]]; at theta = pi that is [[0, -1], [1, 0]]
+    from sb3_photonic_snn.photonics.mesh import mzi_blocks
+
+    th.testing.assert_close(
+        rotation_blocks(th.tensor([math.pi], dtype=th.float64))[0],
+        th.tensor([[0.0, -1.0], [1.0, 0.0]], dtype=th.float64),
+        atol=1e-15,
+        rtol=0,
+    )
+    theta = th.linspace(0, 4 * math.pi, 7, dtype=th.float64)
+    ideal = rotation_blocks(theta).to(th.complex128)
+    th.testing.assert_close(mzi_blocks(theta), ideal)  # mesh.py: with eps = 0 the physical MZI is R
+    th.testing.assert_close(mzi_blocks(theta, th.zeros(7), th.zeros(7)), ideal)
+    off = mzi_blocks(theta, th.full((7,), 0.05), None)
+    assert not th.allclose(off, ideal) and th.allclose(off @ off.conj().mT, th.eye(2, dtype=th.complex128))
+
+
+def test_every_way_of_building_a_mesh_gives_the_same_matrix():
+    from sb3_photonic_snn.photonics.mesh import apply_mesh
+
+    # two modes: one MZI, the mesh is its block
+    block = rotation_blocks(th.tensor([0.7], dtype=th.float64))
+    th.testing.assert_close(mesh_matrix(MeshLayout.rectangular(2), block), block[0])
+    for modes in (3, 6):
+        layout = MeshLayout.rectangular(modes)
+        phases = th.as_tensor(np.random.default_rng(modes).uniform(0, 4 * math.pi, layout.n_mzis))
+        dense = mesh_matrix(layout, rotation_blocks(phases))  # one matrix per column
+        eye = th.eye(modes, dtype=th.float64)
+        th.testing.assert_close(apply_mesh(layout, rotation_blocks(phases), eye), dense)  # in place
+        assert th.equal(eye, th.eye(modes, dtype=th.float64))  # the input state is left as it was
+        grad = phases.clone().requires_grad_(True)
+        th.testing.assert_close(apply_mesh(layout, rotation_blocks(grad), eye), dense)  # out of place
+        physical = mzi_blocks(phases)
+        th.testing.assert_close(apply_mesh(layout, physical, eye), dense.to(th.complex128))  # cast state
+
+
+def test_topology_split_ideal_matrix_checks_and_the_smallest_size():
+    topo = Topology.build("paper", 2)
+    parts, atten = topo.split(th.arange(5.0))
+    assert [p.tolist() for p in parts] == [[0.0, 1.0, 2.0]] and atten.tolist() == [3.0, 4.0]
+    svd = Topology.build("svd", 2)
+    parts, atten = svd.split(th.arange(4.0))
+    assert [p.tolist() for p in parts] == [[0.0], [1.0]] and atten.tolist() == [2.0, 3.0]
+    # svd n=2 by hand: W = R(b/2) diag(cos(c/2), cos(d/2)) R(a/2)
+    a, b, c, d = (th.tensor(x, dtype=th.float64) for x in (0.4, 1.1, 0.6, 2.0))
+    by_hand = rotation_blocks(b) @ th.diag(th.cos(th.stack([c, d]) / 2)) @ rotation_blocks(a)
+    th.testing.assert_close(svd.ideal_matrix(th.stack([a, b, c, d])), by_hand)
+    with pytest.raises(ValueError, match="expected 5 phases"):
+        topo.ideal_matrix(th.zeros(4, dtype=th.float64))
+    for n in (2.0, np.int64(1)):
+        with pytest.raises(ValueError, match="n must be an int >= 2"):
+            Topology.build("paper", n)
+
+
+def test_heater_positions_by_hand_on_the_smallest_meshes():
+    """x: the column, y: 2 top + 1; the paper topology's attenuators after its mesh, the svd's between its
+    two meshes; heaters one y-pitch of 2 apart in a column are neighbours (here: the attenuators)."""
+    paper = Topology.build("paper", 2)
+    assert paper.control_positions.tolist() == [[0, 1], [1, 3], [2, 1], [4.5, 1], [4.5, 3]]
+    svd = Topology.build("svd", 2)
+    assert svd.control_positions.tolist() == [[0, 1], [2, 1], [1.5, 1], [1.5, 3]]
+    for topo in (paper, svd):
+        nb = topo.neighbour_matrix()
+        k = topo.n_mesh_controls
+        assert nb[k, k + 1] == nb[k + 1, k] == 1 and nb.sum() == 2
+
+
+def test_clements_by_hand_on_two_modes():
+    # a rotation R(0.3) is one MZI at theta = 0.6; the reflection diag(1, -1) is R(pi) = -I after the
+    # signs (-1, 1), at either end: theta = 2 pi
+    rot = rotation_blocks(th.tensor(0.6, dtype=th.float64)).numpy()
+    phases, signs = clements_decompose(rot)
+    assert phases == pytest.approx([0.6]) and signs.tolist() == [1.0, 1.0]
+    for signs_at in ("output", "input"):
+        phases, signs = clements_decompose(np.diag([1.0, -1.0]), signs_at=signs_at)
+        assert phases == pytest.approx([2 * math.pi]) and signs.tolist() == [-1.0, 1.0]
+    o = ortho_group.rvs(3, random_state=0)  # signs (1, 1, -1): the two ends give other phases
+    assert not np.allclose(clements_decompose(o, signs_at="input")[0], clements_decompose(o)[0])
+    for default, explicit in zip(
+        clements_decompose(o), clements_decompose(o, signs_at="output"), strict=True
+    ):
+        np.testing.assert_array_equal(default, explicit)
+
+
+@pytest.mark.parametrize("n", [2, 3, 5])
+@pytest.mark.parametrize("signs_at", ["output", "input"])
+def test_clements_reconstructs_small_and_odd_sizes(n, signs_at):
+    o = ortho_group.rvs(n, random_state=n) if n > 2 else np.array([[0.6, 0.8], [0.8, -0.6]])
+    phases, signs = clements_decompose(o, signs_at=signs_at)
+    assert np.all((phases >= 0) & (phases < 4 * math.pi))
+    m = mesh_matrix(MeshLayout.rectangular(n), rotation_blocks(th.as_tensor(phases))).numpy()
+    rebuilt = np.diag(signs) @ m if signs_at == "output" else m @ np.diag(signs)
+    np.testing.assert_allclose(rebuilt, o, atol=1e-12)
+
+
+def test_clements_refuses_what_it_cannot_decompose():
+    for matrix, says in (
+        (np.eye(3), "signs_at"),
+        (np.ones((3, 3)), "orthogonal"),
+        (np.eye(3)[:2], "orthogonal"),
+        (np.eye(2) * (1 + 1e-3), "orthogonal"),
+    ):
+        with pytest.raises(ValueError, match=says):
+            clements_decompose(matrix, signs_at="middle" if says == "signs_at" else "output")
+
+
+def test_cosine_and_gain_by_hand():
+    from sb3_photonic_snn.photonics import fit_gain
+
+    assert cosine_similarity([1.0, 0.0], [1.0, 1.0]) == pytest.approx(1 / math.sqrt(2))
+    assert cosine_similarity(np.array([[1.0, 2.0]]), np.array([[-2.0, -4.0]])) == pytest.approx(-1.0)
+    assert cosine_similarity(np.zeros(3), np.ones(3)) == 0.0
+    assert fit_gain([1.0, 2.0], [2.0, 4.0]) == pytest.approx(2.0)
+    assert fit_gain([1.0, 0.0], [3.0, 5.0]) == pytest.approx(3.0)
+    assert fit_gain(np.zeros(2), [1.0, 1.0]) == 0.0
+
+
+def test_program_takes_a_topology_or_its_name_and_checks_the_shape():
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    by_name, by_topology = program(w, "svd"), program(w, Topology.build("svd", 4))
+    np.testing.assert_array_equal(by_name.phases, by_topology.phases)
+    assert by_name.gain == pytest.approx(np.linalg.svd(w, compute_uv=False)[0])  # the largest singular value
+    assert expressivity_ceiling(w, Topology.build("svd", 4)) == 1.0
+    with pytest.raises(ValueError, match=r"target must have shape \(4, 4\)"):
+        program(np.ones((3, 3)), Topology.build("svd", 4))
+
+
+def test_paper_fit_defaults_spelt_out_and_its_seed_repeats():
+    """fit_paper's signature: 3 restarts, seed 0, brightness 0.02; program passes its fit settings on;
+    the ceiling is the fit without the brightness term."""
+    from sb3_photonic_snn.photonics.programming import fit_paper
+
+    w = np.random.default_rng(3).normal(size=(5, 5))  # a target where one restart more or fewer differs
+    default = fit_paper(w, 5, iterations=30)
+    np.testing.assert_array_equal(
+        default[0], fit_paper(w, 5, restarts=3, iterations=30, seed=0, brightness=0.02)[0]
+    )
+    assert default[2] == fit_paper(w, 5, restarts=3, iterations=30, seed=0, brightness=0.02)[2]
+    assert (
+        default[2]
+        != fit_paper(w, 5, restarts=4, iterations=30)[2]
+        != fit_paper(w, 5, restarts=2, iterations=30)[2]
+    )
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    fitted = program(w, "paper", iterations=3).cosine
+    assert fitted == pytest.approx(fit_paper(w, 4, iterations=3)[2], abs=0.02)
+    assert fitted != program(w, "paper", iterations=40).cosine
+    ceiling = expressivity_ceiling(w, "paper", iterations=40)
+    assert ceiling == fit_paper(w, 4, iterations=40, brightness=0.0)[2]
+    brighter = expressivity_ceiling(w, "paper", iterations=40, brightness=0.5)
+    assert brighter == fit_paper(w, 4, iterations=40, brightness=0.5)[2] != ceiling
+
+
+def test_a_masked_fit_gives_a_row_without_entries_no_scale():
+    from sb3_photonic_snn.photonics.programming import fit_paper
+
+    w = np.random.default_rng(2).normal(size=(3, 3))
+    mask = np.ones((3, 3), dtype=bool)
+    mask[2] = False
+    o, d, cos = fit_paper(w, 3, mask=mask, iterations=60)
+    assert d[2] == 0.0 and cos == pytest.approx(1.0, abs=1e-4)  # two rows of an orthogonal 4x4: reachable
+    np.testing.assert_allclose(o @ o.T, np.eye(4), atol=1e-12)
