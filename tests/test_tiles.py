@@ -203,3 +203,124 @@ def test_an_edge_tiles_padding_is_fitted_free_so_a_lone_column_maps_exactly():
     assert result.tiles[1]["cosine"] > 0.999
     edge = result.equivalent[:, 8]  # the layer's equivalent is the used part of each tile
     assert edge @ w[:, 8] / np.linalg.norm(edge) / np.linalg.norm(w[:, 8]) > 0.999
+
+
+def test_a_tiled_layer_refuses_bad_shapes_tiles_and_reprogramming_times():
+    two = _fixed_tiles(1)
+    for shape in ((0, 3), (3, 0)):
+        with pytest.raises(ValueError, match="positive sizes"):
+            TiledChip.reprogrammed(two[0], shape)
+    odd = lab_driver.LabChip(n=2)
+    odd.n_outputs = 3  # not square
+    with pytest.raises(ValueError, match="square chip of one size"):
+        TiledChip([odd], (2, 2))
+    with pytest.raises(ValueError, match="square chip of one size"):
+        TiledChip([lab_driver.LabChip(n=2), lab_driver.LabChip(n=3)], (2, 4))
+    for seconds in (-1e-6, math.inf, math.nan):
+        with pytest.raises(ValueError, match="reprogram_s"):
+            TiledChip.reprogrammed(two[0], (2, 2), reprogram_s=seconds)
+    assert TiledChip.reprogrammed(two[0], (2, 2), reprogram_s=0.0).reprogram_s == 0.0
+    assert TiledChip.reprogrammed(two[0], (1, 1)).grid == (1, 1)  # the smallest layer: one padded tile
+
+
+def test_of_chips_builds_one_chip_per_tile_row_major_and_the_reprogramming_default():
+    made = []
+
+    def make(k):
+        made.append(k)
+        return lab_driver.LabChip(n=2, serial=f"T{k}")
+
+    tiled = TiledChip.of_chips((5, 3), make, 2)  # ceil(5/2) = 3 rows of ceil(3/2) = 2 tiles
+    assert made == list(range(6)) and tiled.grid == (3, 2) and tiled.n_tiles == 6
+    assert [c.serial for c in tiled.chips] == [f"T{k}" for k in range(6)]
+    assert [tiled.tile_index(k) for k in (0, 1, 2, 5)] == [(0, 0), (0, 1), (1, 0), (2, 1)]
+    assert not tiled.reprogram and tiled.reprogram_s == 100e-6  # tiles.py: 100 us per reprogramming
+    np.testing.assert_array_equal(tiled.scales, np.ones(6))
+    one = TiledChip.reprogrammed(lab_driver.LabChip(n=2), (5, 3))
+    assert one.reprogram and one.reprogram_s == 100e-6 and one.n_controls == 6 * 4
+
+
+def test_a_reprogrammed_chip_starts_every_tile_at_its_voltages_and_reprograms_only_on_change():
+    chip = lab_driver.LabChip(n=2)
+    chip.set_voltages(np.full(4, 1.5))
+    one = TiledChip.reprogrammed(chip, (2, 2))  # a single tile
+    np.testing.assert_array_equal(one.get_voltages(), np.full(4, 1.5))
+    x = np.ones((1, 2))
+    one.measure(x)
+    assert one.reprogrammings == 0  # the chip already holds the tile's voltages
+    one.set_voltages(np.full(4, 2.5))
+    np.testing.assert_array_equal(chip.get_voltages(), np.full(4, 1.5))  # set when the tile computes
+    one.measure(x)
+    one.measure(x)
+    assert one.reprogrammings == 1 and np.all(chip.get_voltages() == 2.5)
+    four = TiledChip.reprogrammed(lab_driver.LabChip(n=2), (4, 4))
+    four.set_voltages(np.arange(16.0) / 4)
+    four.measure(np.ones((1, 4)))
+    four.measure(np.ones((1, 4)))
+    assert four.reprogrammings == 8  # each forward reprograms the chip for each of the four tiles
+
+
+def test_a_tiled_layers_bounds_are_each_tiles_own_and_are_enforced():
+    tiles = [lab_driver.LabChip(n=2, span=s) for s in (1.0, 2.0, 3.0, 4.0)]
+    tiled = TiledChip(tiles, (4, 4))
+    lo, hi = tiled.voltage_bounds
+    np.testing.assert_array_equal(lo, np.zeros(16))
+    np.testing.assert_array_equal(hi, np.repeat([1.0, 2.0, 3.0, 4.0], 4))
+    one = TiledChip.reprogrammed(lab_driver.LabChip(n=2, span=2.0), (4, 4))
+    np.testing.assert_array_equal(one.voltage_bounds[1], np.full(16, 2.0))
+    v = hi.copy()
+    v[3] = 1.5  # above the first tile's 1 V, below every other tile's top
+    with pytest.raises(ValueError, match="outside the bounds"):
+        tiled.set_voltages(v)
+    with pytest.raises(ValueError, match="expected 16 voltages"):
+        tiled.set_voltages(hi[:-1])
+    tiled.set_voltages(hi)  # the tops themselves are in range
+    np.testing.assert_array_equal(tiles[3].get_voltages(), np.full(4, 4.0))
+
+
+def test_a_tiled_layer_measures_tensors_and_single_vectors():
+    import torch as th
+
+    tiled = TiledChip(_fixed_tiles(6), (3, 5))
+    x = np.random.default_rng(0).uniform(-1, 1, (2, 5))
+    y = tiled.measure(x)
+    np.testing.assert_array_equal(tiled.measure(th.as_tensor(x)), y)
+    np.testing.assert_array_equal(tiled.measure(th.as_tensor(x).requires_grad_(True)), y)  # detached
+    np.testing.assert_allclose(tiled.measure(x[0]), y[:1], rtol=1e-12)
+
+
+def test_a_tiled_layers_heater_powers_are_its_tiles_in_order():
+    tiles = [SimulatedChip("svd", 2, "ideal", seed=k) for k in range(4)]
+    for k, chip in enumerate(tiles):
+        chip.set_voltages(np.full(4, 1.0 + k))
+    tiled = TiledChip(tiles, (4, 4))
+    np.testing.assert_array_equal(
+        tiled.heater_powers_w(), np.concatenate([c.heater_powers_w() for c in tiles])
+    )
+    one = TiledChip.reprogrammed(SimulatedChip("svd", 2, "ideal"), (4, 4))
+    one.set_voltages(tiled.get_voltages())
+    np.testing.assert_allclose(one.heater_powers_w(), tiled.heater_powers_w())  # each at its own table
+    with pytest.raises(AttributeError, match="heater_powers_w"):
+        TiledChip(_fixed_tiles(1), (2, 2)).heater_powers_w()
+
+
+def test_a_tiled_chips_description_round_trips_its_scales_and_defaults_what_it_lacks():
+    tiled = TiledChip.of_chips((4, 3), lambda k: SimulatedChip("svd", 2, "ideal", seed=k), 2)
+    tiled.scales = np.array([1.0, -2.0, 0.5, 3.0])
+    desc = tiled.describe()
+    assert (desc["n_inputs"], desc["n_outputs"], desc["n_controls"], desc["tile_n"]) == (3, 4, 16, 2)
+    assert desc["grid"] == [2, 2] and desc["reprogram"] is False
+    again = TiledChip.from_description(desc, SimulatedChip.from_description)
+    np.testing.assert_array_equal(again.scales, tiled.scales)
+    assert again.describe() == desc
+    bare = {k: v for k, v in desc.items() if k not in ("reprogram", "reprogram_s", "scales")}
+    rebuilt = TiledChip.from_description(bare, SimulatedChip.from_description)
+    assert not rebuilt.reprogram and rebuilt.reprogram_s == 100e-6
+    np.testing.assert_array_equal(rebuilt.scales, np.ones(4))
+    for scales in ([1.0, 1.0, 1.0], [1.0, 1.0, np.nan, 1.0]):
+        with pytest.raises(ValueError, match="4 finite scales"):
+            TiledChip.from_description({**desc, "scales": scales}, SimulatedChip.from_description)
+    text = repr(tiled)
+    assert all(part in text for part in ("4x3", "2x2 tiles of 2", "4 chips"))
+    text = repr(TiledChip.reprogrammed(SimulatedChip("svd", 2, "ideal"), (6, 3)))
+    assert all(part in text for part in ("6x3", "3x2 tiles of 2", "one chip reprogrammed"))
