@@ -468,6 +468,7 @@ def test_simulated_chip_defaults_are_the_documented_ones():
     chip = SimulatedChip()
     assert chip.describe() == SimulatedChip("paper", 16, "typical", 0).describe()
     assert chip.config == ChipConfig.preset("typical") and chip.preset == "typical"
+    assert chip.describe()["backend"] == "SimulatedChip"  # the class a description names
     assert (chip.n_inputs, chip.n_outputs, chip.n_controls) == (16, 16, 152)
     custom = SimulatedChip("svd", 4, ChipConfig(), seed=3)
     assert custom.preset == "custom" and custom.seed == 3

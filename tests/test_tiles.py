@@ -309,7 +309,7 @@ def test_a_tiled_chips_description_round_trips_its_scales_and_defaults_what_it_l
     tiled.scales = np.array([1.0, -2.0, 0.5, 3.0])
     desc = tiled.describe()
     assert (desc["n_inputs"], desc["n_outputs"], desc["n_controls"], desc["tile_n"]) == (3, 4, 16, 2)
-    assert desc["grid"] == [2, 2] and desc["reprogram"] is False
+    assert desc["grid"] == [2, 2] and desc["reprogram"] is False and desc["backend"] == "TiledChip"
     again = TiledChip.from_description(desc, SimulatedChip.from_description)
     np.testing.assert_array_equal(again.scales, tiled.scales)
     assert again.describe() == desc
