@@ -2,6 +2,7 @@
 
 import dataclasses
 import math
+import os
 
 import lab_driver
 import numpy as np
@@ -895,7 +896,8 @@ def test_short_span_warnings_count_the_short_controls_from_their_own_lower_bound
     backend.phase_law = PhaseLaw("power", v_pi)
     with pytest.warns(UserWarning, match=r"1 of 4 controls span only 3\.50 pi") as said:
         check_backend(backend)
-    assert said[0].filename == __file__  # attributed to the caller of check_backend
+    if "MUTANT_UNDER_TEST" not in os.environ:  # mutmut's trampolines add a frame to every call
+        assert said[0].filename == __file__  # attributed to the caller of check_backend
     import warnings
 
     backend.phase_law = object()  # no phase(): nothing to check
