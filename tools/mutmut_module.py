@@ -217,12 +217,20 @@ def main() -> None:
         metavar="SEED",
         help="with --sample K: K mutants drawn at random with this seed (_randomK_seedS)",
     )
+    p.add_argument(
+        "--deselect",
+        action="append",
+        default=[],
+        metavar="TEST",
+        help="a test id left out of every run (one the committed tree is known to fail)",
+    )
     p.add_argument("--reuse", action="store_true", help="keep a work copy that has its mutants and stats")
     args = p.parse_args()
     units = [u.rstrip("/") for u in args.units]
     work = Path(args.work) / "+".join(Path(u).stem for u in units)
     mutants = work / "mutants"
-    env = {**os.environ, "PYTEST_ADDOPTS": ADDOPTS, "OMP_NUM_THREADS": "1"}
+    addopts = " ".join([ADDOPTS, *(f"--deselect={t}" for t in args.deselect)])
+    env = {**os.environ, "PYTEST_ADDOPTS": addopts, "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
     if not (args.reuse and (mutants / "mutmut-stats.json").is_file()):
         prepare(units, work)
