@@ -1060,6 +1060,17 @@ def test_program_takes_a_topology_or_its_name_and_checks_the_shape():
         program(np.ones((3, 3)), Topology.build("svd", 4))
 
 
+def test_a_float32_target_is_programmed_in_double_precision():
+    """The actor's weights are float32: programming works on their float64 value, so the phases are
+    those of the float64 copy (an SVD in float32 would move them by about 1e-6)."""
+    w = np.random.default_rng(0).normal(size=(6, 6)).astype(np.float32)
+    for topology in ("svd", "paper"):
+        single = program(w, topology, restarts=1, iterations=20)
+        double = program(w.astype(np.float64), topology, restarts=1, iterations=20)
+        np.testing.assert_allclose(single.phases, double.phases, rtol=0, atol=1e-12)
+        assert single.gain == pytest.approx(double.gain, rel=1e-12)
+
+
 def test_paper_fit_defaults_spelt_out_and_its_seed_repeats():
     """fit_paper's signature: 3 restarts, seed 0, brightness 0.02; program passes its fit settings on;
     the ceiling is the fit without the brightness term."""
