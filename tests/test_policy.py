@@ -183,6 +183,8 @@ def test_any_net_arch_works(arch):
     if len(arch) < 2:
         with pytest.raises(ValueError, match="nothing to map"):
             policy.mzi_layer_weight()
+        with pytest.raises(ValueError, match=r"valid indices .* none \(fewer than 2 hidden layers\)"):
+            make_policy(net_arch=dict(pi=arch, qf=[8]), mzi_layer=1)
 
 
 def test_the_spiking_defaults_are_the_neurons_and_encoders_own():

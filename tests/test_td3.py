@@ -99,6 +99,27 @@ def test_firing_rates_are_logged(tmp_path):
     assert "snn/firing_rate_lif1" in header and "snn/firing_rate_lif2" in header
 
 
+def test_the_logged_firing_rates_are_the_actors_at_each_dump():
+    """Each dump writes the mean spike of every LIF layer in the actor's last forward (its
+    ``firing_rates()`` at that moment: nothing runs between the record and the write)."""
+    from stable_baselines3.common.logger import KVWriter, Logger
+
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, seed=0)
+    seen = []
+
+    class Writer(KVWriter):
+        def write(self, values, key_excluded, step=0):
+            if "snn/firing_rate_lif1" in values:
+                logged = [values[f"snn/firing_rate_lif{i}"] for i in (1, 2)]
+                seen.append((logged, model.policy.firing_rates()))
+
+    model.set_logger(Logger(None, [Writer()]))
+    model.learn(400, log_interval=1)
+    assert len(seen) >= 2
+    for logged, rates in seen:
+        assert logged == rates and all(isinstance(r, float) for r in logged)
+
+
 def _fixed_batch(model, n=64, seed=5):
     from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
@@ -313,3 +334,14 @@ def test_sb3s_update_trains_a_margin_model_while_no_static_chip_layer_is_in():
     )
     model.learn(15)
     assert model._n_updates == 5
+
+
+def test_sb3s_positional_arguments_reach_td3_as_they_do_for_sb3():
+    """``PhotonicSNNTD3(policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau,
+    gamma)`` positionally, as SB3's own TD3 takes them (the reference)."""
+    from stable_baselines3 import TD3
+
+    args = ("MlpPolicy", "Pendulum-v1", 5e-4, 2_000, 7, 33, 0.01, 0.9)
+    ours, sb3 = PhotonicSNNTD3(*args), TD3(*args)
+    names = ("learning_rate", "buffer_size", "learning_starts", "batch_size", "tau", "gamma")
+    assert [getattr(ours, n) for n in names] == [getattr(sb3, n) for n in names] == list(args[2:])
