@@ -153,14 +153,24 @@ def test_recalibration_reads_the_matrix_out_by_in():
 def test_layer_error_is_normalized_per_channel():
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0)
     states = np.random.default_rng(0).uniform(-1, 1, (50, 3)).astype(np.float32)
+    with th.no_grad():  # channel 1 of the software layer is constant (its bias): a span of 0
+        model.policy.actor.mzi_layer.weight[1].zero_()
     weight, bias = (t.detach().double().numpy() for t in model.spiking_policy.mzi_layer_weight())
     shift = np.zeros_like(weight)
     shift[0, :] = 0.3  # channel 0 off by 0.3 per active input spike, the rest exact
+    shift[1, :] = 0.2  # the constant channel: its error stays in the layer's units (span taken as 1)
     model.install_hardware(StaticMZILayer(weight + shift, bias))
     x = model.mzi_layer_inputs(states).astype(np.float64)
     y_sw = x @ weight.T + bias
+    assert np.ptp(y_sw[:, 1]) == 0 and np.ptp(y_sw[:, 0]) > 0 and (x @ shift.T)[:, 1].any()
     expected = (x @ shift.T) / np.where(np.ptp(y_sw, 0) > 0, np.ptp(y_sw, 0), 1.0)
-    np.testing.assert_allclose(layer_output_error(model, states)["errors"], expected, atol=1e-5)
+    error = layer_output_error(model, states)
+    np.testing.assert_allclose(error["errors"], expected, atol=1e-5)
+    assert len(error["per_channel_mean"]) == len(error["per_channel_std"]) == weight.shape[0] != len(states)
+    np.testing.assert_allclose(error["per_channel_mean"], expected.mean(0), atol=1e-5)
+    np.testing.assert_allclose(error["per_channel_std"], expected.std(0), atol=1e-5)
+    assert error["mean"] == pytest.approx(expected.mean(), abs=1e-5)
+    assert error["std"] == pytest.approx(expected.std(), abs=1e-5)
 
 
 def test_deployed_states_follow_the_installed_chip():

@@ -114,6 +114,26 @@ def test_the_membrane_margin_adds_its_hinge_to_the_actor_gradient(T):
     assert 0.05 < margin.band_fraction == pytest.approx(inside)  # the hinge was active on this batch
 
 
+@pytest.mark.parametrize("T", [1, 4])
+def test_a_margin_on_the_first_population_adds_its_hinge_there(T):
+    """L1 on the chip (``hardware.layers`` with 0): the hinge is on LIF1's membranes, fed by L1's
+    constant current, and reaches L1's gradient through the first population's backward."""
+    th.manual_seed(4)
+    policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=T)
+    actor = policy.actor
+    config = actor.neurons[0].config
+    n = actor.linears[0].out_features
+    width = passes.margin_widths(np.linspace(0.2, 0.5, n), 3.0, config.beta, T)
+    margin = passes.Margin(0, width, weight=2.0)
+
+    def hinge(obs):  # LIF1's membranes rebuilt in the graph from L1's current, the hinge written out
+        v = lif_unroll(actor.linears[0](obs), T, config)[1]
+        return 2.0 * th.relu(1 - (v - config.v_threshold).abs() / th.from_numpy(width)).mean()
+
+    _compare_actor(actor, margin, hinge)
+    assert margin.band_fraction > 0.05  # the hinge was active on this batch
+
+
 def test_mlp_actor_pass_matches_autograd():
     th.manual_seed(3)
     policy = TD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH)
@@ -163,6 +183,33 @@ def test_twin_critic_matches_autograd_and_keeps_sb3_parameters():
     twin.polyak(0.1)
     for t, e in zip(target.parameters(), expected_target, strict=True):
         th.testing.assert_close(t, e)
+
+
+def test_fused_adam_like_keeps_an_adam_already_fused_or_foreach_and_copies_the_settings():
+    p = [th.nn.Parameter(th.randn(3))]
+    for kept in (th.optim.Adam(p, fused=True), th.optim.Adam(p, foreach=True), th.optim.SGD(p, lr=0.1)):
+        assert kernels.fused_adam_like(kept) is kept
+    plain = th.optim.Adam(p, lr=3e-4, betas=(0.8, 0.9), eps=1e-6, weight_decay=0.1)
+    fused = kernels.fused_adam_like(plain)
+    assert fused is not plain and fused.param_groups[0]["fused"]
+    for key in ("lr", "betas", "eps", "weight_decay", "amsgrad", "maximize"):
+        assert fused.param_groups[0][key] == plain.param_groups[0][key], key
+
+
+def test_adam_step_takes_in_a_parameter_added_to_its_group():
+    """The cached lists (kept while the gradients stay the same tensors, as on the fast path) are
+    rebuilt when the group gains a parameter: the new one is stepped too."""
+    ps = [th.nn.Parameter(th.randn(4)) for _ in range(2)]
+    for q in ps:
+        q.grad = th.randn(4)
+    optimizer = th.optim.Adam(ps, lr=0.1, fused=True)
+    for _ in range(2):
+        kernels.adam_step(optimizer)
+    new = th.nn.Parameter(th.zeros(4))
+    new.grad = th.ones(4)
+    optimizer.param_groups[0]["params"].append(new)
+    kernels.adam_step(optimizer)
+    th.testing.assert_close(new.detach(), th.full((4,), -0.1))  # Adam's first step: -lr sign(grad)
 
 
 @pytest.mark.parametrize("weight_decay", [0.0, 1e-2])
