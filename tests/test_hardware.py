@@ -197,6 +197,12 @@ def test_static_save_load_round_trip(tmp_path):
         m.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0]
     )
     th.testing.assert_close(loaded.policy.mzi_layer_weight()[0], m.policy.mzi_layer_weight()[0])
+    # a zip renamed without its suffix loads with its chip, as SB3 loads such a file (both loaders)
+    (tmp_path / "hw.zip").rename(tmp_path / "renamed")
+    for safe in (True, False):
+        renamed = PhotonicSNNTD3.load(tmp_path / "renamed", safe=safe)
+        assert renamed.hardware_mode == "static", safe
+        np.testing.assert_array_equal(renamed.calibration.voltages, m.calibration.voltages)
     # live mode comes back on a rebuilt SimulatedChip
     m.install_hardware(m.hardware_layer("live"))
     m.save(tmp_path / "live.zip")
