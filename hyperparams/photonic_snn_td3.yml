@@ -76,9 +76,10 @@ Pendulum-v1:
 
 HalfCheetah-v4: *best
 
-# tiles64 (issue 29; zoo/ HalfCheetah-v4_tiles64, seed 0: live 9341 +- 155): a 64-wide actor whose 64x64 L2 runs on 16 tiles of typical 16x16
+# tiles64 (issue 29; zoo/ HalfCheetah-v4_tiles64, 3 seeds: live 8235 +- 1275): a 64-wide actor whose 64x64 L2 runs on 16 tiles of typical 16x16
 # paper chips (one chip per tile), mapped with the in-situ characterized model start on each tile (no
-# hardware-aware training: it trains one chip's phases), a 64x64 critic, 900k + 100k steps.
+# hardware-aware training: it trains one chip's phases), a 64x64 critic, 900k + 100k steps; a live forward
+# averages 4 readouts (hw vs twin 0.67-1.25 %, where one readout gave 1.20-3.52 %).
 "HalfCheetah-v4:tiles64": &tiles64
   <<: *mujoco
   policy_kwargs:

@@ -10,6 +10,7 @@ hardware:
   chip_seed: 0
   finetune_steps: 100000
   hardware_aware: false
+  live_reads: 4
   mapping: best
   mode: static
   preset: typical
