@@ -267,7 +267,7 @@ def test_an_error_the_policy_raises_reaches_the_caller_as_raised():
         assert raised.value is error
 
 
-@pytest.mark.parametrize("policy", ["MlpPolicy", "SpikingMlpPolicy"])
+@pytest.mark.parametrize("policy", ["MlpPolicy", "SpikingMlpPolicy", "population"])
 def test_rollouts_draw_sb3s_actions_in_warm_up_and_after(policy):
     # SB3's TD3 on the same seed: uniform actions until learning_starts, then the policy's, both plus the
     # exploration noise; two envs (one action each per step); no gradient step, so the weights stay equal
@@ -276,6 +276,8 @@ def test_rollouts_draw_sb3s_actions_in_warm_up_and_after(policy):
     from stable_baselines3.common.noise import NormalActionNoise
 
     arch = SMALL if policy == "SpikingMlpPolicy" else dict(net_arch=SMALL["net_arch"])
+    if policy == "population":  # the encoder runs in the rollout too (the array forward has none)
+        policy, arch = "SpikingMlpPolicy", dict(SMALL, encoding="population", pop_size=4)
     kwargs = dict(learning_starts=20, gradient_steps=0, seed=0, policy_kwargs=arch)
     actions = []
     for cls, name in ((PhotonicSNNTD3, policy), (TD3, SpikingTD3Policy if policy != "MlpPolicy" else policy)):
