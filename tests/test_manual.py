@@ -1,5 +1,7 @@
 """The hand-written passes give what autograd gives on the same modules: values and every gradient."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch as th
@@ -212,24 +214,48 @@ def test_adam_step_takes_in_a_parameter_added_to_its_group():
     th.testing.assert_close(new.detach(), th.full((4,), -0.1))  # Adam's first step: -lr sign(grad)
 
 
+@pytest.mark.parametrize("same_grad_tensors", [False, True], ids=["new-grads", "grads-in-place"])
 @pytest.mark.parametrize("weight_decay", [0.0, 1e-2])
-def test_adam_step_is_adam(weight_decay):
+def test_adam_step_is_adam(weight_decay, same_grad_tensors):
+    """Parameters and step counters are Adam's, with new gradient tensors at every step or the same ones
+    written in place (as the fast path's passes do, so that its cached lists serve), and across a state
+    loaded from a copy (new tensors, as a saved model's) mid-run."""
     th.manual_seed(6)
     ps = [th.nn.Parameter(th.randn(5, 3)) for _ in range(3)]
     qs = [th.nn.Parameter(p.detach().clone()) for p in ps]
     kw = dict(lr=1e-2, fused=True, weight_decay=weight_decay)
     ref, ours = th.optim.Adam(ps, **kw), th.optim.Adam(qs, **kw)
+    for p, q in zip(ps, qs, strict=True):
+        p.grad, q.grad = th.zeros(5, 3), th.zeros(5, 3)
     for i in range(6):
-        grads = [th.randn(5, 3) for _ in ps]
-        for p, q, g in zip(ps, qs, grads, strict=True):
-            p.grad, q.grad = g.clone(), g.clone()
+        for p, q in zip(ps, qs, strict=True):
+            g = th.randn(5, 3)
+            if same_grad_tensors:
+                p.grad.copy_(g)
+                q.grad.copy_(g)
+            else:
+                p.grad, q.grad = g.clone(), g.clone()
         ref.step()
         kernels.adam_step(ours)
-        if i == 2:  # a state reloaded mid-run is picked up again
-            ours.load_state_dict(ours.state_dict())
+        if i == 2:
+            ours.load_state_dict(copy.deepcopy(ours.state_dict()))
     for p, q in zip(ps, qs, strict=True):
         th.testing.assert_close(p, q, rtol=0, atol=0)
-    assert all(float(ours.state[q]["step"]) == 6 for q in qs)
+    assert [float(ours.state[q]["step"]) for q in qs] == [6.0] * 3
+
+
+@pytest.mark.parametrize("fused, step_calls", [(True, 1), (False, 4)])
+def test_adam_step_runs_the_kernels_itself_past_the_first_step(fused, step_calls):
+    """A fused Adam goes through ``Optimizer.step`` (and its hooks) only for its first step, which creates
+    its state; an Adam adam_step does not take over goes through it every time."""
+    p = th.nn.Parameter(th.randn(4))
+    p.grad = th.randn(4)
+    optimizer = th.optim.Adam([p], fused=fused)
+    calls = []
+    optimizer.register_step_pre_hook(lambda *_: calls.append(1))
+    for _ in range(4):
+        kernels.adam_step(optimizer)
+    assert len(calls) == step_calls
 
 
 @pytest.mark.parametrize("policy_class", [TD3Policy, SpikingTD3Policy])
