@@ -158,6 +158,8 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
         model.train(gradient_steps=4, batch_size=64)  # two critic-only steps, two with actor + Polyak
     for key in ("train/actor_loss", "train/critic_loss"):  # the logged losses are SB3's, sign included
         assert ours.logger.name_to_value[key] == pytest.approx(ref.logger.name_to_value[key], rel=1e-5)
+    assert ours.logger.name_to_value["train/n_updates"] == ref.logger.name_to_value["train/n_updates"]
+    assert ours.logger.name_to_excluded == ref.logger.name_to_excluded  # n_updates kept out of tensorboard
     for (name, p), (_, q) in zip(
         ours.policy.state_dict().items(), ref.policy.state_dict().items(), strict=True
     ):

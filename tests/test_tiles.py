@@ -131,8 +131,9 @@ def test_the_energy_table_counts_every_chip_or_the_reprogramming(electronics_ps)
     assert again["throughput_tops"] == pytest.approx(2 * 16**2 * 4 / forward / 1e12)
     assert again["power_w"]["total_w"] == pytest.approx(one["power_w"]["total_w"])  # one chip
     assert again["duty"] == pytest.approx(4 / spec.modulation_rate_hz / forward)
-    for e in (four, again):  # the efficiency of each: its useful throughput over its power
+    for e in (four, again):  # the efficiency of each: its useful throughput over its power (pJ = W / TOPS)
         assert e["tops_per_w"] == pytest.approx(e["throughput_tops"] / e["power_w"]["total_w"])
+        assert e["energy_per_op_pj"] == pytest.approx(e["power_w"]["total_w"] / e["throughput_tops"])
     # three readouts averaged per forward: three vectors per tile, a third of the useful throughput
     period = 1 / spec.modulation_rate_hz
     averaged = tiled_estimate(spec, 4, reads=3)
