@@ -266,6 +266,7 @@ def test_check_entry_accepts_what_the_pipeline_runs_and_names_what_it_refuses():
         ({"fast": False, "hardware": {"margin": 0.1}}, "got mode 'static', fast False"),
         ({"hardware": {"margin": 0.1, "mode": "live"}}, "got mode 'live', fast True"),
         ({"hardware": {"layers": [0], "layer_stagger": 1000, "finetune_steps": 1000}}, "past the 1000"),
+        ({"policy_kwargs": 3}, "policy_kwargs must be a mapping"),  # the key the entry holds, as written
     ):
         with pytest.raises(ConfigError) as caught:
             check_entry(bad, "test")

@@ -13,7 +13,7 @@ from gymnasium import spaces
 from sb3_photonic_snn.evaluation import deviation_stats
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics import ChipConfig, EnergySpec, SimulatedChip, estimate
-from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, surrogate_derivative
+from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, spike, surrogate_derivative
 
 
 @pytest.mark.parametrize("v_reset", [0.0, None], ids=["hard-reset", "soft-reset"])
@@ -39,6 +39,9 @@ def test_the_default_surrogate_is_atan_with_alpha_2():
     assert config.surrogate == "atan" and config.surrogate_alpha == 2.0
     got = surrogate_derivative(np.array([0.0, 0.5]), config)
     np.testing.assert_allclose(got, [1.0, 1.0 / (1.0 + (math.pi / 2) ** 2)], rtol=1e-12)
+    x = th.tensor([0.0, 0.5], dtype=th.float64, requires_grad=True)  # spike's own default: the same
+    spike(x).sum().backward()
+    np.testing.assert_allclose(x.grad.numpy(), [1.0, 1.0 / (1.0 + (math.pi / 2) ** 2)], rtol=1e-12)
 
 
 def test_population_encoder_fields_are_one_centre_spacing_wide():
