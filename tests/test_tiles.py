@@ -90,6 +90,17 @@ def test_tiles_are_calibrated_one_by_one_as_single_chips_are():
     np.testing.assert_allclose(result.gain * tiled.measure(x), x @ result.equivalent.T, atol=0.05 * scale)
 
 
+def test_a_tiled_calibration_far_below_its_ceiling_is_flagged_for_the_layer():
+    """As one chip's: the layer's result carries a warning naming the layer's cosine against the tiled
+    ceiling (besides each tile's own), and it is raised last."""
+    w = np.random.default_rng(0).normal(0, 0.4, (6, 6))
+    tiled = TiledChip([SimulatedChip("svd", 3, "typical", seed=20 + k) for k in range(4)], (6, 6))
+    with pytest.warns(UserWarning) as caught:
+        bad = calibrate(tiled, w, init="random", iterations=2, seed=0)
+    assert bad.ceiling == pytest.approx(1.0) and bad.cosine < 0.9 * bad.ceiling
+    assert f"cosine {bad.cosine:.4f}" in bad.warning and str(caught[-1].message) == bad.warning
+
+
 def test_a_model_maps_onto_tiles_runs_live_and_comes_back_on_them(tmp_path):
     model = PhotonicSNNTD3(
         "SpikingMlpPolicy",
