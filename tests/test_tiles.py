@@ -81,6 +81,12 @@ def test_tiles_are_calibrated_one_by_one_as_single_chips_are():
     assert [t["cosine"] for t in result.tiles] == [r.cosine for r in alone]
     assert [t["tile"] for t in result.tiles] == [[0, 0], [0, 1], [1, 0], [1, 1]]  # (row, column), row-major
     assert result.n_measurements == sum(r.n_measurements for r in alone)
+    # the layer's history runs through the tiles in turn, its measurement counts carried on
+    assert result.cosine_history == [c for r in alone for c in r.cosine_history]
+    offsets = np.cumsum([0] + [r.n_measurements for r in alone])
+    assert result.measurements_history == [
+        int(off) + m for r, off in zip(alone, offsets, strict=False) for m in r.measurements_history
+    ]
     gains = np.array([r.gain for r in alone])
     np.testing.assert_allclose(tiled.scales * result.gain, gains)  # one layer gain, a scale per tile
     assert result.gain == pytest.approx(np.median(np.abs(gains)))
