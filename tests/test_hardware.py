@@ -12,7 +12,7 @@ import torch as th
 from stable_baselines3.common.logger import KVWriter, Logger
 from zips import rewrite
 
-from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn import PhotonicSNNTD3, persistence
 from sb3_photonic_snn.callbacks import (
     HardwareEvalCallback,
     HardwareSwapCallback,
@@ -179,12 +179,15 @@ def test_the_callbacks_are_silent_by_default(capsys):
 
 def test_static_save_load_round_trip(tmp_path):
     m = model()
+    m.save(tmp_path / "software")
+    assert not persistence.is_mapped(tmp_path / "software.zip")  # a checkpoint of the software stage
     m.learn(150, callback=HybridFineTuneCallback(SimulatedChip("svd", 8, "typical", seed=2), **FAST))
     path = tmp_path / "hw"
     m.save(path)
     names = zipfile.ZipFile(tmp_path / "hw.zip").namelist()
     assert {"hardware/state.json", "hardware/voltages.npy", "hardware/equivalent.npy"} <= set(names)
     assert sb3_data_with_chip_state(m, tmp_path / "hw.zip") == []  # none pickled into SB3's data
+    assert persistence.is_mapped(tmp_path / "hw.zip")  # one of the fine-tuning stage: resumed on the chip
     loaded = PhotonicSNNTD3.load(path)
     assert loaded.hardware_mode == "static"
     assert isinstance(loaded.policy.actor.mzi_layer, StaticMZILayer)
@@ -207,6 +210,7 @@ def test_static_save_load_round_trip(tmp_path):
     m.install_hardware(m.hardware_layer("live"))
     m.save(tmp_path / "live.zip")
     live = PhotonicSNNTD3.load(tmp_path / "live.zip")
+    assert persistence.is_mapped(tmp_path / "live.zip")
     assert isinstance(live.policy.actor.mzi_layer, LiveMZILayer) and isinstance(live.backend, SimulatedChip)
 
 
