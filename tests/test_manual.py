@@ -244,6 +244,24 @@ def test_adam_step_is_adam(weight_decay, same_grad_tensors):
     assert [float(ours.state[q]["step"]) for q in qs] == [6.0] * 3
 
 
+@pytest.mark.parametrize("variant", [dict(amsgrad=True), dict(decoupled_weight_decay=True)])
+def test_adam_step_leaves_the_variants_it_does_not_run_to_adam(variant):
+    """AMSGrad and decoupled weight decay (AdamW's) go through ``Optimizer.step``: Adam's values."""
+    th.manual_seed(4)
+    ps = [th.nn.Parameter(th.randn(5, 3)) for _ in range(2)]
+    qs = [th.nn.Parameter(p.detach().clone()) for p in ps]
+    kw = dict(lr=1e-2, fused=True, weight_decay=0.1, **variant)
+    ref, ours = th.optim.Adam(ps, **kw), th.optim.Adam(qs, **kw)
+    for _ in range(4):
+        for p, q in zip(ps, qs, strict=True):
+            p.grad = th.randn(5, 3)
+            q.grad = p.grad.clone()
+        ref.step()
+        kernels.adam_step(ours)
+    for p, q in zip(ps, qs, strict=True):
+        th.testing.assert_close(p, q, rtol=0, atol=0)
+
+
 @pytest.mark.parametrize("fused, step_calls", [(True, 1), (False, 4)])
 def test_adam_step_runs_the_kernels_itself_past_the_first_step(fused, step_calls):
     """A fused Adam goes through ``Optimizer.step`` (and its hooks) only for its first step, which creates
