@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 
 from sb3_photonic_snn.calibration import characterize_offsets, spgd_calibrate
-from sb3_photonic_snn.calibration.chain_fit import Term, angle_grid, chain_minimum, chain_refine, term_table
+from sb3_photonic_snn.calibration.chain_fit import (
+    Term,
+    angle_grid,
+    chain_minimum,
+    chain_refine,
+    chain_value,
+    term_table,
+)
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.photonics.chip import ChipConfig
 
@@ -71,6 +78,7 @@ def test_chain_minimum_is_the_brute_force_minimum_over_the_grid():
     found = chain_minimum(terms, 4, grid)
     assert total(found) == pytest.approx(total(brute), rel=1e-12)
     np.testing.assert_allclose(found, brute)
+    assert chain_value(terms, found) == pytest.approx(total(found), rel=1e-10)  # every term summed
     with pytest.raises(ValueError, match="not neighbours"):
         chain_minimum([_random_term(rng, (0, 2))], 3, grid)
 

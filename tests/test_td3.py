@@ -151,8 +151,13 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
     assert ours._fast.ok
     batch = _fixed_batch(ours)
     monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)  # both read the same fixed batch
+
+    def fixed_sample(batch_size, env=None):  # SB3's ReplayBuffer.sample signature, the batch asked for
+        assert batch_size == 64
+        return batch
+
     for model in (ours, ref):
-        model.replay_buffer.sample = lambda *a, **k: batch
+        model.replay_buffer.sample = fixed_sample
         model.set_logger(configure(str(tmp_path), []))
         th.manual_seed(123)  # the target-policy noise
         model.train(gradient_steps=4, batch_size=64)  # two critic-only steps, two with actor + Polyak
