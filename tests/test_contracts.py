@@ -74,6 +74,9 @@ def test_range_scaled_coordinates_start_at_the_lower_bound():
     coords = Coordinates(NoisyBackend(), None, 0.05)  # no phase law: [1, 6] V scaled to [0, 4 pi)
     np.testing.assert_allclose(coords.voltages(np.array([0.0, PERIOD / 2, PERIOD])), [1.0, 3.5, 6.0])
     np.testing.assert_allclose(coords.from_voltages(np.array([1.0, 3.5, 6.0])), [0.0, PERIOD / 2, PERIOD])
+    # no period to fold by: points past an end are clipped to within the margin of it
+    inside = coords.keep_inside(np.array([-1.0, 3.0, PERIOD + 1.0]), 0.1)
+    np.testing.assert_allclose(inside, [0.1, 3.0, PERIOD - 0.1])
 
 
 def test_nmse_objective_keeps_the_sign_of_the_cosine():
