@@ -385,6 +385,15 @@ def test_equivalent_averages_its_reads_to_cut_the_twins_noise():
         spgd_calibrate(chip, w, iterations=2, equivalent_probe="basis")
 
 
+def test_progress_is_told_each_steps_cosine_and_measurements_as_the_history_records_them():
+    chip = SimulatedChip("svd", 4, "typical", seed=0)
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    seen = []
+    result = spgd_calibrate(chip, w, iterations=3, init="random", seed=0, progress=lambda *a: seen.append(a))
+    recorded = zip(result.cosine_history, result.measurements_history, strict=True)
+    assert seen == [(k, c, n) for k, (c, n) in enumerate(recorded)][1:]  # every step after the start
+
+
 def test_a_calibration_far_below_its_ceiling_is_flagged(tmp_path):
     chip = SimulatedChip("svd", 4, "typical", seed=0)  # the svd ceiling is 1
     w = np.random.default_rng(0).normal(size=(4, 4))
