@@ -347,6 +347,43 @@ def test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold():
     assert small.settings["units"] == "fraction of the voltage range x 4 pi"
 
 
+class LoggingRangeBackend(RangeBackend):
+    """A :class:`RangeBackend` that keeps every setting it is sent, in order (the search's start comes
+    after the settings of the protocol check that a calibration runs first)."""
+
+    def __init__(self, v_max: float) -> None:
+        super().__init__(v_max)
+        self.sent: list[np.ndarray] = []
+
+    def set_voltages(self, v):
+        super().set_voltages(v)
+        self.sent.append(self.v.copy())
+
+
+@pytest.mark.parametrize("optimizer", ["decay", "adam"])
+def test_one_spgd_step_moves_by_its_formula(optimizer):
+    """One SPGD iteration, redone by hand from the settings the backend was sent: the gradient estimate
+    ``(L(u + delta s) - L(u - delta s)) / (2 delta) * s`` with L = 1 - cos, then the step ``gain *
+    grad`` ('decay' at t = 1) or Adam's first step ``gain * grad / (|grad| + 1e-8)``, in the range
+    scaled to 4 pi.  The second iteration's two settings sit at +-delta around the point it reached."""
+    v_max, delta, gain = 5.0, 0.1, 0.05
+    backend = LoggingRangeBackend(v_max)
+    target = backend.matrix(np.array([0.15, 0.4, 0.6, 0.85]) * v_max)
+    start = np.array([0.3, 0.5, 0.45, 0.6]) * v_max
+    spgd_calibrate(backend, target, iterations=2, init=start, delta=delta, gain=gain, optimizer=optimizer)
+    to_u = lambda v: 4 * np.pi * v / v_max  # noqa: E731  the search's coordinates, by hand
+    first = next(k for k, v in enumerate(backend.sent) if np.allclose(v, start, rtol=0, atol=1e-12))
+    u0, plus, minus, plus2, minus2 = (to_u(v) for v in backend.sent[first : first + 5])
+    sign = (plus - minus) / (2 * delta)
+    np.testing.assert_allclose(np.abs(sign), 1.0, rtol=1e-9)
+    np.testing.assert_allclose((plus + minus) / 2, u0, rtol=1e-12)
+    loss = [1.0 - cosine_similarity(backend.matrix(v), target) for v in backend.sent[first + 1 : first + 3]]
+    grad = (loss[0] - loss[1]) / (2 * delta) * sign
+    step = gain * grad if optimizer == "decay" else gain * grad / (np.abs(grad) + 1e-8)
+    np.testing.assert_allclose((plus2 + minus2) / 2, u0 - step, rtol=1e-9, atol=1e-12)
+    assert np.max(np.abs(step)) > 1e-4  # the step is large enough to be seen in the check
+
+
 def test_equivalent_averages_its_reads_to_cut_the_twins_noise():
     # read noise only, std 0.01 of the full scale sqrt(n) * 1 of either probe (inputs of +-1 or 0/1).
     # The unit inputs read each entry once: one reading leaves 0.04 rms on every entry of the

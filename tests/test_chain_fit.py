@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+import torch as th
 
 from sb3_photonic_snn.calibration import characterize_offsets, spgd_calibrate
 from sb3_photonic_snn.calibration.chain_fit import (
@@ -16,8 +17,10 @@ from sb3_photonic_snn.calibration.chain_fit import (
     chain_value,
     term_table,
 )
+from sb3_photonic_snn.calibration.characterization import _Peeling
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.photonics.chip import ChipConfig
+from sb3_photonic_snn.photonics.mesh import Topology
 
 
 def _random_term(rng, mzis, rows=5, cols=4):
@@ -161,3 +164,25 @@ def test_characterization_recovers_every_mesh_offset_of_an_svd_chip(n):
     found = characterize_offsets(chip, seed=0, attempts=1)
     assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
     assert found.n_measurements == (n * 3 + 2 + 2 * n * (n - 1) // 2) * n  # the second base: one setting
+
+
+@pytest.mark.parametrize("n", [4, 5])
+def test_the_last_columns_start_is_the_grid_point_that_fits_its_rows(n):
+    """The paper chip's last column and attenuators are fitted from a grid start: rows made from
+    angles on the grid (and attenuators in (0, pi)) are reproduced exactly by the start: it is the
+    least-squares choice over the grid, per MZI."""
+    peel = _Peeling(Topology.build("paper", n), np.random.default_rng(0))
+    last = len(peel.cols) - 1
+    rng = np.random.default_rng(n)
+    before = np.linalg.qr(rng.normal(size=(peel.modes, peel.modes)))[0]  # the columns before: orthogonal
+    grid = angle_grid()
+    angles = grid[rng.integers(len(grid), size=peel.cols[last][1] - peel.cols[last][0])]
+    att = rng.uniform(0.3, 2.8, size=n)
+
+    def rows(angles, att):
+        column = peel._column(last, th.as_tensor(angles)).numpy()
+        return np.cos(att / 2)[:, None] * (column @ before)[:n, :n]
+
+    seen = rows(angles, att)
+    start = peel._last_start(last, before, seen)
+    np.testing.assert_allclose(rows(*start), seen, atol=1e-9)
