@@ -80,6 +80,7 @@ def test_backend_failure_keeps_best_result():
     assert result.voltages.shape == (4,)
 
 
+@pytest.mark.heavy
 def test_model_init_is_exact_on_an_ideal_chip_and_improves_paper_spgd():
     w = np.random.default_rng(0).normal(size=(6, 6))
     svd = spgd_calibrate(SimulatedChip("svd", 6, "ideal"), w, iterations=1, init="model", sweeps=0)
@@ -257,6 +258,7 @@ def test_newton_steps_from_an_offset_table_beat_spgd_alone():
         spgd_calibrate(chip, w, iterations=5, init="random", newton=2)
 
 
+@pytest.mark.heavy
 def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
     chip = SimulatedChip("svd", 6, "typical", seed=5)
     w = np.random.default_rng(3).normal(size=(6, 6))
@@ -270,6 +272,7 @@ def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
         spgd_calibrate(chip, w, init="random", offsets="characterize")
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("n", [5, 6])  # odd N: the sign of the unseen column matters (even N: it does not)
 def test_characterized_model_start_reaches_098_of_the_ceiling_on_a_typical_paper_chip(n):
     chip = SimulatedChip("paper", n, "typical", seed=1 if n == 5 else 5)
@@ -283,7 +286,19 @@ def test_characterized_model_start_reaches_098_of_the_ceiling_on_a_typical_paper
     assert blind.cosine < 0.9 * result.cosine  # without the table the model start is far off
 
 
-@pytest.mark.parametrize("topology", ["svd", "paper"])
+@pytest.mark.heavy
+def test_the_smallest_paper_chip_is_characterized_as_the_larger_ones():
+    """N = 2: the mesh has three columns, and the sign of the unseen column is chosen from both of the
+    columns before the last, as at every N.  The characterized model start, with no Newton step, lands
+    within 0.1 % of the ceiling (1 at N = 2) on each of eight typical chips."""
+    for seed in range(8):
+        chip = SimulatedChip("paper", 2, "typical", seed=seed)
+        w = np.random.default_rng(seed).normal(size=(2, 2))
+        result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", newton=0, seed=1)
+        assert result.cosine > 0.999 * expressivity_ceiling(w, "paper")
+
+
+@pytest.mark.parametrize("topology", [pytest.param("svd", marks=pytest.mark.heavy), "paper"])
 def test_characterization_uses_only_the_protocol(topology):
     from sb3_photonic_snn.calibration import characterize_offsets
 

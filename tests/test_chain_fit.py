@@ -116,6 +116,7 @@ def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip(turn_inp
     assert found.n_measurements == (32 * 3 + 1) * 32 + (32 * 33 // 2) * per_turn
 
 
+@pytest.mark.heavy
 def test_svd_turns_read_through_a_subset_of_hadamard_inputs_give_every_mesh_offset():
     # U mesh: M_k X^T = (P B_k P^T) M1 X^T, seen through M1 X^T; V mesh: M1^-1 M_k X^T, through X
     n, per_turn = 10, 8
@@ -126,6 +127,7 @@ def test_svd_turns_read_through_a_subset_of_hadamard_inputs_give_every_mesh_offs
     assert found.n_measurements == (n * 3 + 2) * hadamard + 2 * (n * (n - 1) // 2) * per_turn
 
 
+@pytest.mark.heavy
 def test_averaged_readings_sharpen_the_table_of_a_noisy_svd_chip():
     # read noise 0.01 of full scale: one reading's signal-to-noise ratio is about 8 at N = 8; averaging
     # 16 readouts into each reading cuts the noise std 4 times, and so the table's errors
@@ -155,6 +157,7 @@ def test_turn_inputs_are_refused_where_they_cannot_apply():
         spgd_calibrate(paper, np.eye(20), init="model", offsets="characterize", turn_inputs=1.5)
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("n", [7, 10])  # odd N: the two columns beside the attenuators have one parity
 def test_characterization_recovers_every_mesh_offset_of_an_svd_chip(n):
     # Both meshes are peeled by the chain fit: V from its inputs, U from its outputs (transposed rows); the

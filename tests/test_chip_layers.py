@@ -65,6 +65,7 @@ def test_a_matrix_in_any_slot_acts_as_that_matrix_in_the_software_network(layer)
     assert isinstance(m.policy.actor.layer(index), StaticMZILayer)
 
 
+@pytest.mark.heavy
 def test_l1_and_the_output_layer_map_onto_tiles_and_come_back_from_the_zip(tmp_path):
     m = model()
     m.learn(300)  # a replay buffer, and weights away from their initialization
@@ -96,6 +97,7 @@ def test_l1_and_the_output_layer_map_onto_tiles_and_come_back_from_the_zip(tmp_p
         np.testing.assert_array_equal(back.predict(states())[0], actions)
 
 
+@pytest.mark.heavy
 def test_the_papers_metric_runs_every_mapped_layer_live():
     m = model()
     m.learn(300)

@@ -763,6 +763,7 @@ def test_characterization_keeps_the_table_that_best_explains_the_base_matrix():
     assert residuals == sorted(residuals) and residuals[-1] > residuals[0]  # best first, and they differ
 
 
+@pytest.mark.heavy
 def test_the_hardware_metrics_states_are_the_same_in_every_process(tmp_path):
     import subprocess
     import sys

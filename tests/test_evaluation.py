@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 import numpy as np
+import pytest
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -55,6 +56,7 @@ def test_a_vec_env_counts_its_falls_and_states_come_back_float32():
     np.testing.assert_array_equal(states[0], first.astype(np.float32))
 
 
+@pytest.mark.heavy
 def test_compare_rewards_runs_both_paths_on_the_same_seeded_episodes():
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=KW, seed=0)
     model.map_to_chip(SimulatedChip("paper", 8, "typical", seed=1), install="static", iterations=3)

@@ -619,6 +619,7 @@ def test_the_mapping_callback_checks_its_settings_and_chip_at_learn_start_withou
         (dict(bogus=1), "unknown calibration setting"),
         (dict(probe_states=0), "probe_states must be an int >= 1"),
         (dict(iterations=0), "iterations must be an int >= 1"),
+        (dict(min_cosine=1.0), r"min_cosine must be None or a number in \[-1, 1\)"),
     ]
     for kwargs, message in bad:
         with pytest.raises(ValueError, match=message):
@@ -682,6 +683,7 @@ def test_recalibration_keeps_a_cosine_at_its_threshold_of_0_95_by_default():
     assert default.last_cosine < 0.95 and default.recalibrations == 1
 
 
+@pytest.mark.heavy
 def test_recalibration_runs_200_spgd_iterations_from_the_present_voltages_unless_told():
     # the docstring: default 200 SPGD iterations; cosine_history holds the start and one per iteration,
     # and the start is the present voltages (the cosine the check just measured, not a fresh random start)
@@ -730,6 +732,7 @@ def test_recalibration_leaves_a_model_without_both_a_chip_and_a_calibration_alon
         assert recal.last_cosine is None and recal.recalibrations == 0
 
 
+@pytest.mark.heavy
 def test_recalibration_puts_back_what_the_slot_held():
     # a mapped layer left in software stays in software, a live layer comes back live on the new setting,
     # a phase layer (hardware-aware training) stays

@@ -37,6 +37,7 @@ def test_the_identified_model_of_a_linear_device_is_its_own():
     assert model.n_measurements == (1 + 4 * 4) * 3  # the middle, then 4 more levels per control
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize("family", devices.FAMILIES, ids=lambda f: f.__name__)
 def test_a_device_with_no_known_model_reaches_099_in_10000_vectors(family):
     device = family()

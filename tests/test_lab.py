@@ -103,6 +103,7 @@ def _evaluate(capsys, path: Path, out: Path, *extra: str) -> tuple[int, dict, st
     return code, report, captured.out + captured.err
 
 
+@pytest.mark.heavy
 def test_evaluate_without_the_driver_reports_the_saved_matrix_not_a_simulated_chip(mapped, capsys, tmp_path):
     path, model = mapped
     with pytest.warns(UserWarning, match="cannot rebuild"):
@@ -122,6 +123,7 @@ def test_evaluate_without_the_driver_reports_the_saved_matrix_not_a_simulated_ch
     assert code == 2 and "pass --backend module:factory" in said
 
 
+@pytest.mark.heavy
 def test_evaluate_on_the_driver_runs_live_through_it(mapped, capsys, tmp_path):
     path, model = mapped
     before = len(lab_driver.BUILT)

@@ -84,6 +84,7 @@ def test_control_counts():
         assert Topology.build("svd", n).n_controls == n * (n - 1) + n
 
 
+@pytest.mark.heavy
 def test_paper_ceiling_for_random_targets():
     gen = np.random.default_rng(3)
     ceilings = [expressivity_ceiling(gen.normal(size=(16, 16)), "paper") for _ in range(3)]
@@ -103,7 +104,7 @@ def test_paper_ceiling_for_random_targets():
     assert expressivity_ceiling(inside, "paper") > 0.999999
 
 
-@pytest.mark.parametrize("n", SIZES)
+@pytest.mark.parametrize("n", [*SIZES[:-1], pytest.param(SIZES[-1], marks=pytest.mark.heavy)])
 @pytest.mark.parametrize("topology", ["paper", "svd"])
 def test_ideal_chip_equals_ideal_model_exactly(n, topology):
     chip = SimulatedChip(topology, n, "ideal", seed=0)
@@ -177,6 +178,7 @@ def test_adc_quantization_makes_steps():
     assert len(np.unique(y)) <= 64 and len(levels) > 3
 
 
+@pytest.mark.heavy
 def test_split_error_and_offsets_and_drift_change_the_matrix():
     ref = _programmed(ChipConfig()).measure(np.eye(8))
     split = _programmed(ChipConfig(split_error_std=0.05)).measure(np.eye(8))
@@ -313,6 +315,7 @@ def _imported_modules(path):
             yield node.module
 
 
+@pytest.mark.heavy
 def test_photonics_and_calibration_have_no_rl_imports():
     """Every file of photonics/, calibration/ and remote/ (none skipped), read as code, plus a fresh
     interpreter that imports the three packages and must not load any RL module."""
@@ -1084,6 +1087,7 @@ def test_a_float32_target_is_programmed_in_double_precision():
         assert single.gain == pytest.approx(double.gain, rel=1e-12)
 
 
+@pytest.mark.heavy
 def test_paper_fit_defaults_spelt_out_and_its_seed_repeats():
     """fit_paper's signature: 3 restarts, seed 0, brightness 0.02; program passes its fit settings on;
     the ceiling is the fit without the brightness term."""

@@ -85,7 +85,9 @@ OBSERVATIONS = {
 }
 
 
-@pytest.mark.parametrize("name", list(OBSERVATIONS))
+@pytest.mark.parametrize(
+    "name", [pytest.param(n, marks=pytest.mark.heavy) if n == "image" else n for n in OBSERVATIONS]
+)
 @pytest.mark.parametrize("policy", ["MlpPolicy", "SpikingMlpPolicy"])
 def test_every_observation_space_trains_as_sb3_does(name, policy, tmp_path, monkeypatch):
     obs_space = OBSERVATIONS[name]
@@ -204,6 +206,7 @@ def test_her_replay_buffer_trains_as_sb3_does(policy, tmp_path, monkeypatch):
     _train_both(ours, ref, batch, tmp_path, monkeypatch)
 
 
+@pytest.mark.heavy
 def test_episode_train_freq_and_all_gradient_steps_count_as_in_sb3():
     kw = dict(train_freq=(1, "episode"), gradient_steps=-1, learning_starts=100, seed=0, policy_kwargs=SIZES)
     ours = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", **kw)

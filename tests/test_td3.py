@@ -38,6 +38,7 @@ def params_finite(model) -> bool:
     return all(th.isfinite(p).all() for p in model.policy.parameters())
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize(("env_id", "T"), [("Pendulum-v1", 1), ("HalfCheetah-v4", 4)])
 def test_learn_2000_steps_no_nan(env_id, T):
     model = PhotonicSNNTD3(
@@ -172,6 +173,7 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
     assert ours._n_updates == ref._n_updates == 4
 
 
+@pytest.mark.heavy
 @pytest.mark.parametrize(
     "n_envs, memory",
     [(1, False), (2, False), (1, True), (2, True)],
@@ -198,6 +200,7 @@ def test_fast_sampler_draws_what_sb3_draws(n_envs, memory):
         th.testing.assert_close(getattr(got, field), getattr(ref, field).float(), rtol=0, atol=0)
 
 
+@pytest.mark.heavy
 def test_hardware_aware_training_on_the_fast_path_matches_sb3s_train(tmp_path, monkeypatch):
     """The phase layer trains on the hand-written passes (no autograd through the actor) with the same
     updates as SB3's own train, which runs autograd through the mesh model at every forward."""

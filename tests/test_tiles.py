@@ -80,6 +80,14 @@ def test_tiles_are_calibrated_one_by_one_as_single_chips_are():
     np.testing.assert_array_equal(result.equivalent, tiled.assemble([r.equivalent for r in alone]))
     assert [t["cosine"] for t in result.tiles] == [r.cosine for r in alone]
     assert [t["tile"] for t in result.tiles] == [[0, 0], [0, 1], [1, 0], [1, 1]]  # (row, column), row-major
+    for record, r in zip(result.tiles, alone, strict=True):
+        assert (record["n_measurements"], record["stop"], record["gain"]) == (
+            r.n_measurements,
+            r.stop,
+            r.gain,
+        )
+    # the tiles' own times lie inside the layer's
+    assert 0 < sum(t["wall_time_s"] for t in result.tiles) <= result.wall_time_s
     assert result.n_measurements == sum(r.n_measurements for r in alone)
     # the layer's history runs through the tiles in turn, its measurement counts carried on
     assert result.cosine_history == [c for r in alone for c in r.cosine_history]
@@ -202,6 +210,7 @@ def test_hybrid_training_on_tiles_from_the_command_line(tmp_path, capsys):
     capsys.readouterr()
 
 
+@pytest.mark.heavy
 def test_an_edge_tiles_padding_is_fitted_free_so_a_lone_column_maps_exactly():
     """An 8 x 9 layer on 8 x 8 ideal paper tiles: the second tile uses one column.  Zero padding is a
     target the paper topology cannot reach (its ceiling is far below 1); the column alone is a column of
