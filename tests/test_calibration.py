@@ -3,9 +3,11 @@
 import csv
 import itertools
 import json
+import math
 import re
 import subprocess
 import sys
+import warnings
 
 import numpy as np
 import pytest
@@ -13,6 +15,7 @@ import pytest
 from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
 from sb3_photonic_snn.calibration.meter import hadamard_inputs
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity, expressivity_ceiling
+from sb3_photonic_snn.photonics.mesh import Topology
 
 
 class TinyBackend:
@@ -80,6 +83,49 @@ def test_backend_failure_keeps_best_result():
     assert result.voltages.shape == (4,)
 
 
+class DescribedBackend(TinyBackend):
+    """A :class:`TinyBackend` that describes its state (its count of measurements), until it is lost."""
+
+    def describe(self):
+        if self.fail_after is not None and self.calls > self.fail_after:
+            raise RuntimeError("no answer")
+        return {"backend": "DescribedBackend", "calls": self.calls}
+
+
+def test_the_result_describes_the_backend_after_the_run_or_as_it_was_if_it_is_lost():
+    target = TinyBackend().matrix(np.array([0.4, 1.0, 2.0, 0.7]))
+    live = DescribedBackend()
+    done = spgd_calibrate(live, target, iterations=3, init="random", seed=1)
+    assert done.backend == {"backend": "DescribedBackend", "calls": live.calls}  # its state at the end
+    lost = DescribedBackend(fail_after=20)
+    failed = spgd_calibrate(lost, target, iterations=30, init="random", seed=1)
+    assert "driver lost the chip" in failed.error
+    assert failed.backend["backend"] == "DescribedBackend" and failed.backend["calls"] < 20  # at the start
+
+
+def test_tol_ends_the_search_at_the_first_iteration_whose_best_reading_is_within_it():
+    target = TinyBackend().matrix(np.array([0.4, 1.0, 2.0, 0.7]))
+    # the loss 1 - cos is under 2 for any reading but the exact opposite: the first check stops the run
+    result = spgd_calibrate(TinyBackend(), target, iterations=50, init="random", tol=2.0, seed=1)
+    assert result.stop == "tol" and len(result.cosine_history) == 2  # the start, one iteration
+    assert spgd_calibrate(TinyBackend(), target, iterations=5, init="random", seed=1).stop == "iterations"
+
+
+def test_a_model_start_refuses_a_topology_or_a_table_that_does_not_fit_the_chip():
+    chip = SimulatedChip("paper", 4, "typical", seed=0)
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    n = chip.n_controls
+    with pytest.raises(
+        ValueError, match=rf"topology has {Topology.build('svd', 4).n_controls} controls, backend"
+    ):
+        spgd_calibrate(chip, w, iterations=1, init="model", topology=Topology.build("svd", 4), newton=0)
+    for table in (np.zeros(n - 1), np.full(n, np.nan)):
+        with pytest.raises(ValueError, match=rf"offsets must be a finite array of {n} phases"):
+            spgd_calibrate(chip, w, iterations=1, init="model", offsets=table)
+    with pytest.raises(ValueError, match="newton steps need the chip's topology"):
+        spgd_calibrate(TinyBackend(), np.eye(3), iterations=1, init=np.ones(4), newton=2)
+
+
 @pytest.mark.heavy
 def test_model_init_is_exact_on_an_ideal_chip_and_improves_paper_spgd():
     w = np.random.default_rng(0).normal(size=(6, 6))
@@ -138,6 +184,11 @@ def test_save_load_round_trip_without_pickle(tmp_path):
     (d / "result.json").write_text("{}")
     with pytest.raises(ValueError, match="corrupt"):
         CalibrationResult.load(d)
+    for name in ("voltages.csv", "result.json", "equivalent.npy"):
+        part = result.save(tmp_path / f"without_{name}")
+        (part / name).unlink()
+        with pytest.raises(FileNotFoundError, match=rf"calibration directory .* has no {name}"):
+            CalibrationResult.load(part)
 
 
 @pytest.mark.parametrize(
@@ -153,6 +204,32 @@ def test_save_load_round_trip_without_pickle(tmp_path):
         (dict(init="model"), "topology"),
         (dict(objective="l1"), "objective"),
         (dict(delta=-1.0), "delta"),
+        (dict(gain=0.0), r"delta and gain must be finite and > 0, got delta=0.05, gain=0.0"),
+        (dict(delta=math.inf), "delta and gain must be finite and > 0"),
+        # the range scaled to 4 pi: a perturbation of 2 pi either way spans it all
+        (dict(delta=2 * math.pi), r"perturbation delta=6.28\d* does not fit inside the control range"),
+        (dict(sweeps=-1), r"sweeps must be an int >= 0, got -1"),
+        (dict(sweeps=1.0), r"sweeps must be an int >= 0, got 1.0"),
+        (dict(sweep_points=4), r"sweep_points must be an int >= 5 \(two harmonics\), got 4"),
+        (dict(tol=0.0), r"tol must be None or a finite number > 0, got 0.0"),
+        (dict(seed=1.5), r"seed must be an int, got 1.5"),
+        (dict(reads=0), r"reads must be an int >= 1, got 0"),
+        (dict(newton_reads=0), r"newton_reads must be an int >= 1, got 0"),
+        (dict(characterize_reads=0), r"characterize_reads must be an int >= 1, got 0"),
+        (dict(turn_inputs=1), r"turn_inputs must be None or an int >= 2, got 1"),
+        (dict(plateau=0), r"plateau must be None or an int >= 1 \(iterations\), got 0"),
+        (dict(plateau_tol=-1e-9), r"plateau_tol must be a finite number >= 0, got -1e-09"),
+        (dict(plateau_tol=math.inf), r"plateau_tol must be a finite number >= 0, got inf"),
+        (dict(flag_below=1.01), r"flag_below must be a number in \[0, 1\], got 1.01"),
+        (dict(flag_below=-0.01), r"flag_below must be a number in \[0, 1\], got -0.01"),
+        (dict(optimizer="sgd"), r"unknown optimizer 'sgd'; choose 'adam' or 'decay'"),
+        (dict(newton=-1), r"newton must be an int >= 0, got -1"),
+        (dict(init="random", newton=2), r"newton steps need a programmed start"),
+        (dict(offsets="table"), r"offsets must be an array or 'characterize', got 'table'"),
+        (dict(init="random", offsets="characterize"), r"offsets='characterize' needs init='model'"),
+        (dict(probe="data", probe_inputs=np.ones((5, 2))), r"probe_inputs must be a finite \(k, 3\) array"),
+        (dict(probe="data", probe_inputs=np.full((5, 3), np.nan)), r"probe_inputs must be a finite \(k, 3\)"),
+        (dict(init=np.zeros(3)), r"explicit init needs 4 voltages, got \(3,\)"),
     ],
 )
 def test_bad_input_raises_value_error(kwargs, match):
@@ -160,6 +237,33 @@ def test_bad_input_raises_value_error(kwargs, match):
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         spgd_calibrate(TinyBackend(), **args)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(sweeps=0),
+        dict(delta=1.9 * math.pi),  # under the bound: 2 delta inside the 4 pi span
+        dict(sweep_points=5, sweeps=1),
+        dict(tol=1e-300),
+        dict(seed=np.int64(3)),
+        dict(reads=1),
+        dict(plateau=1),
+        dict(plateau_tol=0.0, plateau=2),
+        dict(flag_below=0.0),
+        dict(flag_below=1.0),
+        dict(optimizer="decay"),
+        dict(newton=0),
+    ],
+    ids=lambda kw: ",".join(f"{k}={v}" for k, v in kw.items()),
+)
+def test_the_edges_of_each_settings_domain_are_accepted(kwargs):
+    """Each refusal above stops at its bound: the bound itself runs, and is the setting recorded."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # flag_below=1 flags any result under its reference
+        result = spgd_calibrate(TinyBackend(), np.eye(3), iterations=2, init="random", **kwargs)
+    for key, value in kwargs.items():
+        assert result.settings[key] == value
 
 
 @pytest.mark.slow

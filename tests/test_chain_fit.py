@@ -189,3 +189,47 @@ def test_the_last_columns_start_is_the_grid_point_that_fits_its_rows(n):
     seen = rows(angles, att)
     start = peel._last_start(last, before, seen)
     np.testing.assert_allclose(rows(*start), seen, atol=1e-9)
+
+
+def test_characterization_reports_each_stage_with_the_measurements_spent_so_far():
+    """Paper chip, N = 3, unit inputs (3 measurements a reading): 3 readings per attenuator, then the
+    base and one quarter turn per MZI (6 MZIs); the fits measure nothing."""
+    n = 3
+    seen = []
+    found = characterize_offsets(
+        SimulatedChip("paper", n, "typical", seed=0), attempts=2, progress=lambda *a: seen.append(a)
+    )
+    after_sweeps = (3 * n + 1 + n * (n + 1) // 2) * n
+    assert seen == [
+        ("attenuators", 3 * n * n),
+        ("sweeps", after_sweeps),
+        ("fit 1", after_sweeps),
+        ("fit 2", after_sweeps),
+    ]
+    assert found.n_measurements == after_sweeps
+
+
+class _ShortRangeChip(SimulatedChip):
+    """A simulated chip whose controls stop at 80 % of the voltage range: under 4 pi of phase."""
+
+    @property
+    def voltage_bounds(self):
+        lo, hi = super().voltage_bounds
+        return lo, lo + 0.8 * (hi - lo)
+
+
+def test_characterization_refuses_a_chip_it_cannot_model_before_measuring():
+    from test_calibration import TinyBackend
+
+    with pytest.raises(ValueError, match="characterization needs the chip's topology and phase law"):
+        characterize_offsets(TinyBackend())
+    chip = SimulatedChip("paper", 4, "typical", seed=0)
+    svd = Topology.build("svd", 4)
+    with pytest.raises(
+        ValueError, match=rf"topology has {svd.n_controls} controls, backend has {chip.n_controls}"
+    ):
+        characterize_offsets(chip, topology=svd)
+    with pytest.raises(ValueError, match="characterization needs every shifter to span 4 pi of phase"):
+        characterize_offsets(_ShortRangeChip("paper", 4, "typical", seed=0))
+    with pytest.raises(ValueError, match=r"reads must be an int >= 1, got 0"):
+        characterize_offsets(chip, reads=0)

@@ -96,6 +96,11 @@ def test_a_result_must_beat_min_cosine_and_may_have_zeros():
     assert _result(0.9001, np.eye(3)).problem(0.9) is None
     assert _result(0.9, np.diag([1.0, 2.0, 0.0])).problem() is None  # some zeros: a matrix all the same
     assert "all-zero" in _result(0.9, np.zeros((3, 3))).problem()
+    assert "non-finite" in _result(0.9, np.diag([1.0, np.nan, 1.0])).problem()
+    assert "non-finite" in _result(np.nan, np.eye(3)).problem()
+    failed = _result(0.99, np.eye(3))
+    failed.error = "driver lost the chip"
+    assert failed.problem(0.5) == "the calibration failed: driver lost the chip"  # first: why it failed
 
 
 # --- layers --------------------------------------------------------------------------------------------

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sb3_photonic_snn import PhotonicSNNTD3
-from sb3_photonic_snn.calibration import calibrate, identify_separable, spgd_calibrate
+from sb3_photonic_snn.calibration import calibrate, identify, identify_separable, spgd_calibrate
 
 
 class LinearDevice(devices._Device):
@@ -35,6 +35,37 @@ def test_the_identified_model_of_a_linear_device_is_its_own():
     np.testing.assert_allclose(model.matrix(v), device.true_matrix(v), atol=1e-10)
     np.testing.assert_allclose(model.voltages(model.features(v)), v, atol=1e-10)
     assert model.n_measurements == (1 + 4 * 4) * 3  # the middle, then 4 more levels per control
+
+
+def test_the_identified_model_does_not_depend_on_the_svds_sign_choice(monkeypatch):
+    """Each control's response is the first singular pair of its changes, whose sign the SVD picks
+    freely: (-u, s, -vt) is the same factorization, and the response's sign convention (rising with the
+    voltage) makes the model the same."""
+    device = LinearDevice()
+    plain = identify_separable(device, levels=5)
+    svd = np.linalg.svd
+    monkeypatch.setattr(
+        identify.np.linalg, "svd", lambda m, **kw: (lambda u, s, vt: (-u, s, -vt))(*svd(m, **kw))
+    )
+    flipped = identify_separable(LinearDevice(), levels=5)
+    monkeypatch.undo()
+    np.testing.assert_allclose(flipped.directions, plain.directions, atol=1e-12)
+    np.testing.assert_allclose(flipped.responses, plain.responses, atol=1e-12)
+    with pytest.raises(ValueError, match=r"levels must be >= 3 \(a response needs a shape\), got 2"):
+        identify_separable(device, levels=2)
+
+
+def test_identified_newton_steps_stop_once_the_cosine_is_one():
+    """On a device that is its own separable model (noise-free, linear), the model start and Newton
+    reach the target exactly; the steps end there, before the ``newton`` asked."""
+    device = LinearDevice()
+    target = device.true_matrix(np.array([0.3, 1.7, 0.9, 1.2]))
+    result = calibrate(device, target, init="identify", newton=8, iterations=5, seed=0)
+    newton_part = result.cosine_history[: len(result.cosine_history) - 6]  # then SPGD's start and 5 steps
+    assert result.cosine == pytest.approx(1.0, abs=1e-9)
+    assert 1 <= len(newton_part) < 1 + 8 and newton_part[-1] == pytest.approx(1.0, abs=1e-9)
+    with pytest.raises(ValueError, match=r"target has shape \(2, 3\), but the backend computes \(3, 3\)"):
+        calibrate(device, np.ones((2, 3)), init="identify")
 
 
 @pytest.mark.heavy

@@ -351,3 +351,65 @@ def test_a_tiled_chips_description_round_trips_its_scales_and_defaults_what_it_l
     assert all(part in text for part in ("4x3", "2x2 tiles of 2", "4 chips"))
     text = repr(TiledChip.reprogrammed(SimulatedChip("svd", 2, "ideal"), (6, 3)))
     assert all(part in text for part in ("6x3", "3x2 tiles of 2", "one chip reprogrammed"))
+
+
+class _SeenInputs(SimulatedChip):
+    """A simulated chip that keeps the inputs of every measurement, and can fail after some."""
+
+    def __init__(self, *args, fail_after: int | None = None, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.seen: list[np.ndarray] = []
+        self.fail_after = fail_after
+
+    def measure(self, x):
+        if self.fail_after is not None and len(self.seen) >= self.fail_after:
+            raise RuntimeError("driver lost the chip")
+        self.seen.append(np.array(x, dtype=np.float64))
+        return super().measure(x)
+
+
+def test_a_data_probe_sends_each_tile_its_columns_of_the_inputs_zero_padded():
+    """A 6 x 5 layer on 3 x 3 svd tiles: tile column 0 reads inputs 0-2, column 1 inputs 3-4 and a
+    zero for the padding, as worked out here by hand; each tile's result is its own calibration with
+    those inputs."""
+    w = np.random.default_rng(0).normal(size=(6, 5))
+    x = np.random.default_rng(1).uniform(0, 1, (7, 5))
+    by_column = [x[:, :3], np.concatenate([x[:, 3:], np.zeros((7, 1))], 1)]
+    chips = [_SeenInputs("svd", 3, "typical", seed=k) for k in range(4)]
+    kwargs = dict(init="random", iterations=3, probe="data", seed=0)
+    tiled = TiledChip(chips, (6, 5))
+    result = calibrate(tiled, w, probe_inputs=x, **kwargs)
+    alone = []
+    for k, chip in enumerate(chips):
+        probes = [seen for seen in chip.seen if seen.shape == (7, 3)]
+        assert len(probes) == 1 + 2 * 3  # the start, then two readings per SPGD iteration
+        for seen in probes:
+            np.testing.assert_array_equal(seen, by_column[k % 2])
+        fresh = SimulatedChip("svd", 3, "typical", seed=k)
+        alone.append(spgd_calibrate(fresh, tiled.block(w, k), probe_inputs=by_column[k % 2], **kwargs))
+    np.testing.assert_array_equal(result.equivalent, tiled.assemble([r.equivalent for r in alone]))
+
+
+def test_a_tile_that_fails_ends_the_run_keeping_the_tiles_done_and_naming_the_tile():
+    w = np.random.default_rng(0).normal(size=(6, 6))
+    chips = [_SeenInputs("svd", 3, "typical", seed=k) for k in range(4)]
+    chips[1].fail_after = 2  # tile (0, 1) loses its driver during its search
+    before = [c.get_voltages() for c in chips]
+    result = calibrate(TiledChip(chips, (6, 6)), w, init="random", iterations=5, seed=0)
+    assert result.error.startswith("tile [0, 1]: ") and "driver lost the chip" in result.error
+    assert result.stop == "error" and [t["tile"] for t in result.tiles] == [[0, 0], [0, 1]]
+    for k in (2, 3):  # the tiles never reached keep their voltages and count nothing
+        np.testing.assert_array_equal(chips[k].get_voltages(), before[k])
+        assert chips[k].seen == []
+    assert result.n_measurements == sum(t["n_measurements"] for t in result.tiles)
+    assert result.read_noise_std is None  # a layer's noise needs every tile's
+
+
+def test_a_tiled_calibration_refuses_a_target_of_another_shape_or_with_an_empty_tile():
+    tiled = TiledChip([SimulatedChip("svd", 3, "typical", seed=k) for k in range(4)], (6, 6))
+    with pytest.raises(ValueError, match=r"target has shape \(6, 5\), but the tiled layer computes \(6, 6\)"):
+        calibrate(tiled, np.ones((6, 5)), iterations=2)
+    w = np.ones((6, 6))
+    w[3:, :3] = 0.0  # tile (1, 0): row block 1, column block 0
+    with pytest.raises(ValueError, match=r"tiles \[2\] have an all-zero block"):
+        calibrate(tiled, w, iterations=2)
