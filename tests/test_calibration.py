@@ -12,7 +12,7 @@ import warnings
 import numpy as np
 import pytest
 
-from sb3_photonic_snn.calibration import CalibrationResult, spgd_calibrate
+from sb3_photonic_snn.calibration import CalibrationResult, Characterization, spgd_calibrate
 from sb3_photonic_snn.calibration.meter import hadamard_inputs
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity, expressivity_ceiling
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -122,7 +122,10 @@ def test_a_model_start_refuses_a_topology_or_a_table_that_does_not_fit_the_chip(
     for table in (np.zeros(n - 1), np.full(n, np.nan)):
         with pytest.raises(ValueError, match=rf"offsets must be a finite array of {n} phases"):
             spgd_calibrate(chip, w, iterations=1, init="model", offsets=table)
-    with pytest.raises(ValueError, match="newton steps need the chip's topology"):
+    with pytest.raises(
+        ValueError,
+        match=r"^newton steps need the chip's topology \(pass topology=, or a backend that has one\)$",
+    ):
         spgd_calibrate(TinyBackend(), np.eye(3), iterations=1, init=np.ones(4), newton=2)
 
 
@@ -195,13 +198,16 @@ def test_save_load_round_trip_without_pickle(tmp_path):
     ("kwargs", "match"),
     [
         (dict(target=np.ones((3, 4))), "shape"),
-        (dict(target=np.full((3, 3), np.nan)), "non-finite"),
-        (dict(target=np.zeros((3, 3))), "all zeros"),
+        (dict(target=np.full((3, 3), np.nan)), "^target has non-finite entries$"),
+        (dict(target=np.zeros((3, 3))), "^target is all zeros: nothing to map$"),
         (dict(iterations=0), "iterations"),
         (dict(probe="laser"), "probe"),
-        (dict(probe="data"), "probe_inputs"),
+        (dict(probe="data"), r"^probe='data' needs probe_inputs, the layer's real inputs \(k, n_inputs\)$"),
         (dict(init="zeros"), "init"),
-        (dict(init="model"), "topology"),
+        (
+            dict(init="model"),
+            r"^init='model' needs the chip's topology and phase law \(pass topology= and phase_law=\)$",
+        ),
         (dict(objective="l1"), "objective"),
         (dict(delta=-1.0), "delta"),
         (dict(gain=0.0), r"delta and gain must be finite and > 0, got delta=0.05, gain=0.0"),
@@ -224,9 +230,16 @@ def test_save_load_round_trip_without_pickle(tmp_path):
         (dict(flag_below=-0.01), r"flag_below must be a number in \[0, 1\], got -0.01"),
         (dict(optimizer="sgd"), r"unknown optimizer 'sgd'; choose 'adam' or 'decay'"),
         (dict(newton=-1), r"newton must be an int >= 0, got -1"),
-        (dict(init="random", newton=2), r"newton steps need a programmed start"),
+        (
+            dict(init="random", newton=2),
+            r"^newton steps need a programmed start: init='model' or explicit voltages$",
+        ),
         (dict(offsets="table"), r"offsets must be an array or 'characterize', got 'table'"),
-        (dict(init="random", offsets="characterize"), r"offsets='characterize' needs init='model'"),
+        (dict(init="random", offsets="characterize"), r"^offsets='characterize' needs init='model'$"),
+        (
+            dict(init="random", offsets=Characterization(np.zeros(4), 0, 0.0)),
+            r"^a characterization is of no use to init='random'; use init='model'$",
+        ),
         (dict(probe="data", probe_inputs=np.ones((5, 2))), r"probe_inputs must be a finite \(k, 3\) array"),
         (dict(probe="data", probe_inputs=np.full((5, 3), np.nan)), r"probe_inputs must be a finite \(k, 3\)"),
         (dict(init=np.zeros(3)), r"explicit init needs 4 voltages, got \(3,\)"),

@@ -149,7 +149,7 @@ def test_averaged_readings_sharpen_the_table_of_a_noisy_svd_chip():
 
 def test_turn_inputs_are_refused_where_they_cannot_apply():
     paper = SimulatedChip("paper", 20, ChipConfig(phase_offsets=True), seed=0)
-    with pytest.raises(ValueError, match="the Hadamard probe"):
+    with pytest.raises(ValueError, match=r"^turn_inputs < N needs the Hadamard probe$"):
         characterize_offsets(paper, probe="basis", turn_inputs=8)
     with pytest.raises(ValueError, match="turn_inputs must be"):
         characterize_offsets(paper, turn_inputs=1)
@@ -221,7 +221,7 @@ class _ShortRangeChip(SimulatedChip):
 def test_characterization_refuses_a_chip_it_cannot_model_before_measuring():
     from test_calibration import TinyBackend
 
-    with pytest.raises(ValueError, match="characterization needs the chip's topology and phase law"):
+    with pytest.raises(ValueError, match=r"^characterization needs the chip's topology and phase law$"):
         characterize_offsets(TinyBackend())
     chip = SimulatedChip("paper", 4, "typical", seed=0)
     svd = Topology.build("svd", 4)
@@ -229,7 +229,7 @@ def test_characterization_refuses_a_chip_it_cannot_model_before_measuring():
         ValueError, match=rf"topology has {svd.n_controls} controls, backend has {chip.n_controls}"
     ):
         characterize_offsets(chip, topology=svd)
-    with pytest.raises(ValueError, match="characterization needs every shifter to span 4 pi of phase"):
+    with pytest.raises(ValueError, match=r"^characterization needs every shifter to span 4 pi of phase$"):
         characterize_offsets(_ShortRangeChip("paper", 4, "typical", seed=0))
     with pytest.raises(ValueError, match=r"reads must be an int >= 1, got 0"):
         characterize_offsets(chip, reads=0)

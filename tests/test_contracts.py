@@ -95,9 +95,12 @@ def test_a_result_must_beat_min_cosine_and_may_have_zeros():
     assert "not above" in _result(0.9, np.eye(3)).problem(0.9)  # equal is not above
     assert _result(0.9001, np.eye(3)).problem(0.9) is None
     assert _result(0.9, np.diag([1.0, 2.0, 0.0])).problem() is None  # some zeros: a matrix all the same
-    assert "all-zero" in _result(0.9, np.zeros((3, 3))).problem()
-    assert "non-finite" in _result(0.9, np.diag([1.0, np.nan, 1.0])).problem()
-    assert "non-finite" in _result(np.nan, np.eye(3)).problem()
+    assert _result(0.9, np.zeros((3, 3))).problem() == (
+        "the calibration measured an all-zero matrix (is the chip's light on?)"
+    )
+    non_finite = "the calibration produced a non-finite matrix"
+    assert _result(0.9, np.diag([1.0, np.nan, 1.0])).problem() == non_finite
+    assert _result(np.nan, np.eye(3)).problem() == non_finite
     failed = _result(0.99, np.eye(3))
     failed.error = "driver lost the chip"
     assert failed.problem(0.5) == "the calibration failed: driver lost the chip"  # first: why it failed
