@@ -79,6 +79,24 @@ def test_range_scaled_coordinates_start_at_the_lower_bound():
     np.testing.assert_allclose(inside, [0.1, 3.0, PERIOD - 0.1])
 
 
+class _RaisedFloorChip(SimulatedChip):
+    """A simulated chip whose controls start at V_pi: each phase range is [pi, phase(V_max)]."""
+
+    @property
+    def voltage_bounds(self):
+        lo, hi = super().voltage_bounds
+        return np.full_like(lo, self.phase_law.voltage(np.pi)), hi
+
+
+def test_a_perturbation_must_fit_inside_each_phase_range_from_its_lower_end():
+    chip = _RaisedFloorChip("paper", 3, "ideal")
+    lo, hi = (chip.phase_law.phase(b) for b in chip.voltage_bounds)
+    span = float(np.min(hi - lo))  # phase(V_max) - pi: the range's width, not where it lies
+    assert Coordinates(chip, chip.phase_law, 0.49 * span).lo == pytest.approx(np.full(chip.n_controls, np.pi))
+    with pytest.raises(ValueError, match=r"perturbation delta=.* does not fit inside the control range"):
+        Coordinates(chip, chip.phase_law, 0.5 * span)
+
+
 def test_nmse_objective_keeps_the_sign_of_the_cosine():
     nmse = CalibrationSettings(objective="nmse")
     assert nmse.loss(0.5) == pytest.approx(0.75) and nmse.loss(-0.5) == pytest.approx(1.25)
