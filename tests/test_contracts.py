@@ -97,6 +97,17 @@ def test_a_perturbation_must_fit_inside_each_phase_range_from_its_lower_end():
         Coordinates(chip, chip.phase_law, 0.5 * span)
 
 
+def test_a_plateau_compares_the_last_window_with_the_one_before_once_both_are_full():
+    from sb3_photonic_snn.calibration.settings import plateaued
+
+    assert plateaued([0.5, 0.5], 1, 1e-4)  # two full windows of 1, no rise: a plateau
+    assert not plateaued([0.5], 1, 1e-4)  # one window: too early to tell
+    assert not plateaued([0.5, 0.5], None, 1e-4)  # no window: never
+    # means over windows of 2: (0.1 + 0.3) / 2 = 0.2 before, (0.3 + 0.5) / 2 = 0.4 last: a rise of 0.2
+    assert not plateaued([0.9, 0.1, 0.3, 0.3, 0.5], 2, 0.19)
+    assert plateaued([0.9, 0.1, 0.3, 0.3, 0.5], 2, 0.21)
+
+
 def test_nmse_objective_keeps_the_sign_of_the_cosine():
     nmse = CalibrationSettings(objective="nmse")
     assert nmse.loss(0.5) == pytest.approx(0.75) and nmse.loss(-0.5) == pytest.approx(1.25)

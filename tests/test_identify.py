@@ -64,6 +64,8 @@ def test_identified_newton_steps_stop_once_the_cosine_is_one():
     newton_part = result.cosine_history[: len(result.cosine_history) - 6]  # then SPGD's start and 5 steps
     assert result.cosine == pytest.approx(1.0, abs=1e-9)
     assert 1 <= len(newton_part) < 1 + 8 and newton_part[-1] == pytest.approx(1.0, abs=1e-9)
+    # the whole history, the identification's steps included, in both measures
+    np.testing.assert_allclose(result.nmse_history, 1 - np.square(result.cosine_history), atol=1e-12)
     with pytest.raises(ValueError, match=r"target has shape \(2, 3\), but the backend computes \(3, 3\)"):
         calibrate(device, np.ones((2, 3)), init="identify")
 
