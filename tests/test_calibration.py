@@ -483,13 +483,25 @@ class LoggingRangeBackend(RangeBackend):
     """A :class:`RangeBackend` that keeps every setting it is sent, in order (the search's start comes
     after the settings of the protocol check that a calibration runs first)."""
 
-    def __init__(self, v_max: float) -> None:
-        super().__init__(v_max)
+    def __init__(self, v_max: float, n: int = 4) -> None:
+        super().__init__(v_max, n)
         self.sent: list[np.ndarray] = []
 
     def set_voltages(self, v):
         super().set_voltages(v)
         self.sent.append(self.v.copy())
+
+
+def test_a_random_start_without_a_phase_law_spreads_over_each_controls_whole_range():
+    """Range-scaled coordinates (no phase law): the start is uniform over [0, 4 pi) of each control,
+    so over the voltage range, not over a part of it."""
+    v_max = 5.0
+    backend = LoggingRangeBackend(v_max, n=16)
+    spgd_calibrate(backend, backend.matrix(np.full(16, 2.0)), iterations=1, init="random", seed=0)
+    # the protocol check's own settings (every control at its middle, then at its lower bound) come first
+    start = next(v for v in backend.sent if not (np.allclose(v, v_max / 2) or np.allclose(v, 0.0)))
+    assert np.all((start >= 0) & (start <= v_max))
+    assert 0.25 * v_max < start.mean() < 0.75 * v_max and start.max() > 0.75 * v_max  # 16 uniform draws
 
 
 @pytest.mark.parametrize("optimizer", ["decay", "adam"])
