@@ -10,6 +10,7 @@ import pytest
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.calibration import calibrate, identify, identify_separable, spgd_calibrate
+from sb3_photonic_snn.photonics import cosine_similarity
 
 
 class LinearDevice(devices._Device):
@@ -53,6 +54,22 @@ def test_the_identified_model_does_not_depend_on_the_svds_sign_choice(monkeypatc
     np.testing.assert_allclose(flipped.responses, plain.responses, atol=1e-12)
     with pytest.raises(ValueError, match=r"levels must be >= 3 \(a response needs a shape\), got 2"):
         identify_separable(device, levels=2)
+
+
+def test_the_model_start_restarts_search_every_control_independently():
+    """A model whose middle (every response 0) reads exactly ``-target``: the worst cosine, and a
+    stationary point, so the first start stays there; the best setting has the two responses at
+    opposite ends (along the two controls moved together every cosine is negative).  The restarts find
+    it: the start's cosine is the maximum of the model over a grid of its box, worked out here."""
+    target = np.array([[1.0, -1.0], [0.0, 0.2]])
+    levels = np.tile([0.0, 1.0, 2.0], (2, 1))
+    responses = np.tile([-3.0, 0.0, 3.0], (2, 1))  # linear, 0 at the middle voltage 1
+    model = identify.SeparableModel(levels, responses, np.eye(2, 4), -target, np.ones(2), 0)
+    v = identify.model_start(model, target, seed=0)
+    grid = np.linspace(0.0, 2.0, 41)
+    best = max(cosine_similarity(model.matrix(np.array([a, b])), target) for a in grid for b in grid)
+    assert best > 0.97  # c1 = 3, c2 = -3: (2, -2, 0, -0.2) against (1, -1, 0, 0.2)
+    assert cosine_similarity(model.matrix(v), target) == pytest.approx(best, abs=1e-6)
 
 
 def test_identified_newton_steps_stop_once_the_cosine_is_one():
