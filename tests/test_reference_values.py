@@ -48,6 +48,14 @@ def test_population_encoder_fields_are_one_centre_spacing_wide():
     encoder = PopulationEncoder(obs_dim=1, pop_size=3, value_range=3.0)  # centres -3, 0, 3; sigma 3
     got = encoder(th.zeros(1, 1)).flatten().tolist()
     assert got == pytest.approx([math.exp(-0.5), 1.0, math.exp(-0.5)], rel=1e-6)
+    # a range of 0 puts every centre at 0 with sigma 0: refused, as a population of one is
+    with pytest.raises(ValueError, match=r"pop_range must be > 0, got 0.0"):
+        PopulationEncoder(obs_dim=1, pop_size=3, value_range=0.0)
+    with pytest.raises(ValueError, match=r"pop_size must be >= 2, got 1"):
+        PopulationEncoder(obs_dim=1, pop_size=1)
+    assert PopulationEncoder(obs_dim=1, pop_size=2, value_range=1e-6).sigma == pytest.approx(
+        2e-6
+    )  # the edges
 
 
 def test_insertion_loss_is_an_amplitude_factor_per_component():
