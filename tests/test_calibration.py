@@ -375,6 +375,20 @@ def test_newton_steps_from_an_offset_table_beat_spgd_alone():
         spgd_calibrate(chip, w, iterations=5, init="random", newton=2)
 
 
+def test_a_newton_step_near_the_answer_of_an_ideal_chip_removes_almost_all_the_error():
+    """Gauss-Newton converges quadratically where the model is the chip: from voltages 0.05 V (rms) off
+    the exact setting of an ideal svd chip, one full step takes 1 - cos from about 2e-3 to under 1 % of
+    it (a step of the wrong length, twice or half, would leave about all or a quarter of it)."""
+    chip = SimulatedChip("svd", 4, "ideal")
+    w = np.random.default_rng(0).normal(size=(4, 4))
+    exact = spgd_calibrate(chip, w, init="model", sweeps=0, newton=0, iterations=1)
+    start = exact.voltages + np.random.default_rng(1).normal(0, 0.05, chip.n_controls)
+    table = Characterization(np.zeros(chip.n_controls), 0, 0.0)  # the ideal chip's offsets: none
+    result = spgd_calibrate(chip, w, init=start, offsets=table, newton=1, iterations=1)
+    before, after = (1.0 - c for c in result.cosine_history[:2])
+    assert before > 1e-3 and after < 0.01 * before
+
+
 @pytest.mark.heavy
 def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
     chip = SimulatedChip("svd", 6, "typical", seed=5)

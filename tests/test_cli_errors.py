@@ -163,7 +163,7 @@ BROKEN = {  # file name: (entry dropped or replaced, its new bytes, what the mes
     "eq.zip": (
         "hardware/equivalent.npy",
         np.zeros((3, 3)),
-        "'hardware/equivalent.npy' has shape (3, 3), but",
+        "'hardware/equivalent.npy' has shape (3, 3), but the model's MZI layer is (16, 16) (out, in)",
     ),
     "nan.zip": ("hardware/equivalent.npy", np.full((16, 16), np.nan), "must hold finite real numbers"),
     "v.zip": ("hardware/voltages.npy", np.full(152, 1e9), "'hardware/voltages.npy' does not fit the chip"),
