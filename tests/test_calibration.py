@@ -114,11 +114,9 @@ def test_tol_ends_the_search_at_the_first_iteration_whose_best_reading_is_within
 def test_a_model_start_refuses_a_topology_or_a_table_that_does_not_fit_the_chip():
     chip = SimulatedChip("paper", 4, "typical", seed=0)
     w = np.random.default_rng(0).normal(size=(4, 4))
-    n = chip.n_controls
-    with pytest.raises(
-        ValueError, match=rf"topology has {Topology.build('svd', 4).n_controls} controls, backend"
-    ):
-        spgd_calibrate(chip, w, iterations=1, init="model", topology=Topology.build("svd", 4), newton=0)
+    n, svd = chip.n_controls, Topology.build("svd", 4)
+    with pytest.raises(ValueError, match=rf"topology has {svd.n_controls} controls, backend has {n}"):
+        spgd_calibrate(chip, w, iterations=1, init="model", topology=svd, newton=0)
     for table in (np.zeros(n - 1), np.full(n, np.nan)):
         with pytest.raises(ValueError, match=rf"offsets must be a finite array of {n} phases"):
             spgd_calibrate(chip, w, iterations=1, init="model", offsets=table)

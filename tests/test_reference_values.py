@@ -53,9 +53,8 @@ def test_population_encoder_fields_are_one_centre_spacing_wide():
         PopulationEncoder(obs_dim=1, pop_size=3, value_range=0.0)
     with pytest.raises(ValueError, match=r"pop_size must be >= 2, got 1"):
         PopulationEncoder(obs_dim=1, pop_size=1)
-    assert PopulationEncoder(obs_dim=1, pop_size=2, value_range=1e-6).sigma == pytest.approx(
-        2e-6
-    )  # the edges
+    # the edges: two fields, the smallest range
+    assert PopulationEncoder(obs_dim=1, pop_size=2, value_range=1e-6).sigma == pytest.approx(2e-6)
 
 
 def test_insertion_loss_is_an_amplitude_factor_per_component():

@@ -80,12 +80,8 @@ def test_tiles_are_calibrated_one_by_one_as_single_chips_are():
     np.testing.assert_array_equal(result.equivalent, tiled.assemble([r.equivalent for r in alone]))
     assert [t["cosine"] for t in result.tiles] == [r.cosine for r in alone]
     assert [t["tile"] for t in result.tiles] == [[0, 0], [0, 1], [1, 0], [1, 1]]  # (row, column), row-major
-    for record, r in zip(result.tiles, alone, strict=True):
-        assert (record["n_measurements"], record["stop"], record["gain"]) == (
-            r.n_measurements,
-            r.stop,
-            r.gain,
-        )
+    for key in ("n_measurements", "stop", "gain"):
+        assert [t[key] for t in result.tiles] == [getattr(r, key) for r in alone]
     # the tiles' own times lie inside the layer's
     assert 0 < sum(t["wall_time_s"] for t in result.tiles) <= result.wall_time_s
     assert result.n_measurements == sum(r.n_measurements for r in alone)

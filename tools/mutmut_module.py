@@ -21,15 +21,17 @@ run of the suite).  Two things are ours:
   321): a three-line plugin, loaded with ``-p``, gives it back.
 
 The tests run with ``-m "not slow or heavy"`` (the quick suite and the in-process tests over about 3 s),
-without ``tests/test_docs.py`` (it reads docstrings and signatures, which the trampolines hide). Writes
+without ``tests/test_docs.py`` (it reads docstrings and signatures, which the trampolines hide).  Writes
 ``{out}/{unit}.json`` per unit (a file's stem or a folder's name, with ``_sampleK``): the status counts
-(killed, survived, no tests: a mutant no test reaches), the score (killed over all checked), every survivor's
-diff, and the wall times (the stats run is shared by the units of one call). ``--sample K`` checks K mutants
-spread over each unit (a quick estimate); ``--held-out`` takes the K halfway between those (``_heldoutK``):
-none of them was seen when the tests for the first sample's survivors were written, so it measures the suite
-afresh (``--take M``: M of those K, evenly spread). ``--random SEED`` draws the K at random instead
-(``_randomK_seedS``): an unbiased estimate of the whole unit, the same draw for the same mutants and seed.
-Survivors are triaged on ``docs/benchmarks/mutation.md``: a test that kills each, or why it is equivalent."""
+(killed, survived, no tests: a mutant no test reaches), the score (killed over all checked), every
+survivor's diff, and the wall times (the stats run is shared by the units of one call).  ``--sample K``
+checks K mutants spread over each unit (a quick estimate); ``--held-out`` takes the K halfway between
+those (``_heldoutK``): none of them was seen when the tests for the first sample's survivors were
+written, so it measures the suite afresh (``--take M``: M of those K, evenly spread).  ``--random SEED``
+draws the K at random instead (``_randomK_seedS``): an unbiased estimate of the whole unit, the same draw
+for the same mutants and seed.  Survivors are triaged on ``docs/benchmarks/mutation.md``: a test that
+kills each, or why it is equivalent.
+"""
 
 from __future__ import annotations
 
