@@ -21,6 +21,7 @@ from stable_baselines3.common.type_aliases import Schedule
 from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
+from sb3_photonic_snn.proxy import ProxyActor, check_net_arch
 from sb3_photonic_snn.snn import ENCODINGS, LIF, LIFConfig, PopulationEncoder
 
 MziWhich = Literal["both", "actor", "target"]
@@ -288,7 +289,7 @@ class SpikingTD3Policy(TD3Policy):
     :param share_features_extractor: as SB3's ``TD3Policy``.
     :param spiking: :class:`SpikingSettings` fields (``time_steps``, ``tau_mem``, ``v_threshold``,
         ``v_reset``, ``surrogate``, ``surrogate_alpha``, ``encoding``, ``pop_size``, ``pop_range``,
-        ``mzi_layer``).
+        ``mzi_layer``, ``proxy_target``).
     """
 
     actor: SpikingActor
@@ -340,6 +341,17 @@ class SpikingTD3Policy(TD3Policy):
         data = super()._get_constructor_parameters()
         data.update(dataclasses.asdict(self.spiking))
         return data
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        super()._build(lr_schedule)
+        self.proxy: ProxyActor | None = None
+        if self.spiking.proxy_target is not None:  # the critics' target reads it instead of actor_target
+            action_dim = get_action_dim(self.action_space)
+            self.proxy = ProxyActor(self.actor.features_dim, action_dim, self.spiking.proxy_target)
+            self.proxy.to(self.device)
+            self.proxy.optimizer = self.optimizer_class(
+                self.proxy.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs
+            )
 
     def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> SpikingActor:
         kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
@@ -413,6 +425,8 @@ class SpikingSettings:
     :param pop_range: the range of the population's preferred values.
     :param mzi_layer: the chip's slot: ``"auto"`` (L2 when there is one), an index of a
         hidden-to-hidden Linear, or None.
+    :param proxy_target: hidden sizes of an ANN proxy that stands in for the target actor in the critics'
+        target (:mod:`~sb3_photonic_snn.proxy`), or None: the spiking target actor, as TD3 has it.
     """
 
     time_steps: int = 1
@@ -425,6 +439,7 @@ class SpikingSettings:
     pop_size: int = 10
     pop_range: float = 3.0
     mzi_layer: int | str | None = AUTO
+    proxy_target: list[int] | None = None
 
     @staticmethod
     def of(given: dict[str, Any], net_arch: list[int] | dict[str, list[int]]) -> SpikingSettings:
@@ -437,6 +452,8 @@ class SpikingSettings:
                 f"SpikingTD3Policy got unexpected keyword argument(s) {unknown}; "
                 f"the spiking ones: {sorted(known)}"
             )
+        if "proxy_target" in given:
+            given = {**given, "proxy_target": check_net_arch(given["proxy_target"])}
         settings = SpikingSettings(**given)
         T = settings.time_steps
         if not (isinstance(T, int) and not isinstance(T, bool)) or T < 1:

@@ -22,9 +22,10 @@ from sb3_photonic_snn.calibration import CalibrationResult
 from sb3_photonic_snn.chip_slots import ChipSlots
 from sb3_photonic_snn.chip_verbs import ChipVerbs
 from sb3_photonic_snn.fast import FastPath, kernels
-from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH
+from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH, PROXY_NEEDS_FAST_PATH
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy, uncompiled
+from sb3_photonic_snn.proxy import ProxyActor
 from sb3_photonic_snn.safe_zip import MODEL_FLAGS
 
 
@@ -110,6 +111,19 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
             self.actor.optimizer = kernels.fused_adam_like(self.actor.optimizer)
             self.critic.optimizer = kernels.fused_adam_like(self.critic.optimizer)
         self._fast = FastPath(self)
+        if self.proxy is not None and not self._fast.ok:
+            raise ValueError(PROXY_NEEDS_FAST_PATH)
+
+    @property
+    def proxy(self) -> ProxyActor | None:
+        """The ANN proxy for the target actor (``policy_kwargs`` ``proxy_target``), or None."""
+        return getattr(uncompiled(self.policy), "proxy", None)
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        state_dicts, variables = super()._get_torch_save_params()
+        if self.proxy is not None:  # its Adam state, beside the actor's and the critic's
+            state_dicts = [*state_dicts, "policy.proxy.optimizer"]
+        return state_dicts, variables
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         fast = self._fast is not None and self._fast.ok

@@ -21,6 +21,10 @@ MARGIN_NEEDS_FAST_PATH = (
     "threshold_margin is computed by the fast path's hand-written spiking-actor pass: "
     "train with fast=True and a SpikingActor it covers, or set threshold_margin=0"
 )
+PROXY_NEEDS_FAST_PATH = (
+    "proxy_target is trained by the fast path's TD3 update (SB3's TD3.train has no proxy): train with "
+    "fast=True on flat Box observations and SB3's twin critics, or leave proxy_target out"
+)
 
 
 class FastPath:
@@ -37,6 +41,7 @@ class FastPath:
         self.margin_key: tuple | None = None  # what the actor pass's margin was built from
         self.polyak_lists: tuple[list, list] | None = None
         self.action_scale: tuple[np.ndarray, np.ndarray] | None = None
+        self.proxy_losses: list[th.Tensor] = []  # the imitation losses of the last train() call
         if model.fast and self.mode_free:
             # SB3 flips train/eval on every rollout step; without dropout or batch norm that changes
             # nothing but costs a walk over all modules, so only a real change of mode goes through
@@ -57,8 +62,10 @@ class FastPath:
     def train(self, gradient_steps: int, batch_size: int) -> None:
         """``TD3.train``: the same updates, learning-rate schedule and logged losses."""
         model = self.model
-        model._update_learning_rate([model.actor.optimizer, model.critic.optimizer])
-        critic_losses, actor_losses = [], []
+        proxy = model.proxy
+        optimizers = [model.actor.optimizer, model.critic.optimizer]
+        model._update_learning_rate(optimizers if proxy is None else [*optimizers, proxy.optimizer])
+        critic_losses, actor_losses, self.proxy_losses = [], [], []
         for _ in range(gradient_steps):
             model._n_updates += 1
             batch = self.sample_batch(batch_size)
@@ -69,6 +76,10 @@ class FastPath:
         model.logger.record("train/n_updates", model._n_updates, exclude="tensorboard")
         if actor_losses:
             model.logger.record("train/actor_loss", sum(x.item() for x in actor_losses) / len(actor_losses))
+        if self.proxy_losses:  # how closely the proxy follows the actor (the mean squared action error)
+            model.logger.record(
+                "train/proxy_loss", sum(x.item() for x in self.proxy_losses) / len(self.proxy_losses)
+            )
         model.logger.record("train/critic_loss", sum(x.item() for x in critic_losses) / len(critic_losses))
         margin = self.actors[0].margin if self.actors and hasattr(self.actors[0], "margin") else None
         if margin is not None and actor_losses:  # the membranes in the hinge's band at the last update
@@ -146,7 +157,7 @@ class FastPath:
         with th.no_grad():
             noise = th.empty_like(batch.actions).normal_(0, model.target_policy_noise)
             noise = noise.clamp_(-model.target_noise_clip, model.target_noise_clip)
-            next_actions = target_pass.forward(next_obs) if target_pass else model.actor_target(next_obs)
+            next_actions = self.target_actions(target_pass, next_obs)
             next_actions = next_actions.add_(noise).clamp_(-1, 1)
             next_q = twin.target_q(th.cat([next_obs, next_actions], 1)).min(0).values
             if batch.discounts is None:
@@ -157,15 +168,28 @@ class FastPath:
         kernels.adam_step(model.critic.optimizer)
         if not update_actor:
             return critic_loss, None
-        q1 = self._actor_step(twin, actor_pass, obs)
+        q1, actions = self._actor_step(twin, actor_pass, obs)
+        if model.proxy is not None:  # the proxy follows the actor as it was before this step
+            self.proxy_losses.append(model.proxy.imitate(obs, actions))
         if self.polyak_lists is None:  # parameter lists change only when the MZI layer is swapped
             self.polyak_lists = (list(model.actor.parameters()), list(model.actor_target.parameters()))
         twin.polyak(model.tau)
         kernels.polyak(*self.polyak_lists, model.tau)
         return critic_loss, -q1.mean()
 
-    def _actor_step(self, twin: critic.TwinCritic, actor_pass: Any, obs: th.Tensor) -> th.Tensor:
-        """Gradient of -Q1(s, actor(s)) into the actor, then its Adam step; returns Q1."""
+    def target_actions(self, target_pass: Any, next_obs: th.Tensor) -> th.Tensor:
+        """The critics' target policy at ``next_obs``: the proxy when the model has one, else the target
+        actor (its hand-written pass where there is one)."""
+        model = self.model
+        if model.proxy is not None:
+            return model.proxy(next_obs)
+        return target_pass.forward(next_obs) if target_pass else model.actor_target(next_obs)
+
+    def _actor_step(
+        self, twin: critic.TwinCritic, actor_pass: Any, obs: th.Tensor
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """Gradient of -Q1(s, actor(s)) into the actor, then its Adam step; returns Q1 and the actor's
+        actions before the step (detached)."""
         actor = self.model.actor
         columns = slice(obs.shape[1], None)
         if actor_pass is not None:
@@ -180,8 +204,9 @@ class FastPath:
                 q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
             actor.optimizer.zero_grad()
             actions.backward(grad)
+            actions = actions.detach()
         kernels.adam_step(actor.optimizer)
-        return q1
+        return q1, actions
 
     def rollout_ok(self, learning_starts: int) -> bool:
         """The fast rollout action applies: flat Box observations, after warm-up."""
