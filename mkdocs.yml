@@ -53,4 +53,5 @@ nav:
       - api/calibration.md
       - api/remote.md
       - api/callbacks.md
+      - api/pipeline.md
   - Lab notes: lab-notes.md

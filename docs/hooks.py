@@ -1,6 +1,8 @@
 """MkDocs hook: links from a page to files outside ``docs/`` (the README, ``zoo/``, ``benchmarks/out/``)
 work on the repository, not on the site.  This rewrites each to the file in the repository
 (``repo_url``'s tree) after checking that the file exists, so a broken link still fails the strict build.
+It also writes generated tables where a page asks for them (``<!-- hardware-keys ... -->``: the table of
+``HardwareConfig``'s fields).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from pathlib import Path
 
 from mkdocs.exceptions import PluginError
 
+HARDWARE_KEYS = re.compile(r"<!-- hardware-keys[^>]*-->")
 LINK = re.compile(r"\]\((?!https?://|#|mailto:)([^)\s#]+)(#[^)\s]*)?\)")
 
 
@@ -28,4 +31,8 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
             raise PluginError(f"{page.file.src_path}: link to {target}, which does not exist")
         return f"]({blob}{path.relative_to(root).as_posix()}{anchor})"
 
+    if HARDWARE_KEYS.search(markdown):
+        from sb3_photonic_snn.pipeline.hardware_config import keys_table
+
+        markdown = HARDWARE_KEYS.sub(lambda _: keys_table() + "\n", markdown)
     return LINK.sub(rewrite, markdown)

@@ -12,6 +12,7 @@ from sb3_photonic_snn.cli.hybrid import LAYER_SEED_STEP, make_layer_chip, mappin
 from sb3_photonic_snn.evaluation import hardware_vs_twin
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics import SimulatedChip, TiledChip
+from sb3_photonic_snn.pipeline import HardwareConfig
 
 KW = dict(time_steps=4, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 FAST = dict(init="model", iterations=30)
@@ -126,20 +127,24 @@ def test_a_phase_layer_is_for_the_mzi_slot_only():
 
 def test_the_hybrid_pipeline_picks_its_layers_and_their_chips():
     m = model()
-    assert mapping_order(m, {}) == [None] and mapping_order(m, {"layers": "mzi"}) == [None]
-    assert mapping_order(m, {"layers": "all"}) == [0, None, 2]  # input to output, None: the MZI layer
-    assert mapping_order(m, {"layers": [-1, 1]}) == [2, None]  # the list's own order
-    assert mapping_order(m, {"layers": [2, 0]}) == [None, 2, 0]  # the MZI layer first when left out
-    assert other_layers(m, {"layers": "all"}) == [0, 2]
+
+    def hw(**block):
+        return HardwareConfig.parse(block)
+
+    assert mapping_order(m, HardwareConfig()) == [None] and mapping_order(m, hw(layers="mzi")) == [None]
+    assert mapping_order(m, hw(layers="all")) == [0, None, 2]  # input to output, None: the MZI layer
+    assert mapping_order(m, hw(layers=[-1, 1])) == [2, None]  # the list's own order
+    assert mapping_order(m, hw(layers=[2, 0])) == [None, 2, 0]  # the MZI layer first when left out
+    assert other_layers(m, hw(layers="all")) == [0, 2]
     with pytest.raises(ConfigError, match=r"hardware\.layers"):
-        other_layers(m, {"layers": [3]})
-    one = make_layer_chip(m, {"preset": "typical", "chip_seed": 5}, 0)  # one chip as large as the layer
+        other_layers(m, hw(layers=[3]))
+    one = make_layer_chip(m, hw(preset="typical", chip_seed=5), 0)  # one chip as large as the layer
     assert (one.shape, one.grid, one.tile_n) == ((8, 3), (1, 1), 8)
     assert one.chips[0].describe()["seed"] == 5 + LAYER_SEED_STEP
     assert one.chips[0].describe()["topology"] == "paper"
-    svd = make_layer_chip(m, {"topology": "paper", "layers_topology": "svd"}, 0)
+    svd = make_layer_chip(m, hw(topology="paper", layers_topology="svd"), 0)
     assert svd.chips[0].describe()["topology"] == "svd"
-    tiled = make_layer_chip(m, {"tile_size": 4, "chip_seed": 0}, 2)
+    tiled = make_layer_chip(m, hw(tile_size=4, chip_seed=0, mapping="paper"), 2)
     assert (tiled.shape, tiled.grid) == ((1, 8), (1, 2))
     assert [c.describe()["seed"] for c in tiled.chips] == [3 * LAYER_SEED_STEP, 3 * LAYER_SEED_STEP + 1]
 

@@ -26,7 +26,6 @@ from sb3_photonic_snn.cli.config import (
     parse_kwargs,
     parse_value,
     read_yaml,
-    resolve_hardware,
 )
 from sb3_photonic_snn.evaluation import collect_states, layer_output_error
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
@@ -231,17 +230,6 @@ def test_deployed_states_follow_the_installed_chip():
 
 
 def test_config_defaults_and_domains():
-    assert resolve_hardware({})["mapping"] == "best" and resolve_hardware({})["hardware_aware"] is True
-    # best fine-tunes against the chip's read noise (measured better); the paper's procedure stays exact,
-    # and so do the HalfCheetah-v4 presets (their zoo agents were measured with exact fine-tuning)
-    assert resolve_hardware({})["read_noise"] is True
-    assert resolve_hardware({"mapping": "paper"})["read_noise"] is False
-    from sb3_photonic_snn.cli.config import read_yaml
-
-    entries = read_yaml(DEFAULT_YAML, "test")
-    assert resolve_hardware(entries["Pendulum-v1"]["hardware"])["read_noise"] is True
-    for name in ("HalfCheetah-v4:paper", "HalfCheetah-v4:best", "HalfCheetah-v4"):
-        assert resolve_hardware(entries[name]["hardware"])["read_noise"] is False
     assert parse_value("-3") == -3 and parse_value("-2.5e-3") == -2.5e-3
     for bad in ({"gamma": 0}, {"gamma": 1.5}, {"learning_rate": math.inf}, {"learning_rate": -1e-3}):
         with pytest.raises(ConfigError, match=next(iter(bad))):
@@ -270,8 +258,6 @@ def test_the_yaml_reader_keeps_each_entry_and_names_each_problem(tmp_path):
     listed.write_text("- 1\n- 2\n")
     with pytest.raises(ConfigError, match="expected a mapping of env ids"):
         load_hyperparams("Hopper-v4", listed)
-    with pytest.raises(ConfigError, match=r"hardware\.calibration must be a mapping"):
-        resolve_hardware({"calibration": 5})
     # a brace dict (as -params "policy_kwargs.net_arch:{...}" gives) and its errors, which quote the text
     assert parse_value("{'pi': [64, 64], 'qf': (8,)}") == {"pi": [64, 64], "qf": (8,)}
     with pytest.raises(ConfigError, match=r"unsupported expression 'f\(\)' in \"\{'pi': f\(\)\}\""):
@@ -405,39 +391,6 @@ def test_unpacked_dicts_are_refused_not_dropped():
     for text in ("dict(a=1, **{'b': 2})", "dict(**{'b': 2})", "{'a': 1, **{'b': 2}}"):
         with pytest.raises(ConfigError, match="unsupported expression"):
             parse_value(text)
-
-
-def test_the_mapping_presets_are_those_docs_cli_md_lists():
-    """docs/cli.md's table: best trains hardware-aware, characterizes the offsets, 500 SPGD iterations and
-    read-noise fine-tuning; paper: 2000 iterations from random voltages, exact fine-tuning."""
-    best = {
-        "hardware_aware": True,
-        "read_noise": True,
-        "mapping": "best",
-        "calibration": {"offsets": "characterize", "iterations": 500},
-    }
-    paper = {
-        "hardware_aware": False,
-        "read_noise": False,
-        "mapping": "paper",
-        "calibration": {"init": "random", "iterations": 2000},
-    }
-    assert resolve_hardware({}) == best and resolve_hardware({"mapping": "best"}) == best
-    assert resolve_hardware({"mapping": "paper"}) == paper
-    assert resolve_hardware({"calibration": None}) == best  # an empty calibration: the preset's
-    # the block's own keys override the preset's, one calibration setting at a time
-    mine = resolve_hardware({"hardware_aware": False, "mode": "live", "calibration": {"iterations": 5}})
-    assert mine == {
-        **best,
-        "hardware_aware": False,
-        "mode": "live",
-        "calibration": {**best["calibration"], "iterations": 5},
-    }
-    assert resolve_hardware({}) == best  # the preset itself was not changed by the override
-    with pytest.raises(
-        ConfigError, match=r"hardware\.mapping must be one of \['best', 'paper'\], got 'fast'"
-    ):
-        resolve_hardware({"mapping": "fast"})
 
 
 def test_an_entry_holds_td3s_arguments_the_zoos_keys_and_the_hardware_block():

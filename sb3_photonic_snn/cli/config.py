@@ -18,7 +18,10 @@ import yaml
 from stable_baselines3 import TD3
 from torch import nn
 
+from sb3_photonic_snn.pipeline.hardware_config import IMPORT_PATH, MAPPINGS, ConfigError, HardwareConfig
 from sb3_photonic_snn.safe_zip import MODEL_FLAGS
+
+__all__ = ["IMPORT_PATH", "MAPPINGS", "ConfigError", "apply_overrides", "load_hyperparams", "parse_value"]
 
 # shipped inside the package (a link to the top-level hyperparams/ in a checkout), so that a plain
 # `pip install .` finds it as well as an editable install
@@ -48,40 +51,6 @@ ZOO_KEYS = {
 }  # fmt: skip
 # keys whose value may be a "dict(...)" string, parsed without eval (the zoo eval()s them)
 DICT_KEYS = ("policy_kwargs", "replay_buffer_kwargs", "monitor_kwargs", "env_kwargs", "normalize")
-# How the hybrid pipeline maps L2 onto the chip; the hardware block's own keys override a preset's.
-MAPPINGS: dict[str, dict[str, Any]] = {
-    # the project's best: L2 trained in the chip's phases, programmed with an offset table measured in
-    # situ, then Newton steps and a short SPGD refinement; fine-tuning against the chip's measured read
-    # noise (the paper's metric 0.34 % against 1.27 % for exact fine-tuning, 6 paired Pendulum-v1 seeds:
-    # docs/benchmarks/pipeline.md; the MuJoCo entries keep exact fine-tuning, as measured there)
-    "best": {
-        "hardware_aware": True,
-        "read_noise": True,
-        "calibration": {"offsets": "characterize", "iterations": 500},
-    },
-    # the paper's procedure: a software-trained L2, SPGD from random voltages, exact fine-tuning
-    "paper": {
-        "hardware_aware": False,
-        "read_noise": False,
-        "calibration": {"init": "random", "iterations": 2000},
-    },
-}
-
-
-def resolve_hardware(hw: dict[str, Any]) -> dict[str, Any]:
-    """The hardware block with its mapping preset (default ``best``) filled in under its own keys."""
-    name = hw.get("mapping", "best")
-    if name not in MAPPINGS:
-        raise ConfigError(f"hardware.mapping must be one of {sorted(MAPPINGS)}, got {name!r}")
-    preset = MAPPINGS[name]
-    calibration = hw.get("calibration") or {}
-    if not isinstance(calibration, dict):
-        raise ConfigError("hardware.calibration must be a mapping or a dict(...) string")
-    return {**preset, **hw, "mapping": name, "calibration": {**preset["calibration"], **calibration}}
-
-
-class ConfigError(ValueError):
-    """A problem with a hyperparameter file or override, phrased for the command line."""
 
 
 def _literal(node: ast.AST, text: str) -> Any:
@@ -114,8 +83,6 @@ def _literal(node: ast.AST, text: str) -> Any:
 
 YAML_WORDS = {"true": True, "false": False, "null": None}
 SCHEDULE = re.compile(r"lin_[0-9.]+(e[-+]?[0-9]+)?", re.IGNORECASE)
-# a driver's module:factory, or a chip server's grpc[s]://host:port: kept as strings
-IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*|grpcs?://[\w.\-\[\]:]+")
 
 
 def parse_value(text: str) -> Any:
@@ -213,9 +180,7 @@ def validate(entry: dict[str, Any], where: str) -> None:
     hw = entry.get("hardware", {}) or {}
     if not isinstance(hw, dict):
         raise ConfigError(f"'hardware' must be a mapping in {where}")
-    from sb3_photonic_snn.cli.checks import HARDWARE_KEYS  # there with their domains (it imports this module)
-
-    unknown = set(hw) - HARDWARE_KEYS
+    unknown = set(hw) - HardwareConfig.keys()
     if unknown:
         raise ConfigError(f"unknown hardware setting(s) {sorted(unknown)} in {where}")
 

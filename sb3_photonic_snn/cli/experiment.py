@@ -42,7 +42,6 @@ from sb3_photonic_snn.cli.config import (
     ConfigError,
     apply_overrides,
     load_hyperparams,
-    resolve_hardware,
 )
 from sb3_photonic_snn.cli.hybrid import (
     HybridPipelineCallback,
@@ -54,6 +53,7 @@ from sb3_photonic_snn.cli.hybrid import (
     stages_of_mapped_checkpoint,
 )
 from sb3_photonic_snn.cli.optimize import convert_photonic_params, sample_photonic_params, trial_model
+from sb3_photonic_snn.pipeline import HardwareConfig
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 ALGO = "photonic_snn_td3"
@@ -79,7 +79,7 @@ class PhotonicExperimentManager(ExperimentManager):
     def __init__(self, args: argparse.Namespace, pipeline: str, preset: str | None, **kwargs: Any) -> None:
         register()
         self.pipeline, self.preset, self.overrides = pipeline, preset, list(args.hyperparams or [])
-        self.hardware: dict[str, Any] = {}
+        self.hardware = HardwareConfig.parse({})  # the yaml's block, parsed in _preprocess_hyperparams
         self.hybrid_callback: HybridPipelineCallback | None = None
         self.resumed_stages: HybridStages | None = None  # -i on a checkpoint already on the chip
         self.split = (0, 0)
@@ -132,7 +132,7 @@ class PhotonicExperimentManager(ExperimentManager):
             hyperparams["replay_buffer_class"] = BUFFERS.get(name) or get_class_by_name(name)
         if "env_kwargs" in hyperparams:  # the zoo reads them here; keep the eval env's in step
             self.eval_env_kwargs = self._eval_env_kwargs_args or hyperparams["env_kwargs"]
-        self.hardware = resolve_hardware(dict(hyperparams.pop("hardware", None) or {}))
+        self.hardware = HardwareConfig.parse(hyperparams.pop("hardware", None), "the hyperparameters")
         wrapping = [k for k in OBSERVATION_KEYS if hyperparams.get(k)]
         if self.pipeline == "hybrid" and wrapping:
             raise ConfigError(f"{wrapping} cannot be used with --pipeline hybrid: the hardware metrics "
@@ -277,7 +277,7 @@ class PhotonicExperimentManager(ExperimentManager):
 
     # --- Optuna: our sampler's hardware-aware switch needs a model factory for the trials ---
     def hyperparameters_optimization(self) -> None:
-        ALGOS[self.algo] = trial_model(ALGOS[self.algo], self.hardware.get("topology", "paper"))
+        ALGOS[self.algo] = trial_model(ALGOS[self.algo], self.hardware.topology)
         try:
             super().hyperparameters_optimization()
         finally:

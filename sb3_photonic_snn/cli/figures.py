@@ -22,12 +22,21 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_photonic_snn.cli.common import PRETRAINED_SUFFIX, STAGES_FILE, run_cli, run_file, writable_folder
+from sb3_photonic_snn.cli.common import (
+    PRETRAINED_SUFFIX,
+    STAGES_FILE,
+    add_version,
+    run_cli,
+    run_file,
+    writable_folder,
+)
 from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.pipeline import HardwareConfig
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.figures", description=__doc__.split("\n")[0])
+    add_version(p)
     p.add_argument("--run", required=True, help="a hybrid run folder (it holds ENV.zip and summary.json)")
     p.add_argument("--states", type=int, default=1000, help="states for the error distribution")
     p.add_argument("--window", type=int, default=10, help="episodes in the moving average")
@@ -102,9 +111,9 @@ def mapped_at(run: Path, summary: dict[str, Any]) -> int:
         return int(summary["mapped_at_step"])
     config = yaml.safe_load(run_file(run, "config.yml").read_text())
     args = yaml.safe_load(run_file(run, "args.yml").read_text())
-    hw = config.get("hardware") or {}
+    map_step = HardwareConfig.parse(config.get("hardware"), str(run_file(run, "config.yml"))).map_step
     n = int(args.get("n_timesteps", -1))
-    return n if n > 0 else int(hw.get("map_step", config["n_timesteps"]))
+    return n if n > 0 else int(map_step if map_step is not None else config["n_timesteps"])
 
 
 def moving_average(values: np.ndarray, window: int) -> np.ndarray:

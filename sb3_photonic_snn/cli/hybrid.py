@@ -22,23 +22,23 @@ from sb3_photonic_snn.callbacks import MZIMappingCallback
 from sb3_photonic_snn.cli.common import STAGES_FILE, chip_from_flag
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.photonics import PhotonicBackend, SimulatedChip, TiledChip
-from sb3_photonic_snn.photonics.tiles import REPROGRAM_S
+from sb3_photonic_snn.pipeline import HardwareConfig
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 
-def split_steps(total: int, hw: dict[str, Any], resumed: bool = False) -> tuple[int, int]:
+def split_steps(total: int, hw: HardwareConfig, resumed: bool = False) -> tuple[int, int]:
     """``(pretraining, fine-tuning)`` steps of a hybrid run of ``total`` steps.  Fine-tuning takes
     ``hardware.finetune_steps``; without it, every step after ``hardware.map_step``.  A ``resumed``
     run (``-i``) may spend all of them on the chip: it maps its pre-trained model at the start."""
-    if "finetune_steps" in hw:
-        finetune = int(hw["finetune_steps"])
-        if "map_step" in hw and int(hw["map_step"]) + finetune != total:
+    if hw.finetune_steps is not None:
+        finetune = hw.finetune_steps
+        if hw.map_step is not None and hw.map_step + finetune != total:
             raise ConfigError(
-                f"hardware.map_step ({hw['map_step']}) + hardware.finetune_steps ({finetune}) is not the "
+                f"hardware.map_step ({hw.map_step}) + hardware.finetune_steps ({finetune}) is not the "
                 f"run's {total} steps (-n and n_timesteps count both stages): give only finetune_steps"
             )
-    elif "map_step" in hw:
-        finetune = total - int(hw["map_step"])
+    elif hw.map_step is not None:
+        finetune = total - hw.map_step
     else:
         raise ConfigError("--pipeline hybrid needs hardware.finetune_steps (the steps on the chip)")
     if not 0 <= finetune <= total or (finetune == total and not resumed):
@@ -118,29 +118,29 @@ def stages_of_mapped_checkpoint(path: str) -> HybridStages | None:
         raise ConfigError(f"cannot read {record}: {err}") from err
 
 
-def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
-    """The chip of the hybrid pipeline: the lab's driver named by ``hw['backend']`` (``module:factory``),
+def make_chip(model: PhotonicSNNTD3, hw: HardwareConfig) -> PhotonicBackend:
+    """The chip of the hybrid pipeline: the lab's driver named by ``hw.backend`` (``module:factory``),
     else a simulated chip of ``topology``/``preset``/``chip_seed``.  Hardware-aware training, if asked,
     starts here, in the topology of that chip (a driver needs a ``topology`` for it)."""
     if not getattr(model.policy, "has_mzi_layer", False):
         raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
-    backend = chip_from_flag(hw.get("backend"))
-    topology = hw.get("topology", "paper") if backend is None else getattr(backend, "topology", None)
-    if hw.get("hardware_aware") and model.hardware_mode is None:
+    backend = chip_from_flag(hw.backend)
+    topology = hw.topology if backend is None else getattr(backend, "topology", None)
+    if hw.hardware_aware and model.hardware_mode is None:
         if topology is None:
             raise ConfigError(
-                f"hardware.backend {hw['backend']!r} has no topology, which hardware-aware training needs: "
+                f"hardware.backend {hw.backend!r} has no topology, which hardware-aware training needs: "
                 "set hardware.hardware_aware: false (and a calibration it supports, e.g. mapping: paper)"
             )
         model.enable_hardware_aware(topology)
     out_dim, in_dim = model.policy.actor.mzi_shape
-    if backend is None and hw.get("tile_size"):
+    if backend is None and hw.tile_size:
         return simulated_tiles(hw, (out_dim, in_dim))
     if backend is None:
-        return SimulatedChip(topology, out_dim, hw.get("preset", "typical"), seed=int(hw.get("chip_seed", 0)))
+        return SimulatedChip(topology, out_dim, hw.preset, seed=hw.chip_seed)
     if (backend.n_outputs, backend.n_inputs) != (out_dim, in_dim):
         raise ConfigError(
-            f"hardware.backend {hw['backend']!r} is {backend.n_outputs}x{backend.n_inputs} (out x in), "
+            f"hardware.backend {hw.backend!r} is {backend.n_outputs}x{backend.n_inputs} (out x in), "
             f"but the actor's MZI layer is {out_dim}x{in_dim}"
         )
     return backend
@@ -149,22 +149,22 @@ def make_chip(model: PhotonicSNNTD3, hw: dict[str, Any]) -> PhotonicBackend:
 LAYER_SEED_STEP = 1000  # layer i other than the MZI layer: chip seeds from chip_seed + 1000 (i + 1)
 
 
-def chip_settings(model: PhotonicSNNTD3, hw: dict[str, Any]) -> None:
+def chip_settings(model: PhotonicSNNTD3, hw: HardwareConfig) -> None:
     """The model's flags a hardware block sets for the chip stage: fine-tuning with the read noise
     (``read_noise``), the membrane margin (``margin``) and the live chip's averaged readouts
     (``live_reads``)."""
-    model.train_with_read_noise = bool(hw.get("read_noise", False))
-    model.threshold_margin = float(hw.get("margin", 0.0))  # applies in static mode only (check_entry)
-    model.live_reads = int(hw.get("live_reads", 1))
+    model.train_with_read_noise = hw.read_noise
+    model.threshold_margin = hw.margin  # applies in static mode only (check_entry)
+    model.live_reads = hw.live_reads
 
 
-def mapping_order(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int | None]:
+def mapping_order(model: PhotonicSNNTD3, hw: HardwareConfig) -> list[int | None]:
     """The layers the hybrid pipeline maps, in order (None: the MZI layer, always mapped): ``mzi``, the
     MZI layer alone; ``all``, every layer from L1 to the output layer, so that each mapping's error is
     met by the layers after it while they still learn; a list, in its own order (the MZI layer first
     when the list leaves it out)."""
     actor = model.spiking_policy.actor
-    chosen = hw.get("layers", "mzi")
+    chosen = hw.layers
     wanted = [] if chosen == "mzi" else range(actor.n_layers) if chosen == "all" else chosen
     order: list[int | None] = []
     for i in wanted:
@@ -178,30 +178,31 @@ def mapping_order(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int | None]
     return order if None in order else [None, *order]
 
 
-def other_layers(model: PhotonicSNNTD3, hw: dict[str, Any]) -> list[int]:
+def other_layers(model: PhotonicSNNTD3, hw: HardwareConfig) -> list[int]:
     """The layers besides the MZI layer that ``hardware.layers`` puts on chips, in mapping order."""
     return [i for i in mapping_order(model, hw) if i is not None]
 
 
-def make_layer_chip(model: PhotonicSNNTD3, hw: dict[str, Any], layer: int) -> TiledChip:
+def make_layer_chip(model: PhotonicSNNTD3, hw: HardwareConfig, layer: int) -> TiledChip:
     """Simulated chips for layer ``layer`` (not the MZI layer): tiles of ``tile_size``, or one chip as
     large as the layer's larger side (a 1 x 1 grid, zero-padded), seeds from
     ``chip_seed + LAYER_SEED_STEP * (layer + 1)``, of ``layers_topology`` (default: ``topology``)."""
     shape = model.spiking_policy.actor.layer_shape(layer)
-    seed = int(hw.get("chip_seed", 0)) + LAYER_SEED_STEP * (layer + 1)
-    topology = hw.get("layers_topology", hw.get("topology", "paper"))
-    size = hw.get("tile_size") or max(shape)
-    return simulated_tiles({**hw, "tile_size": size, "chip_seed": seed, "topology": topology}, shape)
+    seed = hw.chip_seed + LAYER_SEED_STEP * (layer + 1)
+    topology = hw.layers_topology or hw.topology
+    size = hw.tile_size or max(shape)
+    return simulated_tiles(dataclasses.replace(hw, tile_size=size, chip_seed=seed, topology=topology), shape)
 
 
-def simulated_tiles(hw: dict[str, Any], shape: tuple[int, int]) -> TiledChip:
+def simulated_tiles(hw: HardwareConfig, shape: tuple[int, int]) -> TiledChip:
     """A layer on tiles of ``tile_size`` simulated chips: one chip per tile (seeds ``chip_seed + k``), or
     one chip reprogrammed per tile (``reprogram: true``, ``reprogram_s`` per tile)."""
-    n, seed = int(hw["tile_size"]), int(hw.get("chip_seed", 0))
-    topology, preset = hw.get("topology", "paper"), hw.get("preset", "typical")
-    if hw.get("reprogram"):
+    n, seed, topology, preset = hw.tile_size, hw.chip_seed, hw.topology, hw.preset
+    if n is None:
+        raise ValueError("simulated_tiles needs a hardware config with a tile_size")
+    if hw.reprogram:
         chip = SimulatedChip(topology, n, preset, seed=seed)
-        return TiledChip.reprogrammed(chip, shape, float(hw.get("reprogram_s", REPROGRAM_S)))
+        return TiledChip.reprogrammed(chip, shape, hw.reprogram_s)
     return TiledChip.of_chips(shape, lambda k: SimulatedChip(topology, n, preset, seed=seed + k), n)
 
 
@@ -213,7 +214,7 @@ class HybridPipelineCallback(MZIMappingCallback):
     def __init__(
         self,
         backend: PhotonicBackend,
-        hw: dict[str, Any],
+        hw: HardwareConfig,
         at_step: int,
         env_id: str,
         states: np.ndarray,
@@ -222,13 +223,13 @@ class HybridPipelineCallback(MZIMappingCallback):
         seed: int = 0,
         verbose: int = 0,
     ) -> None:
-        super().__init__(backend, at_step=at_step, verbose=verbose, **dict(hw["calibration"]))
+        super().__init__(backend, at_step=at_step, verbose=verbose, **hw.calibration)
         self.hw = hw
-        self.mode = hw.get("mode", "static")
+        self.mode = hw.mode
         self.env_id, self.states, self.pretrained_path = env_id, states, pretrained_path
         self.episodes, self.seed = max(episodes, 1), seed
         self.stages = HybridStages()
-        self.stagger = int(hw.get("layer_stagger", 0))  # steps between the mappings of the layers
+        self.stagger = hw.layer_stagger  # steps between the mappings of the layers
         self.pending: list[int | None] = []  # the layers still to map, in order (None: the MZI layer)
         self.n_mapped = 0
 

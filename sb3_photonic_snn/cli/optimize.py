@@ -38,12 +38,12 @@ def sample_photonic_params(trial: optuna.Trial, n_actions: int, n_envs: int, add
         "hardware_aware": trial.suggest_categorical("hardware_aware", [False, True]),
     }
     kwargs = convert_photonic_params(params)
-    hardware = kwargs.pop("hardware")
+    kwargs.pop("hardware")  # the yaml form of the draw below, for the trial's saved config
     std = kwargs.pop("noise_std")
     kwargs.pop("noise_type")
     noise = NormalActionNoise(np.zeros(n_actions), std * np.ones(n_actions)) if std > 0 else None
     kwargs["action_noise"] = noise  # replaces the yaml's
-    kwargs["hardware_aware"] = hardware["hardware_aware"]  # consumed by trial_model
+    kwargs["hardware_aware"] = params["hardware_aware"]  # consumed by trial_model
     return kwargs
 
 

@@ -14,7 +14,6 @@ from typing import Any
 
 from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET
 from sb3_photonic_snn.cli.config import ConfigError
-from sb3_photonic_snn.cli.experiment import plain
 from sb3_photonic_snn.policies import SpikingTD3Policy
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -33,11 +32,11 @@ def summarize(manager, model) -> dict:
         "env": args.env,
         "algo": args.algo,
         "pipeline": args.pipeline,
-        "mapping": manager.hardware["mapping"] if hybrid else None,
-        "fine_tuning": ("with the chip's read noise" if manager.hardware["read_noise"] else "exact")
+        "mapping": manager.hardware.mapping if hybrid else None,
+        "fine_tuning": ("with the chip's read noise" if manager.hardware.read_noise else "exact")
         if hybrid
         else None,
-        "hardware": plain(manager.hardware) if hybrid else None,  # with its mapping preset filled in
+        "hardware": manager.hardware.as_dict() if hybrid else None,  # with its mapping preset filled in
         "steps": int(model.num_timesteps),
         "wall_s": manager.wall_s,
         "run_dir": str(run_dir),
