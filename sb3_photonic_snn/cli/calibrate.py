@@ -29,7 +29,7 @@ from sb3_photonic_snn.calibration import (
     characterize_offsets,
     spgd_calibrate,
 )
-from sb3_photonic_snn.cli.common import BACKEND_HELP, chip_from_flag, run_cli, writable_folder
+from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, chip_from_flag, run_cli, writable_folder
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip, describe_backend
 
 
@@ -37,6 +37,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m sb3_photonic_snn.calibrate", description=__doc__.split("\n")[0]
     )
+    add_version(p)
     p.add_argument("--weights", required=True, help="target matrix, .npy (out x in), square")
     p.add_argument("--topology", default="paper", choices=TOPOLOGIES)
     p.add_argument("--preset", default="typical", choices=PRESETS, help="simulated chip preset")

@@ -18,7 +18,7 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from sb3_photonic_snn.cli.common import BACKEND_HELP, chip_from_flag, run_cli
+from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, chip_from_flag, run_cli
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.remote.server import TOKEN_ENV
@@ -28,6 +28,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m sb3_photonic_snn.chip_server", description=__doc__.split("\n")[0]
     )
+    add_version(p)
     chip = p.add_mutually_exclusive_group(required=True)
     chip.add_argument("--backend", metavar="MODULE:FACTORY", help=BACKEND_HELP)
     chip.add_argument(

@@ -30,6 +30,24 @@ BACKEND_HELP = (
 CA_ENV = "SB3_PHOTONIC_CHIP_CA"
 
 
+def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """``--version`` on a command: this package's version and the SB3 and torch it runs with."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from sb3_photonic_snn import __version__
+
+    def installed(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    sb3, torch = installed("stable-baselines3"), installed("torch")
+    text = f"sb3_photonic_snn {__version__} (stable-baselines3 {sb3}, torch {torch})"
+    parser.add_argument("--version", action="version", version=text)
+    return parser
+
+
 def chip_from_flag(spec: str | None) -> Any:
     """The backend named by a ``--backend`` flag or a yaml ``backend:`` key (``module:factory`` or
     ``grpc[s]://host:port``), or None."""

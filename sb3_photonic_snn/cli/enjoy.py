@@ -20,13 +20,14 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_photonic_snn.cli.common import BACKEND_HELP, chip_from_flag, run_cli, run_file
+from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, chip_from_flag, run_cli, run_file
 from sb3_photonic_snn.cli.config import ConfigError, parse_dict_strings, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, register
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.enjoy", description=__doc__.split("\n")[0])
+    add_version(p)
     add = p.add_argument
     add("--env", required=True)
     add("--algo", default=ALGO)

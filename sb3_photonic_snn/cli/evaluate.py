@@ -20,7 +20,14 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from sb3_photonic_snn.cli.common import BACKEND_HELP, check_env_id, chip_from_flag, run_cli, writable_folder
+from sb3_photonic_snn.cli.common import (
+    BACKEND_HELP,
+    add_version,
+    check_env_id,
+    chip_from_flag,
+    run_cli,
+    writable_folder,
+)
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.report import markdown
 from sb3_photonic_snn.mzi_layers import HARDWARE_MODES
@@ -41,6 +48,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(
         prog="python -m sb3_photonic_snn.evaluate", description=__doc__.split("\n")[0]
     )
+    add_version(p)
     p.add_argument("--model", required=True, help="model zip")
     p.add_argument("--env", default=None, help="env id (default: the one the model was trained on)")
     p.add_argument("--episodes", type=int, default=10)

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_photonic_snn.cli.common import run_cli, writable_folder
+from sb3_photonic_snn.cli.common import add_version, run_cli, writable_folder
 from sb3_photonic_snn.cli.config import ConfigError, read_yaml
 
 SEARCHES = ("grid", "random", "optuna")
@@ -273,6 +273,7 @@ def sweep_command(args: argparse.Namespace) -> dict[str, Any]:
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.sweep", description=__doc__.split("\n")[0])
+    add_version(p)
     p.add_argument("--config", required=True, help="the sweep yaml")
     p.add_argument("-f", "--log-folder", default="logs", help="where the trials' run folders go")
     p.add_argument("--storage", default="sweeps_out", help="Ray Tune's experiment storage (resume state)")

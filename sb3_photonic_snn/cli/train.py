@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
-from sb3_photonic_snn.cli.common import check_env_id, run_cli
+from sb3_photonic_snn.cli.common import add_version, check_env_id, run_cli
 from sb3_photonic_snn.cli.config import ConfigError, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, PhotonicExperimentManager, next_run_dir, register
 from sb3_photonic_snn.cli.summary import summarize
@@ -33,6 +33,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
     register()
     p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.train", description=__doc__.split("\n")[0])
+    add_version(p)
     add = p.add_argument
     add("--algo", default=ALGO, choices=sorted(ALGOS), help="photonic_snn_td3, or a zoo algorithm (td3 ...)")
     add("--env", required=True, help="environment id, e.g. Pendulum-v1")
