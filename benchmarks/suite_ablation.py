@@ -24,6 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import OUT_DIR, write_json
 
 WIDE = "net_arch=dict(pi=[64, 64], qf=[256, 256])"
+NORM_POP = "obs_norm=True, encoding='population'"
 # arm -> -params over the env's entry (policy_kwargs written whole: T=4 as in the MuJoCo entries)
 ARMS: dict[str, list[str]] = {
     "wide": [f"policy_kwargs:dict(time_steps=4, {WIDE})"],
@@ -34,6 +35,9 @@ ARMS: dict[str, list[str]] = {
         f"policy_kwargs:dict(time_steps=4, encoding='population', proxy_target=[256, 256], {WIDE})",
     ],
     "proxy_nopop": ["normalize:true", f"policy_kwargs:dict(time_steps=4, proxy_target=[256, 256], {WIDE})"],
+    # the actor's own normalization (obs_norm: what the hybrid pipeline can use; the critics see raw obs)
+    "actornorm_pop": [f"policy_kwargs:dict(time_steps=4, {NORM_POP}, {WIDE})"],
+    "actornorm_pop_proxy": [f"policy_kwargs:dict(time_steps=4, {NORM_POP}, proxy_target=[256, 256], {WIDE})"],
 }
 TIME_LIMIT = 1000  # the MuJoCo envs' episode length: an episode that ends before it fell
 

@@ -22,7 +22,7 @@ from stable_baselines3.td3.policies import TD3Policy
 from torch import nn
 
 from sb3_photonic_snn.proxy import ProxyActor, check_net_arch
-from sb3_photonic_snn.snn import ENCODINGS, LIF, LIFConfig, PopulationEncoder
+from sb3_photonic_snn.snn import ENCODINGS, LIF, LIFConfig, PopulationEncoder, RunningNormalizer
 
 MziWhich = Literal["both", "actor", "target"]
 
@@ -80,6 +80,9 @@ class SpikingActor(BasePolicy):
     :param mzi_layer: which hidden-to-hidden Linear is the chip's slot: ``"auto"`` (L2 when there is one),
         an index, or None.
     :param normalize_images: SB3's image normalization.
+    :param obs_norm: normalize the features by running statistics before the encoder
+        (:class:`~sb3_photonic_snn.snn.RunningNormalizer`, the zoo's ``normalize: true`` inside the actor).
+    :param obs_clip: the bound of the normalized features.
     """
 
     def __init__(
@@ -96,6 +99,8 @@ class SpikingActor(BasePolicy):
         pop_range: float = 3.0,
         mzi_layer: int | str | None = AUTO,
         normalize_images: bool = True,
+        obs_norm: bool = False,
+        obs_clip: float = 10.0,
     ) -> None:
         super().__init__(
             observation_space,
@@ -113,7 +118,10 @@ class SpikingActor(BasePolicy):
         self.pop_range = pop_range
         self.mzi_index = resolve_mzi_layer(mzi_layer, len(self.net_arch))
         self.mzi_layer_arg = mzi_layer
+        self.obs_norm, self.obs_clip = bool(obs_norm), float(obs_clip)
 
+        # running normalization of the features before the encoder (shared with the target actor)
+        self.normalizer: nn.Module = RunningNormalizer(features_dim, obs_clip) if obs_norm else nn.Identity()
         in_dim = features_dim
         if encoding == "population":
             self.encoder: nn.Module = PopulationEncoder(features_dim, pop_size, pop_range)
@@ -141,11 +149,13 @@ class SpikingActor(BasePolicy):
             pop_size=self.pop_size,
             pop_range=self.pop_range,
             mzi_layer=self.mzi_layer_arg,
+            obs_norm=self.obs_norm,
+            obs_clip=self.obs_clip,
         )
         return data
 
     def forward(self, obs: th.Tensor) -> th.Tensor:
-        x = self.encoder(self.extract_features(obs, self.features_extractor))
+        x = self.encoder(self.normalizer(self.extract_features(obs, self.features_extractor)))
         if not self.net_arch:
             return th.tanh(self.head(x))  # one affine layer: the output layer, in any module
         T = self.time_steps
@@ -289,7 +299,7 @@ class SpikingTD3Policy(TD3Policy):
     :param share_features_extractor: as SB3's ``TD3Policy``.
     :param spiking: :class:`SpikingSettings` fields (``time_steps``, ``tau_mem``, ``v_threshold``,
         ``v_reset``, ``surrogate``, ``surrogate_alpha``, ``encoding``, ``pop_size``, ``pop_range``,
-        ``mzi_layer``, ``proxy_target``).
+        ``mzi_layer``, ``obs_norm``, ``obs_clip``, ``proxy_target``).
     """
 
     actor: SpikingActor
@@ -321,6 +331,11 @@ class SpikingTD3Policy(TD3Policy):
         if net_arch is None:
             net_arch = dict(pi=[16, 16], qf=[32, 32])
         self.spiking = SpikingSettings.of(spiking, net_arch)
+        flat = isinstance(observation_space, spaces.Box) and features_extractor_class is FlattenExtractor
+        if self.spiking.obs_norm and not flat:
+            raise SpaceError(
+                "obs_norm normalizes flat Box observations (SpikingMlpPolicy's FlattenExtractor)"
+            )
         self.lif_config = self.spiking.lif()
         super().__init__(
             observation_space,
@@ -344,6 +359,8 @@ class SpikingTD3Policy(TD3Policy):
 
     def _build(self, lr_schedule: Schedule) -> None:
         super()._build(lr_schedule)
+        if self.spiking.obs_norm:  # one set of statistics for actor and target, as VecNormalize has
+            self.actor_target.normalizer = self.actor.normalizer
         self.proxy: ProxyActor | None = None
         if self.spiking.proxy_target is not None:  # the critics' target reads it instead of actor_target
             action_dim = get_action_dim(self.action_space)
@@ -365,6 +382,8 @@ class SpikingTD3Policy(TD3Policy):
             pop_size=sk.pop_size,
             pop_range=sk.pop_range,
             mzi_layer=sk.mzi_layer,
+            obs_norm=sk.obs_norm,
+            obs_clip=sk.obs_clip,
         ).to(self.device)
 
     # --- the MZI-layer hook, for actor and target actor together ------------------------------------------
@@ -425,6 +444,9 @@ class SpikingSettings:
     :param pop_range: the range of the population's preferred values.
     :param mzi_layer: the chip's slot: ``"auto"`` (L2 when there is one), an index of a
         hidden-to-hidden Linear, or None.
+    :param obs_norm: normalize the observations inside the actor by running statistics (the zoo's
+        ``normalize: true`` for the actor alone; the critics see raw observations).
+    :param obs_clip: the bound of the normalized observations (``VecNormalize``'s 10).
     :param proxy_target: hidden sizes of an ANN proxy that stands in for the target actor in the critics'
         target (:mod:`~sb3_photonic_snn.proxy`), or None: the spiking target actor, as TD3 has it.
     """
@@ -439,6 +461,8 @@ class SpikingSettings:
     pop_size: int = 10
     pop_range: float = 3.0
     mzi_layer: int | str | None = AUTO
+    obs_norm: bool = False
+    obs_clip: float = 10.0
     proxy_target: list[int] | None = None
 
     @staticmethod
@@ -464,6 +488,11 @@ class SpikingSettings:
         if not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in actor_arch):
             raise ValueError(f"the actor's net_arch must list layer sizes >= 1, got {actor_arch!r}")
         resolve_mzi_layer(settings.mzi_layer, len(actor_arch))
+        if not isinstance(settings.obs_norm, bool):
+            raise ValueError(f"obs_norm must be True or False, got {settings.obs_norm!r}")
+        clip = settings.obs_clip
+        if isinstance(clip, bool) or not isinstance(clip, int | float) or not 0 < clip < float("inf"):
+            raise ValueError(f"obs_clip must be a finite number > 0, got {clip!r}")
         settings.lif()  # the neuron's own checks
         return settings
 

@@ -240,3 +240,51 @@ class PopulationEncoder(nn.Module):
     def forward(self, obs: th.Tensor) -> th.Tensor:
         d = (obs.unsqueeze(-1) - self.centres) / self.sigma
         return th.exp(-0.5 * d * d).flatten(-2)
+
+
+class RunningNormalizer(nn.Module):
+    """Observations normalized by running statistics, as the zoo's ``normalize: true`` (SB3's
+    ``VecNormalize``) does them, but inside the actor: ``clip((x - mean) / sqrt(var + eps), -clip, clip)``.
+
+    The statistics are buffers (saved in ``policy.pth`` with the weights, no pickle; not named
+    ``running_*``, since SB3's TD3 copies such buffers from the actor onto the target actor with a Polyak
+    step, which zeroes a buffer the two share, as they share this module), moved only by
+    :meth:`update`, which the algorithm calls with each step's new observations while it trains (SB3's
+    ``RunningMeanStd`` update: the batch's moments merged by count).  The critics see raw observations.
+
+    :param dim: the observation size.
+    :param clip: the bound of the normalized values (``VecNormalize``'s ``clip_obs``, 10).
+    :param eps: added to the variance (``VecNormalize``'s ``epsilon``, 1e-8).
+    """
+
+    def __init__(self, dim: int, clip: float = 10.0, eps: float = 1e-8) -> None:
+        super().__init__()
+        if not clip > 0:
+            raise ValueError(f"obs_clip must be > 0, got {clip}")
+        self.clip, self.eps = float(clip), float(eps)
+        self.register_buffer("obs_mean", th.zeros(dim, dtype=th.float64))
+        self.register_buffer("obs_var", th.ones(dim, dtype=th.float64))
+        self.register_buffer("count", th.tensor(1e-4, dtype=th.float64))  # RunningMeanStd's epsilon
+
+    def scale_shift(self) -> tuple[th.Tensor, th.Tensor]:
+        """``(1 / sqrt(var + eps), mean)`` as float32, the affine part of the forward."""
+        return th.rsqrt(self.obs_var + self.eps).float(), self.obs_mean.float()
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        scale, mean = self.scale_shift()
+        return ((obs - mean) * scale).clamp(-self.clip, self.clip)
+
+    def forward_numpy(self, obs: np.ndarray) -> np.ndarray:
+        scale, mean = (t.numpy() for t in self.scale_shift())
+        return np.clip((obs - mean) * scale, -self.clip, self.clip)
+
+    @th.no_grad()
+    def update(self, obs: np.ndarray | th.Tensor) -> None:
+        """Merge the moments of a batch of observations (rows) into the running ones."""
+        x = th.as_tensor(np.asarray(obs), dtype=th.float64).reshape(-1, self.obs_mean.numel())
+        batch_mean, batch_var, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
+        delta, total = batch_mean - self.obs_mean, self.count + n
+        m2 = self.obs_var * self.count + batch_var * n + delta.square() * self.count * n / total
+        self.obs_mean += delta * n / total
+        self.obs_var.copy_(m2 / total)
+        self.count.copy_(total)

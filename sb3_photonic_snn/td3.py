@@ -27,6 +27,7 @@ from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy, uncompiled
 from sb3_photonic_snn.proxy import ProxyActor
 from sb3_photonic_snn.safe_zip import MODEL_FLAGS
+from sb3_photonic_snn.snn import RunningNormalizer
 
 
 def _spec_id(env: Any) -> str | None:
@@ -137,6 +138,16 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
             with self.hardware.phase_layer_unlisted():
                 super().train(gradient_steps, batch_size)
         self.hardware.step_phase_layer()
+
+    def _store_transition(
+        self, replay_buffer: Any, buffer_action: np.ndarray, new_obs: Any, *args: Any
+    ) -> None:
+        """SB3's, after the actor's running observation statistics (``obs_norm``) take in ``new_obs``:
+        they move while the model trains, as ``VecNormalize``'s do, and only then."""
+        normalizer = getattr(getattr(uncompiled(self.policy), "actor", None), "normalizer", None)
+        if isinstance(normalizer, RunningNormalizer):
+            normalizer.update(new_obs)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, *args)
 
     def _sample_action(
         self, learning_starts: int, action_noise: Any = None, n_envs: int = 1

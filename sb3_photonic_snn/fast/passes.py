@@ -40,6 +40,7 @@ from sb3_photonic_snn.snn import (
     LIF,
     LIFConfig,
     PopulationEncoder,
+    RunningNormalizer,
     lif_unroll,
     surrogate_derivative,
     unroll_values,
@@ -166,12 +167,15 @@ class SpikingActorPass:
         self.head = make_step(actor.head, read_noise)
         self.configs = [n.config for n in actor.neurons]
         self.encoder = None if isinstance(actor.encoder, nn.Identity) else actor.encoder
+        self.normalizer = None if isinstance(actor.normalizer, nn.Identity) else actor.normalizer
 
     @staticmethod
     def supports(actor: nn.Module) -> bool:
         if type(actor) is not SpikingActor or not isinstance(actor.features_extractor, FlattenExtractor):
             return False
         if not isinstance(actor.encoder, nn.Identity | PopulationEncoder):
+            return False
+        if not isinstance(actor.normalizer, nn.Identity | RunningNormalizer):
             return False
         if not all(type(n) is LIF for n in actor.neurons):
             return False
@@ -185,7 +189,8 @@ class SpikingActorPass:
         return written([*self.steps, self.head])
 
     def forward(self, obs: Tensor, keep: list | None = None) -> Tensor:
-        x = obs.flatten(1) if self.encoder is None else self.encoder(obs.flatten(1))
+        x = obs.flatten(1) if self.normalizer is None else self.normalizer(obs.flatten(1))
+        x = x if self.encoder is None else self.encoder(x)
         if keep is not None:
             keep.append(x)
         if not self.steps:
@@ -209,6 +214,11 @@ class SpikingActorPass:
     def forward_numpy(self, obs: np.ndarray) -> np.ndarray:
         """The forward on arrays, for the rollout's one observation per step: at batch 1 every op is
         overhead, and numpy's is a fraction of torch's.  Direct encoding only (else the torch pass runs)."""
+        obs = (
+            obs
+            if self.normalizer is None
+            else self.normalizer.forward_numpy(np.asarray(obs).reshape(len(obs), -1))
+        )
         x = as_input(obs, self.steps[0] if self.steps else self.head)
         if not self.steps:
             return np.tanh(self.head.forward_numpy(x))
