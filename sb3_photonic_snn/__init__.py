@@ -19,7 +19,7 @@ _PUBLIC = {
     "SpaceError": "sb3_photonic_snn.policies",
     "SpikingMlpPolicy": "sb3_photonic_snn.policies",
     "SpikingMultiInputPolicy": "sb3_photonic_snn.policies",
-    "SpikingSettings": "sb3_photonic_snn.policies",
+    "SpikingSettings": "sb3_photonic_snn.spiking_settings",
     "SpikingTD3Policy": "sb3_photonic_snn.policies",
 }
 __all__ = sorted(_PUBLIC)
