@@ -85,6 +85,7 @@ class PhotonicExperimentManager(ExperimentManager):
         self.split = (0, 0)
         self.states, self.probe_seed = None, None  # the hardware metrics' fixed states, and their seed
         self.wall_s = 0.0
+        self.started_at, self.interrupted = 0, False  # the step learn() began at; a Ctrl-C stopped it
         self.uuid_str = kwargs.get("uuid_str", "")
         super().__init__(args, hyperparams=None, **kwargs)
         if self.algo == ALGO and kwargs.get("config") is None:
@@ -249,9 +250,11 @@ class PhotonicExperimentManager(ExperimentManager):
             kwargs["log_interval"] = self.log_interval
         elif self.log_interval < -1:
             kwargs["log_interval"] = None
-        t0 = time.perf_counter()
+        t0, self.started_at = time.perf_counter(), model.num_timesteps
         try:
             model.learn(self.n_timesteps, reset_num_timesteps=not self.continue_training, **kwargs)
+        except KeyboardInterrupt:  # as the zoo: keep what was learnt (train saves it, says how to resume)
+            self.interrupted, self.save_replay_buffer = True, True
         finally:
             self.wall_s = time.perf_counter() - t0
             model.env.close()

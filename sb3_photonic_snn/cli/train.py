@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import shlex
 import sys
 import uuid
 from pathlib import Path
@@ -145,7 +146,51 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         _mark_failed(Path(manager.save_path), err)
         raise
     manager.save_trained_model(model)
+    if manager.interrupted:
+        return _interrupted(manager, model, args)
     return summarize(manager, model)
+
+
+RESUME_DROPS = {"-i", "--trained-agent", "-n", "--n-timesteps"}  # flags the resume command sets anew
+
+
+def resume_command(command_line: list[str], model_zip: Path, steps_left: int) -> str:
+    """The train command that continues an interrupted run: its own arguments, ``-i`` on the model it
+    saved and ``-n`` the steps it had left."""
+    kept, skip = [], False
+    for arg in command_line:
+        if skip:
+            skip = False
+        elif arg in RESUME_DROPS:
+            skip = True
+        elif arg.split("=", 1)[0] not in RESUME_DROPS:
+            kept.append(arg)
+    tail = ["-i", str(model_zip), "-n", str(steps_left)]
+    return shlex.join(["python", "-m", "sb3_photonic_snn.train", *kept, *tail])
+
+
+def _interrupted(manager: PhotonicExperimentManager, model: Any, args: argparse.Namespace) -> dict[str, Any]:
+    """What an interrupted run kept (the model with every chip layer mapped so far, the replay buffer),
+    recorded in ``summary.json`` (names relative to the run folder) and said on the terminal."""
+    run = Path(manager.save_path)
+    steps_left = max(manager.n_timesteps - (model.num_timesteps - manager.started_at), 0)
+    model_zip = run / f"{manager.env_name}.zip"
+    summary = {
+        "status": "interrupted",
+        "step": int(model.num_timesteps),
+        "steps_left": int(steps_left),
+        "model": model_zip.name,
+        "replay_buffer": "replay_buffer.pkl",
+        "on_chip": [slot.name for slot in model.hardware.mapped()] if hasattr(model, "hardware") else [],
+        "resume": resume_command(args.command_line, model_zip, steps_left),
+    }
+    (run / "summary.json").write_text(json.dumps(summary, indent=1))
+    print(
+        f"\ninterrupted at step {summary['step']} ({steps_left} steps left): the model, with every chip "
+        f"layer mapped so far, and its replay buffer are in {run}\nresume with: {summary['resume']}",
+        file=sys.stderr,
+    )
+    return summary
 
 
 def _start_wandb(args: argparse.Namespace) -> None:
@@ -170,8 +215,13 @@ def _mark_failed(run_dir: Path, err: BaseException) -> None:
     print(f"the run failed; {run_dir / 'summary.json'} says so and lists what it kept", file=sys.stderr)
 
 
+INTERRUPTED = 130  # the exit code of a run stopped by Ctrl-C (the shell's for SIGINT), its work saved
+
+
 def main(argv: list[str] | None = None) -> int:
-    return run_cli(run, parse_args(argv))[0]
+    code, result = run_cli(run, parse_args(argv))
+    interrupted = isinstance(result, dict) and result.get("status") == "interrupted"
+    return INTERRUPTED if interrupted else code
 
 
 if __name__ == "__main__":
