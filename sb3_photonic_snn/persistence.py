@@ -84,6 +84,8 @@ def load(
     (:mod:`~sb3_photonic_snn.safe_zip`), then the chip state of every slot (:func:`attach_hardware`).
     A broken file raises :class:`ModelFileError` naming it."""
     zpath = zip_path(path, for_reading=True) if isinstance(path, str | pathlib.Path) else None
+    if zpath is not None and zpath.is_file():
+        check_readable(zpath)  # one message for a damaged file, whichever loader
     try:
         if safe:
             if zpath is None or args or kwargs:
@@ -96,6 +98,25 @@ def load(
     if zpath is not None:
         attach_hardware(model, zpath, backend)
     return model
+
+
+SB3_ENTRIES = ("data", "policy.pth")  # what every zip SB3 saves holds
+
+
+def check_readable(path: str | pathlib.Path) -> None:
+    """:class:`ModelFileError` unless ``path`` is a whole zip whose entries read back (CRCs checked) and
+    that holds SB3's entries: a check before anything is built on the file."""
+    try:
+        safe_zip.check_whole(pathlib.Path(path))
+        with zipfile.ZipFile(path) as archive:
+            names, corrupt = set(archive.namelist()), archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError) as err:
+        raise ModelFileError.of(path, err) from err
+    missing = [name for name in SB3_ENTRIES if name not in names]
+    if missing:
+        raise ModelFileError(f"{path}: not a readable model zip (no {' or '.join(missing)} entry)")
+    if corrupt is not None:
+        raise ModelFileError(f"{path}: not a readable model zip (its entry {corrupt} is corrupt)")
 
 
 def zip_path(path: str | pathlib.Path, for_reading: bool) -> pathlib.Path:

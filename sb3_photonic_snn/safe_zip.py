@@ -77,7 +77,7 @@ def write(path: pathlib.Path, description: dict[str, Any]) -> None:
         archive.writestr(ENTRY, json.dumps(description, indent=1))
 
 
-def _check_whole(path: pathlib.Path) -> None:
+def check_whole(path: pathlib.Path) -> None:
     """A zip cut short can still hold an older, complete directory in its first part (each appended
     entry rewrites the directory): refuse a file that does not end with its directory record (the files
     we write carry no zip comment)."""
@@ -91,7 +91,7 @@ def _check_whole(path: pathlib.Path) -> None:
 
 def load_safe(cls: type, path: pathlib.Path, env: Any = None, device: str = "auto") -> Any:
     """The model in ``path`` rebuilt without unpickling anything; the chip state is for the caller."""
-    _check_whole(path)
+    check_whole(path)
     with zipfile.ZipFile(path) as archive:
         if ENTRY not in archive.namelist():
             raise UnsafeContent(f"{path}: no '{ENTRY}' entry, so it cannot be loaded without pickle")

@@ -48,6 +48,29 @@ def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return parser
 
 
+def load_hint(err: BaseException, safe: bool) -> str:
+    """What to add to a model file's load error: ``--trust-pickle`` only where the safe loader refused a
+    whole file it cannot describe, never for a damaged one (which no loader reads)."""
+    from sb3_photonic_snn.safe_zip import UnsafeContent
+
+    unsafe = isinstance(err, UnsafeContent) or isinstance(err.__cause__, UnsafeContent)
+    return " (a file you trust can be loaded with --trust-pickle)" if safe and unsafe else ""
+
+
+def load_model(path: str | Path, safe: bool = True, backend: Any = None) -> Any:
+    """The ``PhotonicSNNTD3`` at ``path``: without unpickling anything unless ``safe=False``
+    (``--trust-pickle``); a user error naming the file otherwise."""
+    from sb3_photonic_snn.td3 import PhotonicSNNTD3
+
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError(f"model file not found: {path}")
+    try:
+        return PhotonicSNNTD3.load(p, safe=safe, backend=backend)
+    except ValueError as err:  # the messages name the file and the entry
+        raise ConfigError(f"cannot load model: {err}{load_hint(err, safe)}") from err
+
+
 def chip_from_flag(spec: str | None) -> Any:
     """The backend named by a ``--backend`` flag or a yaml ``backend:`` key (``module:factory`` or
     ``grpc[s]://host:port``), or None."""

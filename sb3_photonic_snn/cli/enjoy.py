@@ -20,7 +20,14 @@ from typing import Any
 import numpy as np
 import yaml
 
-from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, chip_from_flag, run_cli, run_file
+from sb3_photonic_snn.cli.common import (
+    BACKEND_HELP,
+    add_version,
+    chip_from_flag,
+    load_hint,
+    run_cli,
+    run_file,
+)
 from sb3_photonic_snn.cli.config import ConfigError, parse_dict_strings, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, register
 
@@ -153,8 +160,7 @@ def enjoy(args: argparse.Namespace) -> dict[str, Any]:
     try:
         model = ALGOS[args.algo].load(path, env=env, device="cpu", **extra)
     except ValueError as err:
-        hint = " (a file you trust can be loaded with --trust-pickle)" if extra.get("safe") else ""
-        raise ConfigError(f"cannot load {path}: {err}{hint}") from err
+        raise ConfigError(f"cannot load {path}: {err}{load_hint(err, bool(extra.get('safe')))}") from err
     chip = getattr(model, "backend", None)
     if getattr(model, "hardware_mode", None) is not None:
         print(

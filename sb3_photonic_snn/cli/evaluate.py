@@ -25,6 +25,7 @@ from sb3_photonic_snn.cli.common import (
     add_version,
     check_env_id,
     chip_from_flag,
+    load_model,
     run_cli,
     writable_folder,
 )
@@ -75,18 +76,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     )
     p.add_argument("--safe", action="store_true", help="the default now: kept for old command lines")
     return p.parse_args(argv)
-
-
-def load_model(path: str, safe: bool = True, backend: Any = None) -> PhotonicSNNTD3:
-    """The model at ``path``: without unpickling anything unless ``safe=False`` (``--trust-pickle``)."""
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"model file not found: {path}")
-    try:
-        return PhotonicSNNTD3.load(p, safe=safe, backend=backend)
-    except ValueError as err:  # the messages name the file and the entry
-        hint = " (a file you trust can be loaded with --trust-pickle)" if safe else ""
-        raise ConfigError(f"cannot load model: {err}{hint}") from err
 
 
 def resolve_env(model: PhotonicSNNTD3, env_arg: str | None) -> str:

@@ -26,6 +26,7 @@ from sb3_photonic_snn.cli.common import (
     PRETRAINED_SUFFIX,
     STAGES_FILE,
     add_version,
+    load_model,
     run_cli,
     run_file,
     writable_folder,
@@ -42,6 +43,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--window", type=int, default=10, help="episodes in the moving average")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=None, help="folder for fig4.png and fig4.json (default: the run)")
+    p.add_argument("--trust-pickle", action="store_true", help="load with SB3's unpickling loader")
     return p.parse_args(argv)
 
 
@@ -151,7 +153,6 @@ def training_curve(run: Path, path: Path, split: int | None = None, window: int 
 def figure4(args: argparse.Namespace) -> dict[str, Any]:
     from sb3_photonic_snn.cli import plots
     from sb3_photonic_snn.evaluation import chip_in_slot, collect_states, layer_output_error
-    from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
     run = Path(args.run)
     summary_file = run / "summary.json"
@@ -163,7 +164,7 @@ def figure4(args: argparse.Namespace) -> dict[str, Any]:
     if args.states < 1 or args.window < 1:
         raise ConfigError("--states and --window must be >= 1")
     out = writable_folder(args.out or run)
-    model = PhotonicSNNTD3.load(run / f"{summary['env']}.zip")
+    model = load_model(run / f"{summary['env']}.zip", safe=not args.trust_pickle)
     steps, rewards = episodes(run)
     split = mapped_at(run, summary)
     states = collect_states(model, summary["env"], args.states, seed=args.seed, deployed=True)

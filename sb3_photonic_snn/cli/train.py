@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from sb3_photonic_snn import persistence
 from sb3_photonic_snn.cli.common import add_version, check_env_id, run_cli
 from sb3_photonic_snn.cli.config import ConfigError, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, PhotonicExperimentManager, next_run_dir, register
@@ -126,6 +127,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     _check_env(args)
     if args.trained_agent and not Path(args.trained_agent).is_file():
         raise ConfigError(f"trained agent not found: {args.trained_agent}")
+    if args.trained_agent:  # before any run folder exists: a damaged file leaves nothing behind
+        try:
+            persistence.check_readable(args.trained_agent)
+        except persistence.ModelFileError as err:
+            raise ConfigError(f"-i {err}") from err
     if args.seed < 0:
         args.seed = int(np.random.randint(2**31 - 1))
     if args.num_threads > 0:
