@@ -179,3 +179,20 @@ def test_the_docs_hook_writes_the_table_where_a_page_asks_for_it(tmp_path):
     out = hooks.on_page_markdown(text, page, config, None)
     assert out == f"before\n\n{keys_table()}\n\n\nafter\n"
     assert hooks.on_page_markdown("no marker\n", page, config, None) == "no marker\n"
+
+
+@pytest.mark.parametrize("env_id", ["HalfCheetah-v4", "Hopper-v4", "Walker2d-v4", "Ant-v4"])
+def test_the_suite_preset_builds_its_actor_and_puts_l2_on_16_tiles(env_id):
+    from sb3_photonic_snn import PhotonicSNNTD3
+    from sb3_photonic_snn.cli.checks import check_entry
+    from sb3_photonic_snn.cli.config import load_hyperparams
+
+    entry, note = load_hyperparams(env_id, preset="suite")
+    assert note.endswith(f"[{env_id}:suite]")
+    check_entry(entry, "test")
+    hw = HardwareConfig.parse(entry["hardware"])
+    assert (hw.tile_size, hw.hardware_aware, hw.finetune_steps, hw.live_reads) == (16, False, 100_000, 4)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", env_id, policy_kwargs=entry["policy_kwargs"])
+    actor = model.actor
+    assert actor.obs_norm and type(actor.encoder).__name__ == "PopulationEncoder"
+    assert model.proxy is not None and actor.mzi_shape == (64, 64)
