@@ -159,6 +159,7 @@ def _start_server(port: int, state: Path, token_file: Path) -> subprocess.Popen:
 def test_a_server_killed_mid_calibration_gives_a_clear_error_and_the_calibration_resumes(tmp_path):
     token_file = tmp_path / "token"
     token_file.write_text(TOKEN + "\n")
+    token_file.chmod(0o600)  # the server refuses a token file others can read
     state = tmp_path / "state.json"
     port = _free_port()
     first = _start_server(port, state, token_file)

@@ -21,7 +21,7 @@ from typing import Any
 from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, chip_from_flag, run_cli
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.photonics import SimulatedChip
-from sb3_photonic_snn.remote.server import TOKEN_ENV
+from sb3_photonic_snn.remote.server import TOKEN_ENV, check_token
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -40,6 +40,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--tls-cert", help="server certificate chain, PEM (with --tls-key: TLS on)")
     p.add_argument("--tls-key", help="server private key, PEM")
     p.add_argument("--state", help="JSON file that keeps the programmed voltages across restarts")
+    p.add_argument(
+        "--insecure", action="store_true", help="allow plain text on a network address (the token in clear)"
+    )
     p.add_argument("--lease-ttl", type=float, default=30.0, help="seconds a lease lasts after its last call")
     p.add_argument(
         "--max-wait", type=float, default=600.0, help="longest wait for another client's lease (s)"
@@ -63,14 +66,16 @@ def _token(args: argparse.Namespace) -> str:
         path = Path(args.token_file)
         if not path.is_file():
             raise ConfigError(f"token file not found: {path}")
+        if path.stat().st_mode & 0o077:  # as ssh refuses a key others can read
+            raise ConfigError(f"the token file {path} is readable by others: chmod 600 {path}")
         lines = path.read_text().splitlines()
         token = lines[0].strip() if lines else ""
     else:
         token = os.environ.get(TOKEN_ENV, "")
-    if len(token) < 16:
-        raise ConfigError(
-            f"the chip server needs a token of at least 16 characters (--token-file or {TOKEN_ENV})"
-        )
+    try:
+        check_token(token)
+    except ValueError as err:
+        raise ConfigError(str(err)) from err
     return token
 
 
@@ -90,15 +95,19 @@ def run(args: argparse.Namespace) -> int:
     th.set_num_threads(1)  # one core for the chip's simulation, as the train command runs
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     backend, token, tls = _backend(args), _token(args), _tls(args)
-    server, port = serve(
-        backend,
-        token,
-        f"{args.host}:{args.port}",
-        tls=tls,
-        lease_ttl_s=args.lease_ttl,
-        max_wait_s=args.max_wait,
-        state_file=args.state,
-    )
+    try:
+        server, port = serve(
+            backend,
+            token,
+            f"{args.host}:{args.port}",
+            tls=tls,
+            insecure=args.insecure,
+            lease_ttl_s=args.lease_ttl,
+            max_wait_s=args.max_wait,
+            state_file=args.state,
+        )
+    except OSError as err:  # the port in use
+        raise ConfigError(str(err)) from err
     scheme = "grpcs" if tls else "grpc"
     print(f"serving {backend!r} at {scheme}://{args.host}:{port}", flush=True)
     stop = threading.Event()

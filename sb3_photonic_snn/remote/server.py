@@ -12,9 +12,12 @@ again first, so that no client ever measures another's setting.
 from __future__ import annotations
 
 import hmac
+import ipaddress
 import json
 import logging
+import math
 import os
+import string
 import threading
 import time
 from collections.abc import Callable
@@ -31,6 +34,47 @@ from sb3_photonic_snn.remote import chip_service_pb2 as pb
 LOG = logging.getLogger("sb3_photonic_snn.chip_server")
 SERVICE = "sb3_photonic_snn.chip.ChipService"
 TOKEN_ENV = "SB3_PHOTONIC_CHIP_TOKEN"
+TOKEN_BITS = 128  # the least entropy a token may have, estimated from its length and character classes
+TOKEN_FIX = 'make one with: python -c "import secrets; print(secrets.token_urlsafe(32))"'
+MAX_ROWS = 65_536  # the largest Measure batch
+MAX_INPUT = 1e6  # the largest |input| a Measure batch may hold
+WAIT_SLICE_S = 0.25  # a waiter looks at its caller and at the server's shutdown this often
+
+
+class Closing(Exception):
+    """The server is stopping: a waiting call ends with UNAVAILABLE."""
+
+
+def token_bits(token: str) -> float:
+    """An upper estimate of a token's entropy: its length times log2 of the alphabet its character
+    classes span (lower case, upper case, digits, the rest of printable ASCII); a token of fewer than 8
+    distinct characters counts each distinct one once (a short pattern repeated)."""
+    classes = [string.ascii_lowercase, string.ascii_uppercase, string.digits, string.punctuation]
+    pool = sum(len(c) for c in classes if any(ch in c for ch in token))
+    pool += len({ch for ch in token if not any(ch in c for c in classes)})  # anything else, as itself
+    symbols = len(token) if len(set(token)) >= 8 else len(set(token))
+    return symbols * math.log2(max(pool, 1))
+
+
+def check_token(token: str) -> None:
+    """ValueError for a token a guess could find: under :data:`TOKEN_BITS` bits, with the fix."""
+    if not token:
+        raise ValueError(f"the chip server needs a token (--token-file, or the {TOKEN_ENV} variable)")
+    bits = token_bits(token)
+    if bits < TOKEN_BITS:
+        raise ValueError(
+            f"the token has about {bits:.0f} bits of entropy, under the {TOKEN_BITS} needed: {TOKEN_FIX}"
+        )
+
+
+def _loopback(host: str) -> bool:
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 class _Lease:
@@ -39,22 +83,31 @@ class _Lease:
     def __init__(self, ttl_s: float) -> None:
         self.ttl_s, self.holder, self.until = ttl_s, "", 0.0
         self.cond = threading.Condition()
+        self.closing = False  # set by close(): every waiter ends
 
     def free_for(self, client: str) -> bool:
         return not self.holder or self.holder == client or time.monotonic() >= self.until
 
-    def take(self, client: str, wait_s: float) -> bool:
-        """Take or renew the lease for ``client``, waiting up to ``wait_s``; True when it changed hands."""
+    def take(self, client: str, wait_s: float, active: Callable[[], bool] = lambda: True) -> bool | None:
+        """Take or renew the lease for ``client``, waiting up to ``wait_s`` while the caller is
+        ``active``; True when it changed hands, None when the caller went away (nothing taken).
+        :class:`Closing` when the server stops meanwhile."""
         deadline = time.monotonic() + wait_s
         with self.cond:
             while not self.free_for(client):  # woken by a release, or when the lease runs out
+                if self.closing:
+                    raise Closing("the chip server is stopping")
+                if not active():  # a cancelled or timed-out caller leaves no ghost lease behind
+                    return None
                 now = time.monotonic()
                 if now >= deadline:
                     left = self.until - now
                     raise PermissionError(
                         f"the chip is leased by client {self.holder!r} for {left:.1f} s more"
                     )
-                self.cond.wait(timeout=min(deadline - now, self.until - now + 1e-3))
+                self.cond.wait(timeout=min(deadline - now, self.until - now + 1e-3, WAIT_SLICE_S))
+            if self.closing:
+                raise Closing("the chip server is stopping")
             changed = self.holder != client
             self.holder, self.until = client, time.monotonic() + self.ttl_s
             return changed
@@ -64,6 +117,11 @@ class _Lease:
             if self.holder == client:
                 self.holder, self.until = "", 0.0
                 self.cond.notify_all()
+
+    def close(self) -> None:
+        with self.cond:
+            self.closing = True
+            self.cond.notify_all()
 
 
 class ChipServicer:
@@ -126,11 +184,19 @@ class ChipServicer:
             return pb.Voltages(values=np.asarray(self.backend.get_voltages(), dtype=np.float64).tolist())
 
     def measure(self, req: pb.Batch, ctx: grpc.ServicerContext) -> pb.Batch:
-        if req.cols != self.backend.n_inputs or len(req.data) != 8 * req.rows * req.cols:
+        n = self.backend.n_inputs
+        if req.cols != n or not 1 <= req.rows <= MAX_ROWS or len(req.data) != 8 * req.rows * req.cols:
             ctx.abort(
-                grpc.StatusCode.INVALID_ARGUMENT, f"inputs must be (rows, {self.backend.n_inputs}) float64"
+                grpc.StatusCode.INVALID_ARGUMENT,
+                f"Batch: inputs must be (rows, {n}) float64 with 1 <= rows <= {MAX_ROWS}, "
+                f"got rows={req.rows}, cols={req.cols} and {len(req.data)} bytes",
             )
         x = np.frombuffer(req.data, dtype="<f8").reshape(req.rows, req.cols).copy()  # writable, for torch
+        if not np.all(np.isfinite(x)) or np.abs(x).max() > MAX_INPUT:
+            ctx.abort(
+                grpc.StatusCode.INVALID_ARGUMENT,
+                f"Batch.data: every input must be finite with |x| <= {MAX_INPUT:g}",
+            )
         self._take_lease(ctx)
         with self.lock:
             y = np.asarray(self.backend.measure(x), dtype="<f8")
@@ -161,11 +227,15 @@ class ChipServicer:
 
     def _take_lease(self, ctx: grpc.ServicerContext) -> str:
         client = _client(ctx)
-        wait = min(float(_metadata(ctx).get("x-lease-wait-s", 0.0)), self.max_wait_s)
+        wait = min(_wait_s(ctx), self.max_wait_s)
         try:
-            changed = self.lease.take(client, wait)
+            changed = self.lease.take(client, wait, ctx.is_active)
         except PermissionError as err:
             ctx.abort(grpc.StatusCode.FAILED_PRECONDITION, str(err))
+        except Closing as err:
+            ctx.abort(grpc.StatusCode.UNAVAILABLE, str(err))
+        if changed is None:  # the caller went away while it waited
+            ctx.abort(grpc.StatusCode.CANCELLED, "the call ended while it waited for the lease")
         if changed and client in self.last:  # its own setting back before it measures
             with self.lock:
                 self.backend.set_voltages(self.last[client])
@@ -205,6 +275,21 @@ def _metadata(ctx: grpc.ServicerContext) -> dict[str, str]:
     return {k: v for k, v in ctx.invocation_metadata()}
 
 
+def _wait_s(ctx: grpc.ServicerContext) -> float:
+    """The caller's ``x-lease-wait-s``: a finite number of seconds >= 0 (0 when not given)."""
+    raw = _metadata(ctx).get("x-lease-wait-s", "0")
+    try:
+        wait = float(raw)
+    except ValueError:
+        wait = math.nan
+    if not math.isfinite(wait) or wait < 0:
+        ctx.abort(
+            grpc.StatusCode.INVALID_ARGUMENT,
+            f"x-lease-wait-s must be a finite number of seconds >= 0, got {raw[:40]!r}",
+        )
+    return wait
+
+
 def _client(ctx: grpc.ServicerContext) -> str:
     return _metadata(ctx).get("x-client-id", ctx.peer())
 
@@ -229,33 +314,67 @@ class _TokenCheck(grpc.ServerInterceptor):
         return self.deny
 
 
+class ChipServer:
+    """A running chip server: the gRPC server and its servicer.  :meth:`stop` first ends every call
+    waiting for the lease (UNAVAILABLE), then stops gRPC.
+
+    :param server: the started gRPC server.
+    :param servicer: its :class:`ChipServicer`.
+    """
+
+    def __init__(self, server: grpc.Server, servicer: ChipServicer) -> None:
+        self.server, self.servicer = server, servicer
+
+    def stop(self, grace: float | None = None) -> threading.Event:
+        self.servicer.lease.close()
+        return self.server.stop(grace)
+
+    def wait_for_termination(self, timeout: float | None = None) -> bool:
+        return self.server.wait_for_termination(timeout)
+
+
 def serve(
     backend: PhotonicBackend,
     token: str,
     address: str = "127.0.0.1:50051",
     tls: tuple[bytes, bytes] | None = None,
     workers: int = 8,
+    insecure: bool = False,
     **servicer_kwargs: Any,
-) -> tuple[grpc.Server, int]:
+) -> tuple[ChipServer, int]:
     """Start serving ``backend``; returns the server and its port (``address`` may end in ``:0``).
 
     :param backend: the chip.
-    :param token: the secret every call must carry.
+    :param token: the secret every call must carry (:data:`TOKEN_BITS` bits of entropy at least).
     :param address: ``host:port``; localhost by default (``0.0.0.0:PORT`` to listen on the network).
-    :param tls: ``(private key PEM, certificate chain PEM)`` for TLS; None: plain text (localhost).
+    :param tls: ``(private key PEM, certificate chain PEM)`` for TLS; None: plain text, on a loopback
+        address only unless ``insecure``.
     :param workers: threads answering calls (waiting clients hold one each).
+    :param insecure: allow plain text on a network address (the token then travels in clear).
     :param servicer_kwargs: :class:`ChipServicer`'s lease and state settings.
     """
-    if not token:
-        raise ValueError(f"the chip server needs a token (--token-file, or the {TOKEN_ENV} variable)")
+    check_token(token)
+    host = address.rsplit(":", 1)[0]
+    if tls is None and not insecure and not _loopback(host):
+        raise ValueError(
+            f"plain text on {host} would send the token in clear over the network: give TLS "
+            "(--tls-cert and --tls-key) or, on a network you trust, --insecure"
+        )
     servicer = ChipServicer(backend, **servicer_kwargs)
-    server = grpc.server(futures.ThreadPoolExecutor(max_workers=workers), interceptors=[_TokenCheck(token)])
+    server = grpc.server(
+        futures.ThreadPoolExecutor(max_workers=workers),
+        interceptors=[_TokenCheck(token)],
+        options=[("grpc.so_reuseport", 0)],  # a port in use is an error, not shared with another server
+    )
     server.add_generic_rpc_handlers((servicer.handlers(),))
-    if tls is None:
-        port = server.add_insecure_port(address)
-    else:
-        port = server.add_secure_port(address, grpc.ssl_server_credentials([tls]))
+    try:
+        if tls is None:
+            port = server.add_insecure_port(address)
+        else:
+            port = server.add_secure_port(address, grpc.ssl_server_credentials([tls]))
+    except RuntimeError as err:  # grpc's word for a port it cannot bind
+        raise OSError(f"cannot listen on {address}: the port is in use or not ours ({err})") from err
     if port == 0:
-        raise OSError(f"cannot listen on {address}")
+        raise OSError(f"cannot listen on {address}: the port is in use or not ours")
     server.start()
-    return server, port
+    return ChipServer(server, servicer), port
