@@ -7,7 +7,9 @@ Variants: (a) SB3 TD3 MlpPolicy; (b) PhotonicSNNTD3 MlpPolicy; (c) PhotonicSNNTD
 T=1 and T=4; (d) the same spiking T=4 with hardware-aware training of L2 in the paper topology's phases
 (``model.enable_hardware_aware("paper")``; small sizes only), also as a ratio to (c) T=4.
 Sizes: ``small`` = actor 16x16, critics 32x32; ``h64`` = actor 64x64, critics 64x64x64 (Fig. 5(b)'s
-hidden 64); ``large`` = 256x256 both.  Also reports the
+hidden 64); ``large`` = 256x256 both; ``suite`` = actor 64x64, critics 256x256, where (e) is the suite
+preset's actor (T=4, ``obs_norm``, population coding, the proxy target; only (a), (c) T=4 and (e) run
+there).  Also reports the
 floor: one env step plus one forward/backward of the nets.  Writes ``benchmarks/out/throughput{TAG}.json``.
 """
 
@@ -33,7 +35,10 @@ SIZES = {
     "small": dict(pi=[16, 16], qf=[32, 32]),
     "h64": dict(pi=[64, 64], qf=[64, 64, 64]),  # Fig. 5(b)'s hidden 64: actor h x h, critic h x h x h
     "large": dict(pi=[256, 256], qf=[256, 256]),
+    "suite": dict(pi=[64, 64], qf=[256, 256]),  # the suite preset's sizes (hyperparams: ENV:suite)
 }
+# the suite preset's actor beyond its sizes (variant e: T=4, normalization, population coding, the proxy)
+SUITE = dict(time_steps=4, obs_norm=True, encoding="population", proxy_target=[256, 256])
 WARMUP = 1000
 
 
@@ -110,6 +115,17 @@ def main() -> None:
             arch = SIZES[size]
             base = steps_per_s(TD3, "MlpPolicy", env_id, arch, args.steps)
             row = {"env": env_id, "size": size, "a_sb3_td3": base}
+            if size == "suite":
+                row["c_ours_spiking_T4"] = steps_per_s(
+                    PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, time_steps=4
+                )
+                row["e_ours_suite_preset"] = steps_per_s(
+                    PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, **SUITE
+                )
+                row["ratios_to_a"] = {k: v / base for k, v in row.items() if k[:2] in ("c_", "e_")}
+                rows.append(row)
+                print(row, flush=True)
+                continue
             row["b_ours_mlp"] = steps_per_s(PhotonicSNNTD3, "MlpPolicy", env_id, arch, args.steps)
             for T in (1, 4):
                 row[f"c_ours_spiking_T{T}"] = steps_per_s(
@@ -131,7 +147,8 @@ def main() -> None:
     print("\n| env | sizes | (a) SB3 TD3 | (b) ours MLP | (c) spiking T=1 | (c) spiking T=4 | floor |")
     print("|---|---|---|---|---|---|---|")
     aware = [r for r in rows if "d_ours_aware_T4" in r]
-    for r in rows:
+    suite = [r for r in rows if r["size"] == "suite"]
+    for r in (r for r in rows if r["size"] != "suite"):
         q = r["ratios_to_a"]
         cells = [
             f"{r[k]:.0f}/s ({q[k]:.2f}x)" for k in ("b_ours_mlp", "c_ours_spiking_T1", "c_ours_spiking_T4")
@@ -146,6 +163,12 @@ def main() -> None:
     for r in aware:
         c, d = r["c_ours_spiking_T4"], r["d_ours_aware_T4"]
         print(f"| {r['env']} | {c:.0f}/s | {d:.0f}/s | {r['aware_vs_spiking_T4']:.2f} |")
+    print("\n| env | (a) SB3 TD3, actor 64x64, critics 256x256 | (c) spiking T=4 | (e) the suite preset |")
+    print("|---|---|---|---|")
+    for r in suite:
+        q = r["ratios_to_a"]
+        cells = [f"{r[k]:.0f}/s ({q[k]:.2f}x)" for k in ("c_ours_spiking_T4", "e_ours_suite_preset")]
+        print(f"| {r['env']} | {r['a_sb3_td3']:.0f}/s | " + " | ".join(cells) + " |")
 
 
 if __name__ == "__main__":

@@ -57,7 +57,7 @@ def load_hint(err: BaseException, safe: bool) -> str:
     return " (a file you trust can be loaded with --trust-pickle)" if safe and unsafe else ""
 
 
-def load_model(path: str | Path, safe: bool = True, backend: Any = None) -> Any:
+def load_model(path: str | Path, safe: bool = True, backend: Any = None, device: str = "auto") -> Any:
     """The ``PhotonicSNNTD3`` at ``path``: without unpickling anything unless ``safe=False``
     (``--trust-pickle``); a user error naming the file otherwise."""
     from sb3_photonic_snn.td3 import PhotonicSNNTD3
@@ -66,7 +66,7 @@ def load_model(path: str | Path, safe: bool = True, backend: Any = None) -> Any:
     if not p.is_file():
         raise ConfigError(f"model file not found: {path}")
     try:
-        return PhotonicSNNTD3.load(p, safe=safe, backend=backend)
+        return PhotonicSNNTD3.load(p, safe=safe, backend=backend, device=device)
     except ValueError as err:  # the messages name the file and the entry
         raise ConfigError(f"cannot load model: {err}{load_hint(err, safe)}") from err
 

@@ -14,6 +14,7 @@ env's model has a ``track`` camera and no camera is named, the picture comes fro
 from __future__ import annotations
 
 import argparse
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +40,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add("--env", required=True)
     add("--algo", default=ALGO)
     add("-f", "--log-folder", default="logs", help="the train command's log folder")
-    add("--exp-id", type=int, default=0, help="run number ENV_K (0: the latest)")
+    add("--exp-id", type=int, default=0, help="run number ENV_K (0: the latest); in zoo/: the seed folder")
+    add("--preset", default=None, help="in zoo/'s layout (ENV_PRESET/seed_K): the preset (default: best)")
     add("--model", default=None, help="a model zip (instead of -f/--exp-id)")
     add("--load-best", action="store_true", help="the run's best_model.zip")
     add("--load-checkpoint", type=int, default=None, help="the run's rl_model_N_steps.zip")
@@ -52,7 +54,35 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="env constructor arguments (over the run's)")
     add("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
     add("--trust-pickle", action="store_true", help="load with SB3's unpickling loader (default: without)")
+    add(
+        "--hardware",
+        default=None,
+        choices=["live", "static"],
+        help="the mapped layers' mode: live (default: every forward measured, as deployed) or static",
+    )
+    add("--device", default="auto", help="torch device of the networks (auto, cpu, cuda ...)")
     return p.parse_args(argv)
+
+
+def play_mode(model: Any, args: argparse.Namespace) -> str | None:
+    """The mode the mapped layers play in, said on the terminal: ``--hardware``, live by default (as
+    evaluate's report leads with); static where the model's chip cannot be had (a lab's driver without
+    ``--backend``), which ``--hardware live`` refuses.  None for a model with nothing on a chip."""
+    mapped = model.hardware.mapped() if hasattr(model, "hardware") else []
+    if not mapped:
+        print("playing in software: nothing of this model is on a chip")
+        return None
+    chipless = [slot.name for slot in mapped if slot.backend is None]
+    mode = args.hardware or "live"
+    if chipless and mode == "live":
+        if args.hardware == "live":
+            raise ConfigError(
+                f"{chipless} have no chip here (a lab's driver): pass --backend, or --hardware static"
+            )
+        mode = "static"
+    where = "every forward measured on its chip" if mode == "live" else "the saved hardware-equivalent matrix"
+    print(f"playing with {', '.join(slot.name for slot in mapped)} in {mode} mode ({where})")
+    return mode
 
 
 def find_model(args: argparse.Namespace) -> Path:
@@ -65,6 +95,8 @@ def find_model(args: argparse.Namespace) -> Path:
         base = Path(args.log_folder) / args.algo
         k = args.exp_id or get_latest_run_id(str(base), args.env)
         run = base / f"{args.env}_{k}"
+        if not run.is_dir() or args.preset:
+            run = zoo_run(base, args) or run
         if not run.is_dir():
             raise ConfigError(f"no run folder {run} (train one, or give --model)")
         name = f"{args.env}.zip"
@@ -76,6 +108,30 @@ def find_model(args: argparse.Namespace) -> Path:
     if not path.is_file():
         raise ConfigError(f"model not found: {path}")
     return path
+
+
+def zoo_run(base: Path, args: argparse.Namespace) -> Path | None:
+    """The run folder in ``zoo/``'s layout, ``ENV_PRESET/seed_K`` or a single run ``ENV_PRESET``
+    (``--preset``, default ``best`` or the env's only preset; ``--exp-id`` K, default 0), or None when
+    ``base`` has none for the env (numbered runs ``ENV_k`` are the zoo's own layout, not presets)."""
+    folders = {d.name.removeprefix(f"{args.env}_"): d for d in base.glob(f"{args.env}_*") if d.is_dir()}
+    presets = sorted(
+        name for name, d in folders.items()
+        if not name.isdigit() and ((d / "seed_0").is_dir() or (d / f"{args.env}.zip").is_file())
+    )  # fmt: skip
+    if not presets:
+        return None
+    preset = args.preset or ("best" if "best" in presets or len(presets) != 1 else presets[0])
+    if preset not in presets:
+        raise ConfigError(f"no preset {preset!r} for {args.env} in {base}: choose --preset from {presets}")
+    folder = folders[preset]
+    seeds = sorted(d.name.removeprefix("seed_") for d in folder.glob("seed_*"))
+    if not seeds:  # one run, no seed folders
+        return folder
+    run = folder / f"seed_{args.exp_id}"
+    if not run.is_dir():
+        raise ConfigError(f"no {run.name} in {folder}: choose --exp-id from {seeds}")
+    return run
 
 
 def _recorded(run: Path, name: str) -> dict[str, Any]:
@@ -158,25 +214,22 @@ def enjoy(args: argparse.Namespace) -> dict[str, Any]:
     if args.algo == ALGO and not args.trust_pickle:
         extra["safe"] = True  # nothing unpickled: the file's JSON description
     try:
-        model = ALGOS[args.algo].load(path, env=env, device="cpu", **extra)
+        model = ALGOS[args.algo].load(path, env=env, device=args.device, **extra)
     except ValueError as err:
         raise ConfigError(f"cannot load {path}: {err}{load_hint(err, bool(extra.get('safe')))}") from err
-    chip = getattr(model, "backend", None)
-    if getattr(model, "hardware_mode", None) is not None:
-        print(
-            f"playing with the MZI layer {model.hardware_mode} on {chip!r}"
-            if chip
-            else f"playing with the MZI layer {model.hardware_mode}, without its chip (the saved matrix)"
-        )
+    mode = play_mode(model, args)
     steps = args.video_length if args.record else args.n_timesteps
     obs, returns, total = env.reset(), [], 0.0
-    for _ in range(steps):
-        action, _ = model.predict(obs, deterministic=not args.stochastic)
-        obs, reward, done, _ = env.step(action)
-        total += float(reward[0])
-        if done[0]:
-            returns.append(total)
-            total = 0.0
+    with contextlib.ExitStack() as stack:
+        if mode is not None:
+            stack.enter_context(model.hardware.every_chip(mode))
+        for _ in range(steps):
+            action, _ = model.predict(obs, deterministic=not args.stochastic)
+            obs, reward, done, _ = env.step(action)
+            total += float(reward[0])
+            if done[0]:
+                returns.append(total)
+                total = 0.0
     env.close()
     videos = sorted(Path(args.record).glob("*.mp4")) if args.record else []
     print(f"{path}: {steps} steps, {len(returns)} finished episodes" + (

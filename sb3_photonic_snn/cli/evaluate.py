@@ -56,6 +56,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--states", type=int, default=1000)
     p.add_argument("--hardware", default="both", choices=[*HARDWARE_MODES, "both"])
     p.add_argument("--compare", default=None, help="a second model zip to compare with")
+    p.add_argument("--device", default="auto", help="torch device of the networks (auto, cpu, cuda ...)")
     p.add_argument("--out", required=True)
     p.add_argument("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
     p.add_argument("--topology", default="paper", choices=TOPOLOGIES, help="for a model without calibration")
@@ -155,7 +156,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if args.live_reads is not None and args.live_reads < 1:
         raise ConfigError(f"--live-reads must be >= 1, got {args.live_reads}")
     backend = chip_from_flag(args.backend)
-    model = load_model(args.model, safe=not args.trust_pickle, backend=backend)
+    model = load_model(args.model, safe=not args.trust_pickle, backend=backend, device=args.device)
     env_id = resolve_env(model, args.env)
     out = writable_folder(args.out)  # after the model loads: a failed load leaves no folder behind
     chip = attach_chip(model, backend, args)
@@ -164,6 +165,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     chip["live_reads"] = model.live_reads
     states = collect_states(model, env_id, args.states, seed=args.seed)
     modes = chip["modes"]
+    print(f"hardware modes: {' and '.join(modes)} (--hardware {args.hardware}; the chip: {chip['source']})")
     report: dict[str, Any] = {
         "model": args.model,
         "env": env_id,
@@ -289,7 +291,7 @@ def _compare(
 ) -> dict[str, Any]:
     from sb3_photonic_snn.evaluation import compare_actions, compare_rewards
 
-    other = load_model(path, safe=not args.trust_pickle)
+    other = load_model(path, safe=not args.trust_pickle, device=args.device)
     resolve_env(other, env_id)
     rewards = compare_rewards(other, env_id, args.episodes, seed=args.seed)
     return {
