@@ -32,6 +32,7 @@ nav:
   - Benchmarks:
       - benchmarks/README.md
       - benchmarks/learn.md
+      - benchmarks/suite.md
       - benchmarks/pipeline.md
       - benchmarks/calibration.md
       - benchmarks/characterization_sizes.md

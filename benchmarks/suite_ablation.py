@@ -50,6 +50,13 @@ def train_command(env: str, arm: str, seed: int, steps: int, folder: str) -> lis
     ]  # fmt: skip
 
 
+def label(run: Path) -> str:
+    """A run's name without machine paths: ``NAME/seed_k`` for a zoo agent, else the log folder's name
+    (``-f FOLDER`` of ``run``)."""
+    parts = Path(run).resolve().parts
+    return "/".join(parts[-2:]) if parts[-1].startswith("seed_") else parts[-3]
+
+
 def summarize(run: Path, at: int | None = None) -> dict:
     """One run's figures from its ``evaluations.npz`` (up to step ``at``, to compare a longer run)."""
     data = np.load(run / "evaluations.npz")
@@ -57,7 +64,7 @@ def summarize(run: Path, at: int | None = None) -> dict:
     steps, results, lengths = data["timesteps"][keep], data["results"][keep], data["ep_lengths"][keep]
     last = results[-2:].ravel()
     return {
-        "run": str(run),
+        "run": label(run),
         "steps": int(steps[-1]),
         "final_mean": float(last.mean()),
         "final_std": float(last.std()),
@@ -76,7 +83,7 @@ def report(runs: list[Path], name: str, at: int | None = None) -> Path:
     fig, ax = plt.subplots(figsize=(7, 4))
     for row in rows:
         t, r = np.asarray(row["curve"]).T
-        ax.plot(t / 1e3, r, label=Path(row["run"]).parts[-3])
+        ax.plot(t / 1e3, r, label=row["run"])
     ax.set_xlabel("environment steps (thousands)")
     ax.set_ylabel("evaluation return (5 episodes, mean)")
     ax.legend(fontsize=8)

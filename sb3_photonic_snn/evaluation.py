@@ -154,6 +154,34 @@ def _actions_and_spikes(model: PhotonicSNNTD3, states: np.ndarray) -> tuple[np.n
     return actions, spikes
 
 
+PAPER_METRIC_STATES = 1000  # states of the deployed policy the paper's metric is measured on
+DEPLOYED_STATES = "visited by the deployed policy (its chip live)"
+
+
+def deployed_states(
+    model: PhotonicSNNTD3, env: gym.Env | str, n: int = PAPER_METRIC_STATES, seed: int = 0
+) -> np.ndarray:
+    """``n`` states the deployed policy visits from ``seed``: every mapped layer on its chip live (as
+    deployed: every forward measured), or, where a chip cannot be had, as installed."""
+    mapped = model.hardware.mapped()
+    live = bool(mapped) and all(slot.backend is not None for slot in mapped)
+    with chip_in_slot(model, "live") if live else contextlib.nullcontext():
+        return collect_states(model, env, n, seed, deployed=True)
+
+
+def paper_metric(
+    model: PhotonicSNNTD3, env: gym.Env | str, n: int = PAPER_METRIC_STATES, seed: int = 0
+) -> dict[str, Any]:
+    """The paper's metric, defined once: :func:`hardware_vs_twin` on :func:`deployed_states`, labelled
+    with the states it was measured on (the same definition in the train summary, evaluate's report,
+    the zoo and the benchmarks)."""
+    return {
+        **hardware_vs_twin(model, deployed_states(model, env, n, seed)),
+        "states": DEPLOYED_STATES,
+        "seed": seed,
+    }
+
+
 def hardware_vs_twin(model: PhotonicSNNTD3, states: np.ndarray) -> dict[str, Any]:
     """The paper's HW-vs-SW metric: the deployed network with the chip in the loop (live: every forward
     measured) against the same network computed in software with the calibrated equivalent matrix (its

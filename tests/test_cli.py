@@ -73,7 +73,8 @@ def trained(tmp_path_factory) -> Path:
         *TINY,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "hw vs software twin (paper)" in done.stdout and "calibration similarity" in done.stdout
+    assert "hw vs twin (paper's metric, 1000 states visited by the deployed policy" in done.stdout
+    assert "calibration similarity" in done.stdout
     return logs / "photonic_snn_td3" / "Pendulum-v1_1"
 
 
@@ -102,6 +103,9 @@ def test_train_writes_the_zoo_layout(trained):
     assert set(summary["rewards"]) == {*stages[:2], stages[2] + "twin", stages[2] + "live"}
     twin = summary["hardware_vs_twin"]
     assert 0 <= twin["mean_pct"] <= twin["max_pct"] and 0 <= twin["spike_flip_fraction"] <= 1
+    assert (twin["n_states"], twin["seed"]) == (1000, 0) and twin["states"].startswith(
+        "visited by the deployed"
+    )
     config = yaml.safe_load((trained / "Pendulum-v1" / "config.yml").read_text())
     assert config["policy_kwargs"]["time_steps"] == 1 and config["hardware"]["finetune_steps"] == 200
     assert list(trained.glob("rl_model_*_steps.zip")) and list(trained.glob("*replay_buffer*.pkl"))
@@ -118,6 +122,7 @@ def test_train_writes_the_zoo_layout(trained):
     assert "hardware.calibration:dict(iterations=20)" in shlex.split(command)  # quoted, pastes back
     tb = list((trained.parent.parent / "tb").rglob("events.out.tfevents*"))
     assert tb, "no TensorBoard events"
+    assert tb[0].parent.name == "photonic_snn_td3_Pendulum-v1_1"  # the algorithm in the run's name
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     acc = EventAccumulator(str(tb[0].parent))
@@ -219,6 +224,8 @@ def test_evaluate_report(trained, tmp_path):
         assert np.isfinite(hw["layer_error"]["std"])
     twin = report["hardware_vs_twin"]
     assert 0 <= twin["mean_pct"] <= twin["max_pct"] and 0 <= twin["spike_flip_fraction"] <= 1
+    assert twin["states"] == report["states_visited_by"] and "pre" not in report["software_path"][:5]
+    assert "**The software path** is the model's own software layers" in (out / "report.md").read_text()
     assert "compare" in report and "the paper's metric" in (out / "report.md").read_text()
     # energy: the 8x8 layer on a typical paper-topology chip has 8*9/2 + 8 = 44 heaters; naive, each
     # draws 2 P_pi = 50 mW (2.2 W); the mapping programs the cheapest equivalent setting

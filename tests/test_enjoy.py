@@ -54,6 +54,7 @@ def test_a_model_whose_chip_is_not_here_plays_static_and_refuses_live(tmp_path, 
     model.save(tmp_path / "lab.zip")  # a lab's driver: loaded elsewhere without it, its chip is not here
     flags = ["--env", "Pendulum-v1", "--model", str(tmp_path / "lab.zip"), "--no-render", "-n", "10"]
     assert enjoy.main(flags) == 0
-    assert "playing with L2 in static mode (the saved hardware-equivalent matrix)" in capsys.readouterr().out
+    said = capsys.readouterr().out
+    assert "playing with L2 in static mode (the saved hardware-equivalent matrix; no chip here)" in said
     assert enjoy.main([*flags, "--hardware", "live"]) == 2
     assert "['L2'] have no chip here (a lab's driver): pass --backend" in capsys.readouterr().err

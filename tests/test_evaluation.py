@@ -66,3 +66,33 @@ def test_compare_rewards_runs_both_paths_on_the_same_seeded_episodes():
     with model.software_path():
         assert got["software"]["episodes"] == episode_rewards(model, "Pendulum-v1", 10, seed=3)["episodes"]
     assert got["hardware"]["episodes"] != episode_rewards(model, "Pendulum-v1", 10, seed=0)["episodes"]
+
+
+def test_the_papers_metric_is_measured_on_the_states_the_live_chip_policy_visits():
+    from sb3_photonic_snn.evaluation import chip_in_slot, deployed_states, hardware_vs_twin, paper_metric
+
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=KW, learning_starts=20, seed=0)
+    model.learn(40)
+    chip = SimulatedChip("paper", 8, "ideal", seed=1)  # exact readings: two live walks are the same walk
+    model.map_to_chip(chip, install="static", iterations=5, seed=0)
+    env = gym.make("Pendulum-v1")
+    obs, _ = env.reset(seed=4)
+    visited = []
+    with chip_in_slot(model, "live"):  # by hand: the deployed policy, its chip live
+        for _ in range(60):
+            visited.append(obs.astype(np.float32))
+            obs, _, terminated, truncated, _ = env.step(model.predict(obs, deterministic=True)[0])
+            if terminated or truncated:
+                obs, _ = env.reset()
+    backend = model.backend
+    before = backend.n_measurements
+    states = deployed_states(model, "Pendulum-v1", 60, seed=4)
+    assert backend.n_measurements - before >= 60  # each step measured on the chip
+    np.testing.assert_array_equal(states, np.stack(visited))
+    before = backend.n_measurements
+    collect_states(model, "Pendulum-v1", 60, seed=4)  # the software path: the chip is not read
+    assert backend.n_measurements == before
+    got = paper_metric(model, "Pendulum-v1", n=60, seed=4)
+    label = "visited by the deployed policy (its chip live)"
+    assert got == {**hardware_vs_twin(model, states), "states": label, "seed": 4}
+    assert model.hardware_mode == "static"  # put back as it was

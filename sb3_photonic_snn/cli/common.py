@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -116,6 +117,11 @@ def writable_folder(path: str | Path) -> Path:
     return folder
 
 
+def quiet_repeats() -> None:
+    """Gymnasium's deprecation of the v4 MuJoCo envs, said once per command, not at every env made."""
+    warnings.filterwarnings("once", message=r".*is out of date", category=DeprecationWarning)
+
+
 def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) -> tuple[int, Any]:
     """``(0, run(args))``, or ``(2, None)`` after printing ``error: ...`` for a user error.  Torch runs on
     one thread (the train command's ``--num-threads`` sets its own): the networks and the chip's matrices
@@ -124,6 +130,7 @@ def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) 
     import torch as th
 
     th.set_num_threads(1)
+    quiet_repeats()
     try:
         return 0, run(args)
     except USER_ERRORS as err:

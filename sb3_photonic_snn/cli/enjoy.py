@@ -81,7 +81,8 @@ def play_mode(model: Any, args: argparse.Namespace) -> str | None:
             )
         mode = "static"
     where = "every forward measured on its chip" if mode == "live" else "the saved hardware-equivalent matrix"
-    print(f"playing with {', '.join(slot.name for slot in mapped)} in {mode} mode ({where})")
+    chips = ", ".join(repr(slot.backend) for slot in mapped if slot.backend is not None) or "no chip here"
+    print(f"playing with {', '.join(slot.name for slot in mapped)} in {mode} mode ({where}; {chips})")
     return mode
 
 

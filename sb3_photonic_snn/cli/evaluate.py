@@ -148,8 +148,15 @@ def _identity(description: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in description.items() if not isinstance(v, list | dict)}
 
 
+SOFTWARE_PATH = (
+    "the model's own software layers: each layer on a chip as it was when it was mapped, the others as "
+    "fine-tuned with the chip in the loop, so after hybrid fine-tuning it is no network that was trained "
+    "as a whole (its reward and deviations say how far the chip's fine-tuning moved the policy)"
+)
+
+
 def evaluate(args: argparse.Namespace) -> dict[str, Any]:
-    from sb3_photonic_snn.evaluation import collect_states, hardware_vs_twin
+    from sb3_photonic_snn.evaluation import DEPLOYED_STATES, deployed_states, hardware_vs_twin
 
     if args.episodes < 1 or args.states < 1:
         raise ConfigError("--episodes and --states must be >= 1")
@@ -163,13 +170,15 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if args.live_reads is not None:
         model.live_reads = args.live_reads
     chip["live_reads"] = model.live_reads
-    states = collect_states(model, env_id, args.states, seed=args.seed)
+    states = deployed_states(model, env_id, args.states, seed=args.seed)  # every metric's states
     modes = chip["modes"]
     print(f"hardware modes: {' and '.join(modes)} (--hardware {args.hardware}; the chip: {chip['source']})")
     report: dict[str, Any] = {
         "model": args.model,
         "env": env_id,
         "states": len(states),
+        "states_visited_by": DEPLOYED_STATES,
+        "software_path": SOFTWARE_PATH,
         "episodes": args.episodes,
         "chip": chip,
         "calibration": model.calibration.summary(),
@@ -182,7 +191,11 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         )
     report.update(_chip_layers(model))
     if len(actions) == 2:
-        report["hardware_vs_twin"] = hardware_vs_twin(model, states)  # the paper's metric
+        report["hardware_vs_twin"] = {  # the paper's metric, as paper_metric defines it
+            **hardware_vs_twin(model, states),
+            "states": DEPLOYED_STATES,
+            "seed": args.seed,
+        }
     if args.compare:
         report["compare"] = _compare(model, args.compare, env_id, states, args)
     report.update(_energy(model.hardware.mzi, out))

@@ -94,6 +94,11 @@ class PhotonicExperimentManager(ExperimentManager):
             raise ConfigError(f"--pipeline hybrid needs --algo {ALGO}, not {self.algo}")
 
     @property
+    def tb_log_name(self) -> str:
+        """The TensorBoard run's name: ``ALGO_ENV`` (``_PRESET`` with a preset); SB3 appends ``_k``."""
+        return f"{self.algo}_{self.env_name.gym_id}" + (f"_{self.preset}" if self.preset else "")
+
+    @property
     def photonic(self) -> bool:
         return self.algo == ALGO
 
@@ -245,7 +250,7 @@ class PhotonicExperimentManager(ExperimentManager):
 
     # --- training: one learn(), steps keep counting on a resume ---
     def learn(self, model: BaseAlgorithm) -> None:
-        kwargs: dict[str, Any] = {"callback": self.callbacks, "tb_log_name": self.env_name.gym_id}
+        kwargs: dict[str, Any] = {"callback": self.callbacks, "tb_log_name": self.tb_log_name}
         if self.log_interval > -1:
             kwargs["log_interval"] = self.log_interval
         elif self.log_interval < -1:

@@ -79,9 +79,12 @@ def _deviations(r: dict[str, Any]) -> list[str]:
             "**Hardware vs software twin (the paper's metric):** the deployed network with the chip in the "
             "loop (live) against the same network computed with the calibrated equivalent matrix (static): "
             f"{t['mean_pct']:.2f} % mean, {t['p95_pct']:.2f} % p95, {t['max_pct']:.2f} % max; "
-            f"a spike differs on {100 * t['spike_flip_fraction']:.1f} % of the {t['n_states']} states.",
+            f"a spike differs on {100 * t['spike_flip_fraction']:.1f} % of the {t['n_states']} states "
+            f"{t.get('states', '')}.",
             "",
         ]
+    if "software_path" in r:
+        lines += [f"**The software path** is {r['software_path']}.", ""]
     lines += ["| comparison | mean | p95 | max |", "|---|---|---|---|"]
     if "hardware_vs_twin" in r:
         lines.append(_row("hardware (live) vs its software twin (the paper's metric)", r["hardware_vs_twin"]))

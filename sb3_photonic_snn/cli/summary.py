@@ -22,7 +22,7 @@ def summarize(manager, model) -> dict:
     """``summary.json`` of a finished run of ``manager`` (a PhotonicExperimentManager), printed, and the
     run's learning curve (``learning_curve.png``)."""
     from sb3_photonic_snn.cli.figures import training_curve
-    from sb3_photonic_snn.evaluation import deviation_stats, episode_rewards, hardware_vs_twin
+    from sb3_photonic_snn.evaluation import deviation_stats, episode_rewards, paper_metric
 
     args, run_dir, hybrid = manager.args, Path(manager.save_path), manager.pipeline == "hybrid"
     stages = manager.hybrid_stages
@@ -53,7 +53,8 @@ def summarize(manager, model) -> dict:
         summary["other_chip_layers"] = stages.other_layers  # hardware.layers beyond the MZI's
         summary["chip_mac_fraction"] = model.hardware.chip_fraction()
         summary["probe_seed"] = manager.probe_seed  # probe_states(env, seed, 200): the metrics' states
-        summary["hardware_vs_twin"] = hardware_vs_twin(model, manager.states)  # the paper's metric
+        # the paper's metric on evaluate's default states (1000 from env seed 0): one number for both
+        summary["hardware_vs_twin"] = paper_metric(model, args.env)
         twin = model.predict(manager.states, deterministic=True)[0]
         summary["change_from_mapping_and_finetuning"] = deviation_stats(
             twin, stages.pre_mapping_actions, model.action_space
@@ -113,8 +114,9 @@ def print_summary(s: dict[str, Any]) -> None:
         rows.append(("software reward", _reward(s["software_reward"])))
     if "hardware_vs_twin" in s:
         d = s["hardware_vs_twin"]
-        flips = f"; spikes differ on {100 * d['spike_flip_fraction']:.1f}% of {d['n_states']} states"
-        rows.append(("hw vs software twin (paper)", _deviation(d) + flips))
+        flips = f"; spikes differ on {100 * d['spike_flip_fraction']:.1f}% of the states"
+        label = f"hw vs twin (paper's metric, {d['n_states']} states {d.get('states', 'of probe walks')})"
+        rows.append((label, _deviation(d) + flips))
         r = s["rewards"]
         rows += [
             ("reward: software, before mapping", _reward(r["software_before_mapping"])),
