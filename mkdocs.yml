@@ -28,6 +28,7 @@ nav:
   - Command line: cli.md
   - Calibration: calibration.md
   - Hardware API: hardware-api.md
+  - Pipeline from Python: pipeline.md
   - Sweeps: sweeps.md
   - Benchmarks:
       - benchmarks/README.md

@@ -31,8 +31,8 @@ import yaml
 def averaged_metric(run: Path, env_id: str, probe_seed: int, reads: int) -> float:
     """hw vs twin (%) of the run's final model with the live chip averaging ``reads`` readouts."""
     from sb3_photonic_snn import PhotonicSNNTD3
-    from sb3_photonic_snn.cli.hybrid import probe_states
     from sb3_photonic_snn.evaluation import hardware_vs_twin
+    from sb3_photonic_snn.pipeline.hybrid import probe_states
 
     model = PhotonicSNNTD3.load(run / f"{env_id}.zip")
     model.live_reads = reads

@@ -29,9 +29,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import write_json
 
 from sb3_photonic_snn import PhotonicSNNTD3
-from sb3_photonic_snn.cli.hybrid import probe_states
 from sb3_photonic_snn.evaluation import collect_states, hardware_vs_twin
 from sb3_photonic_snn.photonics import PhotonicBackend, SimulatedChip, TiledChip
+from sb3_photonic_snn.pipeline.hybrid import probe_states
 
 CHANGES = {
     "as simulated": {},

@@ -6,8 +6,7 @@ The public names load on first use, so that ``import sb3_photonic_snn.photonics`
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from sb3_photonic_snn._lazy import lazy_names
 
 _PUBLIC = {
     "ChipSlot": "sb3_photonic_snn.chip_slots",
@@ -26,11 +25,4 @@ __all__ = sorted(_PUBLIC)
 __version__ = "0.1.0"
 
 
-def __getattr__(name: str) -> Any:
-    if name in _PUBLIC:
-        return getattr(importlib.import_module(_PUBLIC[name]), name)
-    raise AttributeError(f"module 'sb3_photonic_snn' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted([*globals(), *_PUBLIC])
+__getattr__, __dir__ = lazy_names(__name__, _PUBLIC, globals())

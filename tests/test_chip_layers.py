@@ -8,11 +8,12 @@ from torch import nn
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli.config import ConfigError
-from sb3_photonic_snn.cli.hybrid import LAYER_SEED_STEP, make_layer_chip, mapping_order, other_layers
 from sb3_photonic_snn.evaluation import hardware_vs_twin
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, StaticMZILayer
 from sb3_photonic_snn.photonics import SimulatedChip, TiledChip
 from sb3_photonic_snn.pipeline import HardwareConfig
+from sb3_photonic_snn.pipeline.chips import LAYER_SEED_STEP, make_layer_chip
+from sb3_photonic_snn.pipeline.hybrid import mapping_order, other_layers
 
 KW = dict(time_steps=4, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 FAST = dict(init="model", iterations=30)

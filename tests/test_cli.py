@@ -15,7 +15,7 @@ from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli.common import run_file
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.figures import episodes
-from sb3_photonic_snn.cli.hybrid import stages_of_mapped_checkpoint
+from sb3_photonic_snn.pipeline.hybrid import stages_of_mapped_checkpoint
 
 pytestmark = pytest.mark.slow  # end-to-end: deselect with -m 'not slow'
 

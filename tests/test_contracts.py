@@ -760,10 +760,10 @@ def test_the_hardware_metrics_states_are_the_same_in_every_process(tmp_path):
 
     import gymnasium as gym
 
-    from sb3_photonic_snn.cli.hybrid import probe_states
+    from sb3_photonic_snn.pipeline.hybrid import probe_states
 
     here = probe_states("Pendulum-v1", 3, 30)
-    code = "import numpy as np, sys; from sb3_photonic_snn.cli.hybrid import probe_states; "
+    code = "import numpy as np, sys; from sb3_photonic_snn.pipeline.hybrid import probe_states; "
     code += "np.save(sys.argv[1], probe_states('Pendulum-v1', 3, 30))"
     subprocess.run([sys.executable, "-c", code, str(tmp_path / "s.npy")], check=True, timeout=120)
     np.testing.assert_array_equal(np.load(tmp_path / "s.npy"), here)  # a summary's probe_seed re-makes them

@@ -6,6 +6,7 @@ apply it alike (SB3's update, the fast path, the array rollout, the chip slots, 
 import numpy as np
 import pytest
 import torch as th
+from batches import fixed_batch, trained_and_reloaded
 from stable_baselines3.common.logger import configure
 from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper
@@ -78,21 +79,6 @@ def test_training_gathers_the_statistics_of_every_step_and_evaluation_leaves_the
     assert th.equal(norm.obs_mean, before)
 
 
-def _fixed_batch(model, n=64):
-    from stable_baselines3.common.type_aliases import ReplayBufferSamples
-
-    g = th.Generator().manual_seed(7)
-    obs_dim, act_dim = model.observation_space.shape[0], model.action_space.shape[0]
-    scale = th.tensor([1.0, 30.0, 0.01] * (obs_dim // 3) + [5.0] * (obs_dim % 3))
-    return ReplayBufferSamples(
-        th.randn(n, obs_dim, generator=g) * scale,
-        th.rand(n, act_dim, generator=g) * 2 - 1,
-        th.randn(n, obs_dim, generator=g) * scale,
-        (th.rand(n, 1, generator=g) < 0.1).float(),
-        th.randn(n, 1, generator=g),
-    )
-
-
 @pytest.mark.parametrize("encoding", ["direct", "population"])
 def test_the_fast_update_with_normalized_observations_is_sb3s(encoding, monkeypatch, tmp_path):
     from stable_baselines3 import TD3
@@ -106,7 +92,9 @@ def test_the_fast_update_with_normalized_observations_is_sb3s(encoding, monkeypa
     rng = np.random.default_rng(1)
     ours.actor.normalizer.update(rng.normal(2.0, 7.0, size=(50, 17)))  # statistics far from 0 and 1
     ref.policy.load_state_dict(ours.policy.state_dict())
-    batch = _fixed_batch(ours)
+    obs_dim = ours.observation_space.shape[0]
+    scale = th.tensor([1.0, 30.0, 0.01] * (obs_dim // 3) + [5.0] * (obs_dim % 3))  # scales far apart
+    batch = fixed_batch(ours, seed=7, scale=scale)
     monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
     assert ours._fast.ok and ours._fast.actor_passes()[0] is not None  # the hand-written pass runs
     for model in (ours, ref):
@@ -137,10 +125,7 @@ def test_the_array_rollout_and_the_chip_slots_see_the_normalized_observations():
 
 @pytest.mark.parametrize("safe", [False, True], ids=["sb3-load", "safe-load"])
 def test_save_and_load_keep_the_statistics_shared_by_actor_and_target(tmp_path, safe):
-    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=ARCH, learning_starts=10, seed=0)
-    model.learn(40)
-    model.save(tmp_path / "m.zip")
-    loaded = PhotonicSNNTD3.load(tmp_path / "m.zip", safe=safe)
+    model, loaded = trained_and_reloaded(ARCH, tmp_path, safe, steps=40, learning_starts=10)
     for name in ("obs_mean", "obs_var", "count"):
         assert th.equal(getattr(loaded.actor.normalizer, name), getattr(model.actor.normalizer, name))
     assert loaded.actor_target.normalizer is loaded.actor.normalizer

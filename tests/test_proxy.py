@@ -7,6 +7,7 @@ import copy
 import numpy as np
 import pytest
 import torch as th
+from batches import fixed_batch, trained_and_reloaded
 from stable_baselines3.common.logger import configure
 
 from sb3_photonic_snn import PhotonicSNNTD3
@@ -58,20 +59,6 @@ def test_sb3s_update_has_no_proxy_so_fast_false_is_refused_up_front():
         PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=ARCH, fast=False)
 
 
-def _fixed_batch(model, n=64):
-    g = th.Generator().manual_seed(7)
-    obs_dim, act_dim = model.observation_space.shape[0], model.action_space.shape[0]
-    from stable_baselines3.common.type_aliases import ReplayBufferSamples
-
-    return ReplayBufferSamples(
-        th.randn(n, obs_dim, generator=g),
-        th.rand(n, act_dim, generator=g) * 2 - 1,
-        th.randn(n, obs_dim, generator=g),
-        (th.rand(n, 1, generator=g) < 0.1).float(),
-        th.randn(n, 1, generator=g),
-    )
-
-
 def test_the_update_is_sb3s_td3_with_the_proxy_as_target_policy_and_the_proxy_imitates(monkeypatch, tmp_path):
     from stable_baselines3 import TD3
 
@@ -85,7 +72,7 @@ def test_the_update_is_sb3s_td3_with_the_proxy_as_target_policy_and_the_proxy_im
     ref.policy.load_state_dict(state)
     fixed_proxy = copy.deepcopy(ours.proxy)  # SB3's target actor reads the proxy as it starts
     ref.actor_target.forward = fixed_proxy.forward
-    batch = _fixed_batch(ours)
+    batch = fixed_batch(ours, seed=7)
     actions_before = ours.actor(batch.observations).detach()
     monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
     for model in (ours, ref):
@@ -122,10 +109,7 @@ def test_the_learning_rate_schedule_reaches_the_proxys_optimizer():
 
 @pytest.mark.parametrize("safe", [False, True], ids=["sb3-load", "safe-load"])
 def test_save_and_load_keep_the_proxy_and_its_adam_state(tmp_path, safe):
-    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=ARCH, learning_starts=50, seed=0)
-    model.learn(120)
-    model.save(tmp_path / "m.zip")
-    loaded = PhotonicSNNTD3.load(tmp_path / "m.zip", safe=safe)
+    model, loaded = trained_and_reloaded(ARCH, tmp_path, safe)
     assert loaded.policy.spiking.proxy_target == [24, 24]
     for p, q in zip(model.proxy.parameters(), loaded.proxy.parameters(), strict=True):
         assert th.equal(p, q)

@@ -217,7 +217,7 @@ def test_tls_with_a_self_signed_certificate(tmp_path):
 
 
 def test_the_command_line_takes_a_chip_server_address(served, tmp_path, monkeypatch):
-    from sb3_photonic_snn.cli.common import chip_from_flag
+    from sb3_photonic_snn.pipeline.chips import chip_from_flag
 
     chip, address = served
     monkeypatch.setenv("SB3_PHOTONIC_CHIP_TOKEN", TOKEN)

@@ -4,6 +4,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from batches import fixed_batch
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from sb3_photonic_snn import PhotonicSNNTD3, SpikingTD3Policy
@@ -121,20 +122,6 @@ def test_the_logged_firing_rates_are_the_actors_at_each_dump():
         assert logged == rates and all(isinstance(r, float) for r in logged)
 
 
-def _fixed_batch(model, n=64, seed=5):
-    from stable_baselines3.common.type_aliases import ReplayBufferSamples
-
-    g = th.Generator().manual_seed(seed)
-    obs_dim, act_dim = model.observation_space.shape[0], model.action_space.shape[0]
-    return ReplayBufferSamples(
-        th.randn(n, obs_dim, generator=g),
-        th.rand(n, act_dim, generator=g) * 2 - 1,
-        th.randn(n, obs_dim, generator=g),
-        (th.rand(n, 1, generator=g) < 0.1).float(),
-        th.randn(n, 1, generator=g),
-    )
-
-
 @pytest.mark.parametrize("policy", ["MlpPolicy", "SpikingMlpPolicy"])
 def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
     from stable_baselines3 import TD3
@@ -150,7 +137,7 @@ def test_fast_gradient_steps_match_sb3_td3(policy, monkeypatch, tmp_path):
     ref = TD3(ref_policy, "HalfCheetah-v4", policy_kwargs=kwargs, **td3)
     ref.policy.load_state_dict(ours.policy.state_dict())
     assert ours._fast.ok
-    batch = _fixed_batch(ours)
+    batch = fixed_batch(ours)
     monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)  # both read the same fixed batch
 
     def fixed_sample(batch_size, env=None):  # SB3's ReplayBuffer.sample signature, the batch asked for
@@ -219,7 +206,7 @@ def test_hardware_aware_training_on_the_fast_path_matches_sb3s_train(tmp_path, m
         model.enable_hardware_aware("paper")
     slow.policy.load_state_dict(fast.policy.state_dict())
     assert fast._fast.ok and fast._fast.actor_passes()[0] is not None and not slow._fast.ok
-    batch = _fixed_batch(fast)
+    batch = fixed_batch(fast)
     start = fast.policy.actor.mzi_layer.phases.detach().clone()
     monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
     for model in (fast, slow):

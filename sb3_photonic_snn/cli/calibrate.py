@@ -29,8 +29,9 @@ from sb3_photonic_snn.calibration import (
     characterize_offsets,
     spgd_calibrate,
 )
-from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, chip_from_flag, run_cli, writable_folder
+from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, run_cli, writable_folder
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip, describe_backend
+from sb3_photonic_snn.pipeline.chips import chip_from_flag
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -18,9 +18,10 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, chip_from_flag, run_cli
+from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, run_cli
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.photonics import SimulatedChip
+from sb3_photonic_snn.pipeline.chips import chip_from_flag
 from sb3_photonic_snn.remote.server import TOKEN_ENV, check_token
 
 

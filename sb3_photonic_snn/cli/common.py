@@ -4,7 +4,6 @@ message on stderr and exit code 2 for anything the user can fix)."""
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import warnings
 from collections.abc import Callable
@@ -20,7 +19,6 @@ PRETRAINED_SUFFIX = "_pretrained.zip"  # ENV_pretrained.zip: the hybrid model ju
 # the reward evaluations a run reports (before mapping, on the chip, the twin) play episodes seeded
 # apart from the training's and the probe states' seeds: seed + EVAL_SEED_OFFSET
 EVAL_SEED_OFFSET = 3000
-STAGES_FILE = "hybrid_stages.json"  # the mapping's record, in the run folder of the run that mapped
 
 
 BACKEND_HELP = (
@@ -28,7 +26,6 @@ BACKEND_HELP = (
     "it; the module is looked up from the working folder first), or a chip server, grpc://HOST:PORT "
     "(grpcs:// for TLS; the token in SB3_PHOTONIC_CHIP_TOKEN, the CA in SB3_PHOTONIC_CHIP_CA)"
 )
-CA_ENV = "SB3_PHOTONIC_CHIP_CA"
 
 
 def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -70,31 +67,6 @@ def load_model(path: str | Path, safe: bool = True, backend: Any = None, device:
         return PhotonicSNNTD3.load(p, safe=safe, backend=backend, device=device)
     except ValueError as err:  # the messages name the file and the entry
         raise ConfigError(f"cannot load model: {err}{load_hint(err, safe)}") from err
-
-
-def chip_from_flag(spec: str | None) -> Any:
-    """The backend named by a ``--backend`` flag or a yaml ``backend:`` key (``module:factory`` or
-    ``grpc[s]://host:port``), or None."""
-    if spec is None:
-        return None
-    if spec.startswith(("grpc://", "grpcs://")):
-        return _remote(spec)
-    from sb3_photonic_snn.photonics.backend import load_backend
-
-    return load_backend(spec)
-
-
-def _remote(spec: str) -> Any:
-    from sb3_photonic_snn.remote import RemoteChip
-
-    scheme, address = spec.split("://", 1)
-    ca = None
-    if scheme == "grpcs":
-        path = os.environ.get(CA_ENV)
-        if not path or not Path(path).is_file():
-            raise ConfigError(f"{spec}: TLS needs the server's CA certificate, a PEM file named by {CA_ENV}")
-        ca = Path(path).read_bytes()
-    return RemoteChip(address, root_certificates=ca)
 
 
 def check_env_id(env_id: str) -> None:

@@ -24,13 +24,13 @@ import yaml
 from sb3_photonic_snn.cli.common import (
     BACKEND_HELP,
     add_version,
-    chip_from_flag,
     load_hint,
     run_cli,
     run_file,
 )
 from sb3_photonic_snn.cli.config import ConfigError, parse_dict_strings, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, register
+from sb3_photonic_snn.pipeline.chips import chip_from_flag
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

@@ -24,7 +24,6 @@ from sb3_photonic_snn.cli.common import (
     BACKEND_HELP,
     add_version,
     check_env_id,
-    chip_from_flag,
     load_model,
     run_cli,
     writable_folder,
@@ -42,6 +41,7 @@ from sb3_photonic_snn.photonics import (
     estimate,
     tiled_estimate,
 )
+from sb3_photonic_snn.pipeline.chips import chip_from_flag
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 

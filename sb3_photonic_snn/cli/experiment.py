@@ -43,17 +43,17 @@ from sb3_photonic_snn.cli.config import (
     apply_overrides,
     load_hyperparams,
 )
-from sb3_photonic_snn.cli.hybrid import (
+from sb3_photonic_snn.cli.optimize import convert_photonic_params, sample_photonic_params, trial_model
+from sb3_photonic_snn.pipeline import HardwareConfig
+from sb3_photonic_snn.pipeline.chips import make_chip
+from sb3_photonic_snn.pipeline.hybrid import (
     HybridPipelineCallback,
     HybridStages,
     chip_settings,
-    make_chip,
     probe_states,
     split_steps,
     stages_of_mapped_checkpoint,
 )
-from sb3_photonic_snn.cli.optimize import convert_photonic_params, sample_photonic_params, trial_model
-from sb3_photonic_snn.pipeline import HardwareConfig
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
 ALGO = "photonic_snn_td3"

@@ -24,7 +24,6 @@ import yaml
 
 from sb3_photonic_snn.cli.common import (
     PRETRAINED_SUFFIX,
-    STAGES_FILE,
     add_version,
     load_model,
     run_cli,
@@ -33,6 +32,7 @@ from sb3_photonic_snn.cli.common import (
 )
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.pipeline import HardwareConfig
+from sb3_photonic_snn.pipeline.hybrid import STAGES_FILE
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:

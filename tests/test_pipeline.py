@@ -1,0 +1,46 @@
+"""The hybrid pipeline as a library (sb3_photonic_snn.pipeline), as docs/pipeline.md uses it: the split,
+the chip factory and the mapping callback inside one learn(), with the record of the stages."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.pipeline import (
+    HardwareConfig,
+    HybridPipelineCallback,
+    make_chip,
+    probe_states,
+    split_steps,
+)
+
+
+@pytest.mark.heavy
+def test_the_pipeline_from_python_pretrains_maps_at_the_split_and_fine_tunes_on_the_chip(tmp_path):
+    env_id, total = "Pendulum-v1", 500
+    hw = HardwareConfig.parse({"finetune_steps": 200, "calibration": {"iterations": 20}})
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy", env_id, learning_starts=100, seed=0,
+        policy_kwargs=dict(time_steps=1, net_arch=dict(pi=[8, 8], qf=[16, 16])),
+    )  # fmt: skip
+    pretrain, finetune = split_steps(total, hw)
+    assert (pretrain, finetune) == (300, 200)
+    chip = make_chip(model, hw)
+    assert model.hardware_mode == "phase"  # the best mapping trains L2 in the chip's phases from here
+    states = probe_states(env_id, seed=0, n=20)
+    callback = HybridPipelineCallback(
+        chip, hw, at_step=pretrain, env_id=env_id, states=states, pretrained_path=tmp_path / "pre.zip",
+        episodes=1,
+    )  # fmt: skip
+    model.learn(total, callback=callback)
+    stages = callback.stages
+    assert stages.mapped_at_step == 300 and model.num_timesteps == 500
+    assert model.hardware_mode == "static" and model.backend is chip  # fine-tuned on the chip
+    assert stages.pre_mapping_actions.shape == (20, 1) and len(stages.before_mapping["lengths"]) == 1
+    assert (tmp_path / "pre.zip").is_file() and (tmp_path / "hybrid_stages.json").is_file()
+    pre = PhotonicSNNTD3.load(tmp_path / "pre.zip")
+    np.testing.assert_allclose(
+        pre.predict(states, deterministic=True)[0], stages.pre_mapping_actions, atol=1e-6
+    )
+    assert callback.result.cosine > 0.5 and callback.result.n_measurements > 0
