@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import csv
+import io
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -153,14 +155,20 @@ class CalibrationResult:
             raise ValueError(f"malformed calibration record: {err!r}") from err
 
     def save(self, directory: str | Path) -> Path:
+        """The three files in ``directory``, each written whole or not at all (a temporary file, then a
+        rename): ``voltages.csv``, ``equivalent.npy``, ``result.json``."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
-        with open(d / "voltages.csv", "w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(["control", "voltage_v"])
-            writer.writerows((i, repr(float(v))) for i, v in enumerate(self.voltages))
-        np.save(d / "equivalent.npy", np.asarray(self.equivalent, dtype=np.float64), allow_pickle=False)
-        (d / "result.json").write_text(json.dumps(self.to_json(), indent=1))
+        rows = io.StringIO(newline="")
+        writer = csv.writer(rows)
+        writer.writerow(["control", "voltage_v"])
+        writer.writerows((i, repr(float(v))) for i, v in enumerate(self.voltages))
+        matrix = io.BytesIO()
+        np.save(matrix, np.asarray(self.equivalent, dtype=np.float64), allow_pickle=False)
+        payload = json.dumps(self.to_json(), indent=1)  # everything made before any file is touched
+        _replace(d / "voltages.csv", rows.getvalue().encode())
+        _replace(d / "equivalent.npy", matrix.getvalue())
+        _replace(d / "result.json", payload.encode())
         return d
 
     @staticmethod
@@ -178,6 +186,16 @@ class CalibrationResult:
             return CalibrationResult.from_json(payload, voltages, equivalent)
         except (ValueError, IndexError) as err:
             raise ValueError(f"corrupt calibration files in {d}: {err}") from err
+
+
+def _replace(path: Path, data: bytes) -> None:
+    """``path`` holds ``data`` whole: written beside it, then renamed over it."""
+    partial = path.with_name(path.name + ".partial")
+    try:
+        partial.write_bytes(data)
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
 
 
 def _floats_or_none(values: Any) -> list[float] | None:

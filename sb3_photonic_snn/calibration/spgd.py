@@ -104,7 +104,8 @@ def spgd_calibrate(
       topology is known, else the start's cosine) gets ``result.warning`` and a ``UserWarning``.
 
     ``progress(step, cosine, measurements)`` is called after each sweep, Newton step and iteration.  If
-    the backend raises, the best result measured so far is returned with the error recorded.
+    the backend raises, the best result measured so far is returned with the error recorded; on a
+    KeyboardInterrupt (Ctrl-C) it is attached to the interrupt as ``calibration``, which is raised on.
 
     :param backend: the chip.
     :param target: the matrix to realize, ``(n_outputs, n_inputs)``.
@@ -185,7 +186,7 @@ def spgd_calibrate(
     u = coords.keep_inside(start, settings.delta, exact=True)
     run = _Run(meter, coords, settings, rng, target, u, progress)
     run.described = describe_backend(backend)  # kept in case the backend is gone at the end
-    error, spread = None, None
+    error, spread, interrupt = None, None, None
     try:
         _start(run)
         _sweeps(run)
@@ -197,14 +198,18 @@ def spgd_calibrate(
         # software twin's weights) then carries 1/sqrt(reads) of one reading's noise
         final_inputs = equivalent_inputs(settings.equivalent_probe, meter)
         y_final, spread = meter.repeated(coords.voltages(final_u), settings.reads, final_inputs)
-    except Exception as err:  # a lab driver can fail mid-run: keep what was measured
-        error = f"{type(err).__name__}: {err}"
+    except (Exception, KeyboardInterrupt) as err:  # a lab driver can fail mid-run: keep what was measured
+        interrupt = err if isinstance(err, KeyboardInterrupt) else None
+        error = "interrupted (KeyboardInterrupt)" if interrupt else f"{type(err).__name__}: {err}"
         final_u, y_final, final_inputs = run.best_u, run.best_y, None
-        run.stop = "error"
+        run.stop = "interrupted" if interrupt else "error"
     record = settings.record(coords.units, 0 if found is None else found.n_measurements)
     wall = time.perf_counter() - t_start
     result = _result(run, final_u, y_final, final_inputs, spread, record, error, wall)
     result.ceiling = _ceiling(topology, ideal, target)
+    if interrupt is not None:  # Ctrl-C: the caller decides what to keep; the best setting rides along
+        interrupt.calibration = result
+        raise interrupt
     result.warning = far_below(result, flag_below)
     if result.warning is not None:
         warnings.warn(result.warning, UserWarning, stacklevel=2)

@@ -1,7 +1,7 @@
 """Command line: map a weight matrix onto a chip, simulated or the lab's own.
 
     python -m sb3_photonic_snn.calibrate --weights W.npy --topology paper --preset typical --out DIR \
-        [--iterations N] [--init model|random] [--seed S] [--backend module:factory]
+        [--iterations N] [--init model|random] [--seed S] [--backend module:factory] [--init-voltages DIR]
 
 Writes ``voltages.csv``, ``result.json``, ``equivalent.npy`` and ``similarity.png`` to DIR; with
 ``--offsets characterize`` also ``offsets.npy``, the measured table, to pass as ``--offsets`` next time.
@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,7 @@ from sb3_photonic_snn.calibration import (
     characterize_offsets,
     spgd_calibrate,
 )
-from sb3_photonic_snn.cli.common import BACKEND_HELP, add_version, run_cli, writable_folder
+from sb3_photonic_snn.cli.common import BACKEND_HELP, INTERRUPTED, add_version, run_cli, writable_folder
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip, describe_backend
 from sb3_photonic_snn.pipeline.chips import chip_from_flag
 
@@ -45,6 +46,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--iterations", type=int, default=2000, help="SPGD iterations (default: 2000)")
     p.add_argument("--init", default="model", choices=INITS)
+    p.add_argument(
+        "--init-voltages",
+        default=None,
+        metavar="PATH",
+        help="start from these voltages (resume): a calibration folder, its voltages.csv, or a .npy",
+    )
     p.add_argument("--sweeps", type=int, default=None, help="coordinate sweeps before SPGD")
     p.add_argument(
         "--offsets",
@@ -67,7 +74,50 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--seed", type=int, default=0, help="seed of the calibration")
     p.add_argument("--chip-seed", type=int, default=0, help="seed of the simulated chip")
     p.add_argument("--backend", default=None, metavar="MODULE:FACTORY", help=BACKEND_HELP)
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    args.command_line = list(sys.argv[1:] if argv is None else argv)  # for the resume command
+    return args
+
+
+def _start_voltages(path: str, chip: Any) -> np.ndarray:
+    """The voltages of ``--init-voltages``: a calibration folder (its ``voltages.csv``), that file, or a
+    ``.npy``; one per control of ``chip`` and within its bounds."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "voltages.csv"
+    if not p.is_file():
+        raise ValueError(f"--init-voltages: {p} not found")
+    if p.suffix == ".npy":
+        v = _load_matrix(str(p), "voltages").ravel()
+    else:
+        try:
+            rows = [line.split(",") for line in p.read_text().splitlines()[1:] if line.strip()]
+            v = np.array([float(r[1]) for r in rows])
+        except (ValueError, IndexError) as err:
+            raise ValueError(
+                f"--init-voltages: {p} is not a voltages.csv (control, voltage_v): {err}"
+            ) from err
+    lo, hi = (
+        np.broadcast_to(np.asarray(b, dtype=np.float64), (chip.n_controls,)) for b in chip.voltage_bounds
+    )
+    if v.shape != (chip.n_controls,) or not np.all(np.isfinite(v)) or np.any(v < lo) or np.any(v > hi):
+        raise ValueError(
+            f"--init-voltages: {p} holds {v.size} voltages; the chip takes {chip.n_controls}, in its bounds"
+        )
+    return v
+
+
+def resume_command(command_line: list[str], out: str) -> str:
+    """This command again, starting from the voltages an interrupted run saved in ``out``."""
+    kept, skip = [], False
+    for arg in command_line:
+        if skip:
+            skip = False
+        elif arg == "--init-voltages":
+            skip = True
+        elif not arg.startswith("--init-voltages="):
+            kept.append(arg)
+    return shlex.join(["python", "-m", "sb3_photonic_snn.calibrate", *kept, "--init-voltages", out])
 
 
 def _load_matrix(path: str, what: str) -> np.ndarray:
@@ -157,6 +207,11 @@ def run(args: argparse.Namespace) -> CalibrationResult:
     chip, name = _chip(args, w)
     inputs = _load_matrix(args.probe_inputs, "probe inputs") if args.probe_inputs else None
     offsets: np.ndarray | Characterization | None = None
+    start = _start_voltages(args.init_voltages, chip) if args.init_voltages else None
+    if start is not None and args.offsets == "characterize":
+        raise ValueError(
+            "--init-voltages starts from given voltages: it does not go with --offsets characterize"
+        )
     if args.offsets == "characterize":
         if args.init != "model":
             raise ValueError("--offsets characterize needs --init model")
@@ -168,7 +223,7 @@ def run(args: argparse.Namespace) -> CalibrationResult:
         delta=args.delta,
         gain=args.gain,
         probe=args.probe,
-        init=args.init,
+        init="explicit" if start is not None else args.init,
         objective=args.objective,
         sweeps=args.sweeps,
         newton=args.newton,
@@ -184,8 +239,15 @@ def run(args: argparse.Namespace) -> CalibrationResult:
             bar.set_postfix(cos=f"{cos:.4f}", measurements=n_meas)
             bar.update(1)
 
-        kwargs = dataclasses.asdict(asked)
-        result = spgd_calibrate(chip, w, probe_inputs=inputs, offsets=offsets, progress=progress, **kwargs)
+        kwargs = dataclasses.asdict(asked) | ({} if start is None else {"init": start})
+        try:
+            result = spgd_calibrate(
+                chip, w, probe_inputs=inputs, offsets=offsets, progress=progress, **kwargs
+            )
+        except KeyboardInterrupt as interrupt:  # Ctrl-C: keep the best setting so far, and say how to go on
+            result = getattr(interrupt, "calibration", None)
+            if result is None:
+                raise
     out = result.save(args.out)
     if isinstance(offsets, Characterization):
         np.save(out / "offsets.npy", offsets.offsets, allow_pickle=False)
@@ -213,6 +275,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"warning: the backend failed mid-run ({result.error}); the best result so far was kept")
     if result.warning:
         print(f"warning: {result.warning}")
+    if result.stop == "interrupted":
+        print(f"interrupted: resume with: {resume_command(args.command_line, args.out)}", file=sys.stderr)
+        return INTERRUPTED
     return code
 
 

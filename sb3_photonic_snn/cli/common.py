@@ -15,6 +15,7 @@ import gymnasium as gym
 from sb3_photonic_snn.cli.config import ConfigError
 
 USER_ERRORS = (ConfigError, FileNotFoundError, ValueError)
+INTERRUPTED = 130  # the exit code of a command stopped by Ctrl-C (the shell's for SIGINT), its work saved
 PRETRAINED_SUFFIX = "_pretrained.zip"  # ENV_pretrained.zip: the hybrid model just before the mapping
 # the reward evaluations a run reports (before mapping, on the chip, the twin) play episodes seeded
 # apart from the training's and the probe states' seeds: seed + EVAL_SEED_OFFSET

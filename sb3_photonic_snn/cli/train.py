@@ -22,7 +22,7 @@ import numpy as np
 import torch as th
 
 from sb3_photonic_snn import persistence
-from sb3_photonic_snn.cli.common import add_version, check_env_id, run_cli
+from sb3_photonic_snn.cli.common import INTERRUPTED, add_version, check_env_id, run_cli
 from sb3_photonic_snn.cli.config import ConfigError, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, PhotonicExperimentManager, next_run_dir, register
 from sb3_photonic_snn.cli.summary import summarize
@@ -219,9 +219,6 @@ def _mark_failed(run_dir: Path, err: BaseException) -> None:
     summary = {"status": "failed", "error": f"{type(err).__name__}: {err}", "files": kept}
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
     print(f"the run failed; {run_dir / 'summary.json'} says so and lists what it kept", file=sys.stderr)
-
-
-INTERRUPTED = 130  # the exit code of a run stopped by Ctrl-C (the shell's for SIGINT), its work saved
 
 
 def main(argv: list[str] | None = None) -> int:
