@@ -280,11 +280,24 @@ class RunningNormalizer(nn.Module):
 
     @th.no_grad()
     def update(self, obs: np.ndarray | th.Tensor) -> None:
-        """Merge the moments of a batch of observations (rows) into the running ones."""
-        x = th.as_tensor(np.asarray(obs), dtype=th.float64).reshape(-1, self.obs_mean.numel())
-        batch_mean, batch_var, n = x.mean(0), x.var(0, unbiased=False), x.shape[0]
-        delta, total = batch_mean - self.obs_mean, self.count + n
-        m2 = self.obs_var * self.count + batch_var * n + delta.square() * self.count * n / total
-        self.obs_mean += delta * n / total
-        self.obs_var.copy_(m2 / total)
-        self.count.copy_(total)
+        """Merge the moments of a batch of observations (rows) into the running ones (in numpy on the
+        buffers' own memory where they live on the CPU: one env step's few rows cost microseconds)."""
+        on_cpu = self.obs_mean.device.type == "cpu"
+        mean, var, count = (
+            (t.numpy() for t in (self.obs_mean, self.obs_var, self.count))
+            if on_cpu
+            else (t.cpu().numpy() for t in (self.obs_mean, self.obs_var, self.count))
+        )
+        x = np.asarray(obs.cpu() if isinstance(obs, th.Tensor) else obs, dtype=np.float64)
+        x = x.reshape(-1, mean.size)
+        n, old = x.shape[0], float(count)
+        delta, total = x.mean(0) - mean, old + n
+        m2 = var * old + x.var(0) * n + delta * delta * (old * n / total)
+        mean += delta * (n / total)
+        var[...] = m2 / total
+        count[...] = total
+        if not on_cpu:  # the moments were merged in host copies: back onto the device
+            for buffer, value in zip(
+                (self.obs_mean, self.obs_var, self.count), (mean, var, count), strict=True
+            ):
+                buffer.copy_(th.as_tensor(value))

@@ -16,3 +16,31 @@ def test_the_v4_deprecation_is_said_once_per_env():
             gym.make("Hopper-v4").close()
     said = [str(w.message) for w in caught if "is out of date" in str(w.message)]
     assert len(said) == 2 and any("Walker2d-v4" in m for m in said) and any("Hopper-v4" in m for m in said)
+
+
+def test_a_tiled_calibrations_curve_keeps_its_tiles_apart_and_a_single_one_stars_its_result(
+    tmp_path, monkeypatch
+):
+    import numpy as np
+
+    from sb3_photonic_snn.calibration import CalibrationResult
+    from sb3_photonic_snn.cli import plots
+
+    seen = []
+    monkeypatch.setattr(plots, "similarity_curve", lambda *a, **k: seen.append((a, k)))
+    tiled = CalibrationResult(
+        voltages=np.zeros(2), equivalent=np.eye(2), gain=1.0, cosine=0.7, cosine_history=[0.5, 0.6, 0.2, 0.8],
+        nmse_history=[0.0] * 4, measurements_history=[10, 20, 40, 50], n_measurements=50, wall_time_s=0.0,
+        seed=0, backend={}, settings={}, tiles=[{"n_measurements": 30}, {"n_measurements": 20}],
+    )  # fmt: skip
+    plots.calibration_curve(tiled, tmp_path / "t.png", "L2's mapping")
+    (curves, _path, _xlabel, title), kwargs = seen[-1]
+    ((x, y),) = curves.values()
+    assert x == [10, 20, 30, 40, 50] and np.isnan(y[2]) and y[:2] == [0.5, 0.6]  # no line from tile 1 to 2
+    assert title == "L2's mapping on 2 tiles: the whole layer's cosine 0.7000" and kwargs["boundaries"] == [
+        30
+    ]
+    single = CalibrationResult(**{**tiled.__dict__, "tiles": None, "cosine": 0.95})
+    plots.calibration_curve(single, tmp_path / "s.png", "L2's mapping")
+    (curves, _path, _xlabel, title), kwargs = seen[-1]
+    assert kwargs["final"] == 0.95 and "cosine 0.9500 (the best setting, re-measured)" in title

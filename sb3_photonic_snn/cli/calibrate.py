@@ -200,7 +200,7 @@ def _chip(args: argparse.Namespace, w: np.ndarray) -> tuple[Any, str]:
 
 
 def run(args: argparse.Namespace) -> CalibrationResult:
-    from sb3_photonic_snn.cli.plots import similarity_curve
+    from sb3_photonic_snn.cli.plots import calibration_curve
 
     writable_folder(args.out)  # before the work, not after it
     w = _load_matrix(args.weights, "weights")
@@ -251,13 +251,8 @@ def run(args: argparse.Namespace) -> CalibrationResult:
     out = result.save(args.out)
     if isinstance(offsets, Characterization):
         np.save(out / "offsets.npy", offsets.offsets, allow_pickle=False)
-    hist = result.cosine_history
-    similarity_curve(
-        {"cosine similarity": (result.measurements_history, hist)},
-        out / "similarity.png",
-        "measurements (input vectors sent through the chip)",
-        f"{name}, init={args.init}: final {result.cosine:.4f}",
-    )
+    init = "the given voltages" if args.init_voltages else f"init={args.init}"
+    calibration_curve(result, out / "similarity.png", f"{name}, {init}")
     return result
 
 

@@ -327,12 +327,7 @@ def _summary_plots(report: dict[str, Any], model: PhotonicSNNTD3, out: Path) -> 
         devs = {"hw (live) vs its software twin": report["hardware_vs_twin"], **devs}
     plots.deviation_bars(devs, out / "action_deviation.png")
     cal = model.calibration
-    plots.similarity_curve(
-        {"cosine similarity": (cal.measurements_history, cal.cosine_history)},
-        out / "similarity.png",
-        "measurements",
-        f"SPGD mapping: final {cal.cosine:.4f}",
-    )
+    plots.calibration_curve(cal, out / "similarity.png", f"{model.hardware.mzi.name}'s mapping")
 
 
 def main(argv: list[str] | None = None) -> int:

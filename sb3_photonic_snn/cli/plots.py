@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -27,19 +29,52 @@ def _save(fig, path: str | Path, dpi: int = 120) -> Path:
 
 
 def similarity_curve(
-    curves: dict[str, tuple[list[int], list[float]]], path: str | Path, xlabel: str, title: str
+    curves: dict[str, tuple[list[int], list[float]]],
+    path: str | Path,
+    xlabel: str,
+    title: str,
+    final: float | None = None,
+    boundaries: list[int] | None = None,
 ) -> Path:
-    """Cosine similarity against iterations or measurements, one line per label."""
+    """Cosine similarity against iterations or measurements, one line per label; ``final`` marks the
+    result's own figure at the end (the best setting re-measured, which the title states), ``boundaries``
+    where one tile's calibration ends and the next begins."""
     fig, ax = plt.subplots(figsize=(7, 4.2))
     for label, (x, y) in curves.items():
         ax.plot(x, y, label=label, lw=1.4)
+    for b in boundaries or []:
+        ax.axvline(b, color="0.6", lw=0.6, ls=":")
+    if final is not None and curves:
+        last_x = max(x[-1] for x, _ in curves.values() if len(x))
+        ax.plot([last_x], [final], "r*", ms=12, label=f"result: {final:.4f}")
     ax.set_xlabel(xlabel)
-    ax.set_ylabel("cosine similarity")
+    ax.set_ylabel("cosine similarity (1 = the target up to a scale)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
-    if len(curves) > 1:
+    if len(curves) > 1 or final is not None:
         ax.legend(fontsize=8)
     return _save(fig, path)
+
+
+def calibration_curve(cal: Any, path: str | Path, what: str) -> Path:
+    """A calibration's cosine against the measurements it took, titled with what the curve shows: one
+    chip's steps and its result (the best setting re-measured, starred), or a tiled layer's tiles in
+    turn (dotted lines between them) and the whole layer's cosine."""
+    tiles = cal.tiles or []
+    xlabel = "measurements (input vectors sent through the chip)"
+    if tiles:
+        import numpy as np
+
+        ends = list(itertools.accumulate(t["n_measurements"] for t in tiles))[:-1]
+        x, y = np.asarray(cal.measurements_history, float), np.asarray(cal.cosine_history, float)
+        cuts = np.searchsorted(x, ends, side="right")  # a gap between tiles: no line joins two of them
+        x, y = np.insert(x, cuts, ends), np.insert(y, cuts, np.nan)
+        curve = {"each tile's cosine, the tiles calibrated in turn": (list(x), list(y))}
+        title = f"{what} on {len(tiles)} tiles: the whole layer's cosine {cal.cosine:.4f}"
+        return similarity_curve(curve, path, xlabel, title, boundaries=ends)
+    curve = {"one reading of the setting at each step": (cal.measurements_history, cal.cosine_history)}
+    title = f"{what}: cosine {cal.cosine:.4f} (the best setting, re-measured)"
+    return similarity_curve(curve, path, xlabel, title, final=cal.cosine)
 
 
 def reward_bars(rows: dict[str, tuple[float, float]], path: str | Path, title: str) -> Path:
@@ -72,7 +107,11 @@ def deviation_bars(rows: dict[str, dict[str, float]], path: str | Path) -> Path:
     for i, (label, dev) in enumerate(rows.items()):
         ax.bar(x + i * width, [dev[k] for k in keys], width, label=label)
     ax.set_xticks(x + width * (len(rows) - 1) / 2, ["mean", "95th percentile", "max"])
-    ax.set_ylabel("action deviation (% of action range)")
+    ax.set_ylabel("action deviation (% of the action range)")
+    values = [dev[k] for dev in rows.values() for k in keys if dev[k] > 0]
+    if values and max(values) / min(values) > 30:  # spans decades: a log axis shows the small ones
+        ax.set_yscale("log")
+        ax.set_ylabel("action deviation (% of the action range, log scale)")
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
     return _save(fig, path)
