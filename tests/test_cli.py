@@ -227,6 +227,9 @@ def test_evaluate_report(trained, tmp_path):
     assert twin["states"] == report["states_visited_by"] and "pre" not in report["software_path"][:5]
     assert "**The software path** is the model's own software layers" in (out / "report.md").read_text()
     assert "compare" in report and "the paper's metric" in (out / "report.md").read_text()
+    whole = report["actor_per_inference"]  # every layer of the 3-layer actor, the chip's L2 among them
+    assert [(layer["layer"], layer["on_chip"]) for layer in whole["layers"]][1] == ("L2", True)
+    assert len(whole["layers"]) == 3 and whole["energy_nj"]["chips"] > 0 and whole["cpu_us_measured"] > 0
     # energy: the 8x8 layer on a typical paper-topology chip has 8*9/2 + 8 = 44 heaters; naive, each
     # draws 2 P_pi = 50 mW (2.2 W); the mapping programs the cheapest equivalent setting
     heaters, energy = report["heaters"], report["energy_estimate"]

@@ -199,6 +199,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     if args.compare:
         report["compare"] = _compare(model, args.compare, env_id, states, args)
     report.update(_energy(model.hardware.mzi, out))
+    report["actor_per_inference"] = actor_energy(model, states[:1])
     report["training_curve"] = _training_curve(Path(args.model).parent, out)
     _summary_plots(report, model, out)
     (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
@@ -252,6 +253,41 @@ def _energy(slot: Any, out: Path | None) -> dict[str, Any]:
     if out is not None:
         plots.heater_histogram(per_control * 1e3, naive * 1e3 / chip.n_controls, out / "heaters.png")
     return {"energy_estimate": figure(programmed), "heaters": heaters}
+
+
+def actor_energy(model: PhotonicSNNTD3, obs: np.ndarray) -> dict[str, Any]:
+    """The whole actor per inference: every layer, on its chips or in software, the LIF updates, the
+    input normalization and encoding (``photonics.energy.actor_inference``), and the same actor's time per
+    inference on this CPU, every layer in software, measured (the median of 200 ``predict`` calls on one
+    observation)."""
+    import time
+
+    from sb3_photonic_snn.photonics.energy import LayerLoad, actor_inference
+
+    actor = model.spiking_policy.actor
+    macs, last, T = actor.layer_macs(), actor.n_layers - 1, actor.time_steps
+    mapped = {slot.index: slot for slot in model.hardware.mapped() if slot.backend is not None}
+    layers = [
+        LayerLoad(
+            name=model.hardware.slot(i).name,
+            macs=macs[i],
+            outputs=actor.layer_shape(i)[0],
+            vectors=T if 0 < i < last else 1,
+            chip=_energy(mapped[i], None)["energy_estimate"] if i in mapped else None,
+        )
+        for i in range(actor.n_layers)
+    ]
+    encoder = getattr(actor.encoder, "out_dim", 0) * 3  # a population encoder: (x - c), square, exp each
+    normalized = actor.features_dim if actor.obs_norm else 0
+    figures = actor_inference(layers, sum(actor.net_arch) * T, normalized, encoder)
+    times = []
+    with model.software_path(keep_phase_layer=False):  # the same actor, every layer on the CPU
+        for _ in range(200):
+            t0 = time.perf_counter()
+            model.predict(obs, deterministic=True)
+            times.append(time.perf_counter() - t0)
+    figures["cpu_us_measured"] = 1e6 * float(np.median(times))
+    return figures
 
 
 def _chip_layers(model: PhotonicSNNTD3) -> dict[str, Any]:

@@ -20,6 +20,7 @@ def markdown(r: dict[str, Any]) -> str:
         _training,
         _compared,
         _energy,
+        _per_inference,
     ]
     return "\n".join(line for section in sections for line in section(r))
 
@@ -223,6 +224,37 @@ def _energy(r: dict[str, Any]) -> list[str]:
         f"| density | {e['tops_per_mm2']:.3f} TOPS/mm^2 |",
         f"| latency | {e['latency_ps']['total']:.0f} ps through the optical layer |",
         *_tile_rows(e),
+        "",
+    ]
+
+
+def _per_inference(r: dict[str, Any]) -> list[str]:
+    """The whole actor per inference: energy by part, the chips' time, the whole system's TOPS/W beside
+    the paper's chip-only figure, and the same actor's measured time on this CPU."""
+    a = r.get("actor_per_inference")
+    if a is None:
+        return []
+    e = a["energy_nj"]
+    rows = [
+        f"| {layer['layer']} | {'chips' if layer['on_chip'] else 'software'} | "
+        f"{layer['chip_nj']:.3f} | {layer['digital_nj']:.3f} |"
+        for layer in a["layers"]
+    ]
+    tops = a["tops_per_w_whole_system"]
+    return [
+        f"## The whole actor per inference (model estimates; digital ops at {a['digital_source']})",
+        "",
+        "| layer | where | chips (nJ) | digital (nJ) |",
+        "|---|---|---|---|",
+        *rows,
+        f"| LIF updates | digital | - | {e['lif']:.3f} |",
+        f"| input normalization and encoding | digital | - | {e['normalization'] + e['encoding']:.3f} |",
+        f"| **total** | | {e['chips']:.3f} | {e['total'] - e['chips']:.3f} |",
+        "",
+        f"{e['total']:.2f} nJ per inference ({a['ops']} ops): {tops:.3f} TOPS/W for the whole system, "
+        f"against {PAPER_TOPS_PER_W} TOPS/W for the paper's chip alone. The chips are busy "
+        f"{a['chip_time_ns']:.2f} ns per inference; the same actor in software takes "
+        f"{a['cpu_us_measured']:.0f} us per inference on this CPU (measured, `predict` on one observation).",
         "",
     ]
 

@@ -162,3 +162,89 @@ def tiled_estimate(
         "latency_per_forward_s": forward_s,
         **extra,
     }
+
+
+# Digital operations, 45 nm CMOS (M. Horowitz, "Computing's energy problem (and what we can do about it)",
+# ISSCC 2014): a 32-bit float multiply 3.7 pJ and add 0.9 pJ; a multiply-accumulate is both.
+DIGITAL_PJ = {"fp32_mac": 3.7 + 0.9, "fp32_add": 0.9}
+DIGITAL_SOURCE = "Horowitz, ISSCC 2014, 45 nm: FP32 multiply 3.7 pJ, add 0.9 pJ"
+
+
+@dataclass(frozen=True)
+class LayerLoad:
+    """One affine layer of an actor, per inference.
+
+    :param name: the layer's name (L1, L2, ..., out).
+    :param macs: its multiply-accumulates per inference.
+    :param outputs: its output size.
+    :param vectors: input vectors per inference (T for a hidden-to-hidden layer, 1 for L1 and the output).
+    :param chip: the layer's chip estimate (:func:`estimate` or :func:`tiled_estimate`), None in software.
+    """
+
+    name: str
+    macs: int
+    outputs: int
+    vectors: int
+    chip: dict[str, Any] | None = None
+
+
+def actor_inference(
+    layers: list[LayerLoad],
+    neuron_steps: int,
+    normalized_inputs: int = 0,
+    encoder_ops: int = 0,
+    pj: dict[str, float] = DIGITAL_PJ,
+) -> dict[str, Any]:
+    """The energy and chip time of one inference of a whole actor: each chip layer's power for the time
+    its vectors occupy its chips (``power x reads / modulation rate`` per vector, or one forward through
+    reprogrammed tiles), with the bias and per-output gain applied digitally; each software layer's MACs
+    and bias; the LIF updates (a MAC and a comparison per neuron and step); the input normalization (a
+    MAC and two comparisons per input); a population encoder's operations (counted as MACs).  Digital
+    energies from :data:`DIGITAL_PJ`.
+
+    :param layers: the actor's affine layers.
+    :param neuron_steps: LIF neuron updates per inference (neurons x T).
+    :param normalized_inputs: inputs normalized per inference (0: none).
+    :param encoder_ops: a population encoder's operations per inference (0: none).
+    :param pj: digital energy per operation, pJ.
+    :return: ``energy_nj`` by part and in total, ``chip_time_ns``, the ops, and the whole-system TOPS/W.
+    """
+    per_layer, chip_ns = [], 0.0
+    for layer in layers:
+        if layer.chip is None:
+            optical_j = 0.0
+            digital_j = (layer.macs * pj["fp32_mac"] + layer.outputs * layer.vectors * pj["fp32_add"]) * 1e-12
+        else:
+            e = layer.chip
+            rate = e["spec"]["modulation_rate_hz"]
+            vector_s = e.get("latency_per_forward_s", e["reads"] / rate)
+            optical_j = e["power_w"]["total_w"] * vector_s * layer.vectors
+            digital_j = (
+                layer.outputs * layer.vectors * (pj["fp32_mac"] + pj["fp32_add"]) * 1e-12
+            )  # gain, bias
+            chip_ns += vector_s * layer.vectors * 1e9
+        per_layer.append({"layer": layer.name, "on_chip": layer.chip is not None,
+                          "chip_nj": optical_j * 1e9, "digital_nj": digital_j * 1e9})  # fmt: skip
+    lif_nj = neuron_steps * (pj["fp32_mac"] + pj["fp32_add"]) * 1e-3
+    norm_nj = normalized_inputs * (pj["fp32_mac"] + 2 * pj["fp32_add"]) * 1e-3
+    encoder_nj = encoder_ops * pj["fp32_mac"] * 1e-3
+    chips = sum(p["chip_nj"] for p in per_layer)
+    digital = sum(p["digital_nj"] for p in per_layer) + lif_nj + norm_nj + encoder_nj
+    ops = 2 * sum(layer.macs for layer in layers)
+    total_nj = chips + digital
+    return {
+        "kind": "estimate",
+        "layers": per_layer,
+        "energy_nj": {
+            "chips": chips,
+            "digital_layers": sum(p["digital_nj"] for p in per_layer),
+            "lif": lif_nj,
+            "normalization": norm_nj,
+            "encoding": encoder_nj,
+            "total": total_nj,
+        },
+        "chip_time_ns": chip_ns,
+        "ops": ops,
+        "tops_per_w_whole_system": ops / (total_nj * 1e-9) / 1e12 if total_nj > 0 else None,
+        "digital_source": DIGITAL_SOURCE,
+    }
