@@ -155,3 +155,51 @@ def test_a_stopping_server_ends_its_waiting_calls_with_unavailable_within_a_seco
     assert codes == [grpc.StatusCode.UNAVAILABLE] * 3
     with pytest.raises(BackendError):
         RemoteChip(address, token=TOKEN, retries=0).n_inputs  # noqa: B018 - the server is gone
+
+
+def test_a_client_waits_out_a_restart_longer_than_a_few_pauses(served, monkeypatch):
+    chip, address, server = served
+    client = RemoteChip(address, token=TOKEN, timeout_s=1.0)  # the default budget: 30 s of retries
+    server.stop(0).wait()
+    port = int(address.rsplit(":", 1)[1])
+    restarted = []
+    later = threading.Timer(4.0, lambda: restarted.append(serve(chip, TOKEN, f"127.0.0.1:{port}")[0]))
+    later.start()
+    start = time.monotonic()
+    try:
+        assert client.get_voltages().shape == (chip.n_controls,)  # answered by the restarted server
+        assert 4.0 <= time.monotonic() - start < 15.0
+    finally:
+        later.join()
+        for s in restarted:
+            s.stop(0)
+
+
+def test_the_retry_budget_bounds_a_call_to_a_server_that_stays_down(served):
+    _, address, server = served
+    client = RemoteChip(address, token=TOKEN, timeout_s=0.5, retry_budget_s=1.5)
+    server.stop(0).wait()
+    start = time.monotonic()
+    with pytest.raises(BackendError, match=r"UNAVAILABLE: .*\(after [2-9] tries\)"):
+        client.get_voltages()
+    assert time.monotonic() - start < 5.0
+
+
+def test_the_client_waits_less_than_a_lease_lasts_and_the_commands_set_its_calls(served, monkeypatch):
+    import inspect
+
+    from sb3_photonic_snn.cli import evaluate
+    from sb3_photonic_snn.cli.common import remote_kwargs
+    from sb3_photonic_snn.pipeline.chips import chip_from_flag
+    from sb3_photonic_snn.remote.server import ChipServicer
+
+    wait = inspect.signature(RemoteChip).parameters["lease_wait_s"].default
+    assert wait < inspect.signature(ChipServicer).parameters["lease_ttl_s"].default
+    args = evaluate.parse_args(["--model", "m.zip", "--out", "r", "--timeout", "3", "--retries", "2",
+                                "--lease-wait", "5"])  # fmt: skip
+    assert remote_kwargs(args) == {"timeout_s": 3.0, "retries": 2, "lease_wait_s": 5.0}
+    assert remote_kwargs(evaluate.parse_args(["--model", "m.zip", "--out", "r"])) == {}
+    _, address, _ = served
+    monkeypatch.setenv("SB3_PHOTONIC_CHIP_TOKEN", TOKEN)
+    remote = chip_from_flag(f"grpc://{address}", **remote_kwargs(args))
+    assert (remote.timeout_s, remote.retries, remote.lease_wait_s) == (3.0, 2, 5.0)

@@ -30,7 +30,15 @@ from sb3_photonic_snn.calibration import (
     characterize_offsets,
     spgd_calibrate,
 )
-from sb3_photonic_snn.cli.common import BACKEND_HELP, INTERRUPTED, add_version, run_cli, writable_folder
+from sb3_photonic_snn.cli.common import (
+    BACKEND_HELP,
+    INTERRUPTED,
+    add_remote_flags,
+    add_version,
+    remote_kwargs,
+    run_cli,
+    writable_folder,
+)
 from sb3_photonic_snn.photonics import PRESETS, TOPOLOGIES, SimulatedChip, describe_backend
 from sb3_photonic_snn.pipeline.chips import chip_from_flag
 
@@ -40,6 +48,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         prog="python -m sb3_photonic_snn.calibrate", description=__doc__.split("\n")[0]
     )
     add_version(p)
+    add_remote_flags(p)
     p.add_argument("--weights", required=True, help="target matrix, .npy (out x in), square")
     p.add_argument("--topology", default="paper", choices=TOPOLOGIES)
     p.add_argument("--preset", default="typical", choices=PRESETS, help="simulated chip preset")
@@ -185,7 +194,7 @@ def _chip(args: argparse.Namespace, w: np.ndarray) -> tuple[Any, str]:
     """The chip to calibrate and its name for the plot: ``--backend``, else a simulated one."""
     if w.ndim != 2:
         raise ValueError(f"weights must be a matrix (out x in), got shape {w.shape}")
-    backend = chip_from_flag(args.backend)
+    backend = chip_from_flag(args.backend, **remote_kwargs(args))
     if backend is None:
         if w.shape[0] != w.shape[1]:
             raise ValueError(f"weights must be a square matrix for a simulated chip, got shape {w.shape}")

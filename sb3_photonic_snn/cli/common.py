@@ -29,6 +29,23 @@ BACKEND_HELP = (
 )
 
 
+def add_remote_flags(parser: argparse.ArgumentParser) -> None:
+    """``--timeout``, ``--retries``, ``--lease-wait``: how a ``--backend grpc://`` chip server is called."""
+    parser.add_argument("--timeout", type=float, default=None, help="chip server: deadline of a call, s (10)")
+    parser.add_argument(
+        "--retries", type=int, default=None, help="chip server: tries after the first (the budget's)"
+    )
+    parser.add_argument(
+        "--lease-wait", type=float, default=None, help="chip server: wait for another's lease, s (20)"
+    )
+
+
+def remote_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The chip-server settings given on the command line, as ``RemoteChip`` keyword arguments."""
+    given = {"timeout_s": args.timeout, "retries": args.retries, "lease_wait_s": args.lease_wait}
+    return {k: v for k, v in given.items() if v is not None}
+
+
 def add_version(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``--version`` on a command: this package's version and the SB3 and torch it runs with."""
     from importlib.metadata import PackageNotFoundError, version

@@ -23,8 +23,10 @@ import yaml
 
 from sb3_photonic_snn.cli.common import (
     BACKEND_HELP,
+    add_remote_flags,
     add_version,
     load_hint,
+    remote_kwargs,
     run_cli,
     run_file,
 )
@@ -36,6 +38,7 @@ from sb3_photonic_snn.pipeline.chips import chip_from_flag
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m sb3_photonic_snn.enjoy", description=__doc__.split("\n")[0])
     add_version(p)
+    add_remote_flags(p)
     add = p.add_argument
     add("--env", required=True)
     add("--algo", default=ALGO)
@@ -203,7 +206,7 @@ def enjoy(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(f"unknown --algo {args.algo!r}")
     path = find_model(args)
     env = make_env(args, path.parent)
-    backend = chip_from_flag(args.backend)
+    backend = chip_from_flag(args.backend, **remote_kwargs(args))
     extra = {} if backend is None else {"backend": backend}
     if backend is not None and args.algo != ALGO:
         raise ConfigError(f"--backend needs --algo {ALGO} (the chip is ours), got {args.algo!r}")

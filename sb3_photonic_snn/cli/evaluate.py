@@ -22,9 +22,11 @@ import numpy as np
 
 from sb3_photonic_snn.cli.common import (
     BACKEND_HELP,
+    add_remote_flags,
     add_version,
     check_env_id,
     load_model,
+    remote_kwargs,
     run_cli,
     writable_folder,
 )
@@ -50,6 +52,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         prog="python -m sb3_photonic_snn.evaluate", description=__doc__.split("\n")[0]
     )
     add_version(p)
+    add_remote_flags(p)
     p.add_argument("--model", required=True, help="model zip")
     p.add_argument("--env", default=None, help="env id (default: the one the model was trained on)")
     p.add_argument("--episodes", type=int, default=10)
@@ -162,7 +165,7 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("--episodes and --states must be >= 1")
     if args.live_reads is not None and args.live_reads < 1:
         raise ConfigError(f"--live-reads must be >= 1, got {args.live_reads}")
-    backend = chip_from_flag(args.backend)
+    backend = chip_from_flag(args.backend, **remote_kwargs(args))
     model = load_model(args.model, safe=not args.trust_pickle, backend=backend, device=args.device)
     env_id = resolve_env(model, args.env)
     out = writable_folder(args.out)  # after the model loads: a failed load leaves no folder behind

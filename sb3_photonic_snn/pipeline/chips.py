@@ -18,19 +18,20 @@ if TYPE_CHECKING:  # the chip factory itself loads no RL library: calibrate and 
 CA_ENV = "SB3_PHOTONIC_CHIP_CA"
 
 
-def chip_from_flag(spec: str | None) -> Any:
+def chip_from_flag(spec: str | None, **remote: Any) -> Any:
     """The backend named by a ``--backend`` flag or a yaml ``backend:`` key (``module:factory`` or
-    ``grpc[s]://host:port``), or None."""
+    ``grpc[s]://host:port``), or None; ``remote``: :class:`~sb3_photonic_snn.remote.RemoteChip`'s
+    ``timeout_s``, ``retries``, ``lease_wait_s`` for a chip server."""
     if spec is None:
         return None
     if spec.startswith(("grpc://", "grpcs://")):
-        return _remote(spec)
+        return _remote(spec, **remote)
     from sb3_photonic_snn.photonics.backend import load_backend
 
     return load_backend(spec)
 
 
-def _remote(spec: str) -> Any:
+def _remote(spec: str, **remote: Any) -> Any:
     from sb3_photonic_snn.remote import RemoteChip
 
     scheme, address = spec.split("://", 1)
@@ -40,7 +41,7 @@ def _remote(spec: str) -> Any:
         if not path or not Path(path).is_file():
             raise ConfigError(f"{spec}: TLS needs the server's CA certificate, a PEM file named by {CA_ENV}")
         ca = Path(path).read_bytes()
-    return RemoteChip(address, root_certificates=ca)
+    return RemoteChip(address, root_certificates=ca, **remote)
 
 
 def make_chip(model: PhotonicSNNTD3, hw: HardwareConfig) -> PhotonicBackend:

@@ -43,17 +43,22 @@ class RemoteChip:
     """The chip behind a chip server, through the backend protocol; goes wherever a ``SimulatedChip``
     goes (calibration, ``map_to_chip``, live mode, ``load(..., backend=)``, ``--backend grpc://...``).
 
-    Every call has a deadline; a call that finds the server unreachable or slow is tried again
-    (``retries`` times, 0.5 s, 1 s, 2 s ... apart: the channel reconnects after a server restart), then
-    raises :class:`~sb3_photonic_snn.photonics.BackendError`.  Calls that program or measure hold the
-    server's lease for this client; while another client holds it they wait up to ``lease_wait_s``.
+    Every call has a deadline; a call that finds the server unreachable or slow is tried again, 0.5 s,
+    1 s, 2 s, then every 4 s apart, for ``retry_budget_s`` (long enough for a server restart: the channel
+    reconnects) and at most ``retries`` times, then raises
+    :class:`~sb3_photonic_snn.photonics.BackendError`.  Calls that program or measure hold the server's
+    lease for this client; while another client holds it they wait up to ``lease_wait_s`` (by default
+    less than the server's default lease of 30 s, so that a waiter gives up before a lease it waited
+    behind could expire and be taken).
 
     :param address: ``host:port`` of the server.
     :param token: the server's token (default: the ``SB3_PHOTONIC_CHIP_TOKEN`` variable).
     :param root_certificates: PEM of the CA that signed the server's certificate, for TLS (None: plain).
     :param timeout_s: the deadline of each call.
-    :param retries: tries after the first, for a server that is down or slow.
+    :param retries: tries after the first at most, for a server that is down or slow (None: as many as
+        the budget allows).
     :param lease_wait_s: how long a call waits for another client's lease.
+    :param retry_budget_s: how long a call keeps trying a server that is down or slow.
     :param client_id: this client's name in the server's lease (default: a random one).
     :param topology: the chip's mesh design, for the model start (default: from the served description,
         when it names ``topology`` and ``n``, as a ``SimulatedChip``'s does).
@@ -67,16 +72,19 @@ class RemoteChip:
         token: str | None = None,
         root_certificates: bytes | None = None,
         timeout_s: float = 10.0,
-        retries: int = 3,
-        lease_wait_s: float = 60.0,
+        retries: int | None = None,
+        lease_wait_s: float = 20.0,
         client_id: str | None = None,
         topology: Topology | None = None,
         phase_law: PhaseLaw | None = None,
+        retry_budget_s: float = 30.0,
     ) -> None:
         token = token if token is not None else os.environ.get(TOKEN_ENV, "")
         if not token:
             raise BackendError(f"RemoteChip({address!r}) needs the server's token (token=, or {TOKEN_ENV})")
-        self.address, self.timeout_s, self.retries = address, float(timeout_s), int(retries)
+        self.address, self.timeout_s = address, float(timeout_s)
+        self.retries = None if retries is None else int(retries)
+        self.retry_budget_s = float(retry_budget_s)
         self.client_id = client_id or f"client-{uuid.uuid4().hex[:8]}"
         self._metadata = (
             ("authorization", f"Bearer {token}"),
@@ -181,21 +189,22 @@ class RemoteChip:
                 response_deserializer=reply.FromString,
             )
         deadline = self.timeout_s + (self.lease_wait_s if wait else 0.0)
-        pause = 0.5
-        for attempt in range(self.retries + 1):
+        pause, attempt, give_up = 0.5, 0, time.monotonic() + self.retry_budget_s
+        while True:
             try:
                 return call(request, timeout=deadline, metadata=self._metadata)
             except grpc.RpcError as err:
                 code = err.code()
                 if code == grpc.StatusCode.INVALID_ARGUMENT:
                     raise ValueError(f"chip server at {self.address}: {err.details()}") from err
-                if code not in RETRIED or attempt == self.retries:
+                spent = code not in RETRIED or attempt == self.retries or time.monotonic() + pause > give_up
+                if spent:
                     raise BackendError(
-                        f"chip server at {self.address}, {method}: {code.name}: {err.details()}"
+                        f"chip server at {self.address}, {method}: {code.name}: {err.details()} "
+                        f"(after {attempt + 1} tries)"
                     ) from err
             time.sleep(pause)
-            pause *= 2
-        raise AssertionError("unreachable")
+            pause, attempt = min(pause * 2, 4.0), attempt + 1
 
     def __repr__(self) -> str:
         return f"RemoteChip({self.address!r}, {self.n_outputs}x{self.n_inputs}, {self.n_controls} controls)"
