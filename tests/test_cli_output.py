@@ -3,6 +3,7 @@
 import warnings
 
 import gymnasium as gym
+import pytest
 
 from sb3_photonic_snn.cli.common import quiet_repeats
 
@@ -44,3 +45,17 @@ def test_a_tiled_calibrations_curve_keeps_its_tiles_apart_and_a_single_one_stars
     plots.calibration_curve(single, tmp_path / "s.png", "L2's mapping")
     (curves, _path, _xlabel, title), kwargs = seen[-1]
     assert kwargs["final"] == 0.95 and "cosine 0.9500 (the best setting, re-measured)" in title
+
+
+@pytest.mark.heavy
+def test_train_is_quiet_by_default_and_shows_sb3s_logs_with_v(tmp_path, capsys):
+    from sb3_photonic_snn.cli import train
+
+    base = ["--env", "Pendulum-v1", "-n", "600", "--eval-freq", "-1", "--log-interval", "1"]
+    base += ["-params", "learning_starts:100"]
+    assert train.main([*base, "-f", str(tmp_path / "quiet")]) == 0
+    quiet = capsys.readouterr().out
+    assert "rollout/" not in quiet and "software reward" in quiet  # the summary, not SB3's tables
+    assert train.main([*base, "-f", str(tmp_path / "loud"), "-v"]) == 0
+    loud = capsys.readouterr().out
+    assert "rollout/" in loud and len(loud.splitlines()) > len(quiet.splitlines()) + 10

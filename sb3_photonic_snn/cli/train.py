@@ -58,16 +58,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add("--save-replay-buffer", action="store_true", help="save the replay buffer with every checkpoint")
     add("--vec-env", default="dummy", choices=["dummy", "subproc"])
     add("--device", default="auto")
-    add("--verbose", type=int, default=1)
+    add("--verbose", type=int, default=0, help="the zoo's and SB3's logs: 0 quiet (default), 1 (-v), 2")
+    add("-v", dest="verbose", action="store_const", const=1, help="--verbose 1: SB3's tables and evaluations")
     add("--gym-packages", nargs="+", default=[], help="modules to import so their envs register")
     add("--env-kwargs", nargs="+", metavar="KEY:VALUE", help="arguments of the env constructor")
     add("--eval-env-kwargs", nargs="+", metavar="KEY:VALUE", help="arguments of the eval env constructor")
     add("-uuid", "--uuid", action="store_true", help="append a unique id to the run folder name")
-    add("-P", "--progress", action="store_true", help="show a progress bar")
+    add("-P", "--progress", action="store_true", default=None, help="a progress bar (default: on a terminal)")
     _optuna_flags(add)
     _wandb_flags(add)
     args = p.parse_args(argv)
     args.command_line = list(sys.argv[1:] if argv is None else argv)  # for command.txt
+    if args.progress is None:  # a bar where someone watches; a log file gets the stage lines only
+        args.progress = sys.stderr.isatty()
     return args
 
 

@@ -237,8 +237,9 @@ class HybridPipelineCallback(MZIMappingCallback):
             if self.stagger and self.n_mapped > 1:
                 record["after_mapping"] = episode_rewards(model, self.env_id, self.episodes, self.seed)
             self.stages.other_layers[name] = record
-        if self.verbose:
-            print(f"mapped {name} on {chip!r}: cosine {r.cosine:.4f}, {r.n_measurements} measurements")
+        # one line per stage, whatever the verbosity
+        print(f"step {model.num_timesteps}: mapped {name} on {chip!r}, cosine {r.cosine:.4f} after "
+              f"{r.n_measurements} measurements; fine-tuning with it on the chip")  # fmt: skip
 
 
 def probe_states(env_id: str, seed: int, n: int, env_kwargs: dict | None = None) -> np.ndarray:
