@@ -203,3 +203,39 @@ def test_the_client_waits_less_than_a_lease_lasts_and_the_commands_set_its_calls
     monkeypatch.setenv("SB3_PHOTONIC_CHIP_TOKEN", TOKEN)
     remote = chip_from_flag(f"grpc://{address}", **remote_kwargs(args))
     assert (remote.timeout_s, remote.retries, remote.lease_wait_s) == (3.0, 2, 5.0)
+
+
+def test_each_clients_setting_survives_a_restart_and_no_client_measures_anothers(tmp_path):
+    state = tmp_path / "state.json"
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    server, port = serve(chip, TOKEN, "127.0.0.1:0", lease_ttl_s=0.3, state_file=state)
+    address = f"127.0.0.1:{port}"
+    low = chip.voltage_bounds[0]
+    mine = {"alice": low + 1.0, "bob": low + 2.5}
+    clients = {name: RemoteChip(address, token=TOKEN, client_id=name, lease_wait_s=2.0) for name in mine}
+    for name, v in mine.items():
+        clients[name].set_voltages(v)
+        time.sleep(0.4)  # the lease runs out: the next client takes it
+    server.stop(0).wait()
+    fresh = SimulatedChip("paper", 4, "ideal", seed=0)  # the restarted server's chip, as powered up
+    server, _ = serve(fresh, TOKEN, address, lease_ttl_s=0.3, state_file=state)
+    try:
+        for name in ("alice", "bob", "alice"):
+            reading = clients[name].measure(np.eye(4))
+            expected = SimulatedChip("paper", 4, "ideal", seed=0)
+            expected.set_voltages(mine[name])
+            np.testing.assert_allclose(reading, expected.measure(np.eye(4)), atol=1e-12)
+            time.sleep(0.4)
+    finally:
+        server.stop(0)
+
+
+def test_the_server_keeps_the_settings_of_its_most_recent_clients_only(monkeypatch):
+    from sb3_photonic_snn.remote import server as server_module
+
+    monkeypatch.setattr(server_module, "MAX_CLIENTS", 3)
+    servicer = server_module.ChipServicer(SimulatedChip("paper", 4, "ideal", seed=0))
+    for k in range(5):
+        servicer._remember(f"c{k}", np.full(servicer.lo.shape, float(k)))
+    servicer._remember("c2", np.zeros(servicer.lo.shape))  # used again: the most recent now
+    assert list(servicer.last) == ["c3", "c4", "c2"]

@@ -38,6 +38,7 @@ TOKEN_BITS = 128  # the least entropy a token may have, estimated from its lengt
 TOKEN_FIX = 'make one with: python -c "import secrets; print(secrets.token_urlsafe(32))"'
 MAX_ROWS = 65_536  # the largest Measure batch
 MAX_INPUT = 1e6  # the largest |input| a Measure batch may hold
+MAX_CLIENTS = 256  # the clients whose last voltages the server keeps (the least recent dropped)
 WAIT_SLICE_S = 0.25  # a waiter looks at its caller and at the server's shutdown this often
 
 
@@ -145,12 +146,15 @@ class ChipServicer:
         self.lease = _Lease(float(lease_ttl_s))
         self.lock = threading.Lock()
         self.lo, self.hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
-        self.last: dict[str, np.ndarray] = {}  # each client's last voltages
+        self.last: dict[str, np.ndarray] = {}  # each client's last voltages, the most recent last
         self.state_file = None if state_file is None else Path(state_file)
         if self.state_file is not None and self.state_file.is_file():
-            kept = np.asarray(json.loads(self.state_file.read_text())["voltages"], dtype=np.float64)
+            state = json.loads(self.state_file.read_text())
+            kept = np.asarray(state["voltages"], dtype=np.float64)
             backend.set_voltages(kept)
-            LOG.info("programmed the %d voltages kept in %s", kept.size, self.state_file)
+            self.last = {c: np.asarray(v, dtype=np.float64) for c, v in state.get("clients", {}).items()}
+            LOG.info("programmed the %d voltages kept in %s (%d clients' settings)", kept.size,
+                     self.state_file, len(self.last))  # fmt: skip
 
     # --- handlers --------------------------------------------------------------------------------------
 
@@ -175,7 +179,7 @@ class ChipServicer:
         client = self._take_lease(ctx)
         with self.lock:
             self.backend.set_voltages(v)
-            self.last[client] = v.copy()
+            self._remember(client, v)
             self._keep(v)
         return pb.Empty()
 
@@ -242,11 +246,21 @@ class ChipServicer:
                 self._keep(self.last[client])
         return client
 
+    def _remember(self, client: str, v: np.ndarray) -> None:
+        """``client``'s last voltages, the :data:`MAX_CLIENTS` most recent clients kept."""
+        self.last.pop(client, None)
+        self.last[client] = v.copy()
+        while len(self.last) > MAX_CLIENTS:
+            self.last.pop(next(iter(self.last)))
+
     def _keep(self, v: np.ndarray) -> None:
+        """The chip's voltages and every kept client's, in the state file, written whole (a temporary
+        file, then a rename), so that a restarted server gives each client its own setting back."""
         if self.state_file is None:
             return
         partial = self.state_file.with_name(self.state_file.name + ".partial")
-        partial.write_text(json.dumps({"voltages": v.tolist()}))
+        clients = {c: u.tolist() for c, u in self.last.items()}
+        partial.write_text(json.dumps({"voltages": v.tolist(), "clients": clients}))
         os.replace(partial, self.state_file)
 
     def handlers(self) -> grpc.GenericRpcHandler:
