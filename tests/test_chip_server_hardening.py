@@ -239,3 +239,34 @@ def test_the_server_keeps_the_settings_of_its_most_recent_clients_only(monkeypat
         servicer._remember(f"c{k}", np.full(servicer.lo.shape, float(k)))
     servicer._remember("c2", np.zeros(servicer.lo.shape))  # used again: the most recent now
     assert list(servicer.last) == ["c3", "c4", "c2"]
+
+
+@pytest.mark.parametrize(
+    "given",
+    [TOKEN[:-1], TOKEN + "x", TOKEN[:-1] + "4", TOKEN.upper(), TOKEN[:8], "", f" {TOKEN}", TOKEN[1:]],
+    ids=["prefix", "longer", "last-char", "case", "first-8", "empty", "leading-space", "suffix"],
+)
+def test_every_near_miss_of_the_token_is_refused(served, given):
+    _, address, _ = served
+    channel = grpc.insecure_channel(address)
+    try:
+        call = channel.unary_unary(f"/{SERVICE}/GetSizes", request_serializer=lambda m: m.SerializeToString(),
+                                   response_deserializer=pb.Sizes.FromString)  # fmt: skip
+        with pytest.raises(grpc.RpcError) as caught:
+            call(pb.Empty(), metadata=(("authorization", f"Bearer {given}"),), timeout=5)
+        assert caught.value.code() == grpc.StatusCode.UNAUTHENTICATED
+        assert call(pb.Empty(), metadata=(("authorization", f"Bearer {TOKEN}"),), timeout=5).n_inputs == 4
+    finally:
+        channel.close()
+
+
+def test_closing_a_client_gives_its_lease_back(served):
+    chip, address, _ = served
+    holder = RemoteChip(address, token=TOKEN, client_id="holder")
+    holder.set_voltages(chip.voltage_bounds[0] + 1.0)
+    watcher = RemoteChip(address, token=TOKEN, client_id="watcher")
+    assert watcher.lease()[0] == "holder"
+    holder.close()
+    assert watcher.lease() == ("", 0.0)
+    other = RemoteChip(address, token=TOKEN, client_id="other", lease_wait_s=0.0)
+    other.set_voltages(chip.voltage_bounds[0] + 2.0)  # at once: nobody holds it
