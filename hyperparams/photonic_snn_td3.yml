@@ -127,19 +127,20 @@ Walker2d-v4: *best
 Ant-v4: *best
 "Ant-v4:best": *best
 
-# suite (issue 42): the spiking actor the ablation chose for the MuJoCo suite (docs/benchmarks/suite.md):
-# observations normalized inside the actor by running statistics (obs_norm), population coding of 10 per
-# dimension, a 64-wide actor whose 64x64 L2 runs on 16 tiles of typical 16x16 paper chips (as tiles64),
-# 256x256 critics, and an ANN proxy for the target actor (proxy_target); 900k steps in software, then
-# 100k with L2 on the tiles. Its 1M-step agents are not trained yet: the figures so far are the
-# ablation's, at 300k steps on Walker2d-v4.
+# suite (issue 42): the spiking actor of the one ablation arm measured so far (docs/benchmarks/suite.md:
+# Walker2d-v4 4735 at 300k in software, against 472): observations normalized by running statistics for
+# the actor and the critics alike (obs_norm + critic_obs_norm: the zoo's normalize, inside the model),
+# population coding of 10 per dimension, a 64-wide actor whose 64x64 L2 runs on 16 tiles of typical
+# 16x16 paper chips (as tiles64), 256x256 critics; 900k steps in software, then 100k with L2 on the
+# tiles. No proxy target: the arm with one (and the actor alone normalized) lagged at 200k (1091, every
+# episode falling). Its 1M-step agents are not trained yet.
 "Walker2d-v4:suite": &suite
   <<: *mujoco
   policy_kwargs:
     time_steps: 4
     obs_norm: true
+    critic_obs_norm: true
     encoding: population
-    proxy_target: [256, 256]
     net_arch:
       pi: [64, 64]
       qf: [256, 256]

@@ -256,6 +256,23 @@ class SpikingActor(BasePolicy):
         return [float(s.mean()) for s in self._last_spikes]
 
 
+class NormalizedFlatten(FlattenExtractor):
+    """SB3's ``FlattenExtractor``, then the actor's running observation normalizer: the critics read the
+    observations normalized as the actor does (``critic_obs_norm``; what the zoo's ``normalize`` gives
+    both).  The module is the actor's own, so one set of statistics serves all four networks.
+
+    :param observation_space: the env's observation space.
+    :param normalizer: the actor's :class:`~sb3_photonic_snn.snn.RunningNormalizer`.
+    """
+
+    def __init__(self, observation_space: spaces.Space, normalizer: RunningNormalizer) -> None:
+        super().__init__(observation_space)
+        self.normalizer = normalizer
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return self.normalizer(super().forward(observations))
+
+
 class SpikingTD3Policy(TD3Policy):
     """TD3 policy with a spiking actor and SB3's ``ContinuousCritic`` MLP critics.
 
@@ -338,6 +355,9 @@ class SpikingTD3Policy(TD3Policy):
         super()._build(lr_schedule)
         if self.spiking.obs_norm:  # one set of statistics for actor and target, as VecNormalize has
             self.actor_target.normalizer = self.actor.normalizer
+        if self.spiking.critic_obs_norm:  # and for the critics
+            for critic in (self.critic, self.critic_target):
+                critic.features_extractor = NormalizedFlatten(self.observation_space, self.actor.normalizer)
         self.proxy: ProxyActor | None = None
         if self.spiking.proxy_target is not None:  # the critics' target reads it instead of actor_target
             action_dim = get_action_dim(self.action_space)

@@ -53,6 +53,8 @@ class SpikingSettings:
     :param obs_norm: normalize the observations inside the actor by running statistics (the zoo's
         ``normalize: true`` for the actor alone; the critics see raw observations).
     :param obs_clip: the bound of the normalized observations (``VecNormalize``'s 10).
+    :param critic_obs_norm: the critics read the observations normalized with the same statistics (with
+        ``obs_norm``: the zoo's ``normalize: true`` for all four networks).
     :param proxy_target: hidden sizes of an ANN proxy that stands in for the target actor in the critics'
         target (:mod:`~sb3_photonic_snn.proxy`), or None: the spiking target actor, as TD3 has it.
     """
@@ -69,6 +71,7 @@ class SpikingSettings:
     mzi_layer: int | str | None = AUTO
     obs_norm: bool = False
     obs_clip: float = 10.0
+    critic_obs_norm: bool = False
     proxy_target: list[int] | None = None
 
     @staticmethod
@@ -96,6 +99,14 @@ class SpikingSettings:
         resolve_mzi_layer(settings.mzi_layer, len(actor_arch))
         if not isinstance(settings.obs_norm, bool):
             raise ValueError(f"obs_norm must be True or False, got {settings.obs_norm!r}")
+        if not isinstance(settings.critic_obs_norm, bool) or (
+            settings.critic_obs_norm and not settings.obs_norm
+        ):
+            raise ValueError(
+                "critic_obs_norm (the critics read the actor's normalized observations) must be True or "
+                f"False, and True needs obs_norm=True; got {settings.critic_obs_norm!r} with obs_norm="
+                f"{settings.obs_norm!r}"
+            )
         clip = settings.obs_clip
         if isinstance(clip, bool) or not isinstance(clip, int | float) or not 0 < clip < float("inf"):
             raise ValueError(f"obs_clip must be a finite number > 0, got {clip!r}")

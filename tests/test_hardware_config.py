@@ -195,4 +195,5 @@ def test_the_suite_preset_builds_its_actor_and_puts_l2_on_16_tiles(env_id):
     model = PhotonicSNNTD3("SpikingMlpPolicy", env_id, policy_kwargs=entry["policy_kwargs"])
     actor = model.actor
     assert actor.obs_norm and type(actor.encoder).__name__ == "PopulationEncoder"
-    assert model.proxy is not None and actor.mzi_shape == (64, 64)
+    assert model.critic.features_extractor.normalizer is actor.normalizer  # the critics normalized too
+    assert model.proxy is None and actor.mzi_shape == (64, 64)

@@ -79,13 +79,17 @@ def test_training_gathers_the_statistics_of_every_step_and_evaluation_leaves_the
     assert th.equal(norm.obs_mean, before)
 
 
-@pytest.mark.parametrize("encoding", ["direct", "population"])
-def test_the_fast_update_with_normalized_observations_is_sb3s(encoding, monkeypatch, tmp_path):
+@pytest.mark.parametrize(
+    "encoding, critics",
+    [("direct", False), ("population", False), ("direct", True)],
+    ids=["direct", "population", "critics-normalized-too"],
+)
+def test_the_fast_update_with_normalized_observations_is_sb3s(encoding, critics, monkeypatch, tmp_path):
     from stable_baselines3 import TD3
 
     from sb3_photonic_snn.fast import kernels
 
-    arch = {**ARCH, "encoding": encoding, "pop_size": 4}
+    arch = {**ARCH, "encoding": encoding, "pop_size": 4, "critic_obs_norm": critics}
     td3 = dict(seed=0, learning_starts=0, target_policy_noise=0.5, target_noise_clip=0.5)
     ours = PhotonicSNNTD3("SpikingMlpPolicy", "HalfCheetah-v4", policy_kwargs=arch, **td3)
     ref = TD3(type(ours.policy), "HalfCheetah-v4", policy_kwargs=arch, **td3)
@@ -125,7 +129,11 @@ def test_the_array_rollout_and_the_chip_slots_see_the_normalized_observations():
 
 @pytest.mark.parametrize("safe", [False, True], ids=["sb3-load", "safe-load"])
 def test_save_and_load_keep_the_statistics_shared_by_actor_and_target(tmp_path, safe):
-    model, loaded = trained_and_reloaded(ARCH, tmp_path, safe, steps=40, learning_starts=10)
+    arch = {**ARCH, "critic_obs_norm": True}
+    model, loaded = trained_and_reloaded(arch, tmp_path, safe, steps=40, learning_starts=10)
+    assert loaded.critic.features_extractor.normalizer is loaded.actor.normalizer
+    obs, act = th.randn(4, 3) * 5, th.rand(4, 1)
+    th.testing.assert_close(loaded.critic.q1_forward(obs, act), model.critic.q1_forward(obs, act))
     for name in ("obs_mean", "obs_var", "count"):
         assert th.equal(getattr(loaded.actor.normalizer, name), getattr(model.actor.normalizer, name))
     assert loaded.actor_target.normalizer is loaded.actor.normalizer
@@ -142,3 +150,18 @@ def test_obs_norm_is_for_flat_box_observations():
     with pytest.raises(SpaceError, match="obs_norm normalizes flat Box observations"):
         SpikingMultiInputPolicy(spaces.Dict({"a": box}), box, lambda _: 1e-3, **ARCH)
     SpikingTD3Policy(box, box, lambda _: 1e-3, **ARCH)  # a flat Box is fine
+
+
+def test_with_critic_obs_norm_the_critics_read_the_actors_normalized_observations():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs={**ARCH, "critic_obs_norm": True})
+    norm = model.actor.normalizer
+    norm.update(np.array([[1.0, -1.0, 8.0], [3.0, 1.0, -2.0]]))
+    for critic in (model.critic, model.critic_target):
+        assert critic.features_extractor.normalizer is norm  # the same statistics everywhere
+    obs, act = th.tensor([[0.5, 0.2, 5.0]]), th.tensor([[0.3]])
+    q_net = model.critic.q_networks[0]
+    by_hand = q_net(th.cat([norm(obs), act], 1))  # the Q network on normalized observations
+    th.testing.assert_close(model.critic.q1_forward(obs, act), by_hand)
+    bad = {**ARCH, "obs_norm": False, "critic_obs_norm": True}
+    with pytest.raises(ValueError, match=r"critic_obs_norm .* True needs obs_norm=True"):
+        PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=bad)

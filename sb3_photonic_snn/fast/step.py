@@ -159,16 +159,17 @@ class FastPath:
             noise = noise.clamp_(-model.target_noise_clip, model.target_noise_clip)
             next_actions = self.target_actions(target_pass, next_obs)
             next_actions = next_actions.add_(noise).clamp_(-1, 1)
-            next_q = twin.target_q(th.cat([next_obs, next_actions], 1)).min(0).values
+            critic_obs, critic_next = self.critic_inputs(obs), self.critic_inputs(next_obs)
+            next_q = twin.target_q(th.cat([critic_next, next_actions], 1)).min(0).values
             if batch.discounts is None:
                 target_q = th.addcmul(batch.rewards, 1 - batch.dones, next_q, value=model.gamma)
             else:  # as SB3's TD3.train writes it for an n-step buffer
                 target_q = batch.rewards + (1 - batch.dones) * batch.discounts * next_q
-            critic_loss = twin.loss_and_grads(th.cat([obs, batch.actions], 1), target_q)
+            critic_loss = twin.loss_and_grads(th.cat([critic_obs, batch.actions], 1), target_q)
         kernels.adam_step(model.critic.optimizer)
         if not update_actor:
             return critic_loss, None
-        q1, actions = self._actor_step(twin, actor_pass, obs)
+        q1, actions = self._actor_step(twin, actor_pass, obs, critic_obs)
         if model.proxy is not None:  # the proxy follows the actor as it was before this step
             self.proxy_losses.append(model.proxy.imitate(obs, actions))
         if self.polyak_lists is None:  # parameter lists change only when the MZI layer is swapped
@@ -185,23 +186,29 @@ class FastPath:
             return model.proxy(next_obs)
         return target_pass.forward(next_obs) if target_pass else model.actor_target(next_obs)
 
+    def critic_inputs(self, obs: th.Tensor) -> th.Tensor:
+        """The observations as the critics read them: normalized by the actor's statistics where the
+        critics' extractor does that (``critic_obs_norm``), else as they are."""
+        normalizer = getattr(self.model.critic.features_extractor, "normalizer", None)
+        return obs if normalizer is None else normalizer(obs)
+
     def _actor_step(
-        self, twin: critic.TwinCritic, actor_pass: Any, obs: th.Tensor
+        self, twin: critic.TwinCritic, actor_pass: Any, obs: th.Tensor, critic_obs: th.Tensor
     ) -> tuple[th.Tensor, th.Tensor]:
-        """Gradient of -Q1(s, actor(s)) into the actor, then its Adam step; returns Q1 and the actor's
-        actions before the step (detached)."""
+        """Gradient of -Q1(s, actor(s)) into the actor (the critic reading ``critic_obs``), then its Adam
+        step; returns Q1 and the actor's actions before the step (detached)."""
         actor = self.model.actor
         columns = slice(obs.shape[1], None)
         if actor_pass is not None:
             with th.no_grad():
                 keep: list = []
                 actions = actor_pass.forward(obs, keep)
-                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
+                q1, grad = twin.q1_and_input_grad(th.cat([critic_obs, actions], 1), -1 / len(obs), columns)
                 actor_pass.backward(keep, actions, grad)
         else:  # a live or phase-parametrized chip layer: autograd
             actions = actor(obs)
             with th.no_grad():
-                q1, grad = twin.q1_and_input_grad(th.cat([obs, actions], 1), -1 / len(obs), columns)
+                q1, grad = twin.q1_and_input_grad(th.cat([critic_obs, actions], 1), -1 / len(obs), columns)
             actor.optimizer.zero_grad()
             actions.backward(grad)
             actions = actions.detach()
