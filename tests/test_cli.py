@@ -73,7 +73,7 @@ def trained(tmp_path_factory) -> Path:
         *TINY,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "hw vs twin (paper's metric, 1000 states visited by the deployed policy" in done.stdout
+    assert "hw vs twin (paper's metric, 1000 deployed states)" in done.stdout
     assert "calibration similarity" in done.stdout
     return logs / "photonic_snn_td3" / "Pendulum-v1_1"
 

@@ -115,7 +115,7 @@ def print_summary(s: dict[str, Any]) -> None:
     if "hardware_vs_twin" in s:
         d = s["hardware_vs_twin"]
         flips = f"; spikes differ on {100 * d['spike_flip_fraction']:.1f}% of the states"
-        label = f"hw vs twin (paper's metric, {d['n_states']} states {d.get('states', 'of probe walks')})"
+        label = f"hw vs twin (paper's metric, {d['n_states']} deployed states)"  # summary.json says which
         rows.append((label, _deviation(d) + flips))
         r = s["rewards"]
         rows += [
