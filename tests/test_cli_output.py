@@ -59,3 +59,15 @@ def test_train_is_quiet_by_default_and_shows_sb3s_logs_with_v(tmp_path, capsys):
     assert train.main([*base, "-f", str(tmp_path / "loud"), "-v"]) == 0
     loud = capsys.readouterr().out
     assert "rollout/" in loud and len(loud.splitlines()) > len(quiet.splitlines()) + 10
+
+
+def test_ctrl_c_outside_a_stage_that_keeps_work_ends_a_command_with_130_and_one_line(capsys):
+    import argparse
+
+    from sb3_photonic_snn.cli.common import run_cli
+
+    def setup(_args):
+        raise KeyboardInterrupt  # as Python raises it on SIGINT, say while the env is being made
+
+    assert run_cli(setup, argparse.Namespace()) == (130, None)
+    assert capsys.readouterr().err == "interrupted (Ctrl-C)\n"

@@ -126,6 +126,9 @@ def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) 
     except USER_ERRORS as err:
         print(f"error: {err}", file=sys.stderr)
         return 2, None
+    except KeyboardInterrupt:  # Ctrl-C where no stage keeps work of its own (setup, a summary): no traceback
+        print("interrupted (Ctrl-C)", file=sys.stderr)
+        return INTERRUPTED, None
 
 
 def run_file(run: Path, name: str) -> Path:
