@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -36,6 +35,7 @@ from sb3_photonic_snn.cli.common import (
     add_remote_flags,
     add_version,
     remote_kwargs,
+    rerun_command,
     run_cli,
     writable_folder,
 )
@@ -118,15 +118,7 @@ def _start_voltages(path: str, chip: Any) -> np.ndarray:
 
 def resume_command(command_line: list[str], out: str) -> str:
     """This command again, starting from the voltages an interrupted run saved in ``out``."""
-    kept, skip = [], False
-    for arg in command_line:
-        if skip:
-            skip = False
-        elif arg == "--init-voltages":
-            skip = True
-        elif not arg.startswith("--init-voltages="):
-            kept.append(arg)
-    return shlex.join(["python", "-m", "sb3_photonic_snn.calibrate", *kept, "--init-voltages", out])
+    return rerun_command("calibrate", command_line, {"--init-voltages"}, ["--init-voltages", out])
 
 
 def _load_matrix(path: str, what: str) -> np.ndarray:

@@ -4,6 +4,7 @@ message on stderr and exit code 2 for anything the user can fix)."""
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 import warnings
 from collections.abc import Callable
@@ -105,6 +106,21 @@ def writable_folder(path: str | Path) -> Path:
     except OSError as err:
         raise ConfigError(f"cannot write to {folder}: {err.strerror or err}") from err
     return folder
+
+
+def rerun_command(module: str, command_line: list[str], drop: set[str], tail: list[str]) -> str:
+    """``python -m sb3_photonic_snn.MODULE`` with ``command_line`` less the flags in ``drop`` (given as
+    ``--flag value`` or ``--flag=value``), then ``tail``: the command that goes on from where a run
+    stopped."""
+    kept, skip = [], False
+    for arg in command_line:
+        if skip:
+            skip = False
+        elif arg in drop:
+            skip = True
+        elif arg.split("=", 1)[0] not in drop:
+            kept.append(arg)
+    return shlex.join(["python", "-m", f"sb3_photonic_snn.{module}", *kept, *tail])
 
 
 def quiet_repeats() -> None:

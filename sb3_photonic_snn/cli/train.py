@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import shlex
 import sys
 import uuid
 from pathlib import Path
@@ -22,7 +21,7 @@ import numpy as np
 import torch as th
 
 from sb3_photonic_snn import persistence
-from sb3_photonic_snn.cli.common import INTERRUPTED, add_version, check_env_id, run_cli
+from sb3_photonic_snn.cli.common import INTERRUPTED, add_version, check_env_id, rerun_command, run_cli
 from sb3_photonic_snn.cli.config import ConfigError, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, PhotonicExperimentManager, next_run_dir, register
 from sb3_photonic_snn.cli.summary import summarize
@@ -160,22 +159,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     return summarize(manager, model)
 
 
-RESUME_DROPS = {"-i", "--trained-agent", "-n", "--n-timesteps"}  # flags the resume command sets anew
-
-
 def resume_command(command_line: list[str], model_zip: Path, steps_left: int) -> str:
     """The train command that continues an interrupted run: its own arguments, ``-i`` on the model it
     saved and ``-n`` the steps it had left."""
-    kept, skip = [], False
-    for arg in command_line:
-        if skip:
-            skip = False
-        elif arg in RESUME_DROPS:
-            skip = True
-        elif arg.split("=", 1)[0] not in RESUME_DROPS:
-            kept.append(arg)
-    tail = ["-i", str(model_zip), "-n", str(steps_left)]
-    return shlex.join(["python", "-m", "sb3_photonic_snn.train", *kept, *tail])
+    drop = {"-i", "--trained-agent", "-n", "--n-timesteps"}
+    return rerun_command("train", command_line, drop, ["-i", str(model_zip), "-n", str(steps_left)])
 
 
 def _interrupted(manager: PhotonicExperimentManager, model: Any, args: argparse.Namespace) -> dict[str, Any]:
