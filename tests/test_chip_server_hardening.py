@@ -265,7 +265,7 @@ def test_closing_a_client_gives_its_lease_back(served):
     holder = RemoteChip(address, token=TOKEN, client_id="holder")
     holder.set_voltages(chip.voltage_bounds[0] + 1.0)
     watcher = RemoteChip(address, token=TOKEN, client_id="watcher")
-    assert watcher.lease()[0] == "holder"
+    assert watcher.lease()[0] == "token"  # the shared token's one user: its process name stays its own
     holder.close()
     assert watcher.lease() == ("", 0.0)
     other = RemoteChip(address, token=TOKEN, client_id="other", lease_wait_s=0.0)

@@ -4,6 +4,7 @@ that end in a clear error, a calibration resumed after a server restart, and TLS
 from __future__ import annotations
 
 import os
+import secrets
 import shutil
 import signal
 import subprocess
@@ -19,6 +20,7 @@ from sb3_photonic_snn.calibration import spgd_calibrate
 from sb3_photonic_snn.photonics import BackendError, SimulatedChip, check_backend
 from sb3_photonic_snn.remote import RemoteChip, serve
 from sb3_photonic_snn.remote import chip_service_pb2 as pb
+from sb3_photonic_snn.remote.tokens import TokenTable, digest
 
 TOKEN = "t0ken-for-the-tests-0123"
 
@@ -55,7 +57,8 @@ def test_a_wrong_token_is_refused_and_changes_nothing(served, caplog):
     before = chip.get_voltages()
     with pytest.raises(BackendError, match="UNAUTHENTICATED"):
         RemoteChip(address, token="not-the-token-at-all")
-    assert "missing or wrong token" in caplog.text
+    refusals = [r for r in caplog.records if r.levelname == "WARNING" and "refused" in r.getMessage()]
+    assert refusals and "127.0.0.1" in refusals[0].getMessage()  # logged, with the caller's address
     good = RemoteChip(address, token=TOKEN)
     good._metadata = (("authorization", "Bearer wrong"), *good._metadata[1:])  # a set with a bad token
     with pytest.raises(BackendError, match="UNAUTHENTICATED"):
@@ -73,13 +76,17 @@ def test_the_server_refuses_voltages_outside_the_bounds(served):
     np.testing.assert_array_equal(chip.get_voltages(), before)
 
 
-def test_the_lease_is_exclusive_names_its_holder_expires_and_restores_each_clients_setting(served):
-    chip, address = served
-    a = RemoteChip(address, token=TOKEN, client_id="alice")
-    b = RemoteChip(address, token=TOKEN, client_id="bob", lease_wait_s=0.1)
+def test_the_lease_is_exclusive_names_its_holder_expires_and_restores_each_clients_setting():
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    tokens = {"alice": secrets.token_urlsafe(32), "bob": secrets.token_urlsafe(32)}
+    table = TokenTable({name: digest(t) for name, t in tokens.items()})
+    server, port = serve(chip, address="127.0.0.1:0", tokens=table, lease_ttl_s=0.6, max_wait_s=5.0)
+    address = f"127.0.0.1:{port}"
+    a = RemoteChip(address, token=tokens["alice"])
+    b = RemoteChip(address, token=tokens["bob"], lease_wait_s=0.1)
     va, vb = chip.voltage_bounds[0] + 1.0, chip.voltage_bounds[0] + 2.0
     a.set_voltages(va)
-    with pytest.raises(BackendError, match="leased by client 'alice'"):
+    with pytest.raises(BackendError, match="leased by 'alice'"):
         b.set_voltages(vb)
     np.testing.assert_array_equal(chip.get_voltages(), va)  # bob changed nothing
     time.sleep(0.7)  # alice's lease (0.6 s) expires
@@ -93,6 +100,7 @@ def test_the_lease_is_exclusive_names_its_holder_expires_and_restores_each_clien
     np.testing.assert_allclose(reading, _matrix(chip_a).T, atol=1e-12)
     a.release()
     assert a.lease() == ("", 0.0)
+    server.stop(0)
 
 
 def test_four_clients_one_holding_the_lease_three_waiting(served):
@@ -123,7 +131,7 @@ def test_four_clients_one_holding_the_lease_three_waiting(served):
         t.start()
     for t in threads:
         t.join()
-    assert len(refused) == 3 and all("leased by client 'holder'" in r for r in refused)
+    assert len(refused) == 3 and all("leased by 'token'" in r for r in refused)
     assert len(answers) > 10  # every accepted call answered, each on the holder's setting
     for reading in answers:
         np.testing.assert_allclose(reading, _matrix(expected).T, atol=1e-12)

@@ -11,13 +11,11 @@ again first, so that no client ever measures another's setting.
 
 from __future__ import annotations
 
-import hmac
 import ipaddress
 import json
 import logging
 import math
 import os
-import string
 import threading
 import time
 from collections.abc import Callable
@@ -30,12 +28,10 @@ import numpy as np
 
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.remote import chip_service_pb2 as pb
+from sb3_photonic_snn.remote.tokens import TOKEN_BITS, TOKEN_ENV, TokenTable, check_token, token_bits  # noqa: F401 (re-exported)
 
 LOG = logging.getLogger("sb3_photonic_snn.chip_server")
 SERVICE = "sb3_photonic_snn.chip.ChipService"
-TOKEN_ENV = "SB3_PHOTONIC_CHIP_TOKEN"
-TOKEN_BITS = 128  # the least entropy a token may have, estimated from its length and character classes
-TOKEN_FIX = 'make one with: python -c "import secrets; print(secrets.token_urlsafe(32))"'
 MAX_ROWS = 65_536  # the largest Measure batch
 MAX_INPUT = 1e6  # the largest |input| a Measure batch may hold
 MAX_CLIENTS = 256  # the clients whose last voltages the server keeps (the least recent dropped)
@@ -46,26 +42,10 @@ class Closing(Exception):
     """The server is stopping: a waiting call ends with UNAVAILABLE."""
 
 
-def token_bits(token: str) -> float:
-    """An upper estimate of a token's entropy: its length times log2 of the alphabet its character
-    classes span (lower case, upper case, digits, the rest of printable ASCII); a token of fewer than 8
-    distinct characters counts each distinct one once (a short pattern repeated)."""
-    classes = [string.ascii_lowercase, string.ascii_uppercase, string.digits, string.punctuation]
-    pool = sum(len(c) for c in classes if any(ch in c for ch in token))
-    pool += len({ch for ch in token if not any(ch in c for c in classes)})  # anything else, as itself
-    symbols = len(token) if len(set(token)) >= 8 else len(set(token))
-    return symbols * math.log2(max(pool, 1))
-
-
-def check_token(token: str) -> None:
-    """ValueError for a token a guess could find: under :data:`TOKEN_BITS` bits, with the fix."""
-    if not token:
-        raise ValueError(f"the chip server needs a token (--token-file, or the {TOKEN_ENV} variable)")
-    bits = token_bits(token)
-    if bits < TOKEN_BITS:
-        raise ValueError(
-            f"the token has about {bits:.0f} bits of entropy, under the {TOKEN_BITS} needed: {TOKEN_FIX}"
-        )
+def shown(holder: str) -> str:
+    """What others see of a lease's holder: its user's name, not its process name (which would let a
+    holder of the same shared token claim the lease)."""
+    return holder.split("/", 1)[0]
 
 
 def _loopback(host: str) -> bool:
@@ -104,7 +84,7 @@ class _Lease:
                 if now >= deadline:
                     left = self.until - now
                     raise PermissionError(
-                        f"the chip is leased by client {self.holder!r} for {left:.1f} s more"
+                        f"the chip is leased by {shown(self.holder)!r} for {left:.1f} s more"
                     )
                 self.cond.wait(timeout=min(deadline - now, self.until - now + 1e-3, WAIT_SLICE_S))
             if self.closing:
@@ -133,6 +113,7 @@ class ChipServicer:
     :param max_wait_s: the longest a call waits for another client's lease.
     :param state_file: where the programmed voltages are kept (JSON), so that a restarted server programs
         them again, as a real chip keeps its setting; None: not kept.
+    :param tokens: the users, who each caller is (:func:`serve` passes its own).
     """
 
     def __init__(
@@ -141,8 +122,10 @@ class ChipServicer:
         lease_ttl_s: float = 30.0,
         max_wait_s: float = 600.0,
         state_file: str | Path | None = None,
+        tokens: TokenTable | None = None,
     ) -> None:
         self.backend, self.max_wait_s = backend, float(max_wait_s)
+        self.tokens = tokens if tokens is not None else TokenTable({})
         self.lease = _Lease(float(lease_ttl_s))
         self.lock = threading.Lock()
         self.lo, self.hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
@@ -221,16 +204,20 @@ class ChipServicer:
         with lease.cond:
             active = lease.holder and time.monotonic() < lease.until
             left = lease.until - time.monotonic() if active else 0.0
-            return pb.Lease(holder=lease.holder if active else "", expires_in_s=left)
+            # the holder's user name only: its process name would be of no use to anyone else
+            return pb.Lease(holder=shown(lease.holder) if active else "", expires_in_s=left)
 
     def release(self, _req: Any, ctx: grpc.ServicerContext) -> pb.Empty:
-        self.lease.release(_client(ctx))
+        _, client = _caller(ctx, self.tokens)
+        if self.lease.holder == client:
+            LOG.info("lease released by %s (%s)", client, ctx.peer())
+        self.lease.release(client)  # only the holder's own release frees it
         return pb.Empty()
 
     # --- helpers ---------------------------------------------------------------------------------------
 
     def _take_lease(self, ctx: grpc.ServicerContext) -> str:
-        client = _client(ctx)
+        _, client = _caller(ctx, self.tokens)
         wait = min(_wait_s(ctx), self.max_wait_s)
         try:
             changed = self.lease.take(client, wait, ctx.is_active)
@@ -240,6 +227,8 @@ class ChipServicer:
             ctx.abort(grpc.StatusCode.UNAVAILABLE, str(err))
         if changed is None:  # the caller went away while it waited
             ctx.abort(grpc.StatusCode.CANCELLED, "the call ended while it waited for the lease")
+        if changed:
+            LOG.info("lease taken by %s (%s)", client, ctx.peer())
         if changed and client in self.last:  # its own setting back before it measures
             with self.lock:
                 self.backend.set_voltages(self.last[client])
@@ -278,11 +267,23 @@ class ChipServicer:
         }
         methods = {
             name: unary(
-                fn, request_deserializer=req.FromString, response_serializer=lambda m: m.SerializeToString()
+                self._logged(name, fn),
+                request_deserializer=req.FromString,
+                response_serializer=lambda m: m.SerializeToString(),
             )
             for name, (fn, req) in table.items()
         }
         return grpc.method_handlers_generic_handler(SERVICE, methods)
+
+    def _logged(self, method: str, fn: Callable) -> Callable:
+        """``fn``, each call logged (DEBUG) with the caller's user, client and address."""
+
+        def call(req: Any, ctx: grpc.ServicerContext) -> Any:
+            if LOG.isEnabledFor(logging.DEBUG):
+                LOG.debug("%s by %s (%s)", method, _caller(ctx, self.tokens)[1], ctx.peer())
+            return fn(req, ctx)
+
+        return call
 
 
 def _metadata(ctx: grpc.ServicerContext) -> dict[str, str]:
@@ -304,27 +305,32 @@ def _wait_s(ctx: grpc.ServicerContext) -> float:
     return wait
 
 
-def _client(ctx: grpc.ServicerContext) -> str:
-    return _metadata(ctx).get("x-client-id", ctx.peer())
+def _caller(ctx: grpc.ServicerContext, tokens: TokenTable) -> tuple[str, str]:
+    """``(user, client)``: the user is the name of the caller's token (the server's word, which no
+    other token holder can claim), the client that user's own process name (``x-client-id``, else the
+    caller's address).  The lease belongs to ``user/client``."""
+    meta = _metadata(ctx)
+    user = tokens.identify(meta.get("authorization", "")) or "?"
+    return user, f"{user}/{meta.get('x-client-id', ctx.peer())[:128]}"
 
 
 class _TokenCheck(grpc.ServerInterceptor):
-    """Refuses (UNAUTHENTICATED, logged) every call whose bearer token is not the server's; the
-    comparison takes the same time whatever the token (``hmac.compare_digest``)."""
+    """Refuses (UNAUTHENTICATED, logged) every call whose bearer token is none of the server's users';
+    each comparison takes the same time whatever the token (:meth:`TokenTable.identify`)."""
 
-    def __init__(self, token: str) -> None:
-        self.expected = f"Bearer {token}".encode()
+    def __init__(self, tokens: TokenTable) -> None:
+        self.tokens = tokens
 
         def deny(_req: Any, ctx: grpc.ServicerContext) -> None:
+            LOG.warning("refused a call from %s: missing, wrong or revoked token", ctx.peer())
             ctx.abort(grpc.StatusCode.UNAUTHENTICATED, "a valid token is needed (authorization: Bearer ...)")
 
         self.deny = grpc.unary_unary_rpc_method_handler(deny)
 
     def intercept_service(self, continuation: Callable, details: grpc.HandlerCallDetails) -> Any:
         given = dict(details.invocation_metadata).get("authorization", "")
-        if hmac.compare_digest(given.encode(), self.expected):
+        if self.tokens.identify(given) is not None:
             return continuation(details)
-        LOG.warning("refused %s: missing or wrong token", details.method)
         return self.deny
 
 
@@ -349,17 +355,22 @@ class ChipServer:
 
 def serve(
     backend: PhotonicBackend,
-    token: str,
+    token: str | None = None,
     address: str = "127.0.0.1:50051",
     tls: tuple[bytes, bytes] | None = None,
     workers: int = 8,
     insecure: bool = False,
+    tokens: TokenTable | None = None,
     **servicer_kwargs: Any,
 ) -> tuple[ChipServer, int]:
     """Start serving ``backend``; returns the server and its port (``address`` may end in ``:0``).
 
     :param backend: the chip.
-    :param token: the secret every call must carry (:data:`TOKEN_BITS` bits of entropy at least).
+    :param token: one secret every call must carry (:data:`TOKEN_BITS` bits of entropy at least): one
+        user, :data:`~sb3_photonic_snn.remote.tokens.SHARED`.
+    :param tokens: instead, named users (:class:`~sb3_photonic_snn.remote.tokens.TokenTable`, a
+        tokens file): each caller is known by its token's name, and only the holder renews or releases
+        its lease.
     :param address: ``host:port``; localhost by default (``0.0.0.0:PORT`` to listen on the network).
     :param tls: ``(private key PEM, certificate chain PEM)`` for TLS; None: plain text, on a loopback
         address only unless ``insecure``.
@@ -367,17 +378,19 @@ def serve(
     :param insecure: allow plain text on a network address (the token then travels in clear).
     :param servicer_kwargs: :class:`ChipServicer`'s lease and state settings.
     """
-    check_token(token)
+    if (token is None) == (tokens is None):
+        raise ValueError("serve needs a token or a tokens table, not both")
+    tokens = tokens if tokens is not None else TokenTable.single(token)
     host = address.rsplit(":", 1)[0]
     if tls is None and not insecure and not _loopback(host):
         raise ValueError(
             f"plain text on {host} would send the token in clear over the network: give TLS "
             "(--tls-cert and --tls-key) or, on a network you trust, --insecure"
         )
-    servicer = ChipServicer(backend, **servicer_kwargs)
+    servicer = ChipServicer(backend, tokens=tokens, **servicer_kwargs)
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=workers),
-        interceptors=[_TokenCheck(token)],
+        interceptors=[_TokenCheck(tokens)],
         options=[("grpc.so_reuseport", 0)],  # a port in use is an error, not shared with another server
     )
     server.add_generic_rpc_handlers((servicer.handlers(),))
