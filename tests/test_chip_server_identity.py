@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import json
 import logging
+import secrets
 import stat
+import threading
+import time
 
 import grpc
 import numpy as np
@@ -133,3 +136,76 @@ def test_the_command_issues_and_revokes_users(tmp_path, capsys):
     assert TokenTable.load(path).identify(f"Bearer {token}") is None
     assert cli.main(["--tokens-file", str(path), "--revoke", "carol"]) == 2
     assert "no user 'carol'" in capsys.readouterr().err
+
+
+def test_waiters_take_the_lease_in_arrival_order(users):
+    chip, address, tokens, _ = users
+    holder = RemoteChip(address, token=tokens["alice"], client_id="holder")
+    holder.set_voltages(chip.voltage_bounds[0])
+    order: list[str] = []
+
+    def wait_then_hold(name: str) -> None:
+        c = RemoteChip(address, token=tokens["bob"], client_id=name, lease_wait_s=20.0)
+        c.measure(np.eye(4))  # waits for its turn
+        order.append(name)
+        time.sleep(0.1)
+        c.release()
+
+    threads = []
+    for name in ("first", "second", "third"):
+        threads.append(threading.Thread(target=wait_then_hold, args=(name,)))
+        threads[-1].start()
+        time.sleep(0.3)  # each one queued before the next arrives
+    holder.release()
+    for t in threads:
+        t.join(30)
+    assert order == ["first", "second", "third"]
+
+
+def test_waiters_beyond_the_bound_are_refused_at_once_and_the_holder_keeps_its_lease():
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    token = secrets.token_urlsafe(32)
+    server, port = serve(chip, token, "127.0.0.1:0", workers=4, lease_ttl_s=2.0)  # 2 may wait
+    address = f"127.0.0.1:{port}"
+    holder = RemoteChip(address, token=token, client_id="holder")
+    holder.set_voltages(chip.voltage_bounds[0])
+    codes: list = []
+
+    def waiter(k: int) -> None:
+        try:
+            _raw_wait(address, token, f"w{k}", wait_s=3.0)
+        except grpc.RpcError as err:
+            codes.append((err.code(), time.monotonic()))
+
+    start = time.monotonic()
+    threads = [threading.Thread(target=waiter, args=(k,)) for k in range(12)]
+    for t in threads:
+        t.start()
+    answered = []
+    for _ in range(15):  # the holder's calls go on while 12 try to wait (its lease lasts 2 s a call)
+        answered.append(holder.measure(np.eye(4)).shape)
+        time.sleep(0.2)
+    for t in threads:
+        t.join(30)
+    server.stop(0)
+    assert answered == [(4, 4)] * 15
+    busy = [when - start for code, when in codes if code == grpc.StatusCode.RESOURCE_EXHAUSTED]
+    timed_out = [code for code, _ in codes if code == grpc.StatusCode.FAILED_PRECONDITION]
+    assert len(busy) == 10 and max(busy) < 1.5  # refused at once, not after their wait
+    assert len(timed_out) == 2  # the two admitted waited their 3 s: the holder never lost the lease
+
+
+def _raw_wait(address: str, token: str, client_id: str, wait_s: float) -> None:
+    channel = grpc.insecure_channel(address)
+    try:
+        fn = channel.unary_unary(f"/{SERVICE}/Measure", request_serializer=lambda m: m.SerializeToString(),
+                                 response_deserializer=pb.Batch.FromString)  # fmt: skip
+        metadata = (("authorization", f"Bearer {token}"), ("x-client-id", client_id),
+                    ("x-lease-wait-s", str(wait_s)))  # fmt: skip
+        fn(
+            pb.Batch(rows=1, cols=4, data=np.eye(4)[:1].astype("<f8").tobytes()),
+            metadata=metadata,
+            timeout=20,
+        )
+    finally:
+        channel.close()

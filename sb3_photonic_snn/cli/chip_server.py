@@ -55,6 +55,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--insecure", action="store_true", help="allow plain text on a network address (the token in clear)"
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=8,
+        help="threads answering calls (at most workers - 2 wait for the lease)",
+    )
     p.add_argument("--log-calls", action="store_true", help="log every call with its user and address")
     p.add_argument("--lease-ttl", type=float, default=30.0, help="seconds a lease lasts after its last call")
     p.add_argument(
@@ -139,11 +145,12 @@ def run(args: argparse.Namespace) -> int:
             tokens=tokens,
             tls=tls,
             insecure=args.insecure,
+            workers=args.workers,
             lease_ttl_s=args.lease_ttl,
             max_wait_s=args.max_wait,
             state_file=args.state,
         )
-    except OSError as err:  # the port in use
+    except (OSError, ValueError) as err:  # the port in use, too few workers
         raise ConfigError(str(err)) from err
     scheme = "grpcs" if tls else "grpc"
     print(f"serving {backend!r} at {scheme}://{args.host}:{port}", flush=True)

@@ -19,7 +19,7 @@ from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.remote import chip_service_pb2 as pb
 from sb3_photonic_snn.remote.server import SERVICE, TOKEN_ENV
 
-RETRIED = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED)
+RETRIED = (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED, grpc.StatusCode.RESOURCE_EXHAUSTED)
 
 
 def _topology(served: dict[str, Any], n_controls: int) -> Topology | None:

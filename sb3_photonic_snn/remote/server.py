@@ -11,6 +11,7 @@ again first, so that no client ever measures another's setting.
 
 from __future__ import annotations
 
+import collections
 import ipaddress
 import json
 import logging
@@ -58,40 +59,76 @@ def _loopback(host: str) -> bool:
         return False
 
 
-class _Lease:
-    """Who may program and measure the chip now, until when; a condition to wait on."""
+class Busy(Exception):
+    """As many calls wait for the lease as the server allows: the next one is refused at once."""
 
-    def __init__(self, ttl_s: float) -> None:
+
+class _Lease:
+    """Who may program and measure the chip now, until when; the callers waiting for it, first come
+    first served.
+
+    :param ttl_s: how long a lease lasts after its holder's last call.
+    :param max_waiters: the most calls that may wait at once (each holds a worker thread); the next one
+        is refused (:class:`Busy`), so that the holder's own calls always find a thread.
+    """
+
+    def __init__(self, ttl_s: float, max_waiters: int = 6) -> None:
         self.ttl_s, self.holder, self.until = ttl_s, "", 0.0
+        self.max_waiters = max_waiters
         self.cond = threading.Condition()
+        self.queue: collections.deque[object] = collections.deque()  # one ticket per waiting call
         self.closing = False  # set by close(): every waiter ends
 
     def free_for(self, client: str) -> bool:
         return not self.holder or self.holder == client or time.monotonic() >= self.until
 
     def take(self, client: str, wait_s: float, active: Callable[[], bool] = lambda: True) -> bool | None:
-        """Take or renew the lease for ``client``, waiting up to ``wait_s`` while the caller is
-        ``active``; True when it changed hands, None when the caller went away (nothing taken).
-        :class:`Closing` when the server stops meanwhile."""
-        deadline = time.monotonic() + wait_s
+        """Take or renew the lease for ``client``, waiting (in arrival order) up to ``wait_s`` while the
+        caller is ``active``; True when it changed hands, None when the caller went away (nothing
+        taken).  :class:`Closing` when the server stops meanwhile, :class:`Busy` when too many wait."""
         with self.cond:
-            while not self.free_for(client):  # woken by a release, or when the lease runs out
-                if self.closing:
-                    raise Closing("the chip server is stopping")
-                if not active():  # a cancelled or timed-out caller leaves no ghost lease behind
-                    return None
-                now = time.monotonic()
-                if now >= deadline:
-                    left = self.until - now
-                    raise PermissionError(
-                        f"the chip is leased by {shown(self.holder)!r} for {left:.1f} s more"
-                    )
-                self.cond.wait(timeout=min(deadline - now, self.until - now + 1e-3, WAIT_SLICE_S))
             if self.closing:
                 raise Closing("the chip server is stopping")
-            changed = self.holder != client
-            self.holder, self.until = client, time.monotonic() + self.ttl_s
-            return changed
+            renewal = self.holder == client and time.monotonic() < self.until
+            if renewal or (not self.queue and self.free_for(client)):
+                return self._give(client)  # the holder renews; a free chip with no queue is taken
+            if len(self.queue) >= self.max_waiters:
+                raise Busy(f"{len(self.queue)} calls already wait for the lease; try again later")
+            ticket = object()
+            self.queue.append(ticket)
+            try:
+                self._wait_turn(ticket, client, time.monotonic() + wait_s, active)
+                return self._give(client)
+            except _Gone:
+                return None
+            finally:
+                self.queue.remove(ticket)
+                self.cond.notify_all()
+
+    def _wait_turn(self, ticket: object, client: str, deadline: float, active: Callable[[], bool]) -> None:
+        """Until ``ticket`` heads the queue and the lease is free for ``client`` (woken by a release, a
+        departure, or when the lease runs out)."""
+        while not (self.queue[0] is ticket and self.free_for(client)):
+            if self.closing:
+                raise Closing("the chip server is stopping")
+            if not active():  # a cancelled or timed-out caller leaves no ghost lease behind
+                raise _Gone
+            now = time.monotonic()
+            if now >= deadline:
+                ahead = self.queue.index(ticket)
+                left = max(self.until - now, 0.0)
+                raise PermissionError(
+                    f"the chip is leased by {shown(self.holder)!r} for {left:.1f} s more"
+                    + (f", and {ahead} call(s) wait ahead of this one" if ahead else "")
+                )
+            self.cond.wait(timeout=min(deadline - now, max(self.until - now, 0.0) + 1e-3, WAIT_SLICE_S))
+        if self.closing:
+            raise Closing("the chip server is stopping")
+
+    def _give(self, client: str) -> bool:
+        changed = self.holder != client
+        self.holder, self.until = client, time.monotonic() + self.ttl_s
+        return changed
 
     def release(self, client: str) -> None:
         with self.cond:
@@ -105,6 +142,10 @@ class _Lease:
             self.cond.notify_all()
 
 
+class _Gone(Exception):
+    """The waiting caller went away."""
+
+
 class ChipServicer:
     """The service's handlers over one backend; one lock serializes every call that touches the chip.
 
@@ -114,6 +155,8 @@ class ChipServicer:
     :param state_file: where the programmed voltages are kept (JSON), so that a restarted server programs
         them again, as a real chip keeps its setting; None: not kept.
     :param tokens: the users, who each caller is (:func:`serve` passes its own).
+    :param max_waiters: the most calls that wait for the lease at once (:func:`serve`: its workers less
+        two, so that the holder's calls and a quick read always find a thread).
     """
 
     def __init__(
@@ -123,10 +166,11 @@ class ChipServicer:
         max_wait_s: float = 600.0,
         state_file: str | Path | None = None,
         tokens: TokenTable | None = None,
+        max_waiters: int = 6,
     ) -> None:
         self.backend, self.max_wait_s = backend, float(max_wait_s)
         self.tokens = tokens if tokens is not None else TokenTable({})
-        self.lease = _Lease(float(lease_ttl_s))
+        self.lease = _Lease(float(lease_ttl_s), max_waiters)
         self.lock = threading.Lock()
         self.lo, self.hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
         self.last: dict[str, np.ndarray] = {}  # each client's last voltages, the most recent last
@@ -225,6 +269,8 @@ class ChipServicer:
             ctx.abort(grpc.StatusCode.FAILED_PRECONDITION, str(err))
         except Closing as err:
             ctx.abort(grpc.StatusCode.UNAVAILABLE, str(err))
+        except Busy as err:
+            ctx.abort(grpc.StatusCode.RESOURCE_EXHAUSTED, str(err))
         if changed is None:  # the caller went away while it waited
             ctx.abort(grpc.StatusCode.CANCELLED, "the call ended while it waited for the lease")
         if changed:
@@ -374,7 +420,8 @@ def serve(
     :param address: ``host:port``; localhost by default (``0.0.0.0:PORT`` to listen on the network).
     :param tls: ``(private key PEM, certificate chain PEM)`` for TLS; None: plain text, on a loopback
         address only unless ``insecure``.
-    :param workers: threads answering calls (waiting clients hold one each).
+    :param workers: threads answering calls; calls waiting for the lease hold one each, at most
+        ``workers - 2`` of them (the next is refused with RESOURCE_EXHAUSTED, which clients retry).
     :param insecure: allow plain text on a network address (the token then travels in clear).
     :param servicer_kwargs: :class:`ChipServicer`'s lease and state settings.
     """
@@ -387,7 +434,11 @@ def serve(
             f"plain text on {host} would send the token in clear over the network: give TLS "
             "(--tls-cert and --tls-key) or, on a network you trust, --insecure"
         )
-    servicer = ChipServicer(backend, tokens=tokens, **servicer_kwargs)
+    if workers < 3:
+        raise ValueError(
+            f"the chip server needs 3 workers at least (the holder's, a reader's, a waiter's), got {workers}"
+        )
+    servicer = ChipServicer(backend, tokens=tokens, max_waiters=workers - 2, **servicer_kwargs)
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=workers),
         interceptors=[_TokenCheck(tokens)],
