@@ -149,6 +149,21 @@ Ant-v4: *best
 "Ant-v4:suite": *suite
 "HalfCheetah-v4:suite": *suite
 
+# suite_all (issue 46): the suite agent with its whole actor on tiles of typical 16x16 paper chips, mapped
+# from input to output as tiles64_all: L1 (64 x 10 obs_dim, population-coded inputs) at the start of the
+# last 200k steps, L2 75k steps later, the output layer 75k after that. Measured so far: one Walker2d-v4
+# agent, mapped from a 300k software checkpoint (docs/benchmarks/whole_actor.md).
+"HalfCheetah-v4:suite_all": &suite_all
+  <<: *suite
+  hardware:
+    <<: *tiles64_hardware
+    finetune_steps: 200000
+    layers: all
+    layer_stagger: 75000
+"Hopper-v4:suite_all": *suite_all
+"Walker2d-v4:suite_all": *suite_all
+"Ant-v4:suite_all": *suite_all
+
 default:
   n_timesteps: !!float 1e6
   policy: SpikingMlpPolicy
