@@ -148,8 +148,10 @@ def test_continue_training_from_checkpoint(trained, tmp_path):
         cwd=ckpt.parent,
     )
     assert done.returncode == 0, done.stderr[-3000:]
-    args = yaml.safe_load(next(tmp_path.glob("photonic_snn_td3/*/Pendulum-v1/args.yml")).read_text())
-    assert args["trained_agent"] == str(ckpt.resolve())  # figures follow it from any folder
+    args_file = next(tmp_path.glob("photonic_snn_td3/*/Pendulum-v1/args.yml"))
+    agent = yaml.safe_load(args_file.read_text())["trained_agent"]
+    assert not Path(agent).is_absolute()  # relative to the run folder: the folders can move together
+    assert (args_file.parent.parent / agent).resolve() == ckpt.resolve()
     steps = ckpt.name.split("_")[2]
     assert f"with its replay buffer rl_model_replay_buffer_{steps}_steps.pkl" in done.stdout
     summary = json.loads(next(tmp_path.glob("photonic_snn_td3/*/summary.json")).read_text())
@@ -226,6 +228,9 @@ def test_evaluate_report(trained, tmp_path):
     assert 0 <= twin["mean_pct"] <= twin["max_pct"] and 0 <= twin["spike_flip_fraction"] <= 1
     assert twin["states"] == report["states_visited_by"] and "pre" not in report["software_path"][:5]
     assert "**The software path** is the model's own software layers" in (out / "report.md").read_text()
+    # recorded paths are relative to the report's folder, so a report can move with its model
+    assert (out / report["model"]).resolve() == (trained / "Pendulum-v1.zip").resolve()
+    assert not Path(report["model"]).is_absolute() and report["training_curve"] == "training_curve.png"
     assert "compare" in report and "the paper's metric" in (out / "report.md").read_text()
     whole = report["actor_per_inference"]  # every layer of the 3-layer actor, the chip's L2 among them
     assert [(layer["layer"], layer["on_chip"]) for layer in whole["layers"]][1] == ("L2", True)
@@ -402,6 +407,9 @@ def test_figure4_of_a_hybrid_run(trained, tmp_path):
     fig = json.loads((tmp_path / "fig4.json").read_text())
     summary = json.loads((trained / "summary.json").read_text())
     assert fig["mapped_at_step"] == summary["mapped_at_step"] == 400  # -n 600, the last 200 on the chip
+    assert (tmp_path / fig["run"]).resolve() == trained.resolve()  # relative to fig4.json's folder
+    assert summary["run_dir"] == "." and summary["model"] == "Pendulum-v1.zip"  # relative to the run folder
+    assert summary["learning_curve"] == "learning_curve.png"
     monitor = np.genfromtxt(trained / "0.monitor.csv", delimiter=",", skip_header=2)
     ends = np.cumsum(monitor[:, 1])
     assert fig["episodes"] == len(monitor)

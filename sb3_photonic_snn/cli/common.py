@@ -4,6 +4,7 @@ message on stderr and exit code 2 for anything the user can fix)."""
 from __future__ import annotations
 
 import argparse
+import os
 import shlex
 import sys
 import warnings
@@ -145,6 +146,22 @@ def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) 
     except KeyboardInterrupt:  # Ctrl-C where no stage keeps work of its own (setup, a summary): no traceback
         print("interrupted (Ctrl-C)", file=sys.stderr)
         return INTERRUPTED, None
+
+
+def relative_to(root: str | Path, path: str | Path) -> str:
+    """``path`` as a file written under ``root`` records it: relative to ``root`` ("." for ``root``
+    itself, ``..`` steps for a path beside it), so that the folder can move or be shared; a path on
+    another drive stays absolute."""
+    try:
+        return os.path.relpath(Path(path).resolve(), Path(root).resolve())
+    except ValueError:
+        return str(path)
+
+
+def recorded(data: dict[str, Any], root: str | Path, keys: tuple[str, ...]) -> dict[str, Any]:
+    """``data`` with the paths under ``keys`` made :func:`relative_to` ``root`` (the folder of the file
+    it is written to); others, and missing keys, as they were."""
+    return {k: relative_to(root, v) if k in keys and isinstance(v, str) and v else v for k, v in data.items()}
 
 
 def run_file(run: Path, name: str) -> Path:

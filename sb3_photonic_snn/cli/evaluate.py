@@ -26,6 +26,7 @@ from sb3_photonic_snn.cli.common import (
     add_version,
     check_env_id,
     load_model,
+    recorded,
     remote_kwargs,
     run_cli,
     writable_folder,
@@ -205,8 +206,9 @@ def evaluate(args: argparse.Namespace) -> dict[str, Any]:
     report["actor_per_inference"] = actor_energy(model, states[:1])
     report["training_curve"] = _training_curve(Path(args.model).parent, out)
     _summary_plots(report, model, out)
-    (out / "report.json").write_text(json.dumps(report, indent=1, default=float))
-    (out / "report.md").write_text(markdown(report))
+    written = recorded(report, out, ("model", "training_curve"))  # relative to the report folder
+    (out / "report.json").write_text(json.dumps(written, indent=1, default=float))
+    (out / "report.md").write_text(markdown(written))
     return report
 
 

@@ -36,7 +36,7 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_photonic_snn.callbacks import HardwareEvalCallback
 from sb3_photonic_snn.cli.checks import check_entry
-from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET, PRETRAINED_SUFFIX
+from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET, PRETRAINED_SUFFIX, relative_to
 from sb3_photonic_snn.cli.config import (
     DEFAULT_YAML,
     ConfigError,
@@ -156,7 +156,8 @@ class PhotonicExperimentManager(ExperimentManager):
     def _save_config(self, saved_hyperparams: dict[str, Any]) -> None:
         params = Path(self.params_path)
         (params / "config.yml").write_text(yaml.safe_dump(plain(saved_hyperparams), sort_keys=True))
-        args = vars(self.args) | {"trained_agent": _absolute(self.args.trained_agent)}  # the resume chain
+        agent = relative_to(self.save_path, self.args.trained_agent) if self.args.trained_agent else ""
+        args = vars(self.args) | {"trained_agent": agent}  # the resume chain, from the run folder
         (params / "args.yml").write_text(yaml.safe_dump(plain(args), sort_keys=True))
         command = shlex.join(["python", "-m", "sb3_photonic_snn.train", *self.args.command_line])
         (params / "command.txt").write_text(command + "\n")
@@ -337,8 +338,3 @@ def plain(value: Any) -> Any:
     if value is None or isinstance(value, str | int | float | bool):
         return value
     return repr(value)
-
-
-def _absolute(path: str) -> str:
-    """``-i``'s path made absolute (figures follow it from any folder), or empty."""
-    return str(Path(path).resolve()) if path else ""

@@ -26,6 +26,7 @@ from sb3_photonic_snn.cli.common import (
     PRETRAINED_SUFFIX,
     add_version,
     load_model,
+    recorded,
     run_cli,
     run_file,
     writable_folder,
@@ -99,9 +100,12 @@ def _last_step(run: Path, model_name: str) -> float:
 
 
 def _resolved(agent: Path, run: Path) -> Path:
-    """``-i``'s path as the run recorded it: absolute, or relative to the folder the command ran in,
-    which is the current folder or, for a run under it, one of the folders above the run (the checkpoint
-    itself may have been deleted since: its folder is enough)."""
+    """``-i``'s path as the run recorded it: relative to the run folder (as train records it), absolute,
+    or, in runs recorded before, relative to the folder the command ran in, which is the current folder
+    or, for a run under it, one of the folders above the run (the checkpoint itself may have been
+    deleted since: its folder is enough)."""
+    if not agent.is_absolute() and (run / agent).parent.is_dir() and agent.parent != Path("."):
+        return run / agent
     if agent.is_absolute() or agent.parent.is_dir():
         return agent
     return next((up / agent for up in run.resolve().parents if (up / agent).parent.is_dir()), agent)
@@ -193,7 +197,7 @@ def figure4(args: argparse.Namespace) -> dict[str, Any]:
         out / "fig4.png",
         f"{summary['env']}: Fig. 4 ({run.name})",
     )
-    (out / "fig4.json").write_text(json.dumps(figures, indent=1))
+    (out / "fig4.json").write_text(json.dumps(recorded(figures, out, ("run",)), indent=1))  # from its folder
     return figures
 
 

@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET
+from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET, recorded
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.policies import SpikingTD3Policy
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
@@ -69,7 +69,8 @@ def summarize(manager, model) -> dict:
         summary["learning_curve"] = str(
             training_curve(run_dir, run_dir / "learning_curve.png", summary.get("mapped_at_step"))
         )
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=1))
+    paths = ("run_dir", "model", "calibration_dir", "learning_curve")  # recorded relative to the run folder
+    (run_dir / "summary.json").write_text(json.dumps(recorded(summary, run_dir, paths), indent=1))
     print_summary(summary)
     return summary
 
