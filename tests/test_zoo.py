@@ -8,6 +8,7 @@ Each ``zoo/**/reference_actions.npz`` holds states, the deterministic actions th
 from __future__ import annotations
 
 import pathlib
+import re
 
 import numpy as np
 import pytest
@@ -72,3 +73,29 @@ def test_a_named_preset_trains_what_its_zoo_agents_ran(pair):
         assert {k: v for k, v in config.items() if k not in drop} == {
             k: v for k, v in entry.items() if k not in drop
         }, link
+
+
+LOCAL_PATH = re.compile(r"""(?:^|[\s"'`(=:,\[])(/(?:[\w.+-]+/)+[\w.+-]*)""")
+
+
+def test_no_shipped_file_records_a_local_path():
+    """The zoo moves with the repository: every recorded path is relative (``-i`` into ``resumed_from/``,
+    the report's model beside it, commands under rl-zoo's ``logs/``)."""
+    found = {}
+    for path in sorted(ZOO.rglob("*")):
+        if path.suffix in (".json", ".yml", ".txt", ".md") and path.is_file():
+            hits = LOCAL_PATH.findall(path.read_text())
+            if hits:
+                found[str(path.relative_to(ZOO))] = hits[:2]
+    assert not found
+
+
+def test_the_figures_follow_a_shipped_agents_resume_chain_into_its_folder():
+    from sb3_photonic_snn.cli.figures import resume_chain
+
+    chains = sorted(ZOO.rglob("chain.json"))
+    assert chains
+    for chain in chains:
+        folders = [folder.resolve() for folder, _ in resume_chain(chain.parent)]
+        expected = [(chain.parent / "resumed_from" / str(k)).resolve() for k in range(len(folders) - 1)]
+        assert folders == [*expected, chain.parent.resolve()], chain

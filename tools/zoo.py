@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -65,7 +66,77 @@ def add(run: Path, name: str, seed_folder: str, episodes: int) -> Path:
         actions=actions,
         software_actions=software,
     )
+    localize(dest, {str(ROOT) + "/": "", str(_log_parent(run)) + "/": "logs/"})
     return dest
+
+
+def _log_parent(run: Path) -> Path:
+    """The folder above the run's ``-f`` log folder: its commands become ``-f logs/NAME``."""
+    folder = yaml.safe_load(run_file(run, "args.yml").read_text()).get("log_folder") or str(run.parent)
+    return Path(folder).resolve().parent
+
+
+def localize(dest: Path, prefixes: dict[str, str]) -> None:
+    """No local path in a shipped agent: every recorded path is relative to the file's own folder (the
+    resume chain's ``-i`` and folders point into ``resumed_from/``), and the rest of each ``prefix`` in
+    its commands and texts becomes its replacement (the log folder's parent becomes ``logs/``, rl-zoo's
+    default; the repository root goes)."""
+    chain_file = dest / "chain.json"
+    links = json.loads(chain_file.read_text()) if chain_file.is_file() else []
+    kept = {str(Path(link["folder"])): dest / "resumed_from" / str(k) for k, link in enumerate(links)}
+    for k, link in enumerate(links):
+        link["folder"] = f"resumed_from/{k}"
+    if links:
+        chain_file.write_text(json.dumps(links, indent=2) + "\n")
+    for folder in [dest, *kept.values()]:
+        _relink_agent(folder / "args.yml", folder, kept)
+    _relative(
+        dest / "summary.json", dest, ("run_dir", "model", "calibration_dir", "learning_curve"), "run_dir"
+    )
+    _relative(dest / "fig4.json", dest, ("run",), "run")
+    _relative(dest / "report" / "report.json", dest / "report", ("model", "training_curve"), None)
+    for path in sorted(dest.rglob("*")):
+        if path.suffix in (".json", ".yml", ".txt", ".md") and path.is_file():
+            text = original = path.read_text()
+            for old, new in prefixes.items():
+                text = text.replace(old, new)
+            if text != original:
+                path.write_text(text)
+
+
+def _relink_agent(args_file: Path, folder: Path, kept: dict[str, Path]) -> None:
+    """``trained_agent`` of a shipped run: into the ``resumed_from/K`` copy of the run it names."""
+    if not args_file.is_file():
+        return
+    args = yaml.safe_load(args_file.read_text())
+    agent = str(args.get("trained_agent") or "")
+    if agent and Path(agent).is_absolute() and str(Path(agent).parent) in kept:
+        args["trained_agent"] = os.path.relpath(kept[str(Path(agent).parent)] / Path(agent).name, folder)
+        args_file.write_text(yaml.safe_dump(args, sort_keys=True))
+
+
+def _relative(path: Path, folder: Path, keys: tuple[str, ...], base_key: str | None) -> None:
+    """The absolute paths under ``keys`` of a JSON file: relative to ``folder`` (the file's), where the
+    file's ``base_key`` path (the run folder it was written in) stands for ``folder``'s run folder."""
+    if not path.is_file():
+        return
+    data = json.loads(path.read_text())
+    before, base = dict(data), data.get(base_key) if base_key else None
+    for key in keys:
+        value = data.get(key)
+        if not isinstance(value, str) or not Path(value).is_absolute():
+            continue
+        if base and Path(base).is_absolute() and (value + "/").startswith(base.rstrip("/") + "/"):
+            value = str(folder / os.path.relpath(value, base))
+        data[key] = os.path.normpath(os.path.relpath(value, folder))
+    path.write_text(json.dumps(data, indent=1))
+    md = path.with_suffix(".md")
+    if md.is_file():  # the report's text names the model too
+        text = md.read_text()
+        for key in keys:
+            if isinstance(before.get(key), str):
+                text = text.replace(before[key], data[key])
+        md.write_text(text)
 
 
 def _copy_chain(run: Path, dest: Path) -> None:
@@ -83,7 +154,7 @@ def _copy_chain(run: Path, dest: Path) -> None:
                 shutil.copy2(folder / f, keep / f)
         links.append(
             {
-                "folder": str(folder),
+                "folder": str(folder),  # made zoo-relative by localize
                 "until_step": int(until),
                 "command": (keep / "command.txt").read_text().strip(),
                 "wall_s": monitor_wall(folder / FILES[2], until),
@@ -169,8 +240,14 @@ def main() -> None:
     a.add_argument("--seed-folder", default=None, help="default: seed_<the run's seed>")
     a.add_argument("--episodes", type=int, default=10)
     sub.add_parser("table")
+    loc = sub.add_parser("localize", help="make every shipped agent's recorded paths relative")
+    loc.add_argument("--prefix", nargs="*", default=[], metavar="OLD=NEW", help="e.g. /data/runs/=logs/")
     args = p.parse_args()
-    if args.command == "add":
+    if args.command == "localize":
+        prefixes = {str(ROOT) + "/": "", **dict(item.split("=", 1) for item in args.prefix)}
+        for dest in sorted({p.parent for p in ZOO.rglob("summary.json") if "resumed_from" not in p.parts}):
+            localize(dest, prefixes)
+    elif args.command == "add":
         seed = yaml.safe_load(run_file(args.run, "args.yml").read_text())["seed"]
         print(add(args.run, args.name, args.seed_folder or f"seed_{seed}", args.episodes))
     else:

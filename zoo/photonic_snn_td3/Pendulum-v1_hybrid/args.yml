@@ -4,7 +4,7 @@ env: Pendulum-v1
 eval_episodes: 5
 eval_freq: 25000
 hyperparams: []
-log_folder: /tmp/zoo_logs
+log_folder: logs
 n_timesteps: -1
 pipeline: hybrid
 progress: false

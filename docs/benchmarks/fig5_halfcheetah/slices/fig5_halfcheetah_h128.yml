@@ -1,4 +1,4 @@
-# A slice of sweeps/fig5_halfcheetah.yml (same settings, a narrower grid or other seeds), run in session 8
+# A slice of sweeps/fig5_halfcheetah.yml (same settings, a narrower grid or other seeds), run
 # because the session-7 sweep's Ray store was lost with its machine; see docs/benchmarks/sweeps.md.
 #   python -m sb3_photonic_snn.sweep --config docs/benchmarks/fig5_halfcheetah/slices/fig5_halfcheetah_h128.yml
 name: fig5_halfcheetah_h128

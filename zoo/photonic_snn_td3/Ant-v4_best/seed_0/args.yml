@@ -8,13 +8,13 @@ command_line:
 - '100000'
 - --save-replay-buffer
 - -f
-- /work/runs/ant_s0r
+- logs/ant_s0r
 - --pipeline
 - hybrid
 - --seed
 - '0'
 - -i
-- /work/runs/ant_s0/photonic_snn_td3/Ant-v4_1/rl_model_500000_steps.zip
+- logs/ant_s0/photonic_snn_td3/Ant-v4_1/rl_model_500000_steps.zip
 - -n
 - '500000'
 conf_file: null
@@ -26,7 +26,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/ant_s0r
+log_folder: logs/ant_s0r
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1
@@ -51,7 +51,7 @@ storage: null
 study_name: null
 tensorboard_log: ''
 track: false
-trained_agent: /work/runs/ant_s0/photonic_snn_td3/Ant-v4_1/rl_model_500000_steps.zip
+trained_agent: resumed_from/0/rl_model_500000_steps.zip
 trial_id: null
 truncate_last_trajectory: true
 uuid: false

@@ -16,7 +16,7 @@ command_line:
 - '250000'
 - --save-replay-buffer
 - -f
-- /work/runs/hc_b64_s1
+- logs/hc_b64_s1
 conf_file: null
 device: auto
 env: HalfCheetah-v4
@@ -27,7 +27,7 @@ eval_freq: 25000
 gym_packages: []
 hyperparams:
 - policy_kwargs:dict(time_steps=4, net_arch=dict(pi=[16, 16], qf=[64, 64]))
-log_folder: /work/runs/hc_b64_s1
+log_folder: logs/hc_b64_s1
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1

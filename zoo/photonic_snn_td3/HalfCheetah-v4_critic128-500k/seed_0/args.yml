@@ -12,9 +12,9 @@ command_line:
 - '50000'
 - --save-replay-buffer
 - -f
-- /work/runs/hc_fixed
+- logs/hc_fixed
 - -i
-- /work/runs/hc_fixed/photonic_snn_td3/HalfCheetah-v4_1/rl_model_350000_steps.zip
+- logs/hc_fixed/photonic_snn_td3/HalfCheetah-v4_1/rl_model_350000_steps.zip
 - -n
 - '50000'
 device: auto
@@ -22,7 +22,7 @@ env: HalfCheetah-v4
 eval_episodes: 5
 eval_freq: 25000
 hyperparams: []
-log_folder: /work/runs/hc_fixed
+log_folder: logs/hc_fixed
 n_timesteps: 50000
 num_threads: 1
 pipeline: hybrid
@@ -32,6 +32,6 @@ save_freq: 50000
 save_replay_buffer: true
 seed: 0
 tensorboard_log: ''
-trained_agent: /work/runs/hc_fixed/photonic_snn_td3/HalfCheetah-v4_1/rl_model_350000_steps.zip
+trained_agent: logs/hc_fixed/photonic_snn_td3/HalfCheetah-v4_1/rl_model_350000_steps.zip
 verbose: 1
 yaml_file: null

@@ -12,13 +12,13 @@ command_line:
 - '50000'
 - --save-replay-buffer
 - -f
-- /work/runs/hc_fixed_s1
+- logs/hc_fixed_s1
 device: auto
 env: HalfCheetah-v4
 eval_episodes: 5
 eval_freq: 25000
 hyperparams: []
-log_folder: /work/runs/hc_fixed_s1
+log_folder: logs/hc_fixed_s1
 n_timesteps: -1
 num_threads: 1
 pipeline: hybrid

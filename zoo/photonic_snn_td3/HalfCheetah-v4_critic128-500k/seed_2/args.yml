@@ -12,7 +12,7 @@ command_line:
 - '50000'
 - --save-replay-buffer
 - -f
-- /work/runs/hc_fixed_s2
+- logs/hc_fixed_s2
 - -i
 - hc_fixed_s2/photonic_snn_td3/HalfCheetah-v4_1/rl_model_400000_steps.zip
 - -n
@@ -22,7 +22,7 @@ env: HalfCheetah-v4
 eval_episodes: 5
 eval_freq: 25000
 hyperparams: []
-log_folder: /work/runs/hc_fixed_s2
+log_folder: logs/hc_fixed_s2
 n_timesteps: 1
 num_threads: 1
 pipeline: hybrid

@@ -9,14 +9,14 @@ command_line:
 - --seed
 - '1'
 - -i
-- /work/runs/hc_b64_1500k_s1/photonic_snn_td3/HalfCheetah-v4_1/rl_model_800000_steps.zip
+- logs/hc_b64_1500k_s1/photonic_snn_td3/HalfCheetah-v4_1/rl_model_800000_steps.zip
 - -n
 - '700000'
 - --save-freq
 - '100000'
 - --save-replay-buffer
 - -f
-- /work/runs/hc_b64_1500k_s1_r
+- logs/hc_b64_1500k_s1_r
 conf_file: null
 device: auto
 env: HalfCheetah-v4
@@ -26,7 +26,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/hc_b64_1500k_s1_r
+log_folder: logs/hc_b64_1500k_s1_r
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1
@@ -51,7 +51,7 @@ storage: null
 study_name: null
 tensorboard_log: ''
 track: false
-trained_agent: /work/runs/hc_b64_1500k_s1/photonic_snn_td3/HalfCheetah-v4_1/rl_model_800000_steps.zip
+trained_agent: resumed_from/0/rl_model_800000_steps.zip
 trial_id: null
 truncate_last_trajectory: true
 uuid: false

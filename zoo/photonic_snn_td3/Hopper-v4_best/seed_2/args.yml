@@ -9,14 +9,14 @@ command_line:
 - --num-threads
 - '1'
 - -i
-- /work/runs/hopper_s2/photonic_snn_td3/Hopper-v4_1/rl_model_900000_steps.zip
+- logs/hopper_s2/photonic_snn_td3/Hopper-v4_1/rl_model_900000_steps.zip
 - -n
 - '100000'
 - --save-freq
 - '50000'
 - --save-replay-buffer
 - -f
-- /work/runs/hopper_s2b
+- logs/hopper_s2b
 conf_file: null
 device: auto
 env: Hopper-v4
@@ -26,7 +26,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/hopper_s2b
+log_folder: logs/hopper_s2b
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1
@@ -51,7 +51,7 @@ storage: null
 study_name: null
 tensorboard_log: ''
 track: false
-trained_agent: /work/runs/hopper_s2/photonic_snn_td3/Hopper-v4_1/rl_model_900000_steps.zip
+trained_agent: resumed_from/0/rl_model_900000_steps.zip
 trial_id: null
 truncate_last_trajectory: true
 uuid: false

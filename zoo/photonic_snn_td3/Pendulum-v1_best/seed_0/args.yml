@@ -7,7 +7,7 @@ command_line:
 - --seed
 - '0'
 - -f
-- /work/runs/pipeline_fixed
+- logs/pipeline_fixed
 - --verbose
 - '0'
 device: auto
@@ -15,7 +15,7 @@ env: Pendulum-v1
 eval_episodes: 5
 eval_freq: 25000
 hyperparams: []
-log_folder: /work/runs/pipeline_fixed
+log_folder: logs/pipeline_fixed
 n_timesteps: -1
 num_threads: 1
 pipeline: hybrid

@@ -8,13 +8,13 @@ command_line:
 - '100000'
 - --save-replay-buffer
 - -f
-- /work/runs/walker_s1r
+- logs/walker_s1r
 - --pipeline
 - hybrid
 - --seed
 - '1'
 - -i
-- /work/runs/walker_s1/photonic_snn_td3/Walker2d-v4_1/rl_model_700000_steps.zip
+- logs/walker_s1/photonic_snn_td3/Walker2d-v4_1/rl_model_700000_steps.zip
 - -n
 - '300000'
 conf_file: null
@@ -26,7 +26,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/walker_s1r
+log_folder: logs/walker_s1r
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1
@@ -51,7 +51,7 @@ storage: null
 study_name: null
 tensorboard_log: ''
 track: false
-trained_agent: /work/runs/walker_s1/photonic_snn_td3/Walker2d-v4_1/rl_model_700000_steps.zip
+trained_agent: resumed_from/0/rl_model_700000_steps.zip
 trial_id: null
 truncate_last_trajectory: true
 uuid: false

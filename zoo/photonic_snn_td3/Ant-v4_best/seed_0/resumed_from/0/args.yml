@@ -8,7 +8,7 @@ command_line:
 - '100000'
 - --save-replay-buffer
 - -f
-- /work/runs/ant_s0
+- logs/ant_s0
 - --pipeline
 - hybrid
 - --seed
@@ -22,7 +22,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/ant_s0
+log_folder: logs/ant_s0
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1

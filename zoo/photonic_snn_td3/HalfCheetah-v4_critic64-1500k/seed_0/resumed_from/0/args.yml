@@ -14,7 +14,7 @@ command_line:
 - '100000'
 - --save-replay-buffer
 - -f
-- /work/runs/hc_b64_1500k_s0
+- logs/hc_b64_1500k_s0
 conf_file: null
 device: auto
 env: HalfCheetah-v4
@@ -24,7 +24,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/hc_b64_1500k_s0
+log_folder: logs/hc_b64_1500k_s0
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1

@@ -12,7 +12,7 @@ command_line:
 - '100000'
 - --save-replay-buffer
 - -f
-- /work/runs/hopper_s2
+- logs/hopper_s2
 conf_file: null
 device: auto
 env: Hopper-v4
@@ -22,7 +22,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/hopper_s2
+log_folder: logs/hopper_s2
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1

@@ -8,7 +8,7 @@ command_line:
 - '100000'
 - --save-replay-buffer
 - -f
-- /work/runs/walker_s1
+- logs/walker_s1
 - --pipeline
 - hybrid
 - --seed
@@ -22,7 +22,7 @@ eval_episodes: 5
 eval_freq: 25000
 gym_packages: []
 hyperparams: []
-log_folder: /work/runs/walker_s1
+log_folder: logs/walker_s1
 log_interval: -1
 max_total_trials: null
 n_eval_envs: 1
