@@ -5,6 +5,7 @@ live mode, save and load, the energy table)."""
 from __future__ import annotations
 
 import math
+import pathlib
 
 import lab_driver
 import numpy as np
@@ -12,7 +13,14 @@ import pytest
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.calibration import calibrate, spgd_calibrate, tiled_ceiling
-from sb3_photonic_snn.photonics import EnergySpec, SimulatedChip, TiledChip, estimate, tiled_estimate
+from sb3_photonic_snn.photonics import (
+    EnergySpec,
+    SimulatedChip,
+    TiledChip,
+    cosine_similarity,
+    estimate,
+    tiled_estimate,
+)
 
 
 def _fixed_tiles(count: int, n: int = 2) -> list[lab_driver.LabChip]:
@@ -226,6 +234,27 @@ def test_an_edge_tiles_padding_is_fitted_free_so_a_lone_column_maps_exactly():
     assert result.tiles[1]["cosine"] > 0.999
     edge = result.equivalent[:, 8]  # the layer's equivalent is the used part of each tile
     assert edge @ w[:, 8] / np.linalg.norm(edge) / np.linalg.norm(w[:, 8]) > 0.999
+
+
+def test_an_edge_tiles_free_padding_does_not_outshine_its_used_part():
+    """A trained block (16 x 10, the last column tile of a 64 x 170 population-coded L1) on a 16 x 16
+    typical paper tile.  The fit of the used part is free to send the used inputs' light out of the
+    block and fill the padding with a bright rest: before the brightness was counted on the used part,
+    its padding was 290,000 times the block, so the tile calibrated to the padding and its used part
+    came out at cosine 0.01 with a gain of 480,000, and the layer's at 0.002."""
+    from sb3_photonic_snn.calibration.tiled import _completed
+
+    block = np.load(pathlib.Path(__file__).parent / "data" / "edge_block_16x10.npy")
+    w = np.zeros((16, 26))
+    w[:, 16:] = block
+    w[:, :16] = np.random.default_rng(0).normal(0, 0.3, (16, 16))
+    tiled = TiledChip.of_chips(w.shape, lambda k: SimulatedChip("paper", 16, "typical", seed=1000 + k), 16)
+    target, ceiling = _completed(tiled, tiled.block(w, 1), 1)
+    assert ceiling > 0.9
+    assert np.linalg.norm(target) < 10 * np.linalg.norm(block)  # the padding stays of the block's scale
+    result = calibrate(tiled, w, init="model", offsets="characterize", iterations=10, seed=0)
+    edge = result.equivalent[:, 16:]
+    assert cosine_similarity(edge, block) > 0.8 and 0.5 < result.tiles[1]["gain"] / result.gain < 2
 
 
 def test_a_tiled_layer_refuses_bad_shapes_tiles_and_reprogramming_times():

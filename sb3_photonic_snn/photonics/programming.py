@@ -90,6 +90,8 @@ def _fit_from(
     of ``mask`` when given: the others are free)."""
     n = wt.shape[0]
     wn = wt / wt.norm()
+    # the Frobenius norm of n x c columns of an orthogonal matrix is at most sqrt(c)
+    full = math.sqrt(n if mask is None else min(int(mask.any(1).sum()), int(mask.any(0).sum())))
     a = th.zeros(n + 1, n + 1, dtype=th.float64, requires_grad=True)
     opt = th.optim.LBFGS(
         [a],
@@ -110,8 +112,11 @@ def _fit_from(
         loss = -(wn * fitted).sum() / fitted.norm()
         # Row scales fix only direction; keep the realized matrix large (attenuators d / max|d| not
         # tiny), or the chip's output drowns in read noise.  Smooth max via an 8-norm.
+        # With a mask, the light that counts is what the used inputs bring to the used outputs: a fit
+        # that sends it out of the block and pads with a bright rest would leave the layer dark.
         atten = d / d.abs().pow(8).sum().pow(1 / 8)
-        loss = loss + brightness * (1 - (atten[:, None] * block).norm() / math.sqrt(n))
+        lit = atten[:, None] * (block if mask is None else block * mask)
+        loss = loss + brightness * (1 - lit.norm() / full)
         loss.backward()
         return loss
 
