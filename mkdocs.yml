@@ -25,6 +25,7 @@ plugins:
 nav:
   - Home: README.md
   - Design: design.md
+  - Code layout: architecture.md
   - Command line: cli.md
   - Calibration: calibration.md
   - Hardware API: hardware-api.md
