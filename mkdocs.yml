@@ -29,6 +29,7 @@ nav:
   - Command line: cli.md
   - Calibration: calibration.md
   - Hardware API: hardware-api.md
+  - Serving a lab's chip: deployment.md
   - Pipeline from Python: pipeline.md
   - Sweeps: sweeps.md
   - Benchmarks:
