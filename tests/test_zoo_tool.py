@@ -80,3 +80,19 @@ def test_the_chips_column_counts_the_tiles_of_a_wider_layer():
     assert zoo.chips(wide) == "12 tiles of 16x16 (paper paper)"  # 48 outputs x 64 inputs: 3 x 4 tiles
     one = {"policy_kwargs": {"net_arch": {"pi": [32, 32]}}, "hardware": {"topology": "svd"}}
     assert zoo.chips(one) == "one 32x32 (typical svd)"
+
+
+def test_every_agent_folder_has_a_current_model_card_with_its_reports_figures():
+    zoo = _zoo_tool()
+    agents = sorted({p.parents[2] for p in zoo.ZOO.glob("*/seed_*/report/report.json")})
+    assert agents
+    for agent in agents:
+        card = (agent / "README.md").read_text()
+        assert card == zoo.card(agent), f"{agent.name}: run python tools/zoo.py cards"
+        live = [
+            e
+            for report in sorted(agent.glob("seed_*/report/report.json"))
+            for e in json.loads(report.read_text())["hardware"]["live"]["reward"]["episodes"]
+        ]
+        assert f"**{sum(live) / len(live):.0f} +- " in card  # the pooled live mean, computed here
+        assert f"--model zoo/photonic_snn_td3/{agent.name}/seed_" in card

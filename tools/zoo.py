@@ -67,6 +67,7 @@ def add(run: Path, name: str, seed_folder: str, episodes: int) -> Path:
         software_actions=software,
     )
     localize(dest, {str(ROOT) + "/": "", str(_log_parent(run)) + "/": "logs/"})
+    (dest.parent / "README.md").write_text(card(dest.parent))
     return dest
 
 
@@ -231,6 +232,92 @@ def chips(config: dict) -> str:
     return f"one {pi[1]}x{pi[0]} ({kind})"
 
 
+def card(agent: Path) -> str:
+    """The model card of an agent folder (``README.md``): what it is, how each seed scores on the live
+    chip, its twin and its software path, the paper's metric, the chips' energy, and the commands that
+    trained, evaluate and play it.  Every figure is read from the seeds' ``summary.json`` and
+    ``report/report.json``."""
+    seeds = sorted(p.parent.parent for p in agent.glob("seed_*/report/report.json"))
+    first = seeds[0]
+    summary = json.loads((first / "summary.json").read_text())
+    config = yaml.safe_load((first / "config.yml").read_text())
+    env, preset = summary["env"], agent.name.split("_", 1)[1]
+    kw = config["policy_kwargs"]
+    arch = kw.get("net_arch", {})
+    lines = [
+        f"# {env}, preset `{preset}`",
+        "",
+        f"`photonic_snn_td3` (TD3 with a spiking actor, T = {kw.get('time_steps', 1)}): "
+        f"actor {arch.get('pi')}, critic {arch.get('qf')}; L2 on {chips(config)}; "
+        f"{summary['steps']:,} steps, {len(seeds)} seed{'s' * (len(seeds) > 1)}. Returns are "
+        "deterministic episodes of the evaluate report (`report/`), env seed 0; falls are episodes that "
+        "ended before the time limit.",
+        "",
+        "| seed | live chip | static twin | software path | hw vs twin | chip share of MACs | "
+        "L2 chip TOPS/W |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    pooled = []
+    for seed in seeds:
+        r = json.loads((seed / "report" / "report.json").read_text())
+        live, twin, soft = (
+            r["hardware"]["live"]["reward"],
+            r["hardware"]["static"]["reward"],
+            r["software_reward"],
+        )
+        pooled += live["episodes"]
+        energy = r.get("energy_estimate", {}).get("tops_per_w")
+        lines.append(
+            f"| {seed.name} | {_score(live)} | {_score(twin)} | {_score(soft)} | "
+            f"{r['hardware_vs_twin']['mean_pct']:.2f} % | {r.get('chip_mac_fraction', 0):.2f} | "
+            f"{'-' if energy is None else f'{energy:.2f}'} |"
+        )
+    lines += [
+        "",
+        f"Live chip over all seeds: **{np.mean(pooled):.0f} +- {np.std(pooled):.0f}** "
+        f"({len(pooled)} episodes).",
+        "",
+        "Trained with (the first seed; the others change `--seed`):",
+        "",
+        "```bash",
+        _first_command(first),
+        "```",
+        "",
+        "Evaluate and play:",
+        "",
+        "```bash",
+        f"python -m sb3_photonic_snn.evaluate --model zoo/photonic_snn_td3/{agent.name}/{first.name}/"
+        f"{env}.zip --episodes 10 --out report/",
+        f"python -m sb3_photonic_snn.enjoy --env {env} -f zoo --preset {preset} "
+        f"--exp-id {first.name.split('_')[-1]}",
+        "```",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _score(reward: dict) -> str:
+    falls = reward.get("falls")
+    tail = "" if falls is None else f", {falls} fall{'s' * (falls != 1)}"
+    return f"{reward['mean']:.0f} +- {reward['std']:.0f}{tail}"
+
+
+def _first_command(seed: Path) -> str:
+    chain = seed / "chain.json"
+    if chain.is_file():
+        return json.loads(chain.read_text())[0]["command"]
+    return (seed / "command.txt").read_text().strip()
+
+
+def write_cards() -> list[Path]:
+    """``README.md`` in every agent folder with evaluated seeds."""
+    written = []
+    for agent in sorted(p for p in ZOO.iterdir() if p.is_dir() and any(p.glob("seed_*/report/report.json"))):
+        (agent / "README.md").write_text(card(agent))
+        written.append(agent / "README.md")
+    return written
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
@@ -240,6 +327,7 @@ def main() -> None:
     a.add_argument("--seed-folder", default=None, help="default: seed_<the run's seed>")
     a.add_argument("--episodes", type=int, default=10)
     sub.add_parser("table")
+    sub.add_parser("cards", help="write each agent folder's model card (README.md)")
     loc = sub.add_parser("localize", help="make every shipped agent's recorded paths relative")
     loc.add_argument("--prefix", nargs="*", default=[], metavar="OLD=NEW", help="e.g. /data/runs/=logs/")
     args = p.parse_args()
@@ -247,6 +335,8 @@ def main() -> None:
         prefixes = {str(ROOT) + "/": "", **dict(item.split("=", 1) for item in args.prefix)}
         for dest in sorted({p.parent for p in ZOO.rglob("summary.json") if "resumed_from" not in p.parts}):
             localize(dest, prefixes)
+    elif args.command == "cards":
+        print("\n".join(map(str, write_cards())))
     elif args.command == "add":
         seed = yaml.safe_load(run_file(args.run, "args.yml").read_text())["seed"]
         print(add(args.run, args.name, args.seed_folder or f"seed_{seed}", args.episodes))
