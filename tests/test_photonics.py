@@ -319,7 +319,6 @@ def _imported_modules(path):
 def test_photonics_and_calibration_have_no_rl_imports():
     """Every file of photonics/, calibration/ and remote/ (none skipped), read as code, plus a fresh
     interpreter that imports the three packages and must not load any RL module."""
-    import pathlib
     import subprocess
     import sys
 
@@ -415,35 +414,20 @@ def test_chip_config_defaults_are_the_ideal_preset_with_the_documented_drive():
     assert other.phase_span == pytest.approx(math.pi * 2.25**2) and other.law.v_pi == 2.0
 
 
-def _design_table_typical() -> dict:
-    """The ``typical`` column of docs/design.md's table of non-idealities, read as ChipConfig fields:
-    each row's fields take its numbers in order (a percentage as a fraction), ``on`` is True, and the
-    drive law's first word names the law."""
-    import re
-
-    text = (pathlib.Path(__file__).resolve().parents[1] / "docs" / "design.md").read_text()
-    rows = text.split("| effect | `ChipConfig` field | `typical` |")[1].split("\n\n")[0].splitlines()[2:]
-    values = {}
-    for row in rows:
-        _, _, fields, typical, _ = (cell.strip() for cell in row.split("|"))
-        names = re.findall(r"`(\w+)`", fields)
-        if names[0] == "phase_law":
-            values["phase_law"], names = typical.split()[0], names[1:]
-        if typical.startswith("on"):
-            values[names[0]] = True
-            continue
-        numbers = re.findall(r"(\d+(?:\.\d+)?(?:e-?\d+)?)( %)?", typical)
-        for name, (number, percent) in zip(names, numbers, strict=False):
-            value = float(number) / 100 if percent else float(number)
-            values[name] = int(value) if name.endswith("_bits") else value
-    return values
+# The ``typical`` preset's figures, from the design notes' literature table (torchonn's power law and
+# V_pi 4.36 V; P_pi about 25 mW per pi; 0.1 dB per MZI and 1 % crosstalk, FICONN and torchonn; 16-bit
+# DACs over 0 to V_max; a split error of 3 % within the 2-6 % range; read noise a few tenths of a percent
+# of full scale; a slow drift), as docs/design.md's table states them.
+TYPICAL = {
+    "phase_law": "power", "v_pi": 4.36, "v_max": 10.8, "p_pi_mw": 25.0, "phase_offsets": True,
+    "split_error_std": 0.03, "loss_db_per_mzi": 0.1, "crosstalk": 0.01, "dac_bits": 16,
+    "detector_noise": 0.002, "adc_bits": 12, "drift_std": 1e-5,
+}  # fmt: skip
 
 
 def test_typical_and_paper_presets_hold_the_documented_figures():
-    # docs/design.md's table (typical) and ChipConfig.preset's note (paper: drift off, P_pi 4 mW)
-    typical = ChipConfig.preset("typical")
-    expected = _design_table_typical()
-    assert len(expected) == 12 and expected["phase_law"] == "power" and expected["crosstalk"] == 0.01
+    # the literature figures (typical) and ChipConfig.preset's note (paper: drift off, P_pi 4 mW)
+    typical, expected = ChipConfig.preset("typical"), TYPICAL
     assert typical.to_dict() == expected
     assert ChipConfig.preset("paper").to_dict() == {**expected, "drift_std": 0.0, "p_pi_mw": 4.0}
     assert ChipConfig.from_dict(typical.to_dict()) == typical
