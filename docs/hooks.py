@@ -36,3 +36,14 @@ def on_page_markdown(markdown: str, page, config, files) -> str:
 
         markdown = HARDWARE_KEYS.sub(lambda _: keys_table() + "\n", markdown)
     return LINK.sub(rewrite, markdown)
+
+
+ROLE = re.compile(r":(?:class|func|meth|mod|data|attr|exc|obj):<code>(~?)([^<]+)</code>")
+
+
+def on_page_content(html: str, page, config, files) -> str:
+    """The API reference's docstrings are in SB3's Sphinx style, whose roles mkdocstrings leaves raw
+    (``:class:`~a.b.C```): each becomes its code name, the last part alone where the role says ``~``."""
+    return ROLE.sub(
+        lambda m: f"<code>{m.group(2).rsplit('.', 1)[-1] if m.group(1) else m.group(2)}</code>", html
+    )

@@ -32,7 +32,7 @@ HYPERPARAMETERS = (
 )  # fmt: skip
 # PhotonicSNNTD3's own constructor flags (beyond SB3's TD3), with their type and default: the class
 # takes its defaults from here, the description stores them, the safe load passes them back
-MODEL_FLAGS: dict[str, tuple[type, Any]] = {
+MODEL_FLAGS: dict[str, tuple[type, Any]] = {  # the defaults of PhotonicSNNTD3.__init__ (tested)
     "fast": (bool, True),
     "train_with_read_noise": (bool, False),
     "threshold_margin": (float, 0.0),

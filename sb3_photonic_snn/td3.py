@@ -26,7 +26,6 @@ from sb3_photonic_snn.fast.step import MARGIN_NEEDS_FAST_PATH, PROXY_NEEDS_FAST_
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.policies import SpaceError, SpikingMultiInputPolicy, SpikingTD3Policy, uncompiled
 from sb3_photonic_snn.proxy import ProxyActor
-from sb3_photonic_snn.safe_zip import MODEL_FLAGS
 from sb3_photonic_snn.snn import RunningNormalizer
 
 
@@ -78,10 +77,10 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         policy: str | type[TD3Policy],
         env: Any,
         *args: Any,
-        fast: bool = MODEL_FLAGS["fast"][1],
-        train_with_read_noise: bool = MODEL_FLAGS["train_with_read_noise"][1],
-        threshold_margin: float = MODEL_FLAGS["threshold_margin"][1],
-        live_reads: int = MODEL_FLAGS["live_reads"][1],
+        fast: bool = True,  # these four defaults are safe_zip.MODEL_FLAGS' (a test keeps them equal)
+        train_with_read_noise: bool = False,
+        threshold_margin: float = 0.0,
+        live_reads: int = 1,
         **kwargs: Any,
     ) -> None:
         self.fast = fast

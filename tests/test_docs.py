@@ -59,3 +59,25 @@ def test_the_packages_have_public_names():
 @pytest.mark.parametrize(("name", "obj"), PUBLIC, ids=[q for q, _ in PUBLIC])
 def test_every_parameter_has_its_param_doc(name, obj):
     assert _undocumented(obj) == [], f"{name}: document these as ':param NAME:'"
+
+
+def test_the_model_flags_a_safe_load_restores_default_as_the_constructor_does():
+    from sb3_photonic_snn import PhotonicSNNTD3
+    from sb3_photonic_snn.safe_zip import MODEL_FLAGS
+
+    params = inspect.signature(PhotonicSNNTD3.__init__).parameters
+    assert {name: params[name].default for name in MODEL_FLAGS} == {n: d for n, (_, d) in MODEL_FLAGS.items()}
+
+
+def test_the_api_pages_render_sphinx_roles_as_code_names():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parents[1] / "docs" / "hooks.py"
+    spec = importlib.util.spec_from_file_location("docs_hooks", path)
+    hooks = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(hooks)
+    html = "see :class:<code>~sb3_photonic_snn.photonics.PhotonicBackend</code> and :func:<code>f</code>"
+    assert hooks.on_page_content(html, None, None, None) == (
+        "see <code>PhotonicBackend</code> and <code>f</code>"
+    )
