@@ -24,6 +24,8 @@ plugins:
             heading_level: 2
 nav:
   - Home: README.md
+  - Getting started: getting-started.md
+  - Glossary: glossary.md
   - Design: design.md
   - Code layout: architecture.md
   - Command line: cli.md
