@@ -4,11 +4,12 @@ and every bad field of a call.
     python benchmarks/chip_server_soak.py [--clients 10000] [--calls 100000] [--waiters 100]
 
 1. **Soak**: ``--calls`` calls (each client sets voltages, measures and releases the lease) from
-   ``--clients`` distinct client ids, the process's resident memory read every tenth of the way: the server keeps the last voltages of
-   its 256 most recent clients only, so memory must stay flat.
+   ``--clients`` distinct client ids, the process's resident memory read every tenth of the way: the
+   server keeps the last voltages of its 256 most recent clients only, so memory must stay flat.
 2. **Waiters**: a holder (user alice) measures every 0.1 s for 10 s while ``--waiters`` callers of
-   another user (bob) each try to wait 5 s for the lease: how many were refused at once (RESOURCE_EXHAUSTED), how many waited and timed out,
-   whether every one of the holder's calls was answered and whether the lease ever changed hands.
+   another user (bob) each try to wait 5 s for the lease: how many were refused at once
+   (RESOURCE_EXHAUSTED), how many waited and timed out, whether every one of the holder's calls was
+   answered and whether the lease ever changed hands.
 3. **Bad fields**: each malformed call, and the status it got (INVALID_ARGUMENT or UNAUTHENTICATED, with
    no internals in the message).
 
