@@ -26,6 +26,7 @@ nav:
   - Home: README.md
   - Getting started: getting-started.md
   - Glossary: glossary.md
+  - How-tos: howto.md
   - Design: design.md
   - Code layout: architecture.md
   - Command line: cli.md
