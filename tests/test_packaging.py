@@ -14,7 +14,7 @@ import sb3_photonic_snn
 tomllib = pytest.importorskip("tomllib")  # Python 3.11's; the install allows 3.10
 
 ROOT = Path(__file__).resolve().parents[1]
-COMMANDS = ["train", "evaluate", "calibrate", "figures", "enjoy", "sweep", "chip_server"]
+COMMANDS = ["train", "evaluate", "calibrate", "figures", "enjoy", "sweep", "chip_server", "hub"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)
