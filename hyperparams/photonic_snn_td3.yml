@@ -164,6 +164,22 @@ Ant-v4: *best
 "Walker2d-v4:suite_all": *suite_all
 "Ant-v4:suite_all": *suite_all
 
+# suite_l12 (issue 46): L1 and L2 on tiles, 98.6 % of the suite actor's multiply-accumulates, the output
+# layer (384 MACs) in software so that fine-tuning still has a layer that learns after the last mapping:
+# L1 at the start of the last 200k steps, L2 75k later. Its measured state is the suite_all run's 400k
+# checkpoint (Walker2d-v4 seed 0: 3556-3905 without falls; docs/benchmarks/whole_actor.md); its own runs
+# are not trained yet.
+"HalfCheetah-v4:suite_l12": &suite_l12
+  <<: *suite
+  hardware:
+    <<: *tiles64_hardware
+    finetune_steps: 200000
+    layers: [0, 1]
+    layer_stagger: 75000
+"Hopper-v4:suite_l12": *suite_l12
+"Walker2d-v4:suite_l12": *suite_l12
+"Ant-v4:suite_l12": *suite_l12
+
 default:
   n_timesteps: !!float 1e6
   policy: SpikingMlpPolicy

@@ -197,3 +197,26 @@ def test_the_suite_preset_builds_its_actor_and_puts_l2_on_16_tiles(env_id):
     assert actor.obs_norm and type(actor.encoder).__name__ == "PopulationEncoder"
     assert model.critic.features_extractor.normalizer is actor.normalizer  # the critics normalized too
     assert model.proxy is None and actor.mzi_shape == (64, 64)
+
+
+@pytest.mark.parametrize(
+    ("preset", "layers", "share"),
+    [("suite_all", ["L1", "L2", "L3"], 1.0), ("suite_l12", ["L1", "L2"], 27264 / 27648)],
+)
+def test_the_whole_actor_presets_map_their_layers_in_order_and_their_share_of_the_macs(preset, layers, share):
+    from sb3_photonic_snn import PhotonicSNNTD3
+    from sb3_photonic_snn.cli.checks import check_entry
+    from sb3_photonic_snn.cli.config import load_hyperparams
+    from sb3_photonic_snn.pipeline.hybrid import mapping_order
+
+    entry, _ = load_hyperparams("Walker2d-v4", preset=preset)
+    check_entry(entry, "test")
+    hw = HardwareConfig.parse(entry["hardware"])
+    assert (hw.finetune_steps, hw.layer_stagger) == (200_000, 75_000)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Walker2d-v4", policy_kwargs=entry["policy_kwargs"])
+    order = [model.hardware.slot(i).name for i in mapping_order(model, hw)]
+    assert order == layers
+    macs = model.spiking_policy.actor.layer_macs()  # L1 64 x 170 once, L2 64 x 64 T = 4 times, L3 6 x 64 once
+    assert macs == [64 * 170, 64 * 64 * 4, 6 * 64]
+    on_chip = sum(macs[int(name[1:]) - 1] for name in layers)
+    assert on_chip / sum(macs) == pytest.approx(share)
