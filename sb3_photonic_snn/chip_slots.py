@@ -27,6 +27,7 @@ from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, c
 from sb3_photonic_snn.fast import kernels
 from sb3_photonic_snn.mzi_layers import (
     HARDWARE_MODES,
+    DigitalSide,
     LiveMZILayer,
     PhaseMZILayer,
     StaticMZILayer,
@@ -56,6 +57,8 @@ class ChipSlot:
     def __init__(self, model: Any, layer: int | None) -> None:
         self.model, self._layer = model, layer
         self._own: dict[str, Any] = {"backend": None, "calibration": None, "mode": None}
+        self.digital: tuple[DigitalSide, DigitalSide] | None = None  # the actor's and the target's
+        self._digital_optimizer: th.optim.Optimizer | None = None
 
     # --- state ----------------------------------------------------------------------------------------
 
@@ -154,6 +157,7 @@ class ChipSlot:
         if problem is not None:
             raise CalibrationFailed(f"{problem}; {self.name} stays as it was", result)
         self.calibration, self.backend = result, backend
+        self.set_digital(None)  # a new matrix: its digital side starts again from gains of 1
         if getattr(self.model, "_logger", None) is not None:  # a model that never ran learn() has none
             key = "hardware/calibration" if self.is_mzi else f"hardware/{self.name}_calibration"
             self.model.logger.record(f"{key}_cosine", result.cosine)
@@ -163,14 +167,16 @@ class ChipSlot:
         return result
 
     def build(self, mode: str) -> nn.Module:
-        """A static or live module from the slot's calibration (and its backend, for live)."""
+        """A static or live module from the slot's calibration (and its backend, for live), with the
+        slot's digital side when ``model.chip_digital`` trains one (:meth:`digital_side`)."""
         cal = self.calibration
         if cal is None:
             raise ValueError(f"no calibration of {self.name} yet: map it onto a chip first (map_to_chip)")
-        bias = self.target_bias()
+        side = self.digital_side()
+        bias, gain = (self.target_bias(), None) if side is None else (side.bias, side.gain)
         if mode == "static":
             noise = cal.read_noise_std if self.model.train_with_read_noise else None
-            return StaticMZILayer(cal.equivalent, bias, noise)
+            return StaticMZILayer(cal.equivalent, bias, noise, gain)
         if mode == "live":
             if self.backend is None:
                 raise ValueError("live mode needs a backend: set model.backend to the chip")
@@ -179,8 +185,42 @@ class ChipSlot:
                     f"{self.backend!r} runs in static mode only (one chip reprogrammed per tile)"
                 )
             self.backend.set_voltages(cal.voltages)
-            return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias, self.model.live_reads)
+            return LiveMZILayer(self.backend, cal.gain, cal.equivalent, bias, self.model.live_reads, gain)
         raise ValueError(f"unknown hardware mode {mode!r}; choose one of {HARDWARE_MODES}")
+
+    # --- the digital side: per-output gain and bias after the chip, trained -------------------------
+
+    def digital_side(self) -> DigitalSide | None:
+        """The actor's digital side of the slot: made (gains of 1, the software bias; the target's a
+        copy) at the first build after a mapping when ``model.chip_digital`` is set, then kept until the
+        next mapping; None without one."""
+        if self.digital is None and getattr(self.model, "chip_digital", False):
+            bias = self.target_bias()
+            device = self.model.device
+            self.set_digital((DigitalSide.start(bias).to(device), DigitalSide.start(bias).to(device)))
+        return None if self.digital is None else self.digital[0]
+
+    def set_digital(self, sides: tuple[DigitalSide, DigitalSide] | None) -> None:
+        """The slot's digital sides (the actor's, the target's), e.g. as a saved model had them."""
+        self.digital, self._digital_optimizer = sides, None
+
+    def step_digital(self) -> None:
+        """One Adam step of the actor's digital side on the gradients of the actor update just made (at
+        the actor's learning rate), then its gradients zeroed; nothing without gradients."""
+        if self.digital is None:
+            return
+        params = list(self.digital[0].parameters())
+        if all(p.grad is None for p in params):
+            return
+        lr = self.model.actor.optimizer.param_groups[0]["lr"]
+        if self._digital_optimizer is None:
+            self._digital_optimizer = th.optim.Adam(params, lr=lr, fused=bool(self.model.fast))
+        for group in self._digital_optimizer.param_groups:
+            group["lr"] = lr
+        kernels.adam_step(self._digital_optimizer)
+        for p in params:
+            if p.grad is not None:
+                p.grad.zero_()
 
     def install(self, module: nn.Module) -> None:
         """Put a hardware module in the slot of actor and target actor (the MZI slot also takes a
@@ -196,6 +236,9 @@ class ChipSlot:
                 software.weight.copy_(current.weight().to(software.weight.dtype))
                 software.bias.copy_(current.bias.to(software.bias.dtype))
         policy.set_layer(index, module.to(self.model.device), which="both")
+        digital = self.digital
+        if digital is not None and getattr(module, "output_gain", None) is digital[0].gain:
+            policy.set_layer(index, module.retarget(digital[1]), which="target")  # Polyak-averaged copy
         self._changed(getattr(module, "mode", "custom"))
         if isinstance(module, PhaseMZILayer):
             lr = self.model.lr_schedule(self.model._current_progress_remaining)
@@ -303,6 +346,24 @@ class ChipSlots:
     def forget(self) -> None:
         """No chip state on any slot (what a fresh load starts from)."""
         self.others = {}
+        self.mzi.set_digital(None)
+
+    def step_digital(self) -> None:
+        """Every installed slot's digital side, one Adam step (after each actor update)."""
+        if self.mzi.digital is None and all(s.digital is None for s in self.others.values()):
+            return
+        for slot in self.installed():
+            slot.step_digital()
+
+    @contextlib.contextmanager
+    def digital_steps_after(self, optimizer: th.optim.Optimizer) -> Iterator[None]:
+        """Within the block each ``optimizer.step()`` (SB3's actor update) is followed by
+        :meth:`step_digital`."""
+        handle = optimizer.register_step_post_hook(lambda *_: self.step_digital())
+        try:
+            yield
+        finally:
+            handle.remove()
 
     def chip_fraction(self) -> float:
         """The fraction of the actor's multiply-accumulates per inference done on chips (the layers

@@ -31,7 +31,11 @@ class StaticMZILayer(nn.Module):
 
     With ``read_noise`` (the chip's measured std of one reading, per output), forwards in training mode
     add that noise, so that fine-tuning sees what the live chip does to the layer's output; in eval mode
-    (rollouts, evaluation, the software twin) the layer is exact."""
+    (rollouts, evaluation, the software twin) the layer is exact.
+
+    With ``output_gain`` (a :class:`DigitalSide`'s parameters, trained), the layer computes
+    ``output_gain * (x W_eq^T) + bias``: the chip's reading, then the electronics' per-output
+    multiply-add."""
 
     mode = "static"
 
@@ -40,18 +44,64 @@ class StaticMZILayer(nn.Module):
         equivalent: np.ndarray | th.Tensor,
         bias: np.ndarray | th.Tensor,
         read_noise: np.ndarray | list[float] | None = None,
+        output_gain: nn.Parameter | None = None,
     ) -> None:
         super().__init__()
         self.register_buffer("equivalent", th.as_tensor(np.asarray(equivalent), dtype=th.float32).clone())
-        self.register_buffer("bias", th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+        _set_bias_and_gain(self, bias, output_gain)
         noise = None if read_noise is None else th.as_tensor(np.asarray(read_noise), dtype=th.float32)
         self.register_buffer("read_noise", noise if noise is not None and bool((noise > 0).any()) else None)
 
     def forward(self, x: th.Tensor) -> th.Tensor:
-        y = th.addmm(self.bias, x, self.equivalent.T)
+        if self.output_gain is None:
+            y = th.addmm(self.bias, x, self.equivalent.T)
+            if self.training and self.read_noise is not None:
+                y = y + th.randn_like(y) * self.read_noise
+            return y
+        reading = x @ self.equivalent.T
         if self.training and self.read_noise is not None:
-            y = y + th.randn_like(y) * self.read_noise
-        return y
+            reading = reading + th.randn_like(reading) * self.read_noise
+        return th.addcmul(self.bias, reading, self.output_gain)
+
+    def retarget(self, side: DigitalSide) -> StaticMZILayer:
+        """The same chip layer with another digital side (the target actor's)."""
+        return StaticMZILayer(self.equivalent, side.bias, self.read_noise, side.gain)
+
+
+class DigitalSide(nn.Module):
+    """The electronics after a chip layer: a per-output gain and bias, ``y = gain * reading + bias``,
+    trained while the chip's matrix stays fixed (``model.chip_digital``).  A chip slot keeps one for the
+    actor and one for the target actor, so that SB3's Polyak update averages it like any parameter.
+
+    :param gain: the per-output gains (out,), 1 at the start.
+    :param bias: the bias (out,), the software layer's at the start.
+    """
+
+    def __init__(self, gain: np.ndarray | th.Tensor, bias: np.ndarray | th.Tensor) -> None:
+        super().__init__()
+        self.gain = nn.Parameter(th.as_tensor(np.asarray(gain), dtype=th.float32).clone())
+        self.bias = nn.Parameter(th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+
+    @staticmethod
+    def start(bias: np.ndarray) -> DigitalSide:
+        """Gains of 1 and ``bias``: the layer as mapped."""
+        return DigitalSide(np.ones(len(bias), dtype=np.float32), bias)
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(gain, bias)`` as arrays (for the saved chip state)."""
+        return self.gain.detach().cpu().numpy().copy(), self.bias.detach().cpu().numpy().copy()
+
+
+def _set_bias_and_gain(module: nn.Module, bias: np.ndarray | th.Tensor, gain: nn.Parameter | None) -> None:
+    """A chip module's bias: a frozen copy (a buffer), or with ``gain`` the digital side's trained
+    parameters themselves (shared, not copied)."""
+    if gain is None:
+        module.register_buffer("bias", th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+        module.output_gain = None
+        return
+    if not isinstance(bias, nn.Parameter) or not isinstance(gain, nn.Parameter):
+        raise TypeError("a trained digital side takes its gain and bias as parameters (a DigitalSide's)")
+    module.bias, module.output_gain = bias, gain
 
 
 class LiveMZILayer(nn.Module):
@@ -63,9 +113,10 @@ class LiveMZILayer(nn.Module):
     :param backend: the chip, programmed with the calibration's voltages.
     :param gain: the calibration's gain (chip readings to the layer's units).
     :param equivalent: the hardware-equivalent matrix (out, in), for the backward pass.
-    :param bias: the software bias, added to the reading.
+    :param bias: the software bias, added to the reading (a :class:`DigitalSide`'s, with ``output_gain``).
     :param reads: readouts averaged into each forward's reading: the read noise falls as 1/sqrt(reads),
         and the chip's time and energy per forward grow ``reads`` times.
+    :param output_gain: a :class:`DigitalSide`'s per-output gain, applied to the reading (trained), or None.
     """
 
     mode = "live"
@@ -77,6 +128,7 @@ class LiveMZILayer(nn.Module):
         equivalent: np.ndarray,
         bias: np.ndarray,
         reads: int = 1,
+        output_gain: nn.Parameter | None = None,
     ) -> None:
         super().__init__()
         if not is_count(reads):
@@ -85,7 +137,7 @@ class LiveMZILayer(nn.Module):
         self.gain = float(gain)
         self.reads = int(reads)
         self.register_buffer("equivalent", th.as_tensor(np.asarray(equivalent), dtype=th.float32).clone())
-        self.register_buffer("bias", th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+        _set_bias_and_gain(self, bias, output_gain)
         self.calls = 0
 
     def forward(self, x: th.Tensor) -> th.Tensor:
@@ -94,7 +146,16 @@ class LiveMZILayer(nn.Module):
         self.calls += 1
         chip = th.as_tensor(np.asarray(reading) * self.gain, dtype=x.dtype, device=x.device)
         linear = x @ self.equivalent.T
-        return linear + (chip - linear).detach() + self.bias
+        reading = linear + (chip - linear).detach()
+        return (
+            reading + self.bias
+            if self.output_gain is None
+            else th.addcmul(self.bias, reading, self.output_gain)
+        )
+
+    def retarget(self, side: DigitalSide) -> LiveMZILayer:
+        """The same chip layer with another digital side (the target actor's)."""
+        return LiveMZILayer(self.backend, self.gain, self.equivalent, side.bias, self.reads, side.gain)
 
 
 class PhaseMZILayer(nn.Module):

@@ -22,7 +22,7 @@ from torch import nn
 
 from sb3_photonic_snn import safe_zip
 from sb3_photonic_snn.calibration import CalibrationResult
-from sb3_photonic_snn.mzi_layers import HARDWARE_MODES, PhaseMZILayer
+from sb3_photonic_snn.mzi_layers import HARDWARE_MODES, DigitalSide, PhaseMZILayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend, same_chip
 from sb3_photonic_snn.photonics.chip import SimulatedChip
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -195,6 +195,8 @@ def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np
             }
             arrays["phases"] = layer.phases.detach().cpu().numpy()
             arrays["phase_bias"] = layer.bias.detach().cpu().numpy()
+    if _digital_arrays(model.hardware.mzi, "", arrays):
+        state["digital"] = True
     others = [_slot_state(slot, arrays) for slot in model.hardware.mapped() if not slot.is_mzi]
     if others:
         state["layers"] = others
@@ -216,7 +218,42 @@ def _slot_state(slot: Any, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
         "calibration": slot.calibration.to_json(),
         "backend": describe_backend(slot.backend) if slot.backend is not None else None,
         "mode": slot.mode if slot.mode in HARDWARE_MODES else None,
+        "digital": _digital_arrays(slot, f"{name}_", arrays),
     }
+
+
+_DIGITAL = ("digital_gain", "digital_bias", "digital_target_gain", "digital_target_bias")
+
+
+def _digital_arrays(slot: Any, prefix: str, arrays: dict[str, np.ndarray]) -> bool:
+    """A slot's digital sides (the actor's and the target's gain and bias) into ``arrays``; whether it
+    has them."""
+    if slot.digital is None:
+        return False
+    actor, target = (side.arrays() for side in slot.digital)
+    for name, array in zip(_DIGITAL, (*actor, *target), strict=True):
+        arrays[prefix + name] = array
+    return True
+
+
+def _restore_digital(slot: Any, prefix: str, arrays: dict[str, np.ndarray], saved: bool) -> None:
+    """The digital sides :func:`_digital_arrays` saved, checked (present, finite, one per output), back
+    on the slot; none when the file has none."""
+    if not saved:
+        slot.set_digital(None)
+        return
+    outputs = slot.actor.layer_shape(slot.index)[0]
+    for name in _DIGITAL:
+        entry, array = f"{PREFIX}{prefix}{name}.npy", arrays.get(prefix + name)
+        if array is None:
+            raise ValueError(f"hardware entry '{entry}' is missing")
+        if array.shape != (outputs,) or not np.issubdtype(array.dtype, np.floating):
+            raise ValueError(f"hardware entry '{entry}' must hold {outputs} real numbers (one per output)")
+        if not np.all(np.isfinite(array)):
+            raise ValueError(f"hardware entry '{entry}' must hold finite real numbers")
+    found = [arrays[prefix + name] for name in _DIGITAL]
+    device = slot.model.device
+    slot.set_digital((DigitalSide(*found[:2]).to(device), DigitalSide(*found[2:]).to(device)))
 
 
 def _check_arrays(arrays: dict[str, np.ndarray], shape: tuple[int, int], prefix: str = "") -> None:
@@ -315,6 +352,7 @@ def _restore_slot(model: Any, entry: dict[str, Any], arrays: dict[str, np.ndarra
         entry["calibration"], arrays[f"{name}_voltages"], arrays[f"{name}_equivalent"]
     )
     slot.backend, mode = _rebuilt(dict(entry.get("backend") or {}), entry.get("mode"))
+    _restore_digital(slot, f"{name}_", arrays, bool(entry.get("digital")))
     if slot.backend is not None:
         slot.backend.set_voltages(slot.calibration.voltages)
     if mode in HARDWARE_MODES:
@@ -345,6 +383,7 @@ def restore_hardware(
             model.backend.set_voltages(model.calibration.voltages)
         except ValueError as err:
             raise ValueError(f"hardware entry '{PREFIX}voltages.npy' does not fit the chip: {err}") from err
+    _restore_digital(model.hardware.mzi, "", arrays, bool(state.get("digital")))
     for entry in state.get("layers", []):
         _restore_slot(model, entry, arrays)
     if mode is None:

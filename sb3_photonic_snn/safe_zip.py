@@ -37,6 +37,7 @@ MODEL_FLAGS: dict[str, tuple[type, Any]] = {  # the defaults of PhotonicSNNTD3._
     "train_with_read_noise": (bool, False),
     "threshold_margin": (float, 0.0),
     "live_reads": (int, 1),
+    "chip_digital": (bool, False),
 }
 CLASSES: dict[str, type] = {  # the classes a safe file may name (activations, optimizers)
     f"{c.__module__}.{c.__qualname__}": c

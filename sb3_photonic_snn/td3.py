@@ -61,6 +61,10 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
     :param live_reads: readouts a live chip layer averages into each forward (1, the paper's chip: one
         reading per input vector); the read noise falls as 1/sqrt(live_reads), the chip's time and
         energy per forward grow as many times.
+    :param chip_digital: each static or live chip layer gets a digital side, a per-output gain and bias
+        after the chip's reading (:class:`~sb3_photonic_snn.mzi_layers.DigitalSide`), trained with the
+        actor's updates by an Adam of its own at the actor's learning rate: with every layer on chips,
+        the only part of the actor that still learns.
     :param kwargs: SB3's TD3 keyword arguments (``learning_rate``, ``buffer_size``, ``policy_kwargs``...).
     """
 
@@ -77,10 +81,11 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         policy: str | type[TD3Policy],
         env: Any,
         *args: Any,
-        fast: bool = True,  # these four defaults are safe_zip.MODEL_FLAGS' (a test keeps them equal)
+        fast: bool = True,  # these five defaults are safe_zip.MODEL_FLAGS' (a test keeps them equal)
         train_with_read_noise: bool = False,
         threshold_margin: float = 0.0,
         live_reads: int = 1,
+        chip_digital: bool = False,
         **kwargs: Any,
     ) -> None:
         self.fast = fast
@@ -95,6 +100,7 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         if not (isinstance(live_reads, int) and not isinstance(live_reads, bool) and live_reads >= 1):
             raise ValueError(f"live_reads must be an int >= 1, got {live_reads!r}")
         self.live_reads = live_reads
+        self.chip_digital = bool(chip_digital)
         self.env_id: str | None = env if isinstance(env, str) else _spec_id(env)
         try:
             super().__init__(policy, env, *args, **kwargs)
@@ -132,9 +138,13 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         if fast:
             self._fast.train(gradient_steps, batch_size)
         elif not self.mzi_optimizers:
-            super().train(gradient_steps, batch_size)
+            with self.hardware.digital_steps_after(self.actor.optimizer):
+                super().train(gradient_steps, batch_size)
         else:  # the phase layer, shared by actor and target, out of SB3's Polyak update
-            with self.hardware.phase_layer_unlisted():
+            with (
+                self.hardware.phase_layer_unlisted(),
+                self.hardware.digital_steps_after(self.actor.optimizer),
+            ):
                 super().train(gradient_steps, batch_size)
         self.hardware.step_phase_layer()
 

@@ -32,21 +32,31 @@ def grad_buffer(p: nn.Parameter) -> Tensor:
 
 
 class LinearStep:
-    """One affine layer of an actor: a software ``nn.Linear`` (trainable) or a frozen static chip layer."""
+    """One affine layer of an actor: a software ``nn.Linear`` (trainable), or a static chip layer (its
+    matrix frozen; with a digital side, its per-output gain and bias trained)."""
 
     def __init__(self, module: nn.Module, read_noise: bool = False) -> None:
         self.noise: Tensor | None = None
+        self.gain: nn.Parameter | None = None
         if isinstance(module, nn.Linear):
             self.weight, self.bias, self.trainable = module.weight, module.bias, True
         else:
             assert isinstance(module, StaticMZILayer)
             self.weight, self.bias, self.trainable = module.equivalent, module.bias, False
+            self.gain = module.output_gain
             self.noise = module.read_noise if read_noise else None
         self._arrays: tuple | None = None
+        self._reading: Tensor | None = None  # the chip's reading at the last forward (with a gain)
 
     def forward(self, x: Tensor, alpha: float = 1.0) -> Tensor:
-        """The layer on a training batch; a static chip layer with read noise adds it (see
+        """The layer on a training batch; a static chip layer with read noise adds it to the reading (see
         :class:`StaticMZILayer`; the rollout's :meth:`forward_numpy` never does)."""
+        if self.gain is not None:
+            reading = th.mm(x, self.weight.T)
+            if self.noise is not None:
+                reading.addcmul_(th.randn_like(reading), self.noise)
+            self._reading = reading
+            return th.addcmul(self.bias, reading, self.gain)
         y = th.addmm(self.bias, x, self.weight.T, alpha=alpha)
         if self.noise is not None:
             y.addcmul_(th.randn_like(y), self.noise)
@@ -58,16 +68,21 @@ class LinearStep:
         if arrays is None or arrays[0] != self.weight.data_ptr() or arrays[1] != self.bias.data_ptr():
             # views of the parameters' memory: they follow every in-place update, until the storage moves
             w, b = self.weight.detach().numpy(), self.bias.detach().numpy()
-            arrays = self._arrays = (self.weight.data_ptr(), self.bias.data_ptr(), w.T, b)
+            g = None if self.gain is None else self.gain.detach().numpy()
+            arrays = self._arrays = (self.weight.data_ptr(), self.bias.data_ptr(), w.T, b, g)
         y = x @ arrays[2]
         if alpha != 1.0:
             y *= alpha
+        if arrays[4] is not None:
+            y *= arrays[4]
         y += arrays[3]
         return y
 
     def written(self) -> list[nn.Parameter]:
         """The parameters whose gradients this step writes."""
-        return [self.weight, self.bias] if self.trainable else []
+        if self.trainable:
+            return [self.weight, self.bias]
+        return [] if self.gain is None else [self.gain, self.bias]
 
     def finish(self) -> None:
         """After the backward of the whole network (nothing to do for an affine layer)."""
@@ -75,6 +90,12 @@ class LinearStep:
     def backward(self, g: Tensor, x: Tensor, need_input_grad: bool, alpha: float = 1.0) -> Tensor | None:
         """Write the parameter gradients for output gradient ``g`` at input ``x`` (the layer computes
         ``b + alpha x W^T``); return ``dL/dx / alpha``, so that a caller can fold ``alpha`` in later."""
+        if self.gain is not None:  # y = b + gain * reading, reading = x W^T (+ noise)
+            assert self._reading is not None, "backward before forward"
+            th.sum(g * self._reading, 0, out=grad_buffer(self.gain))
+            th.sum(g, 0, out=grad_buffer(self.bias))
+            self._reading = None
+            return (g * self.gain) @ self.weight if need_input_grad else None
         if self.trainable:
             w_grad = th.mm(g.T, x, out=grad_buffer(self.weight))
             if alpha != 1.0:
@@ -144,7 +165,7 @@ class PhaseStep(LinearStep):
             shared = _PHASE_WEIGHTS[module] = PhaseWeight(module)
         self.shared, self.layer = shared, module
         self.weight, self.bias, self.trainable = shared.value, module.bias, True
-        self._arrays, self.noise = None, None
+        self._arrays, self.noise, self.gain, self._reading = None, None, None, None
         self._grad_weight: Tensor | None = None
 
     def written(self) -> list[nn.Parameter]:

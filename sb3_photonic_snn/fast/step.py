@@ -213,6 +213,7 @@ class FastPath:
             actions.backward(grad)
             actions = actions.detach()
         kernels.adam_step(actor.optimizer)
+        self.model.hardware.step_digital()
         return q1, actions
 
     def rollout_ok(self, learning_starts: int) -> bool:

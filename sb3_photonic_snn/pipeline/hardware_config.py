@@ -161,6 +161,14 @@ class HardwareConfig:
         _count(1),
         "a whole number >= 1 (readouts averaged per live forward)",
     )
+    digital: bool = _setting(
+        False,
+        "`true`: each chip layer gets a digital side, a per-output gain and bias after the chip's "
+        "reading, trained with the actor (`model.chip_digital`): with every layer on chips, the only part "
+        "of the actor that still learns",
+        _flag,
+        _BOOL,
+    )
     tile_size: int | None = _setting(
         None,
         "L2 on tiles of `tile_size` x `tile_size` simulated chips (one chip per tile, seeds "

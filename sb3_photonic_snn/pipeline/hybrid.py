@@ -121,9 +121,10 @@ def stages_of_mapped_checkpoint(path: str) -> HybridStages | None:
 
 def chip_settings(model: PhotonicSNNTD3, hw: HardwareConfig) -> None:
     """The model's flags a hardware block sets for the chip stage: fine-tuning with the read noise
-    (``read_noise``), the membrane margin (``margin``) and the live chip's averaged readouts
-    (``live_reads``)."""
+    (``read_noise``), the membrane margin (``margin``), the live chip's averaged readouts
+    (``live_reads``) and the trained digital side of each chip layer (``digital``)."""
     model.train_with_read_noise = hw.read_noise
+    model.chip_digital = hw.digital
     model.threshold_margin = hw.margin  # applies in static mode only (check_entry)
     model.live_reads = hw.live_reads
 
