@@ -11,47 +11,12 @@ import warnings
 
 import numpy as np
 import pytest
+from fakes import DescribedBackend, LoggingRangeBackend, ProtocolOnlyDriver, RangeBackend, TinyBackend
 
 from sb3_photonic_snn.calibration import CalibrationResult, Characterization, spgd_calibrate
 from sb3_photonic_snn.calibration.meter import hadamard_inputs
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity, expressivity_ceiling
 from sb3_photonic_snn.photonics.mesh import Topology
-
-
-class TinyBackend:
-    """A 3x3 'chip' written for this test: W(v) = diag(cos v[:3]) @ rot(v[3]) — not a SimulatedChip."""
-
-    n_inputs = n_outputs = 3
-    n_controls = 4
-
-    def __init__(self, fail_after: int | None = None) -> None:
-        self.v = np.zeros(4)
-        self.calls = 0
-        self.fail_after = fail_after
-
-    @property
-    def voltage_bounds(self):
-        return np.zeros(4), np.full(4, 6.0)
-
-    def set_voltages(self, v):
-        lo, hi = self.voltage_bounds
-        if np.any(v < lo) or np.any(v > hi):
-            raise ValueError("out of bounds")
-        self.v = np.array(v, dtype=float)
-
-    def get_voltages(self):
-        return self.v.copy()
-
-    def matrix(self, v):
-        c, s = np.cos(v[3]), np.sin(v[3])
-        rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-        return np.diag(np.cos(v[:3])) @ rot
-
-    def measure(self, x):
-        self.calls += 1
-        if self.fail_after is not None and self.calls > self.fail_after:
-            raise RuntimeError("driver lost the chip")
-        return np.asarray(x) @ self.matrix(self.v).T
 
 
 def test_spgd_works_with_any_conforming_backend():
@@ -81,15 +46,6 @@ def test_backend_failure_keeps_best_result():
     assert len(result.cosine_history) < 400
     assert np.isfinite(result.cosine) and result.cosine >= max(result.cosine_history[:1])
     assert result.voltages.shape == (4,)
-
-
-class DescribedBackend(TinyBackend):
-    """A :class:`TinyBackend` that describes its state (its count of measurements), until it is lost."""
-
-    def describe(self):
-        if self.fail_after is not None and self.calls > self.fail_after:
-            raise RuntimeError("no answer")
-        return {"backend": "DescribedBackend", "calls": self.calls}
 
 
 def test_the_result_describes_the_backend_after_the_run_or_as_it_was_if_it_is_lost():
@@ -433,47 +389,16 @@ def test_characterization_uses_only_the_protocol(topology):
 
     chip = SimulatedChip(topology, 4, "typical", seed=1)
 
-    class Driver:  # only the protocol, plus the two datasheet extras
-        n_inputs, n_outputs, n_controls = chip.n_inputs, chip.n_outputs, chip.n_controls
-        voltage_bounds, topology, phase_law = chip.voltage_bounds, chip.topology, chip.phase_law
-        set_voltages, get_voltages, measure = chip.set_voltages, chip.get_voltages, chip.measure
-
-    found = characterize_offsets(Driver())
+    # only the protocol, plus the two datasheet extras
+    found = characterize_offsets(ProtocolOnlyDriver(chip))
     settings = 2 + 2 * 6 if topology == "svd" else 1 + 10  # svd: the split base too
     assert found.n_measurements == (4 * 3 + settings) * 4 and found.residual < 0.01
     w = np.random.default_rng(0).normal(size=(4, 4))
-    known = spgd_calibrate(Driver(), w, iterations=1, init="model", offsets=found.offsets, newton=0)
-    blind = spgd_calibrate(Driver(), w, iterations=1, init="model", sweeps=0, newton=0)
+    known = spgd_calibrate(
+        ProtocolOnlyDriver(chip), w, iterations=1, init="model", offsets=found.offsets, newton=0
+    )
+    blind = spgd_calibrate(ProtocolOnlyDriver(chip), w, iterations=1, init="model", sweeps=0, newton=0)
     assert known.cosine > 0.9 > blind.cosine
-
-
-class RangeBackend:
-    """A lab-like backend without a phase law: voltages 0..v_max, ``W(v) = A cos(pi v / v_max)`` per
-    column (the same device at any voltage scale)."""
-
-    def __init__(self, v_max: float, n: int = 4) -> None:
-        self.n_inputs = self.n_outputs = self.n_controls = n
-        self.v_max, self.v = v_max, np.zeros(n)
-        self.a = np.random.default_rng(4).normal(size=(n, n))
-
-    @property
-    def voltage_bounds(self):
-        return np.zeros(self.n_controls), np.full(self.n_controls, self.v_max)
-
-    def matrix(self, v):
-        return self.a * np.cos(np.pi * np.asarray(v) / self.v_max)
-
-    def set_voltages(self, v):
-        v = np.asarray(v, dtype=np.float64)
-        if np.any(v < 0) or np.any(v > self.v_max):
-            raise ValueError("out of range")
-        self.v = v.copy()
-
-    def get_voltages(self):
-        return self.v.copy()
-
-    def measure(self, x):
-        return np.asarray(x) @ self.matrix(self.v).T
 
 
 def test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold():
@@ -489,19 +414,6 @@ def test_spgd_defaults_fit_backends_whose_ranges_differ_tenfold():
     assert small.cosine == pytest.approx(large.cosine, abs=1e-9)  # the same search, in scaled units
     np.testing.assert_allclose(large.voltages, 10 * small.voltages, rtol=1e-9)
     assert small.settings["units"] == "fraction of the voltage range x 4 pi"
-
-
-class LoggingRangeBackend(RangeBackend):
-    """A :class:`RangeBackend` that keeps every setting it is sent, in order (the search's start comes
-    after the settings of the protocol check that a calibration runs first)."""
-
-    def __init__(self, v_max: float, n: int = 4) -> None:
-        super().__init__(v_max, n)
-        self.sent: list[np.ndarray] = []
-
-    def set_voltages(self, v):
-        super().set_voltages(v)
-        self.sent.append(self.v.copy())
 
 
 def test_a_random_start_without_a_phase_law_spreads_over_each_controls_whole_range():

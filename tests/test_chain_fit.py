@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch as th
+from fakes import ShortRangeChip, TinyBackend
 
 from sb3_photonic_snn.calibration import characterize_offsets, spgd_calibrate
 from sb3_photonic_snn.calibration.chain_fit import (
@@ -209,18 +210,7 @@ def test_characterization_reports_each_stage_with_the_measurements_spent_so_far(
     assert found.n_measurements == after_sweeps
 
 
-class _ShortRangeChip(SimulatedChip):
-    """A simulated chip whose controls stop at 80 % of the voltage range: under 4 pi of phase."""
-
-    @property
-    def voltage_bounds(self):
-        lo, hi = super().voltage_bounds
-        return lo, lo + 0.8 * (hi - lo)
-
-
 def test_characterization_refuses_a_chip_it_cannot_model_before_measuring():
-    from test_calibration import TinyBackend
-
     with pytest.raises(ValueError, match=r"^characterization needs the chip's topology and phase law$"):
         characterize_offsets(TinyBackend())
     chip = SimulatedChip("paper", 4, "typical", seed=0)
@@ -230,6 +220,6 @@ def test_characterization_refuses_a_chip_it_cannot_model_before_measuring():
     ):
         characterize_offsets(chip, topology=svd)
     with pytest.raises(ValueError, match=r"^characterization needs every shifter to span 4 pi of phase$"):
-        characterize_offsets(_ShortRangeChip("paper", 4, "typical", seed=0))
+        characterize_offsets(ShortRangeChip("paper", 4, "typical", seed=0))
     with pytest.raises(ValueError, match=r"reads must be an int >= 1, got 0"):
         characterize_offsets(chip, reads=0)

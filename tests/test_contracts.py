@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch as th
 import yaml
+from fakes import NoisyBackend, OneKnobBackend, RaisedFloorChip, RecordingBackend, RecordingChip
 from torch import nn
 
 from sb3_photonic_snn import PhotonicSNNTD3
@@ -32,26 +33,6 @@ from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILa
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, Topology, cosine_similarity
 
 SMALL = dict(net_arch=dict(pi=[8, 8], qf=[16, 16]))
-
-
-class NoisyBackend:
-    """Identity 3x3 'chip' with a different read-noise std on each output; bounds [1, 6] V."""
-
-    n_inputs = n_outputs = n_controls = 3
-    voltage_bounds = (np.ones(3), np.full(3, 6.0))
-
-    def __init__(self, noise=(0.01, 0.1, 0.5)) -> None:
-        self.noise, self.rng, self.v = np.asarray(noise), np.random.default_rng(0), np.ones(3)
-
-    def set_voltages(self, v):
-        self.v = np.asarray(v, dtype=float)
-
-    def get_voltages(self):
-        return self.v.copy()
-
-    def measure(self, x):
-        x = np.asarray(x, dtype=float)
-        return x + self.rng.normal(size=x.shape) * self.noise
 
 
 def _result(cosine: float, equivalent: np.ndarray) -> CalibrationResult:
@@ -78,17 +59,8 @@ def test_range_scaled_coordinates_start_at_the_lower_bound():
     np.testing.assert_allclose(inside, [0.1, 3.0, PERIOD - 0.1])
 
 
-class _RaisedFloorChip(SimulatedChip):
-    """A simulated chip whose controls start at V_pi: each phase range is [pi, phase(V_max)]."""
-
-    @property
-    def voltage_bounds(self):
-        lo, hi = super().voltage_bounds
-        return np.full_like(lo, self.phase_law.voltage(np.pi)), hi
-
-
 def test_a_perturbation_must_fit_inside_each_phase_range_from_its_lower_end():
-    chip = _RaisedFloorChip("paper", 3, "ideal")
+    chip = RaisedFloorChip("paper", 3, "ideal")
     lo, hi = (chip.phase_law.phase(b) for b in chip.voltage_bounds)
     span = float(np.min(hi - lo))  # phase(V_max) - pi: the range's width, not where it lies
     assert Coordinates(chip, chip.phase_law, 0.49 * span).lo == pytest.approx(np.full(chip.n_controls, np.pi))
@@ -673,25 +645,6 @@ def test_the_layer_stagger_must_map_the_last_layer_within_the_fine_tuning():
     assert _refusal({"hardware": {"layers": "all", "finetune_steps": 1}}) is None  # no stagger: all at once
 
 
-class RecordingBackend(NoisyBackend):
-    """A noiseless 3x3 'chip' W(v) = diag(cos v) (bounds [1, 6] V, no phase law) that records every
-    setting it is given."""
-
-    def __init__(self) -> None:
-        super().__init__(noise=(0.0, 0.0, 0.0))
-        self.settings: list[np.ndarray] = []
-
-    def set_voltages(self, v):
-        lo, hi = self.voltage_bounds
-        if np.any(np.asarray(v) < lo) or np.any(np.asarray(v) > hi):
-            raise ValueError("outside the bounds")
-        super().set_voltages(v)
-        self.settings.append(self.v.copy())
-
-    def measure(self, x):
-        return np.asarray(x, dtype=float) * np.cos(self.v)
-
-
 def test_the_first_adam_step_of_spgd_moves_every_control_by_the_gain():
     # Adam's bias-corrected first step is lr * g / |g|: exactly `gain` per control (the anneal starts at
     # 100 %), in range-scaled units: gain * 5 V / (4 pi) in volts
@@ -703,18 +656,6 @@ def test_the_first_adam_step_of_spgd_moves_every_control_by_the_gain():
     i = next(k for k, v in enumerate(backend.settings) if np.array_equal(v, start))
     u1 = 0.5 * (backend.settings[i + 3] + backend.settings[i + 4])
     np.testing.assert_allclose(np.abs(u1 - start), 0.1 * 5.0 / PERIOD, rtol=1e-5)
-
-
-class OneKnobBackend(RecordingBackend):
-    """One control, one input, two outputs: y = x [cos t + 0.4 sin t, 0.5 + 0.3 sin t], t = 2 pi (V - 1) / 5
-    (half the range-scaled coordinate u, as an MZI's half-phase); |y|^2 has both second harmonics."""
-
-    n_inputs, n_outputs, n_controls = 1, 2, 1
-    voltage_bounds = (np.ones(1), np.full(1, 6.0))
-
-    def measure(self, x):
-        t = 2 * np.pi * (self.v[0] - 1.0) / 5.0
-        return np.asarray(x, dtype=float) @ np.array([[np.cos(t) + 0.4 * np.sin(t), 0.5 + 0.3 * np.sin(t)]])
 
 
 def test_a_coordinate_sweep_lands_on_the_analytic_best_of_its_control():
@@ -732,13 +673,8 @@ def test_a_coordinate_sweep_lands_on_the_analytic_best_of_its_control():
 def test_characterization_keeps_the_table_that_best_explains_the_base_matrix():
     from sb3_photonic_snn.calibration import characterize_offsets
 
-    class Recording(SimulatedChip):
-        def set_voltages(self, v):
-            super().set_voltages(v)
-            self.settings = [*getattr(self, "settings", []), np.array(v, dtype=float)]
-
     config = ChipConfig(phase_offsets=True, split_error_std=0.05)  # noiseless reads, an imperfect model
-    chip = Recording("paper", 3, config, seed=2)
+    chip = RecordingChip("paper", 3, config, seed=2)
     found = characterize_offsets(chip, seed=5)
     # the base setting is the one after the 3 readings per attenuator: read it again (no noise)
     volts = chip.settings[3 * 3]

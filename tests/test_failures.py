@@ -7,7 +7,16 @@ import re
 
 import numpy as np
 import pytest
-from lab_driver import LabChip
+from fakes import (
+    BadBoundsBackend,
+    BrokenReadingsChip,
+    ClampingBackend,
+    ForgetfulBackend,
+    LostAtChip,
+    MatrixBackend,
+    NaNBackend,
+    WrongShapeBackend,
+)
 from torch import nn
 
 from sb3_photonic_snn import PhotonicSNNTD3
@@ -19,37 +28,6 @@ from sb3_photonic_snn.photonics.programming import cosine_similarity
 KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 
 
-class MatrixBackend(LabChip):
-    """A backend written from the protocol alone: ``W(v) = A * cos(pi v / span)`` per column (the lab
-    driver's bounds and voltage checks, one control per column)."""
-
-    def __init__(self, n: int = 4, span: float = 5.0) -> None:
-        super().__init__(n=n, span=span)
-        self.n_controls = n
-        self._v = np.zeros(n)
-        self.a = np.random.default_rng(0).normal(size=(n, n))
-
-    def measure(self, x):
-        return np.asarray(x) @ (self.a * np.cos(np.pi * self._v / self.span)).T
-
-
-class Broken(SimulatedChip):
-    """A simulated chip whose readings go bad: 'nan', 'inf' or 'shape'."""
-
-    def __init__(self, fault: str, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.fault = fault
-
-    def measure(self, x):
-        y = super().measure(x)
-        if self.fault == "shape":
-            return y[:, :-1]
-        if self.fault == "zero":  # a dark chip: valid readings, no light
-            return np.zeros_like(y)
-        y[0, 0] = np.nan if self.fault == "nan" else np.inf
-        return y
-
-
 @pytest.mark.parametrize(
     "fault, message",
     [
@@ -59,27 +37,13 @@ class Broken(SimulatedChip):
     ],
 )
 def test_bad_readings_are_recorded_as_errors(fault, message):
-    chip = Broken(fault, "paper", 8, "ideal")
+    chip = BrokenReadingsChip(fault, "paper", 8, "ideal")
     result = spgd_calibrate(chip, np.eye(8), iterations=3)
     assert result.error is not None and "ReadingError: the backend returned" in result.error
     assert re.search(message, result.error)
     assert "voltages must be finite" not in result.error
     assert np.isnan(result.cosine) and result.n_measurements == 8  # the first reading already failed
     assert result.problem() is not None
-
-
-class LostAt(SimulatedChip):
-    """A driver that loses the chip at its ``lost_at``-th measurement (counted from 1), or never."""
-
-    def __init__(self, lost_at: int | None, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.lost_at, self.calls = lost_at, 0
-
-    def measure(self, x):
-        self.calls += 1
-        if self.lost_at is not None and self.calls >= self.lost_at:
-            raise RuntimeError("the driver lost the chip")
-        return super().measure(x)
 
 
 @pytest.mark.parametrize(
@@ -95,11 +59,11 @@ def test_a_chip_lost_mid_calibration_keeps_the_best_setting_and_its_reading(pres
     # seed 2 the best is one of the sweep's trial points, read once); on an ideal chip that reading is
     # exact, so the kept matrix is what a fresh chip measures at those voltages
     w = np.random.default_rng(seed).normal(size=(4, 4))
-    whole, after_sweep = LostAt(None, "paper", 4, preset, seed=seed), []
+    whole, after_sweep = LostAtChip(None, "paper", 4, preset, seed=seed), []
     kwargs = dict(iterations=5, sweeps=1, init="random", seed=seed)
     spgd_calibrate(whole, w, progress=lambda *_: after_sweep.append(whole.calls), **kwargs)
     lost_at = after_sweep[0] + 1 if lost == "after the sweep" else whole.calls
-    cut = spgd_calibrate(LostAt(lost_at, "paper", 4, preset, seed=seed), w, **kwargs)
+    cut = spgd_calibrate(LostAtChip(lost_at, "paper", 4, preset, seed=seed), w, **kwargs)
     assert cut.stop == "error" and "RuntimeError: the driver lost the chip" in cut.error
     assert cut.cosine >= max(cut.cosine_history)  # the best setting seen, the sweep's trial points included
     assert cut.cosine == pytest.approx(cosine_similarity(cut.equivalent, w), abs=1e-12)
@@ -113,18 +77,20 @@ def test_a_chip_lost_mid_calibration_keeps_the_best_setting_and_its_reading(pres
 def test_a_failed_calibration_is_never_installed():
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
     with pytest.raises(CalibrationFailed, match="non-finite readings") as info:
-        model.map_to_chip(Broken("nan", "paper", 8, "ideal"), install="static", iterations=3)
+        model.map_to_chip(BrokenReadingsChip("nan", "paper", 8, "ideal"), install="static", iterations=3)
     assert np.isnan(info.value.result.cosine)
     assert model.calibration is None and model.backend is None and model.hardware_mode is None
     with pytest.raises(CalibrationFailed, match="non-finite readings"):
-        model.learn(60, callback=HybridFineTuneCallback(Broken("nan", "paper", 8, "ideal"), iterations=3))
+        model.learn(
+            60, callback=HybridFineTuneCallback(BrokenReadingsChip("nan", "paper", 8, "ideal"), iterations=3)
+        )
     assert isinstance(model.policy.actor.mzi_layer, nn.Linear) and model.hardware_mode is None
 
 
 def test_an_all_zero_chip_is_never_installed():
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
     with pytest.raises(CalibrationFailed, match="all-zero matrix"):
-        model.map_to_chip(Broken("zero", "paper", 8, "ideal"), install="static", iterations=3)
+        model.map_to_chip(BrokenReadingsChip("zero", "paper", 8, "ideal"), install="static", iterations=3)
     assert model.hardware_mode is None and model.calibration is None
 
 
@@ -146,41 +112,14 @@ def test_check_backend_accepts_a_protocol_backend_and_leaves_its_voltages():
     check_backend(SimulatedChip("paper", 4, "typical"))
 
 
-class Clamping(MatrixBackend):
-    def set_voltages(self, v):
-        lo, hi = self.voltage_bounds
-        self._v = np.clip(np.asarray(v, dtype=np.float64), lo, hi)
-
-
-class Forgetful(MatrixBackend):
-    def get_voltages(self):
-        return np.zeros(self.n_controls)
-
-
-class WrongShape(MatrixBackend):
-    def measure(self, x):
-        return super().measure(x)[:, :2]
-
-
-class NaNs(MatrixBackend):
-    def measure(self, x):
-        return super().measure(x) * np.nan
-
-
-class BadBounds(MatrixBackend):
-    @property
-    def voltage_bounds(self):
-        return np.zeros(self.n_controls), np.zeros(self.n_controls)
-
-
 @pytest.mark.parametrize(
     "backend, message",
     [
-        (Clamping(), "set_voltages accepted voltages above the upper bound"),
-        (Forgetful(), "get_voltages does not return the voltages just set"),
-        (WrongShape(), r"measure of 4 inputs returned shape \(4, 2\), not \(4, 4\)"),
-        (NaNs(), "measure returned non-finite readings"),
-        (BadBounds(), "low < high for every control"),
+        (ClampingBackend(), "set_voltages accepted voltages above the upper bound"),
+        (ForgetfulBackend(), "get_voltages does not return the voltages just set"),
+        (WrongShapeBackend(), r"measure of 4 inputs returned shape \(4, 2\), not \(4, 4\)"),
+        (NaNBackend(), "measure returned non-finite readings"),
+        (BadBoundsBackend(), "low < high for every control"),
         (object(), "lacks protocol member"),
     ],
 )
@@ -191,8 +130,8 @@ def test_check_backend_names_what_is_wrong(backend, message):
 
 def test_calibration_and_callbacks_check_the_backend_first():
     with pytest.raises(BackendError, match="set_voltages accepted"):
-        spgd_calibrate(Clamping(), np.eye(4), iterations=2)
+        spgd_calibrate(ClampingBackend(), np.eye(4), iterations=2)
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
     with pytest.raises(BackendError, match="set_voltages accepted"):
-        model.learn(10, callback=HybridFineTuneCallback(Clamping(8), at_step=5, iterations=2))
+        model.learn(10, callback=HybridFineTuneCallback(ClampingBackend(8), at_step=5, iterations=2))
     assert model.num_timesteps == 0  # refused before the first step

@@ -9,6 +9,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from fakes import CountingChip, PhaseLawOnly
 from stable_baselines3.common.logger import KVWriter, Logger
 from zips import rewrite
 
@@ -55,16 +56,6 @@ def model(**kw) -> PhotonicSNNTD3:
     return PhotonicSNNTD3(
         "SpikingMlpPolicy", "Pendulum-v1", learning_starts=100, policy_kwargs=KW, seed=0, **kw
     )
-
-
-class CountingChip(SimulatedChip):
-    def __init__(self, *args, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.measure_calls = 0
-
-    def measure(self, x):
-        self.measure_calls += 1
-        return super().measure(x)
 
 
 def test_callbacks_fire_at_the_right_step():
@@ -543,11 +534,8 @@ def test_a_phase_layer_starts_the_mapping_from_its_phases_unless_the_settings_na
     assert phase_start(layer, chip, named) == named
 
     # a backend with a phase law and no topology (a lab driver's): the trained phases programmed as they are
-    class LawOnly:
-        phase_law = chip.phase_law
-
     np.testing.assert_array_equal(
-        phase_start(layer, LawOnly(), {})["init"], chip.phase_law.voltage_for(phases, 0.0)
+        phase_start(layer, PhaseLawOnly(chip.phase_law), {})["init"], chip.phase_law.voltage_for(phases, 0.0)
     )
     # the layer keeps its gain in double precision, as its phases
     assert layer.log_gain.dtype == layer.phases.dtype == th.float64

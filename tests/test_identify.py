@@ -7,22 +7,11 @@ import devices
 import lab_driver
 import numpy as np
 import pytest
+from fakes import LinearDevice
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.calibration import calibrate, identify, identify_separable, spgd_calibrate
 from sb3_photonic_snn.photonics import cosine_similarity
-
-
-class LinearDevice(devices._Device):
-    """``W(v) = W0 + sum_k v_k A_k`` without noise: the separable model with linear responses."""
-
-    def __init__(self) -> None:
-        super().__init__(3, 4, v_max=2.0, seed=5, noise=0.0)
-        self.w0 = self.rng.normal(size=(3, 3))
-        self.a = self.rng.normal(size=(4, 3, 3))
-
-    def true_matrix(self, v):
-        return self.w0 + np.tensordot(v, self.a, axes=1)
 
 
 def test_the_identified_model_of_a_linear_device_is_its_own():

@@ -194,4 +194,4 @@ def test_the_command_line_runs_on_the_lab_driver(tmp_path):
     done = _cli("enjoy", "--env", "Pendulum-v1", "-f", "logs", "--backend", DRIVER, "--no-render",
                 "-n", "50", cwd=tmp_path)  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "on LabChip" in done.stdout or "<lab_driver.LabChip" in done.stdout
+    assert "on LabChip" in done.stdout or "<fakes.LabChip" in done.stdout

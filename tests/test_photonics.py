@@ -9,6 +9,16 @@ import lab_driver
 import numpy as np
 import pytest
 import torch as th
+from fakes import (
+    ClampAndShortBackend,
+    FixedRowsBackend,
+    Float32ReadbackBackend,
+    LowClampBackend,
+    OffReadbackBackend,
+    PlainBackend,
+    ShortReadbackBackend,
+    UnsetBackend,
+)
 from scipy.stats import ortho_group
 
 from sb3_photonic_snn.photonics import (
@@ -720,39 +730,15 @@ def test_cheapest_phases_defaults_are_no_offsets_and_the_default_law():
 # --- backend.py, backend_checker.py ---------------------------------------------------------------------
 
 
-class _Plain:
-    """A protocol backend with no describe(): y = x @ W.T with W fixed, bounds [lo, hi] per control."""
-
-    def __init__(self, n_in=3, n_out=2, lo=None, hi=None):
-        self.n_inputs, self.n_outputs, self.n_controls = n_in, n_out, 4
-        self.lo = np.zeros(4) if lo is None else np.asarray(lo, dtype=np.float64)
-        self.hi = np.full(4, 10.8) if hi is None else np.asarray(hi, dtype=np.float64)
-        self._v = self.lo.copy()
-        self.measured = 0
-
-    @property
-    def voltage_bounds(self):
-        return self.lo, self.hi
-
-    def set_voltages(self, v):
-        v = np.asarray(v, dtype=np.float64)
-        if v.shape != (4,) or np.any(v < self.lo) or np.any(v > self.hi):
-            raise ValueError("out of bounds")
-        self._v = v.copy()
-
-    def get_voltages(self):
-        return self._v.copy()
-
-    def measure(self, x):
-        x = np.asarray(x, dtype=np.float64)
-        self.measured += len(x)
-        return x @ np.ones((self.n_outputs, self.n_inputs)).T
-
-
 def test_describe_backend_gives_the_sizes_of_a_backend_without_describe():
     from sb3_photonic_snn.photonics.backend import describe_backend
 
-    assert describe_backend(_Plain()) == {"backend": "_Plain", "n_inputs": 3, "n_outputs": 2, "n_controls": 4}
+    assert describe_backend(PlainBackend()) == {
+        "backend": "PlainBackend",
+        "n_inputs": 3,
+        "n_outputs": 2,
+        "n_controls": 4,
+    }
     chip = SimulatedChip("svd", 4, "ideal")
     assert describe_backend(chip) == chip.describe()
 
@@ -763,11 +749,11 @@ def test_same_chip_compares_every_identity_field_both_descriptions_hold():
     def fields(saved, backend):
         return [line.split(":")[0] for line in same_chip(saved, backend)]
 
-    saved = describe_backend(_Plain())
-    assert fields(saved, _Plain()) == []
-    assert fields(saved, _Plain(n_in=5, n_out=1)) == ["n_inputs", "n_outputs"]
+    saved = describe_backend(PlainBackend())
+    assert fields(saved, PlainBackend()) == []
+    assert fields(saved, PlainBackend(n_in=5, n_out=1)) == ["n_inputs", "n_outputs"]
     other = {**saved, "backend": "Other", "n_controls": 9, "serial": "X"}  # serial: the backend has none
-    assert fields(other, _Plain()) == ["backend", "n_controls"]
+    assert fields(other, PlainBackend()) == ["backend", "n_controls"]
     lab = describe_backend(lab_driver.LabChip(n=2))
     assert fields(lab, lab_driver.LabChip(n=2, serial="LAB-0002")) == ["serial"]
     svd = describe_backend(SimulatedChip("svd", 8, "typical", seed=1))
@@ -794,7 +780,7 @@ def test_load_backend_refuses_each_malformed_spec_and_a_failing_factory():
 def test_check_backend_measures_by_default_and_not_when_told_not_to():
     from sb3_photonic_snn.photonics import check_backend
 
-    backend = _Plain()
+    backend = PlainBackend()
     check_backend(backend, measure=False)
     assert backend.measured == 0
     check_backend(backend)
@@ -810,79 +796,44 @@ def _checker_error(backend, **kwargs):
 
 
 def test_check_backend_names_every_bad_size_and_bad_bounds():
-    bad = _Plain()
+    bad = PlainBackend()
     bad.n_inputs, bad.n_controls = 0, True
     said = _checker_error(bad)
     assert "n_inputs must be an int >= 1" in said and "n_controls must be an int >= 1" in said
     assert "n_outputs" not in said and "; " in said
-    short = _Plain(hi=np.full(3, 1.0))  # only the upper bounds of the wrong shape
+    short = PlainBackend(hi=np.full(3, 1.0))  # only the upper bounds of the wrong shape
     short.hi = np.full(3, 1.0)
     assert "voltage_bounds must be two arrays of shape (4,)" in _checker_error(short)
-    assert "must be finite" in _checker_error(_Plain(hi=[1.0, 1.0, 1.0, np.inf]))
-    assert "(1 are not)" in _checker_error(_Plain(lo=[2.0, 0, 0, 0], hi=[1.0, 1, 1, 1]))
+    assert "must be finite" in _checker_error(PlainBackend(hi=[1.0, 1.0, 1.0, np.inf]))
+    assert "(1 are not)" in _checker_error(PlainBackend(lo=[2.0, 0, 0, 0], hi=[1.0, 1, 1, 1]))
 
 
 def test_check_backend_finds_a_backend_that_accepts_values_below_its_bounds():
-    class LowClamp(_Plain):
-        def set_voltages(self, v):
-            v = np.asarray(v, dtype=np.float64)
-            if np.any(v > self.hi):
-                raise RuntimeError("above")  # any exception is a refusal
-            self._v = np.maximum(v, self.lo)
-
-    said = _checker_error(LowClamp())
+    said = _checker_error(LowClampBackend())
     assert "below the lower bound" in said and "above the upper" not in said
 
 
 def test_check_backend_reads_back_voltages_to_a_relative_1e_6():
-    class Float32(_Plain):  # a driver that keeps single precision: well within the tolerance
-        def get_voltages(self):
-            return self._v.astype(np.float32)
-
-    class Off(_Plain):  # one that reads back 1e-4 off
-        def get_voltages(self):
-            return self._v * (1 + 1e-4)
-
-    class Short(_Plain):  # one that reads back too few values
-        def get_voltages(self):
-            return self._v[:3]
-
     from sb3_photonic_snn.photonics import check_backend
 
-    check_backend(Float32())
-    assert "get_voltages does not return" in _checker_error(Off())
-    assert "get_voltages does not return" in _checker_error(Short())
+    check_backend(Float32ReadbackBackend())
+    assert "get_voltages does not return" in _checker_error(OffReadbackBackend())
+    assert "get_voltages does not return" in _checker_error(ShortReadbackBackend())
 
 
 def test_check_backend_checks_a_batch_of_three_and_lists_every_problem():
-    class FixedRows(_Plain):  # as many readings as inputs: right for the unit inputs only
-        def measure(self, x):
-            return np.zeros((self.n_inputs, self.n_outputs))
-
-    said = _checker_error(FixedRows(n_in=4))
+    said = _checker_error(FixedRowsBackend(n_in=4))
     assert "measure of 3 inputs returned shape (4, 2), not (3, 2)" in said
     assert "measure of 4 inputs" not in said
 
-    class Both(_Plain):  # clamps and returns one reading too few
-        def set_voltages(self, v):
-            self._v = np.clip(np.asarray(v, dtype=np.float64), self.lo, self.hi)
-
-        def measure(self, x):
-            return super().measure(x)[:-1]
-
-    said = _checker_error(Both())
+    said = _checker_error(ClampAndShortBackend())
     assert all(part in said for part in ("above the upper", "below the lower", "measure of 3 inputs"))
 
 
 def test_check_backend_leaves_a_chip_whose_voltages_it_cannot_restore_at_the_midpoint():
     from sb3_photonic_snn.photonics import check_backend
 
-    class Unset(_Plain):  # reports no voltages until some are set
-        def __init__(self):
-            super().__init__()
-            self._v = np.zeros(0)
-
-    backend = Unset()
+    backend = UnsetBackend()
     check_backend(backend)
     np.testing.assert_array_equal(backend.get_voltages(), np.full(4, 5.4))
 
@@ -892,7 +843,7 @@ def test_short_span_warnings_count_the_short_controls_from_their_own_lower_bound
 
     v_pi = 2.0
     # the power law from lo = v_pi sqrt(2): to v_pi sqrt(5.5) spans 3.5 pi, to v_pi sqrt(7) 5 pi
-    backend = _Plain(lo=np.full(4, v_pi * math.sqrt(2)), hi=v_pi * np.sqrt([5.5, 7.0, 7.0, 7.0]))
+    backend = PlainBackend(lo=np.full(4, v_pi * math.sqrt(2)), hi=v_pi * np.sqrt([5.5, 7.0, 7.0, 7.0]))
     backend.phase_law = PhaseLaw("power", v_pi)
     with pytest.warns(UserWarning, match=r"1 of 4 controls span only 3\.50 pi") as said:
         check_backend(backend)

@@ -10,6 +10,7 @@ import pathlib
 import lab_driver
 import numpy as np
 import pytest
+from fakes import SeenInputsChip
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.calibration import calibrate, spgd_calibrate, tiled_ceiling
@@ -378,21 +379,6 @@ def test_a_tiled_chips_description_round_trips_its_scales_and_defaults_what_it_l
     assert all(part in text for part in ("6x3", "3x2 tiles of 2", "one chip reprogrammed"))
 
 
-class _SeenInputs(SimulatedChip):
-    """A simulated chip that keeps the inputs of every measurement, and can fail after some."""
-
-    def __init__(self, *args, fail_after: int | None = None, **kwargs) -> None:
-        super().__init__(*args, **kwargs)
-        self.seen: list[np.ndarray] = []
-        self.fail_after = fail_after
-
-    def measure(self, x):
-        if self.fail_after is not None and len(self.seen) >= self.fail_after:
-            raise RuntimeError("driver lost the chip")
-        self.seen.append(np.array(x, dtype=np.float64))
-        return super().measure(x)
-
-
 def test_a_data_probe_sends_each_tile_its_columns_of_the_inputs_zero_padded():
     """A 6 x 5 layer on 3 x 3 svd tiles: tile column 0 reads inputs 0-2, column 1 inputs 3-4 and a
     zero for the padding, as worked out here by hand; each tile's result is its own calibration with
@@ -400,7 +386,7 @@ def test_a_data_probe_sends_each_tile_its_columns_of_the_inputs_zero_padded():
     w = np.random.default_rng(0).normal(size=(6, 5))
     x = np.random.default_rng(1).uniform(0, 1, (7, 5))
     by_column = [x[:, :3], np.concatenate([x[:, 3:], np.zeros((7, 1))], 1)]
-    chips = [_SeenInputs("svd", 3, "typical", seed=k) for k in range(4)]
+    chips = [SeenInputsChip("svd", 3, "typical", seed=k) for k in range(4)]
     kwargs = dict(init="random", iterations=3, probe="data", seed=0)
     tiled = TiledChip(chips, (6, 5))
     result = calibrate(tiled, w, probe_inputs=x, **kwargs)
@@ -417,7 +403,7 @@ def test_a_data_probe_sends_each_tile_its_columns_of_the_inputs_zero_padded():
 
 def test_a_tile_that_fails_ends_the_run_keeping_the_tiles_done_and_naming_the_tile():
     w = np.random.default_rng(0).normal(size=(6, 6))
-    chips = [_SeenInputs("svd", 3, "typical", seed=k) for k in range(4)]
+    chips = [SeenInputsChip("svd", 3, "typical", seed=k) for k in range(4)]
     chips[1].fail_after = 2  # tile (0, 1) loses its driver during its search
     before = [c.get_voltages() for c in chips]
     result = calibrate(TiledChip(chips, (6, 6)), w, init="random", iterations=5, seed=0)
