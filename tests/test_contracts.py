@@ -659,13 +659,13 @@ def test_the_first_adam_step_of_spgd_moves_every_control_by_the_gain():
 
 
 def test_a_coordinate_sweep_lands_on_the_analytic_best_of_its_control():
-    from sb3_photonic_snn.calibration.spgd import _sweep_control
+    from sb3_photonic_snn.calibration.phases import sweep_control
 
     backend, target = OneKnobBackend(), np.array([[0.3], [-0.8]])
     t = np.linspace(0, 2 * np.pi, 200_001)  # the cosine of y(t) with the target, on a fine grid
     y = np.stack([np.cos(t) + 0.4 * np.sin(t), 0.5 + 0.3 * np.sin(t)])
     best = t[np.argmax((target[:, 0] @ y) / np.linalg.norm(y, axis=0))]
-    new, seen = _sweep_control(Meter(backend, target), Coordinates(backend, None, 0.05), np.zeros(1), 0, 5)
+    new, seen = sweep_control(Meter(backend, target), Coordinates(backend, None, 0.05), np.zeros(1), 0, 5)
     assert len(seen) == 5  # five settings spread over one period
     assert np.mod(new[0] / 2, 2 * np.pi) == pytest.approx(best, abs=0.01)  # grid step 2 pi / 720
 
