@@ -1,11 +1,12 @@
 """Devices the package has no model of: ``init='identify'`` against SPGD from random voltages.
 
-    python benchmarks/identify.py [--targets 3] [--random-iterations 3000]
+    python benchmarks/identify.py [--targets 3] [--random-iterations 3000] [--budget 10000]
 
-The three device families of ``tests/devices.py`` (8x8; a microring bank with 64 heaters, phase-change
-cells behind 40 shared drivers, a heater bank with 10 % crosstalk), each with read noise; reachable
-targets (the noise-free matrix at random voltages, seeds 100, 101, ...).  Rows: the cosine, measured
-vectors and wall time of ``calibrate(device, W, init='identify')`` and of
+The six device families of ``tests/devices.py`` (8x8; a microring bank with 64 heaters, phase-change
+cells behind 40 shared drivers, a heater bank with 10 % crosstalk, rings whose dip lies inside the range,
+phase shifters with unknown periods, saturating cells; the last three with 5 % crosstalk), each with
+read noise; reachable targets (the noise-free matrix at random voltages, seeds 100, 101, ...).  Rows: the
+cosine, measured vectors and wall time of ``calibrate(device, W, init='identify', budget=...)`` and of
 ``spgd_calibrate(device, W, init='random', iterations=...)``, the paper's procedure.  Writes
 ``benchmarks/out/identify.json``.
 """
@@ -32,6 +33,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--targets", type=int, default=3)
     p.add_argument("--random-iterations", type=int, default=3000)
+    p.add_argument("--budget", type=int, default=10_000, help="vectors the identified calibration may send")
     args = p.parse_args()
     rows = []
     for family in devices.FAMILIES:
@@ -40,7 +42,7 @@ def main() -> None:
             for method in ("identify", "random"):
                 t0 = time.perf_counter()
                 if method == "identify":
-                    r = calibrate(family(), target, init="identify", seed=0)
+                    r = calibrate(family(), target, init="identify", seed=0, budget=args.budget)
                 else:
                     r = spgd_calibrate(
                         family(), target, init="random", iterations=args.random_iterations, seed=0

@@ -86,7 +86,61 @@ class CrosstalkBank(_Device):
         return np.cos(0.9 * np.pi * heat)
 
 
-FAMILIES = (RingBank, MixingCells, CrosstalkBank)
+def _row_leak(grid: np.ndarray) -> np.ndarray:
+    """What each cell of a (rows, cols) grid receives from its row neighbours."""
+    leak = np.zeros_like(grid)
+    leak[:, 1:] += grid[:, :-1]
+    leak[:, :-1] += grid[:, 1:]
+    return leak
+
+
+class DipBank(_Device):
+    """Microrings whose resonance lies inside the heaters' range: weight = 1 - 2 x Lorentzian dip of the
+    detuning, which crosses zero at a voltage of each ring's own (2-4 V of 5 V): not monotone in voltage,
+    a dip about 0.7 V wide; 5 % of each heater's power leaks into its row neighbours."""
+
+    def __init__(self, n: int = 8, seed: int = 3) -> None:
+        super().__init__(n, n * n, v_max=5.0, seed=seed)
+        self.offset = self.rng.uniform(-8.0, -2.0, n * n)  # detuning at 0 V, in linewidths
+        self.kappa = self.rng.uniform(0.9, 1.1, n * n) * 12.0 / 25.0  # linewidths per V^2
+
+    def true_matrix(self, v):
+        power = (v**2).reshape(self.n_outputs, self.n_inputs)
+        detuning = self.offset.reshape(power.shape) + self.kappa.reshape(power.shape) * (
+            power + 0.05 * _row_leak(power)
+        )
+        return 1.0 - 2.0 / (1.0 + detuning**2)
+
+
+class PeriodicBank(_Device):
+    """Phase shifters read through an interferometer, one per weight: weight = cos(2 pi v / P + phi), the
+    period P of each control its own and unknown (1.2-2 V over a 0-5 V range: 2.5 to 4 periods)."""
+
+    def __init__(self, n: int = 8, seed: int = 4) -> None:
+        super().__init__(n, n * n, v_max=5.0, seed=seed)
+        self.period = self.rng.uniform(1.2, 2.0, n * n)
+        self.phase = self.rng.uniform(0, 2 * np.pi, n * n)
+
+    def true_matrix(self, v):
+        return np.cos(2 * np.pi * v / self.period + self.phase).reshape(self.n_outputs, self.n_inputs)
+
+
+class SaturatingBank(_Device):
+    """Absorption cells that saturate: weight = tanh((drive - t) / w), a threshold t near the middle of
+    the range and a steep width (0.2-0.4 V of 3 V); each cell's drive takes 5 % of its row neighbours'."""
+
+    def __init__(self, n: int = 8, seed: int = 5) -> None:
+        super().__init__(n, n * n, v_max=3.0, seed=seed)
+        self.threshold = self.rng.uniform(1.0, 2.0, n * n).reshape(n, n)
+        self.width = self.rng.uniform(0.2, 0.4, n * n).reshape(n, n)
+
+    def true_matrix(self, v):
+        drive = v.reshape(self.n_outputs, self.n_inputs)
+        drive = drive + 0.05 * _row_leak(drive)
+        return np.tanh((drive - self.threshold) / self.width)
+
+
+FAMILIES = (RingBank, MixingCells, CrosstalkBank, DipBank, PeriodicBank, SaturatingBank)
 
 
 def reachable_target(device: _Device, seed: int) -> np.ndarray:

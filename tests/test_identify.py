@@ -1,5 +1,6 @@
 """Calibration of devices the package has no model of (init='identify'): the separable model it
-identifies, and the cosine it reaches on three device families that are not MZI meshes."""
+identifies, and the cosine it reaches on six device families that are not MZI meshes (monotone, a dip,
+periodic with unknown periods, saturating; with and without crosstalk)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,9 @@ def test_the_identified_model_of_a_linear_device_is_its_own():
     v = np.array([0.3, 1.7, 0.9, 2.0])
     np.testing.assert_allclose(model.matrix(v), device.true_matrix(v), atol=1e-10)
     np.testing.assert_allclose(model.voltages(model.features(v)), v, atol=1e-10)
-    assert model.n_measurements == (1 + 4 * 4) * 3  # the middle, then 4 more levels per control
+    # the middle, 4 more levels per control, and one refinement each, which finds the line where the
+    # interpolation put it (so the refinement stops there)
+    assert model.n_measurements == (1 + 4 * (4 + 1)) * 3
 
 
 def test_the_identified_model_does_not_depend_on_the_svds_sign_choice(monkeypatch):
@@ -81,13 +84,17 @@ def test_identified_newton_steps_stop_once_the_cosine_is_one():
 def test_a_device_with_no_known_model_reaches_099_in_10000_vectors(family):
     device = family()
     target = devices.reachable_target(device, seed=100)
-    result = calibrate(device, target, init="identify", seed=0)
-    levels, k, n = 9, device.n_controls, device.n_inputs
-    assert result.settings["identification_measurements"] == (1 + k * (levels - 1)) * n
+    result = calibrate(device, target, init="identify", seed=0, budget=10_000)
+    levels, refine, k, n = 9, 8, device.n_controls, device.n_inputs
+    identified = result.settings["identification_measurements"]
+    # the middle, 8 more levels per control, then 1 to 8 refinements each, n vectors per matrix
+    assert (1 + k * levels) * n <= identified <= (1 + k * (levels - 1 + refine)) * n and identified % n == 0
     assert result.cosine >= 0.99 and result.n_measurements <= 10_000
     assert result.n_measurements > result.settings["identification_measurements"]
-    baseline = spgd_calibrate(family(), target, init="random", iterations=100, seed=0)  # the same budget
-    assert baseline.n_measurements >= 0.3 * result.n_measurements and baseline.cosine < result.cosine
+    # SPGD from random voltages with about the same number of vectors (two matrices per iteration)
+    iterations = result.n_measurements // (2 * n)
+    baseline = spgd_calibrate(family(), target, init="random", iterations=iterations, seed=0)
+    assert baseline.n_measurements >= 0.8 * result.n_measurements and baseline.cosine < result.cosine
 
 
 def test_a_model_maps_onto_a_lab_driver_through_an_identified_model():
@@ -113,3 +120,70 @@ def test_the_model_start_moves_a_control_whose_response_saturates_at_the_middle(
     model = SeparableModel(levels, responses, np.eye(2), np.array([[0.5, 0.5]]), np.zeros(2), 0)
     v = model_start(model, np.array([[-1.0, 1.0]]), restarts=1)
     np.testing.assert_allclose(model.features(v), [-2.0, 1.0], atol=1e-3)
+
+
+def test_the_interpolation_of_a_response_is_exact_on_a_parabola_and_third_order_on_a_period():
+    from sb3_photonic_snn.calibration.identify import hermite
+
+    x = np.sort(np.random.default_rng(0).uniform(0, 2, 7))
+    inside = np.linspace(x[0], x[-1], 301)
+    np.testing.assert_allclose(hermite(x, 3 * x**2 - x + 1, inside), 3 * inside**2 - inside + 1, atol=1e-12)
+    dense = np.linspace(0, 2, 1001)
+    errors = []
+    for n in (9, 17):  # cos(pi x): the spacing halves
+        points = np.linspace(0, 2, n)
+        errors.append(np.abs(hermite(points, np.cos(np.pi * points), dense) - np.cos(np.pi * dense)).max())
+    assert errors[1] < errors[0] / 8  # at least third order (piecewise linear: second, a factor 4)
+
+
+def test_a_value_of_a_response_that_dips_maps_to_the_voltage_nearest_the_middle():
+    from sb3_photonic_snn.calibration.identify import SeparableModel
+
+    levels = np.tile(np.arange(5.0), (1, 1))  # a dip: 1 at both ends, -1 at 2 V
+    model = SeparableModel(levels, np.array([[1.0, 0.0, -1.0, 0.0, 1.0]]), np.eye(1), np.zeros((1, 1)),
+                           np.array([3.0]), 0)  # fmt: skip
+    # by hand: 0.5 is reached at 0.5 V and at 3.5 V; the middle here is 3 V
+    np.testing.assert_allclose(model.voltages(np.array([0.5])), [3.5])
+    np.testing.assert_allclose(model.voltages(np.array([-1.0])), [2.0])
+    np.testing.assert_allclose(model.voltages(np.array([2.0])), [4.0])  # clipped to 1: 0 or 4 V, 4 nearer
+
+
+def test_identification_refines_a_dip_and_stops_at_once_on_a_line():
+    line = identify_separable(LinearDevice(), levels=5, refine=6)
+    assert line.n_measurements == (1 + 4 * (4 + 1)) * 3  # one refinement each, which the line confirms
+    dip = devices.DipBank()
+    model = identify_separable(dip, levels=9, refine=8)
+    refined = (model.n_measurements / dip.n_inputs - 1) / dip.n_controls - 8
+    assert 1 < refined <= 8  # the dips take more points than a line
+    coarse = identify_separable(devices.DipBank(), levels=9, refine=0)
+    errors = {id(model): [], id(coarse): []}
+    for k in range(0, dip.n_controls, 7):  # along each identified direction: one control swept
+        for x in np.linspace(0, dip.v_max, 41):
+            v = model.mid.copy()
+            v[k] = x
+            for m in (model, coarse):
+                errors[id(m)].append(np.abs(m.matrix(v) - dip.true_matrix(v)).max())
+    # measured: 0.084 against 0.129 (the crosstalk, which no separable model holds, is the rest)
+    assert np.mean(errors[id(model)]) < 0.75 * np.mean(errors[id(coarse)])
+
+
+@pytest.mark.heavy
+def test_calibrate_identifies_a_device_with_no_model_unless_told_otherwise():
+    from sb3_photonic_snn.photonics import SimulatedChip
+
+    device = devices.PeriodicBank()
+    target = devices.reachable_target(device, seed=100)
+    result = calibrate(device, target, seed=0, budget=10_000)  # no init: nothing known of the device
+    assert result.settings["init"] == "identify" and result.n_measurements <= 10_000
+    assert result.cosine >= 0.99
+    plain = calibrate(devices.PeriodicBank(), target, init="random", iterations=20, seed=0)
+    assert plain.settings["init"] == "random"
+    chip = SimulatedChip("paper", 4, "ideal")  # a chip with a topology: SPGD as before
+    assert calibrate(chip, np.eye(4), iterations=5).settings["init"] == "random"
+
+
+def test_a_budget_caps_the_vectors_an_identified_calibration_sends():
+    device = devices.DipBank()
+    target = devices.reachable_target(device, seed=100)
+    result = calibrate(device, target, init="identify", seed=0, budget=8_000, reads=4)
+    assert result.n_measurements <= 8_000 and result.settings["budget"] == 8_000

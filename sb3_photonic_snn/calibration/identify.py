@@ -10,16 +10,22 @@ which holds exactly for a weight bank with one control per weight (microrings, p
 for any device whose controls add their effects, and approximately for one with weak interactions
 (crosstalk).  Identification sweeps one control at a time over ``levels`` voltages, the others at the
 middle of their ranges: the changes of the measured matrix for control ``k`` are rank one, and their SVD
-gives ``A_k`` and ``f_k`` at those voltages (made monotone; interpolated between them).  Cost:
-``1 + controls * (levels - 1)`` matrices of ``n_inputs`` vectors each.
+gives ``A_k`` and ``f_k`` at those voltages (a cubic Hermite interpolation between them, kept on a dense
+grid).  Then up to ``refine`` more
+voltages per control, each at the middle of the segment where the response moves most, until the
+response there is what the interpolation predicted (within ``refine_tol`` of its range): a dip, a
+resonance or a period shorter than the first grid gets the points it needs, a smooth response none.
+Cost: ``1 + controls * (levels - 1 + refined)`` matrices of ``n_inputs`` vectors each.
 
-The start maximizes the model's cosine to the target over the responses' ranges, and maps each response
-back to its voltage.  Then Gauss-Newton steps on the measured residual with the model's Jacobian, and
-SPGD with the plateau stop, as after a characterized mesh start.
+A response need not be monotone (a ring's dip, a periodic phase): the start maximizes the model's cosine
+to the target over each response's range of values, and maps each value back to a voltage that gives it
+(the one nearest the middle, where several do).  Then Gauss-Newton steps on the measured residual with
+the model's Jacobian, and SPGD with the plateau stop, as after a characterized mesh start.
 """
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from dataclasses import dataclass
@@ -39,18 +45,18 @@ from sb3_photonic_snn.photonics.programming import cosine_similarity, fit_gain
 @dataclass
 class SeparableModel:
     """``W(v) = base + sum_k f_k(v_k) directions[k]``, ``f_k`` piecewise linear through
-    ``(levels[k], responses[k])`` (monotone), identified with ``n_measurements`` vectors.
+    ``(levels[k], responses[k])``, identified with ``n_measurements`` vectors.
 
-    :param levels: (controls, P) the voltages probed per control, increasing.
-    :param responses: (controls, P) ``f_k`` there, 0 at the middle, monotone.
+    :param levels: (controls, P) the voltages per control at which ``f_k`` is kept, increasing.
+    :param responses: (controls, P) ``f_k`` there, 0 at the middle.
     :param directions: (controls, out * in) the unit directions ``A_k``.
     :param base: the matrix with every control at its middle.
     :param mid: the middle voltages.
     :param n_measurements: vectors the identification measured.
     """
 
-    levels: np.ndarray  # (controls, P) the voltages probed per control, increasing
-    responses: np.ndarray  # (controls, P) f_k there (0 at the middle), monotone
+    levels: np.ndarray  # (controls, P) the voltages at which f_k is kept, increasing
+    responses: np.ndarray  # (controls, P) f_k there (0 at the middle)
     directions: np.ndarray  # (controls, out * in) A_k, unit norm
     base: np.ndarray  # (out, in) the matrix with every control at its middle
     mid: np.ndarray  # (controls,) the middle voltages
@@ -65,64 +71,148 @@ class SeparableModel:
         return self.base + (self.features(v) @ self.directions).reshape(self.base.shape)
 
     def voltages(self, c: np.ndarray) -> np.ndarray:
-        """The voltages whose responses are ``c`` (clipped to each response's range)."""
-        out = []
-        for value, lv, r in zip(c, self.levels, self.responses, strict=True):
-            order = np.argsort(r, kind="stable")
-            out.append(float(np.interp(value, r[order], lv[order])))
-        return np.array(out)
+        """Voltages whose responses are ``c`` (each clipped to its response's range): on a response that
+        is not monotone, of the voltages that give the value, the one nearest the middle."""
+        return np.array(
+            [
+                _crossing(value, lv, r, m)
+                for value, lv, r, m in zip(c, self.levels, self.responses, self.mid, strict=True)
+            ]
+        )
 
     def slopes(self, v: np.ndarray) -> np.ndarray:
         """``f_k'(v_k)``: the slope of each response's segment at ``v_k``."""
         out = []
         for x, lv, r in zip(v, self.levels, self.responses, strict=True):
             i = int(np.clip(np.searchsorted(lv, x) - 1, 0, len(lv) - 2))
-            out.append((r[i + 1] - r[i]) / (lv[i + 1] - lv[i]))
+            width = lv[i + 1] - lv[i]
+            out.append((r[i + 1] - r[i]) / width if width > 0 else 0.0)
         return np.array(out)
 
 
 def identify_separable(
-    backend: PhotonicBackend, levels: int = 9, meter: Meter | None = None
+    backend: PhotonicBackend,
+    levels: int = 9,
+    meter: Meter | None = None,
+    refine: int = 8,
+    refine_tol: float = 0.02,
 ) -> SeparableModel:
-    """Sweep every control over ``levels`` voltages (the others at their middles) and fit the separable
-    model (module docstring).  ``meter`` counts the measurements (a new one by default).
+    """Sweep every control over ``levels`` voltages (the others at their middles), refine where the
+    response moves most, and fit the separable model (module docstring).  ``meter`` counts the
+    measurements (a new one by default).
 
     :param backend: the device.
     :param levels: voltages per control, from the lower to the upper bound (>= 3; the middle included).
     :param meter: the measurement counter to use.
+    :param refine: more voltages per control at most, each halving the segment where the response moves
+        most (0: the first grid only).
+    :param refine_tol: a control's refinement ends once the response at a new voltage is within this
+        fraction of its range of what the interpolation predicted.
     """
     if levels < 3:
         raise ValueError(f"levels must be >= 3 (a response needs a shape), got {levels}")
+    if not (isinstance(refine, int) and refine >= 0):
+        raise ValueError(f"refine must be an int >= 0, got {refine!r}")
     meter = meter if meter is not None else Meter(backend)
     lo, hi = (np.asarray(b, dtype=np.float64) for b in backend.voltage_bounds)
     mid = lo + 0.5 * (hi - lo)
     base = meter.matrix(mid)
-    grid = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, levels)[None, :]
-    directions, responses = [], []
-    middle = levels // 2
+    first = np.linspace(0.0, 1.0, levels)
+    first[levels // 2] = 0.5
+    sweeps = []
     for k in range(len(mid)):
-        grid[k, middle] = mid[k]
-        changes = []
-        for j in range(levels):
-            if j == middle:
-                changes.append(np.zeros(base.size))
-                continue
-            v = mid.copy()
-            v[k] = grid[k, j]
-            changes.append((meter.matrix(v) - base).ravel())
-        u, s, vt = np.linalg.svd(np.array(changes), full_matrices=False)
-        f, a = u[:, 0] * s[0], vt[0]
-        if f[-1] < f[0]:  # a sign convention: each response rises with its voltage
-            f, a = -f, -a
+        points = [float(lo[k] + (hi[k] - lo[k]) * t) for t in first]
+        changes = [_change(meter, base, mid, k, x) for x in points]
+        for _ in range(refine):
+            x, predicted, f_range, direction = _next_point(points, changes)
+            change = _change(meter, base, mid, k, x)
+            at = bisect.bisect(points, x)
+            points.insert(at, x)
+            changes.insert(at, change)
+            if abs(float(change @ direction) - predicted) <= refine_tol * f_range:
+                break
+        sweeps.append((np.array(points), np.array(changes)))
+    directions, responses, grid = [], [], []
+    for (points, changes), k in zip(sweeps, range(len(mid)), strict=True):
+        f, a = _rank_one(changes)
+        f = f - np.interp(mid[k], points, f)
+        dense = np.linspace(lo[k], hi[k], DENSE)
         directions.append(a)
-        responses.append(_monotone(f - f[middle]))
-    return SeparableModel(grid, np.array(responses), np.array(directions), base, mid, meter.count)
+        grid.append(dense)
+        responses.append(hermite(points, f, dense))
+    return SeparableModel(np.array(grid), np.array(responses), np.array(directions), base, mid, meter.count)
 
 
-def _monotone(f: np.ndarray) -> np.ndarray:
-    """The closest non-decreasing sequence in the simple sense: the running mean of the running max
-    from the left and the running min from the right (noise can make a measured response dip)."""
-    return 0.5 * (np.maximum.accumulate(f) + np.minimum.accumulate(f[::-1])[::-1])
+DENSE = 257  # points per control at which the identified responses are kept (between them: linear)
+
+
+def hermite(points: np.ndarray, values: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The cubic Hermite interpolation of ``values`` at ``points`` (increasing, at least 3), evaluated at
+    ``x``: the slope at each point that of the parabola through it and its neighbours (at the ends, through
+    the last three), so a parabola comes back exact, and a smooth response (a dip, a period, a
+    saturation) with an error falling as the cube of the spacing, where piecewise linear falls as its
+    square."""
+    points, values = np.asarray(points, dtype=np.float64), np.asarray(values, dtype=np.float64)
+    h = np.diff(points)
+    d = np.diff(values) / h
+    m = np.empty_like(values)
+    m[1:-1] = (d[1:] * h[:-1] + d[:-1] * h[1:]) / (h[:-1] + h[1:])
+    # the ends: the slope of the parabola through the last three points
+    m[0] = ((2 * h[0] + h[1]) * d[0] - h[0] * d[1]) / (h[0] + h[1])
+    m[-1] = ((2 * h[-1] + h[-2]) * d[-1] - h[-1] * d[-2]) / (h[-1] + h[-2])
+    i = np.clip(np.searchsorted(points, x, side="right") - 1, 0, len(h) - 1)
+    t = (np.asarray(x, dtype=np.float64) - points[i]) / h[i]
+    t2, t3 = t * t, t * t * t
+    return (
+        (2 * t3 - 3 * t2 + 1) * values[i]
+        + (t3 - 2 * t2 + t) * h[i] * m[i]
+        + (-2 * t3 + 3 * t2) * values[i + 1]
+        + (t3 - t2) * h[i] * m[i + 1]
+    )
+
+
+def _change(meter: Meter, base: np.ndarray, mid: np.ndarray, k: int, x: float) -> np.ndarray:
+    """The measured matrix with control ``k`` at ``x`` (the others at the middle) less the base."""
+    if x == mid[k]:
+        return np.zeros(base.size)
+    v = mid.copy()
+    v[k] = x
+    return (meter.matrix(v) - base).ravel()
+
+
+def _rank_one(changes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The response ``f`` (one value per row) and unit direction ``a`` with ``changes ~ f a^T``; the sign
+    fixed so that ``f`` ends above where it starts."""
+    u, s, vt = np.linalg.svd(changes, full_matrices=False)
+    f, a = u[:, 0] * s[0], vt[0]
+    if f[-1] < f[0]:
+        f, a = -f, -a
+    return f, a
+
+
+def _next_point(points: list[float], changes: list[np.ndarray]) -> tuple[float, float, float, np.ndarray]:
+    """Where to measure next on one control: the middle of the segment where the response moves most;
+    with the interpolation's prediction there (:func:`hermite`), the response's range, and the direction
+    it is read on."""
+    f, a = _rank_one(np.array(changes))
+    i = int(np.argmax(np.abs(np.diff(f))))
+    x = 0.5 * (points[i] + points[i + 1])
+    return x, float(hermite(np.array(points), f, np.array([x]))[0]), max(float(np.ptp(f)), 1e-300), a
+
+
+def _crossing(value: float, levels: np.ndarray, response: np.ndarray, middle: float) -> float:
+    """A voltage at which the piecewise-linear ``response`` takes ``value`` (clipped to its range), the one
+    nearest ``middle`` where several do."""
+    value = float(np.clip(value, response.min(), response.max()))
+    found = []
+    for i in range(len(levels) - 1):
+        a, b = response[i], response[i + 1]
+        if min(a, b) <= value <= max(a, b):
+            t = 0.0 if a == b else (value - a) / (b - a)
+            found.append(levels[i] + t * (levels[i + 1] - levels[i]))
+    if not found:  # one point only
+        return float(levels[int(np.argmin(np.abs(response - value)))])
+    return float(min(found, key=lambda x: abs(x - middle)))
 
 
 def model_start(model: SeparableModel, target: np.ndarray, restarts: int = 4, seed: int = 0) -> np.ndarray:
@@ -160,9 +250,11 @@ def calibrate_identified(
     backend: PhotonicBackend,
     target: np.ndarray,
     levels: int = 9,
+    refine: int = 8,
     newton: int = 8,
     iterations: int = 300,
     seed: int = 0,
+    budget: int | None = None,
     **settings: Any,
 ) -> CalibrationResult:
     """Map ``target`` onto a backend with no known model (``init='identify'`` of
@@ -173,10 +265,15 @@ def calibrate_identified(
 
     :param backend: the device.
     :param target: the matrix to realize, ``(n_outputs, n_inputs)``.
-    :param levels: voltages per control in the identification.
+    :param levels: voltages per control in the identification's first grid.
+    :param refine: more voltages per control at most, where the response moves most
+        (:func:`identify_separable`).
     :param newton: Gauss-Newton steps on the measured residual.
     :param iterations: SPGD iterations at most (the plateau stop usually ends it first).
     :param seed: the seed of the start's restarts and of SPGD.
+    :param budget: input vectors the whole calibration may send (a lab's instrument time): SPGD gets
+        the iterations that fit after the identification and the Newton steps (at least one); None: the
+        plateau stop alone ends it.
     :param settings: further ``spgd_calibrate`` settings.
     """
     t0 = time.perf_counter()
@@ -186,11 +283,14 @@ def calibrate_identified(
         raise ValueError(f"target has shape {target.shape}, but the backend computes "
                          f"{(backend.n_outputs, backend.n_inputs)} (out, in)")  # fmt: skip
     meter = Meter(backend)
-    model = identify_separable(backend, levels, meter)
+    model = identify_separable(backend, levels, meter, refine)
     identified = meter.count
     v = model_start(model, target, seed=seed)
     v, history = _newton(meter, model, target, v, newton, backend.voltage_bounds)
     kwargs = {"delta": 0.02, "gain": 0.005, "plateau": 20, **settings}
+    if budget is not None:  # an SPGD iteration reads two matrices; the final reading `reads` more
+        n, reads = backend.n_inputs, int(kwargs.get("reads", 16))
+        iterations = max(1, min(iterations, (budget - meter.count - reads * n - n) // (2 * n)))
     result = spgd_calibrate(backend, target, iterations=iterations, init=v, seed=seed, **kwargs)
     pre = meter.count
     result.n_measurements += pre
@@ -201,7 +301,9 @@ def calibrate_identified(
         **result.settings,
         "init": "identify",
         "levels": levels,
+        "refine": refine,
         "newton": newton,
+        "budget": budget,
         "identification_measurements": identified,
     }
     result.wall_time_s = time.perf_counter() - t0

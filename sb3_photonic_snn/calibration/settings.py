@@ -233,7 +233,11 @@ def check_calibration_kwargs(kwargs: dict[str, Any], phase_start: bool = False) 
     :param phase_start: whether the model will start from a phase layer's phases.
     """
     fields = {f.name for f in dataclasses.fields(CalibrationSettings)}
-    allowed = fields | {"offsets", "probe_inputs", "phase_law", "topology", "levels"} | set(MAPPING_KEYS)
+    allowed = (
+        fields
+        | {"offsets", "probe_inputs", "phase_law", "topology", "levels", "refine", "budget"}
+        | set(MAPPING_KEYS)
+    )
     unknown = sorted(set(kwargs) - allowed)
     if unknown:
         raise ValueError(f"unknown calibration setting(s) {unknown}; known: {sorted(allowed)}")

@@ -29,6 +29,8 @@ def calibrate(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> 
     any other backend with :func:`spgd_calibrate` (``settings`` are its own), or, with
     ``init='identify'``, through a model identified from measurements first
     (:func:`~sb3_photonic_snn.calibration.identify.calibrate_identified`: a device with no known model).
+    Given no ``init``, a device with neither a topology nor a phase law (:func:`has_model`) is
+    identified; pass ``init='random'`` for the paper's SPGD from random voltages on it.
 
     :param backend: the chip, a ``TiledChip``, or any ``PhotonicBackend``.
     :param target: the matrix to realize, ``(n_outputs, n_inputs)``.
@@ -41,10 +43,26 @@ def calibrate(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> 
 
 def _one_chip(backend: PhotonicBackend, target: np.ndarray, **settings: Any) -> CalibrationResult:
     init = settings.get("init")
+    if init is None and not has_model(backend, settings):
+        init = settings["init"] = "identify"  # nothing to start from but measurements
     if isinstance(init, str) and init == "identify":  # init may be explicit voltages
         rest = {k: v for k, v in settings.items() if k != "init"}
         return calibrate_identified(backend, target, **rest)
     return spgd_calibrate(backend, target, **settings)
+
+
+def has_model(backend: PhotonicBackend, settings: dict[str, Any]) -> bool:
+    """Whether the package knows anything of how ``backend`` responds to its voltages: a mesh topology
+    or a datasheet phase law, on the backend or in ``settings``.  Without either, :func:`calibrate`
+    given no ``init`` identifies a model from measurements first.
+
+    :param backend: the chip or device.
+    :param settings: the calibration's settings (``topology=`` and ``phase_law=`` count too).
+    """
+    return any(
+        settings.get(name) is not None or getattr(backend, name, None) is not None
+        for name in ("topology", "phase_law")
+    )
 
 
 def tiled_ceiling(blocks: list[np.ndarray], ceilings: list[float]) -> float:
