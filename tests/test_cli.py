@@ -235,6 +235,9 @@ def test_evaluate_report(trained, tmp_path):
     whole = report["actor_per_inference"]  # every layer of the 3-layer actor, the chip's L2 among them
     assert [(layer["layer"], layer["on_chip"]) for layer in whole["layers"]][1] == ("L2", True)
     assert len(whole["layers"]) == 3 and whole["energy_nj"]["chips"] > 0 and whole["cpu_us_measured"] > 0
+    # beside it, the same ops on the TPU v1 at its peak (92 TOPS at 40 W busy, cited)
+    assert whole["accelerator"]["nj_same_ops"] == pytest.approx(whole["ops"] / 2.3e12 * 1e9)
+    assert f"{whole['accelerator']['nj_same_ops']:.2f} nJ" in (out / "report.md").read_text()
     # energy: the 8x8 layer on a typical paper-topology chip has 8*9/2 + 8 = 44 heaters; naive, each
     # draws 2 P_pi = 50 mW (2.2 W); the mapping programs the cheapest equivalent setting
     heaters, energy = report["heaters"], report["energy_estimate"]

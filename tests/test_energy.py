@@ -31,6 +31,9 @@ def test_one_inference_is_each_parts_energy_summed_by_hand():
     assert got["ops"] == 2 * (100 + 48 + 8)
     assert got["tops_per_w_whole_system"] == pytest.approx(312 / (expected["total"] * 1e-9) / 1e12)
     assert [p["on_chip"] for p in got["layers"]] == [False, True, True]
+    # the TPU v1 at its peak: 92 TOPS at 40 W busy (Jouppi et al., ISCA 2017), 312 ops by hand
+    assert got["accelerator"]["tops_per_w"] == pytest.approx(2.3)
+    assert got["accelerator"]["nj_same_ops"] == pytest.approx(312 / 2.3e12 * 1e9)
 
 
 def test_a_chip_layer_uses_the_chips_own_estimate():

@@ -255,7 +255,19 @@ def _per_inference(r: dict[str, Any]) -> list[str]:
         f"against {PAPER_TOPS_PER_W} TOPS/W for the paper's chip alone. The chips are busy "
         f"{a['chip_time_ns']:.2f} ns per inference; the same actor in software takes "
         f"{a['cpu_us_measured']:.0f} us per inference on this CPU (measured, `predict` on one observation).",
+        *_accelerator(a),
         "",
+    ]
+
+
+def _accelerator(a: dict[str, Any]) -> list[str]:
+    """The same ops on a published digital accelerator at its peak efficiency (cited, not measured)."""
+    acc = a.get("accelerator")
+    if acc is None:  # a report written before the figure was added
+        return []
+    return [
+        f"The same {a['ops']} ops on a {acc['name']} at its peak {acc['tops_per_w']:.2f} TOPS/W: "
+        f"{acc['nj_same_ops']:.2f} nJ ({acc['source']}; cited, not measured).",
     ]
 
 

@@ -168,6 +168,13 @@ def tiled_estimate(
 # ISSCC 2014): a 32-bit float multiply 3.7 pJ and add 0.9 pJ; a multiply-accumulate is both.
 DIGITAL_PJ = {"fp32_mac": 3.7 + 0.9, "fp32_add": 0.9}
 DIGITAL_SOURCE = "Horowitz, ISSCC 2014, 45 nm: FP32 multiply 3.7 pJ, add 0.9 pJ"
+# a published digital accelerator, at its best: Google's first TPU, 92 TOPS peak (65,536 8-bit MACs at
+# 700 MHz, two ops per MAC) at its measured busy power of 40 W
+ACCELERATOR = {
+    "name": "Google TPU v1 (28 nm, 8-bit)",
+    "tops_per_w": 92.0 / 40.0,
+    "source": "Jouppi et al., ISCA 2017: 92 TOPS peak, 40 W busy power (its Table 2)",
+}
 
 
 @dataclass(frozen=True)
@@ -207,7 +214,8 @@ def actor_inference(
     :param normalized_inputs: inputs normalized per inference (0: none).
     :param encoder_ops: a population encoder's operations per inference (0: none).
     :param pj: digital energy per operation, pJ.
-    :return: ``energy_nj`` by part and in total, ``chip_time_ns``, the ops, and the whole-system TOPS/W.
+    :return: ``energy_nj`` by part and in total, ``chip_time_ns``, the ops, the whole-system TOPS/W, and
+        the same ops on a published digital accelerator at its peak efficiency (:data:`ACCELERATOR`).
     """
     per_layer, chip_ns = [], 0.0
     for layer in layers:
@@ -247,4 +255,5 @@ def actor_inference(
         "ops": ops,
         "tops_per_w_whole_system": ops / (total_nj * 1e-9) / 1e12 if total_nj > 0 else None,
         "digital_source": DIGITAL_SOURCE,
+        "accelerator": {**ACCELERATOR, "nj_same_ops": ops / (ACCELERATOR["tops_per_w"] * 1e12) * 1e9},
     }
