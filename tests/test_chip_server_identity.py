@@ -209,3 +209,57 @@ def _raw_wait(address: str, token: str, client_id: str, wait_s: float) -> None:
         )
     finally:
         channel.close()
+
+
+def test_a_users_calls_over_the_rate_limit_wait_for_their_bucket_to_refill():
+    from sb3_photonic_snn.remote.rate import RateLimit
+
+    now = [0.0]
+    limit = RateLimit(2.0, clock=lambda: now[0])  # 2 calls/s, bursts of one second's worth: 2
+    assert [limit.allow("alice") for _ in range(3)] == [True, True, False]
+    assert limit.allow("bob")  # a bucket per user
+    now[0] = 0.5  # half a second refills one call (2/s x 0.5 s)
+    assert [limit.allow("alice") for _ in range(2)] == [True, False]
+    now[0] = 10.0  # a long pause refills to the burst, not beyond
+    assert [limit.allow("alice") for _ in range(3)] == [True, True, False]
+    for bad in (0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="rate"):
+            RateLimit(bad)
+    with pytest.raises(ValueError, match="burst"):
+        RateLimit(1.0, burst=0)
+
+
+def test_the_server_refuses_a_user_over_its_rate_limit_and_not_the_others(tmp_path):
+    path = tmp_path / "users.json"
+    tokens = {name: issue(path, name) for name in ("alice", "bob")}
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    server, port = serve(chip, address="127.0.0.1:0", tokens=TokenTable.load(path), rate_limit=0.5)
+    try:
+        address = f"127.0.0.1:{port}"
+        _raw(address, "GetSizes", tokens["alice"], "a")  # the one call of her burst
+        with pytest.raises(grpc.RpcError) as err:
+            _raw(address, "GetSizes", tokens["alice"], "a")
+        assert err.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED and "rate limit" in err.value.details()
+        _raw(address, "GetSizes", tokens["bob"], "b")  # bob's bucket is his own
+    finally:
+        server.stop(0)
+
+
+def test_the_rate_limit_flag_reaches_the_server(tmp_path, monkeypatch):
+    import sb3_photonic_snn.remote as remote
+    from sb3_photonic_snn.cli.config import ConfigError
+
+    path = tmp_path / "users.json"
+    issue(path, "alice")
+    seen = {}
+
+    def fake_serve(backend, **kwargs):  # records what the command passes, then stops it
+        seen.update(kwargs)
+        raise ValueError("stop here")
+
+    monkeypatch.setattr(remote, "serve", fake_serve)
+    args = cli.parse_args(["--simulated", "paper:4:ideal:0", "--tokens-file", str(path), "--rate-limit", "5"])
+    with pytest.raises(ConfigError, match="stop here"):
+        cli.run(args)
+    assert seen["rate_limit"] == 5.0
+    assert cli.parse_args(["--simulated", "paper:4:ideal:0", "--tokens-file", str(path)]).rate_limit is None

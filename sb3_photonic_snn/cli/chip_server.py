@@ -62,6 +62,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         help="threads answering calls (at most workers - 2 wait for the lease)",
     )
     p.add_argument("--log-calls", action="store_true", help="log every call with its user and address")
+    p.add_argument(
+        "--rate-limit",
+        type=float,
+        default=None,
+        metavar="CALLS_PER_S",
+        help="calls per second per user (bursts of one second's worth); over it: RESOURCE_EXHAUSTED",
+    )
     p.add_argument("--lease-ttl", type=float, default=30.0, help="seconds a lease lasts after its last call")
     p.add_argument(
         "--max-wait", type=float, default=600.0, help="longest wait for another client's lease (s)"
@@ -149,6 +156,7 @@ def run(args: argparse.Namespace) -> int:
             lease_ttl_s=args.lease_ttl,
             max_wait_s=args.max_wait,
             state_file=args.state,
+            rate_limit=args.rate_limit,
         )
     except (OSError, ValueError) as err:  # the port in use, too few workers
         raise ConfigError(str(err)) from err

@@ -29,6 +29,7 @@ import numpy as np
 
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.remote import chip_service_pb2 as pb
+from sb3_photonic_snn.remote.rate import RateLimit
 from sb3_photonic_snn.remote.tokens import TOKEN_BITS, TOKEN_ENV, TokenTable, check_token, token_bits  # noqa: F401 (re-exported)
 
 LOG = logging.getLogger("sb3_photonic_snn.chip_server")
@@ -157,6 +158,8 @@ class ChipServicer:
     :param tokens: the users, who each caller is (:func:`serve` passes its own).
     :param max_waiters: the most calls that wait for the lease at once (:func:`serve`: its workers less
         two, so that the holder's calls and a quick read always find a thread).
+    :param rate_limit: calls per second per user (:class:`RateLimit`; a call over it is refused with
+        RESOURCE_EXHAUSTED, which clients retry with backoff); None: no limit.
     """
 
     def __init__(
@@ -167,8 +170,10 @@ class ChipServicer:
         state_file: str | Path | None = None,
         tokens: TokenTable | None = None,
         max_waiters: int = 6,
+        rate_limit: float | None = None,
     ) -> None:
         self.backend, self.max_wait_s = backend, float(max_wait_s)
+        self.rate = None if rate_limit is None else RateLimit(rate_limit)
         self.tokens = tokens if tokens is not None else TokenTable({})
         self.lease = _Lease(float(lease_ttl_s), max_waiters)
         self.lock = threading.Lock()
@@ -322,11 +327,20 @@ class ChipServicer:
         return grpc.method_handlers_generic_handler(SERVICE, methods)
 
     def _logged(self, method: str, fn: Callable) -> Callable:
-        """``fn``, each call logged (DEBUG) with the caller's user, client and address."""
+        """``fn``, each call logged (DEBUG) with the caller's user, client and address, and refused with
+        RESOURCE_EXHAUSTED when its user is over the rate limit."""
 
         def call(req: Any, ctx: grpc.ServicerContext) -> Any:
             if LOG.isEnabledFor(logging.DEBUG):
                 LOG.debug("%s by %s (%s)", method, _caller(ctx, self.tokens)[1], ctx.peer())
+            if self.rate is not None and not self.rate.allow(_caller(ctx, self.tokens)[0]):
+                LOG.warning(
+                    "%s by %s (%s) over the rate limit", method, _caller(ctx, self.tokens)[0], ctx.peer()
+                )
+                ctx.abort(
+                    grpc.StatusCode.RESOURCE_EXHAUSTED,
+                    f"over the rate limit of {self.rate.rate:g} calls per second per user: retry later",
+                )
             return fn(req, ctx)
 
         return call
