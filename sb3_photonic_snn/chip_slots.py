@@ -2,9 +2,9 @@
 which chip, in which mode, with which calibration.
 
 ``model.hardware`` is a :class:`ChipSlots`.  Its :attr:`~ChipSlots.mzi` slot is the paper's: the actor's
-MZI layer (L2 by default, ``policy_kwargs['mzi_layer']``), whose state is kept on the model itself as
+MZI layer (L2 by default, ``policy_kwargs['mzi_layer']``); the model shows its state as
 ``model.calibration``, ``model.backend`` and ``model.hardware_mode`` (the names the callbacks, saved files
-and the docs use).  Beyond the paper, any other affine layer of the actor can go on a chip of its own
+and the docs use), properties over the slot: every slot's state lives in its slot alone.  Beyond the paper, any other affine layer of the actor can go on a chip of its own
 (``model.map_to_chip(backend, layer=0)`` for L1, ``layer=-1`` or the last index for the output layer): a
 rectangular layer on a :class:`~sb3_photonic_snn.photonics.TiledChip` (tiles of any square chip; one chip
 larger than the layer is a 1 x 1 grid).  Those slots run static or live; hardware-aware training (the
@@ -37,8 +37,6 @@ from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpikingTD3Policy, uncompiled
 
-_ON_MODEL = {"backend": "backend", "calibration": "calibration", "mode": "hardware_mode"}
-
 
 def layer_name(layer: int) -> str:
     """The paper's name of affine layer ``layer``: L1, L2, ... (the output layer too: L3 after two
@@ -51,29 +49,17 @@ class ChipSlot:
 
     :param model: the :class:`~sb3_photonic_snn.td3.PhotonicSNNTD3`.
     :param layer: the layer's index (0 = L1, the last = the output layer), or None for the MZI layer
-        (its index is the policy's, and its state the model's own attributes).
+        (its index is the policy's; the model's ``calibration``, ``backend`` and ``hardware_mode`` are
+        this slot's state under the names the paper's pipeline uses).
     """
 
     def __init__(self, model: Any, layer: int | None) -> None:
         self.model, self._layer = model, layer
-        self._own: dict[str, Any] = {"backend": None, "calibration": None, "mode": None}
+        self.backend: PhotonicBackend | None = None  # the chip
+        self.calibration: CalibrationResult | None = None  # the last mapping's result
+        self.mode: str | None = None  # 'static', 'live', 'phase', 'custom', or None (software)
         self.digital: tuple[DigitalSide, DigitalSide] | None = None  # the actor's and the target's
         self._digital_optimizer: th.optim.Optimizer | None = None
-
-    # --- state ----------------------------------------------------------------------------------------
-
-    def _get(self, name: str) -> Any:
-        return getattr(self.model, _ON_MODEL[name]) if self._layer is None else self._own[name]
-
-    def _set(self, name: str, value: Any) -> None:
-        if self._layer is None:
-            setattr(self.model, _ON_MODEL[name], value)
-        else:
-            self._own[name] = value
-
-    backend = property(lambda self: self._get("backend"), lambda self, v: self._set("backend", v))
-    calibration = property(lambda self: self._get("calibration"), lambda self, v: self._set("calibration", v))
-    mode = property(lambda self: self._get("mode"), lambda self, v: self._set("mode", v))
 
     @property
     def is_mzi(self) -> bool:

@@ -282,7 +282,8 @@ def attach_hardware(model: Any, path: pathlib.Path, backend: PhotonicBackend | N
     """After SB3's load: the chip state from ``path``, or a clear error when it is missing or corrupt;
     errors name the file and the entry."""
     found = read(path)
-    mode = getattr(model, "hardware_mode", None)
+    # the mode the file was saved in: an older zip's pickled data has it, every zip's description too
+    mode = model.__dict__.pop("hardware_mode", None) or model.hardware_mode or safe_zip.described_mode(path)
     model.hardware_mode = None
     model.calibration, model.backend, model.mzi_optimizers = None, None, []
     model.hardware.forget()

@@ -78,6 +78,17 @@ def write(path: pathlib.Path, description: dict[str, Any]) -> None:
         archive.writestr(ENTRY, json.dumps(description, indent=1))
 
 
+def described_mode(path: pathlib.Path) -> str | None:
+    """The hardware mode the file's JSON description records (None without a readable one)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            d = json.loads(archive.read(ENTRY)) if ENTRY in archive.namelist() else {}
+    except (OSError, ValueError, zipfile.BadZipFile):
+        return None
+    mode = d.get("hardware_mode") if isinstance(d, dict) else None
+    return mode if isinstance(mode, str) else None
+
+
 def check_whole(path: pathlib.Path) -> None:
     """A zip cut short can still hold an older, complete directory in its first part (each appended
     entry rewrites the directory): refuse a file that does not end with its directory record (the files

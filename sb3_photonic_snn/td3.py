@@ -90,10 +90,9 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
     ) -> None:
         self.fast = fast
         self._fast: FastPath | None = None
-        self.hardware = ChipSlots(self)  # the MZI slot's state is the next three attributes
-        self.hardware_mode: str | None = None
-        self.calibration: CalibrationResult | None = None
-        self.backend: PhotonicBackend | None = None
+        self.hardware = ChipSlots(
+            self
+        )  # every slot's chip state; the MZI slot's also as the properties below
         self.mzi_optimizers: list[th.optim.Optimizer] = []  # a phase layer's own, one per dtype
         self.train_with_read_noise = train_with_read_noise
         self.threshold_margin = float(threshold_margin)
@@ -108,6 +107,35 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
             if "action space" in str(err) and not isinstance(err, SpaceError):
                 raise SpaceError(str(err)) from err
             raise
+
+    # --- the MZI slot's state, under the paper pipeline's names (kept in model.hardware.mzi) -------------
+
+    @property
+    def calibration(self) -> CalibrationResult | None:
+        """The MZI layer's last calibration (``model.hardware.mzi.calibration``)."""
+        return self.hardware.mzi.calibration
+
+    @calibration.setter
+    def calibration(self, value: CalibrationResult | None) -> None:
+        self.hardware.mzi.calibration = value
+
+    @property
+    def backend(self) -> PhotonicBackend | None:
+        """The MZI layer's chip (``model.hardware.mzi.backend``)."""
+        return self.hardware.mzi.backend
+
+    @backend.setter
+    def backend(self, value: PhotonicBackend | None) -> None:
+        self.hardware.mzi.backend = value
+
+    @property
+    def hardware_mode(self) -> str | None:
+        """What computes the MZI layer: 'static', 'live', 'phase', 'custom' or None (software)."""
+        return self.hardware.mzi.mode
+
+    @hardware_mode.setter
+    def hardware_mode(self, value: str | None) -> None:
+        self.hardware.mzi.mode = value
 
     # --- training -----------------------------------------------------------------------------------------
 
@@ -193,7 +221,7 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         self.hardware.rebuild()
 
     def _excluded_save_params(self) -> list[str]:
-        excluded = ["calibration", "backend", "mzi_optimizers", "_fast", "hardware"]
+        excluded = ["mzi_optimizers", "_fast", "hardware", "hardware_mode"]  # hardware_mode: an older zip's
         return [*super()._excluded_save_params(), *excluded]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]
