@@ -4,7 +4,8 @@ which chip, in which mode, with which calibration.
 ``model.hardware`` is a :class:`ChipSlots`.  Its :attr:`~ChipSlots.mzi` slot is the paper's: the actor's
 MZI layer (L2 by default, ``policy_kwargs['mzi_layer']``); the model shows its state as
 ``model.calibration``, ``model.backend`` and ``model.hardware_mode`` (the names the callbacks, saved files
-and the docs use), properties over the slot: every slot's state lives in its slot alone.  Beyond the paper, any other affine layer of the actor can go on a chip of its own
+and the docs use), properties over the slot: every slot's state lives in its slot alone.  Beyond the
+paper, any other affine layer of the actor can go on a chip of its own
 (``model.map_to_chip(backend, layer=0)`` for L1, ``layer=-1`` or the last index for the output layer): a
 rectangular layer on a :class:`~sb3_photonic_snn.photonics.TiledChip` (tiles of any square chip; one chip
 larger than the layer is a 1 x 1 grid).  Those slots run static or live; hardware-aware training (the
