@@ -224,3 +224,15 @@ def test_chip_layers_copy_their_matrices_and_keep_the_inputs_dtype():
         0.5 * chip.topology.ideal_matrix(th.zeros(chip.n_controls)).numpy(),
         rtol=1e-6,
     )
+
+
+def test_the_mzi_slots_state_has_one_home_the_model_names_it():
+    m = model()
+    chip = SimulatedChip("paper", 8, "ideal")
+    result = m.map_to_chip(chip, install="static", **FAST)
+    slot = m.hardware.mzi
+    assert (m.calibration, m.backend, m.hardware_mode) == (slot.calibration, slot.backend, slot.mode)
+    assert slot.calibration is result and slot.backend is chip and slot.mode == "static"
+    assert not {"calibration", "backend", "hardware_mode"} & set(vars(m))  # nothing kept twice
+    m.hardware_mode = None  # a write through the model's name lands in the slot
+    assert slot.mode is None
