@@ -151,8 +151,10 @@ Ant-v4: *best
 
 # suite_all (issue 46): the suite agent with its whole actor on tiles of typical 16x16 paper chips, mapped
 # from input to output as tiles64_all: L1 (64 x 10 obs_dim, population-coded inputs) at the start of the
-# last 200k steps, L2 75k steps later, the output layer 75k after that. Measured so far: one Walker2d-v4
-# agent, mapped from a 300k software checkpoint (docs/benchmarks/whole_actor.md).
+# last 200k steps, L2 75k steps later, the output layer 75k after that; each chip layer's digital side (a
+# gain and bias per output) trained from its mapping on, so that the actor still learns once every layer
+# is on chips. Measured: one Walker2d-v4 agent from a 300k software checkpoint, live 3935 without falls
+# (without the digital sides: -21; docs/benchmarks/whole_actor.md).
 "HalfCheetah-v4:suite_all": &suite_all
   <<: *suite
   hardware:
@@ -160,6 +162,7 @@ Ant-v4: *best
     finetune_steps: 200000
     layers: all
     layer_stagger: 75000
+    digital: true
 "Hopper-v4:suite_all": *suite_all
 "Walker2d-v4:suite_all": *suite_all
 "Ant-v4:suite_all": *suite_all

@@ -190,3 +190,14 @@ def test_a_digital_entry_of_the_wrong_shape_is_refused_by_name(tmp_path):
             dst.writestr(item, data)
     with pytest.raises(ValueError, match=r"hardware/digital_gain\.npy.*8 real numbers"):
         PhotonicSNNTD3.load(broken)
+
+
+def test_the_hardware_block_turns_the_digital_sides_on_for_the_chip_stage():
+    from sb3_photonic_snn.pipeline import HardwareConfig
+    from sb3_photonic_snn.pipeline.hybrid import chip_settings
+
+    m = model(chip_digital=False)
+    chip_settings(m, HardwareConfig.parse({"finetune_steps": 10, "digital": True}))
+    assert m.chip_digital is True
+    chip_settings(m, HardwareConfig.parse({"finetune_steps": 10}))  # off unless asked
+    assert m.chip_digital is False

@@ -200,10 +200,12 @@ def test_the_suite_preset_builds_its_actor_and_puts_l2_on_16_tiles(env_id):
 
 
 @pytest.mark.parametrize(
-    ("preset", "layers", "share"),
-    [("suite_all", ["L1", "L2", "L3"], 1.0), ("suite_l12", ["L1", "L2"], 27264 / 27648)],
+    ("preset", "layers", "share", "digital"),
+    [("suite_all", ["L1", "L2", "L3"], 1.0, True), ("suite_l12", ["L1", "L2"], 27264 / 27648, False)],
 )
-def test_the_whole_actor_presets_map_their_layers_in_order_and_their_share_of_the_macs(preset, layers, share):
+def test_the_whole_actor_presets_map_their_layers_in_order_and_their_share_of_the_macs(
+    preset, layers, share, digital
+):
     from sb3_photonic_snn import PhotonicSNNTD3
     from sb3_photonic_snn.cli.checks import check_entry
     from sb3_photonic_snn.cli.config import load_hyperparams
@@ -213,6 +215,7 @@ def test_the_whole_actor_presets_map_their_layers_in_order_and_their_share_of_th
     check_entry(entry, "test")
     hw = HardwareConfig.parse(entry["hardware"])
     assert (hw.finetune_steps, hw.layer_stagger) == (200_000, 75_000)
+    assert hw.digital is digital  # with every layer on chips, the digital sides are what still learns
     model = PhotonicSNNTD3("SpikingMlpPolicy", "Walker2d-v4", policy_kwargs=entry["policy_kwargs"])
     order = [model.hardware.slot(i).name for i in mapping_order(model, hw)]
     assert order == layers
