@@ -15,7 +15,6 @@ import collections
 import ipaddress
 import json
 import logging
-import math
 import os
 import threading
 import time
@@ -29,6 +28,7 @@ import numpy as np
 
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 from sb3_photonic_snn.remote import chip_service_pb2 as pb
+from sb3_photonic_snn.remote.calls import TokenCheck, caller, lease_wait_s
 from sb3_photonic_snn.remote.rate import RateLimit
 from sb3_photonic_snn.remote.tokens import TOKEN_BITS, TOKEN_ENV, TokenTable, check_token, token_bits  # noqa: F401 (re-exported)
 
@@ -257,7 +257,7 @@ class ChipServicer:
             return pb.Lease(holder=shown(lease.holder) if active else "", expires_in_s=left)
 
     def release(self, _req: Any, ctx: grpc.ServicerContext) -> pb.Empty:
-        _, client = _caller(ctx, self.tokens)
+        _, client = caller(ctx, self.tokens)
         if self.lease.holder == client:
             LOG.info("lease released by %s (%s)", client, ctx.peer())
         self.lease.release(client)  # only the holder's own release frees it
@@ -266,8 +266,8 @@ class ChipServicer:
     # --- helpers ---------------------------------------------------------------------------------------
 
     def _take_lease(self, ctx: grpc.ServicerContext) -> str:
-        _, client = _caller(ctx, self.tokens)
-        wait = min(_wait_s(ctx), self.max_wait_s)
+        _, client = caller(ctx, self.tokens)
+        wait = min(lease_wait_s(ctx), self.max_wait_s)
         try:
             changed = self.lease.take(client, wait, ctx.is_active)
         except PermissionError as err:
@@ -332,10 +332,10 @@ class ChipServicer:
 
         def call(req: Any, ctx: grpc.ServicerContext) -> Any:
             if LOG.isEnabledFor(logging.DEBUG):
-                LOG.debug("%s by %s (%s)", method, _caller(ctx, self.tokens)[1], ctx.peer())
-            if self.rate is not None and not self.rate.allow(_caller(ctx, self.tokens)[0]):
+                LOG.debug("%s by %s (%s)", method, caller(ctx, self.tokens)[1], ctx.peer())
+            if self.rate is not None and not self.rate.allow(caller(ctx, self.tokens)[0]):
                 LOG.warning(
-                    "%s by %s (%s) over the rate limit", method, _caller(ctx, self.tokens)[0], ctx.peer()
+                    "%s by %s (%s) over the rate limit", method, caller(ctx, self.tokens)[0], ctx.peer()
                 )
                 ctx.abort(
                     grpc.StatusCode.RESOURCE_EXHAUSTED,
@@ -344,54 +344,6 @@ class ChipServicer:
             return fn(req, ctx)
 
         return call
-
-
-def _metadata(ctx: grpc.ServicerContext) -> dict[str, str]:
-    return {k: v for k, v in ctx.invocation_metadata()}
-
-
-def _wait_s(ctx: grpc.ServicerContext) -> float:
-    """The caller's ``x-lease-wait-s``: a finite number of seconds >= 0 (0 when not given)."""
-    raw = _metadata(ctx).get("x-lease-wait-s", "0")
-    try:
-        wait = float(raw)
-    except ValueError:
-        wait = math.nan
-    if not math.isfinite(wait) or wait < 0:
-        ctx.abort(
-            grpc.StatusCode.INVALID_ARGUMENT,
-            f"x-lease-wait-s must be a finite number of seconds >= 0, got {raw[:40]!r}",
-        )
-    return wait
-
-
-def _caller(ctx: grpc.ServicerContext, tokens: TokenTable) -> tuple[str, str]:
-    """``(user, client)``: the user is the name of the caller's token (the server's word, which no
-    other token holder can claim), the client that user's own process name (``x-client-id``, else the
-    caller's address).  The lease belongs to ``user/client``."""
-    meta = _metadata(ctx)
-    user = tokens.identify(meta.get("authorization", "")) or "?"
-    return user, f"{user}/{meta.get('x-client-id', ctx.peer())[:128]}"
-
-
-class _TokenCheck(grpc.ServerInterceptor):
-    """Refuses (UNAUTHENTICATED, logged) every call whose bearer token is none of the server's users';
-    each comparison takes the same time whatever the token (:meth:`TokenTable.identify`)."""
-
-    def __init__(self, tokens: TokenTable) -> None:
-        self.tokens = tokens
-
-        def deny(_req: Any, ctx: grpc.ServicerContext) -> None:
-            LOG.warning("refused a call from %s: missing, wrong or revoked token", ctx.peer())
-            ctx.abort(grpc.StatusCode.UNAUTHENTICATED, "a valid token is needed (authorization: Bearer ...)")
-
-        self.deny = grpc.unary_unary_rpc_method_handler(deny)
-
-    def intercept_service(self, continuation: Callable, details: grpc.HandlerCallDetails) -> Any:
-        given = dict(details.invocation_metadata).get("authorization", "")
-        if self.tokens.identify(given) is not None:
-            return continuation(details)
-        return self.deny
 
 
 class ChipServer:
@@ -455,7 +407,7 @@ def serve(
     servicer = ChipServicer(backend, tokens=tokens, max_waiters=workers - 2, **servicer_kwargs)
     server = grpc.server(
         futures.ThreadPoolExecutor(max_workers=workers),
-        interceptors=[_TokenCheck(tokens)],
+        interceptors=[TokenCheck(tokens)],
         options=[("grpc.so_reuseport", 0)],  # a port in use is an error, not shared with another server
     )
     server.add_generic_rpc_handlers((servicer.handlers(),))
