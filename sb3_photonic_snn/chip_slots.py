@@ -368,16 +368,19 @@ class ChipSlots:
         ``keep_phase_layer=False`` (as ``save`` needs, to write the plain network)."""
         policy = self.model.spiking_policy
         kept = (nn.Linear, PhaseMZILayer) if keep_phase_layer else (nn.Linear,)
-        swapped = {
-            i: m for i in range(policy.actor.n_layers) if not isinstance(m := policy.actor.layer(i), kept)
+        swapped = {  # the actor's module and the target's (a digital side's target copy is its own)
+            i: (m, policy.actor_target.layer(i))
+            for i in range(policy.actor.n_layers)
+            if not isinstance(m := policy.actor.layer(i), kept)
         }
         for i in swapped:
             policy.restore_layer(i)
         try:
             yield
         finally:
-            for i, module in swapped.items():
-                policy.set_layer(i, module, which="both")
+            for i, (module, target) in swapped.items():
+                policy.set_layer(i, module, which="actor")
+                policy.set_layer(i, target, which="target")
 
     @contextlib.contextmanager
     def phase_layer_unlisted(self) -> Iterator[None]:

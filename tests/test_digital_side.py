@@ -128,6 +128,12 @@ def test_the_target_copy_follows_by_polyak_and_the_chip_matrices_stay(monkeypatc
     m = model(policy_delay=1, tau=0.25)
     m.learn(120)
     whole_actor_on_chips(m)
+    m.save(
+        tmp_path / "checkpoint.zip"
+    )  # a checkpoint swaps the chips out and back: the target keeps its copy
+    for slot in m.hardware.mapped():
+        index = slot.index
+        assert m.policy.actor_target.layer(index).output_gain is slot.digital[1].gain
     matrices = [slot.calibration.equivalent.copy() for slot in m.hardware.mapped()]
     batch = fixed_batch(m)
     monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
