@@ -183,10 +183,15 @@ def _finished_runs(logs: Path) -> list[str]:
 
 def test_a_killed_sweep_resumes_and_keeps_its_finished_trial(tmp_path):
     logs, store = tmp_path / "logs", tmp_path / "store"
-    cmd = [sys.executable, "-m", "sb3_photonic_snn.sweep", "--config", str(TINY), "-f", str(logs)]
+    # trials long enough that the second is still running when Ray has stored the first as done, even on
+    # a loaded machine; Ray stores its state every second (its default period adapts, and can lag a trial)
+    config = tmp_path / "tiny.yml"
+    config.write_text(TINY.read_text().replace("n_timesteps: 400", "n_timesteps: 2000"))
+    cmd = [sys.executable, "-m", "sb3_photonic_snn.sweep", "--config", str(config), "-f", str(logs)]
     cmd += ["--storage", str(store), "--cpus", "1"]  # one trial at a time
+    env = {**os.environ, "TUNE_GLOBAL_CHECKPOINT_S": "1"}
     first = subprocess.Popen(
-        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+        cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True, env=env
     )
     deadline = time.time() + 600
     while time.time() < deadline and first.poll() is None:
