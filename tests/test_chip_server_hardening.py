@@ -270,3 +270,22 @@ def test_closing_a_client_gives_its_lease_back(served):
     assert watcher.lease() == ("", 0.0)
     other = RemoteChip(address, token=TOKEN, client_id="other", lease_wait_s=0.0)
     other.set_voltages(chip.voltage_bounds[0] + 2.0)  # at once: nobody holds it
+
+
+def test_train_calls_the_pipelines_chip_server_with_its_flags(served, monkeypatch):
+    from sb3_photonic_snn import PhotonicSNNTD3
+    from sb3_photonic_snn.cli import train
+    from sb3_photonic_snn.cli.common import remote_kwargs
+    from sb3_photonic_snn.pipeline import HardwareConfig
+    from sb3_photonic_snn.pipeline.chips import make_chip
+
+    _, address, _ = served
+    args = train.parse_args(["--env", "Pendulum-v1", "--timeout", "3", "--retries", "2", "--lease-wait", "5"])
+    assert remote_kwargs(args) == {"timeout_s": 3.0, "retries": 2, "lease_wait_s": 5.0}
+    monkeypatch.setenv("SB3_PHOTONIC_CHIP_TOKEN", TOKEN)
+    hw = HardwareConfig.parse({"backend": f"grpc://{address}", "mapping": "paper", "finetune_steps": 1})
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=dict(pi=[4, 4], qf=[4]))
+    )
+    remote = make_chip(model, hw, **remote_kwargs(args))
+    assert (remote.timeout_s, remote.retries, remote.lease_wait_s) == (3.0, 2, 5.0)

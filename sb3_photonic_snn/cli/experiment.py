@@ -36,7 +36,7 @@ from stable_baselines3.her import HerReplayBuffer
 
 from sb3_photonic_snn.callbacks import HardwareEvalCallback
 from sb3_photonic_snn.cli.checks import check_entry
-from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET, PRETRAINED_SUFFIX, relative_to
+from sb3_photonic_snn.cli.common import EVAL_SEED_OFFSET, PRETRAINED_SUFFIX, relative_to, remote_kwargs
 from sb3_photonic_snn.cli.config import (
     DEFAULT_YAML,
     ConfigError,
@@ -236,7 +236,7 @@ class PhotonicExperimentManager(ExperimentManager):
             return
         print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")
         self.hybrid_callback = HybridPipelineCallback(
-            make_chip(model, self.hardware),
+            make_chip(model, self.hardware, **remote_kwargs(self.args)),
             self.hardware,
             at_step=pretrain,
             env_id=self.env_name.gym_id,

@@ -21,7 +21,14 @@ import numpy as np
 import torch as th
 
 from sb3_photonic_snn import persistence
-from sb3_photonic_snn.cli.common import INTERRUPTED, add_version, check_env_id, rerun_command, run_cli
+from sb3_photonic_snn.cli.common import (
+    INTERRUPTED,
+    add_remote_flags,
+    add_version,
+    check_env_id,
+    rerun_command,
+    run_cli,
+)
 from sb3_photonic_snn.cli.config import ConfigError, parse_kwargs
 from sb3_photonic_snn.cli.experiment import ALGO, PhotonicExperimentManager, next_run_dir, register
 from sb3_photonic_snn.cli.summary import summarize
@@ -64,6 +71,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     add("--eval-env-kwargs", nargs="+", metavar="KEY:VALUE", help="arguments of the eval env constructor")
     add("-uuid", "--uuid", action="store_true", help="append a unique id to the run folder name")
     add("-P", "--progress", action="store_true", default=None, help="a progress bar (default: on a terminal)")
+    add_remote_flags(p)  # for a chip server named by -params hardware.backend:grpc://...
     _optuna_flags(add)
     _wandb_flags(add)
     args = p.parse_args(argv)

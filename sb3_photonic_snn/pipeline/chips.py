@@ -44,13 +44,15 @@ def _remote(spec: str, **remote: Any) -> Any:
     return RemoteChip(address, root_certificates=ca, **remote)
 
 
-def make_chip(model: PhotonicSNNTD3, hw: HardwareConfig) -> PhotonicBackend:
-    """The chip of the hybrid pipeline: the lab's driver named by ``hw.backend`` (``module:factory``),
-    else a simulated chip of ``topology``/``preset``/``chip_seed``.  Hardware-aware training, if asked,
-    starts here, in the topology of that chip (a driver needs a ``topology`` for it)."""
+def make_chip(model: PhotonicSNNTD3, hw: HardwareConfig, **remote: Any) -> PhotonicBackend:
+    """The chip of the hybrid pipeline: the lab's driver named by ``hw.backend`` (``module:factory``, or a
+    chip server ``grpc://``, called with ``remote``: :class:`~sb3_photonic_snn.remote.RemoteChip`'s
+    ``timeout_s``, ``retries``, ``lease_wait_s``), else a simulated chip of
+    ``topology``/``preset``/``chip_seed``.  Hardware-aware training, if asked, starts here, in the
+    topology of that chip (a driver needs a ``topology`` for it)."""
     if not getattr(model.policy, "has_mzi_layer", False):
         raise ConfigError("--pipeline hybrid needs a spiking actor with a hidden-to-hidden layer to map")
-    backend = chip_from_flag(hw.backend)
+    backend = chip_from_flag(hw.backend, **remote)
     topology = hw.topology if backend is None else getattr(backend, "topology", None)
     if hw.hardware_aware and model.hardware_mode is None:
         if topology is None:
