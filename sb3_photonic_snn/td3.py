@@ -8,6 +8,7 @@ chip verbs (``map_to_chip``, ``install_hardware`` ...: :mod:`sb3_photonic_snn.ch
 
 from __future__ import annotations
 
+import contextlib
 import pathlib
 from typing import Any, ClassVar
 
@@ -18,7 +19,6 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.td3.policies import CnnPolicy, MultiInputPolicy, TD3Policy
 
 from sb3_photonic_snn import persistence
-from sb3_photonic_snn.calibration import CalibrationResult
 from sb3_photonic_snn.chip_slots import ChipSlots
 from sb3_photonic_snn.chip_verbs import ChipVerbs
 from sb3_photonic_snn.fast import FastPath, kernels
@@ -34,6 +34,15 @@ def _spec_id(env: Any) -> str | None:
     inner = env.envs[0] if hasattr(env, "envs") and len(env.envs) else env
     spec = getattr(inner, "spec", None) or getattr(getattr(inner, "unwrapped", None), "spec", None)
     return getattr(spec, "id", None)
+
+
+def _mzi_slot_state(name: str, doc: str) -> property:
+    """A model attribute that reads and writes the MZI slot's ``name`` (``model.hardware.mzi``)."""
+    return property(
+        lambda self: getattr(self.hardware.mzi, name),
+        lambda self, value: setattr(self.hardware.mzi, name, value),
+        doc=f"{doc} (``model.hardware.mzi.{name}``)",
+    )
 
 
 class PhotonicSNNTD3(ChipVerbs, TD3):
@@ -110,32 +119,11 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
 
     # --- the MZI slot's state, under the paper pipeline's names (kept in model.hardware.mzi) -------------
 
-    @property
-    def calibration(self) -> CalibrationResult | None:
-        """The MZI layer's last calibration (``model.hardware.mzi.calibration``)."""
-        return self.hardware.mzi.calibration
-
-    @calibration.setter
-    def calibration(self, value: CalibrationResult | None) -> None:
-        self.hardware.mzi.calibration = value
-
-    @property
-    def backend(self) -> PhotonicBackend | None:
-        """The MZI layer's chip (``model.hardware.mzi.backend``)."""
-        return self.hardware.mzi.backend
-
-    @backend.setter
-    def backend(self, value: PhotonicBackend | None) -> None:
-        self.hardware.mzi.backend = value
-
-    @property
-    def hardware_mode(self) -> str | None:
-        """What computes the MZI layer: 'static', 'live', 'phase', 'custom' or None (software)."""
-        return self.hardware.mzi.mode
-
-    @hardware_mode.setter
-    def hardware_mode(self, value: str | None) -> None:
-        self.hardware.mzi.mode = value
+    calibration = _mzi_slot_state("calibration", "The MZI layer's last calibration (a CalibrationResult).")
+    backend = _mzi_slot_state("backend", "The MZI layer's chip (a PhotonicBackend).")
+    hardware_mode = _mzi_slot_state(
+        "mode", "What computes the MZI layer: 'static', 'live', 'phase', 'custom' or None (software)."
+    )
 
     # --- training -----------------------------------------------------------------------------------------
 
@@ -165,14 +153,11 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
             raise ValueError(MARGIN_NEEDS_FAST_PATH)  # the fast path checks its own when it builds the pass
         if fast:
             self._fast.train(gradient_steps, batch_size)
-        elif not self.mzi_optimizers:
-            with self.hardware.digital_steps_after(self.actor.optimizer):
-                super().train(gradient_steps, batch_size)
-        else:  # the phase layer, shared by actor and target, out of SB3's Polyak update
-            with (
-                self.hardware.phase_layer_unlisted(),
-                self.hardware.digital_steps_after(self.actor.optimizer),
-            ):
+        else:  # SB3's update; a phase layer (shared by actor and target) kept out of its Polyak update
+            unlisted = (
+                self.hardware.phase_layer_unlisted() if self.mzi_optimizers else contextlib.nullcontext()
+            )
+            with unlisted, self.hardware.digital_steps_after(self.actor.optimizer):
                 super().train(gradient_steps, batch_size)
         self.hardware.step_phase_layer()
 

@@ -133,7 +133,7 @@ def identify_separable(
                 break
         sweeps.append((np.array(points), np.array(changes)))
     directions, responses, grid = [], [], []
-    for (points, changes), k in zip(sweeps, range(len(mid)), strict=True):
+    for k, (points, changes) in enumerate(sweeps):
         f, a = _rank_one(changes)
         f = f - np.interp(mid[k], points, f)
         dense = np.linspace(lo[k], hi[k], DENSE)

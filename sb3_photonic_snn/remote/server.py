@@ -331,12 +331,12 @@ class ChipServicer:
         RESOURCE_EXHAUSTED when its user is over the rate limit."""
 
         def call(req: Any, ctx: grpc.ServicerContext) -> Any:
-            if LOG.isEnabledFor(logging.DEBUG):
-                LOG.debug("%s by %s (%s)", method, caller(ctx, self.tokens)[1], ctx.peer())
-            if self.rate is not None and not self.rate.allow(caller(ctx, self.tokens)[0]):
-                LOG.warning(
-                    "%s by %s (%s) over the rate limit", method, caller(ctx, self.tokens)[0], ctx.peer()
-                )
+            debug = LOG.isEnabledFor(logging.DEBUG)
+            who = caller(ctx, self.tokens) if debug or self.rate is not None else None  # one token lookup
+            if debug:
+                LOG.debug("%s by %s (%s)", method, who[1], ctx.peer())
+            if self.rate is not None and not self.rate.allow(who[0]):
+                LOG.warning("%s by %s (%s) over the rate limit", method, who[0], ctx.peer())
                 ctx.abort(
                     grpc.StatusCode.RESOURCE_EXHAUSTED,
                     f"over the rate limit of {self.rate.rate:g} calls per second per user: retry later",
