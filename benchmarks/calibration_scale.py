@@ -1,7 +1,7 @@
 """Calibration at scale: one N x N chip against a layer on tiles of 16 x 16 chips.
 
     python benchmarks/calibration_scale.py [--single 16 32 64 128] [--tiled 32 64 128] \
-        [--topologies paper svd] [--targets 3] [--tag NAME]
+        [--topologies paper svd] [--targets 3] [--tag NAME] [--characterize-reads R]
 
 Every row maps a random Gaussian target (std 0.4, seeds 7, 8, ...) onto `typical` chips with the
 documented best settings, ``init='model', offsets='characterize', iterations=500`` (the plateau stop on):
@@ -15,8 +15,10 @@ knowing the simulator's hidden parameters reaches on the same chip (:func:`oracl
 
 Columns: the fraction of the ceiling (the topology's ``expressivity_ceiling`` of the target for one chip;
 for tiles the tiled ceiling ``sqrt(sum_k c_k^2 |W_k|^2) / |W|`` over the blocks' own ceilings), the
-measurements, the wall time, the stop and whether the result was flagged.  Rows are appended to
-``benchmarks/out/calibration_scale{tag}.json`` as they finish, so a killed run keeps what it measured.
+measurements, the wall time, the stop and whether the result was flagged; a chip the characterization
+refuses as too noisy (``NoisyChipError``) gives a row with its message (``refused``) and what it
+measured.  Rows are appended to ``benchmarks/out/calibration_scale{tag}.json`` as they finish, so a
+killed run keeps what it measured.
 """
 
 from __future__ import annotations
@@ -33,14 +35,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import OUT_DIR, write_json
 
-from sb3_photonic_snn.calibration import calibrate, tiled_ceiling
+from sb3_photonic_snn.calibration import NoisyChipError, calibrate, tiled_ceiling
 from sb3_photonic_snn.photonics import SimulatedChip, TiledChip, cosine_similarity, expressivity_ceiling
 
 TILE = 16
 SETTINGS = dict(init="model", offsets="characterize", iterations=500, seed=0)
 
 
-def one_row(kind: str, topology: str, n: int, target_seed: int) -> dict:
+def one_row(kind: str, topology: str, n: int, target_seed: int, **extra) -> dict:
     w = np.random.default_rng(target_seed).normal(0, 0.4, (n, n))
     if kind == "single":
         backend = SimulatedChip(topology, n, "typical", seed=3)
@@ -54,7 +56,13 @@ def one_row(kind: str, topology: str, n: int, target_seed: int) -> dict:
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        result = calibrate(backend, w, **SETTINGS)
+        try:
+            result = calibrate(backend, w, **SETTINGS, **extra)
+        except NoisyChipError as refusal:  # the characterization's up-front refusal: a row of its own
+            spent = getattr(backend, "n_measurements", 0)
+            return {"kind": kind, "topology": topology, "n": n, "target_seed": target_seed, **extra,
+                    "controls": backend.n_controls, "refused": str(refusal), "flagged": False,
+                    "measurements": spent, "wall_s": time.perf_counter() - t0}  # fmt: skip
     wall = time.perf_counter() - t0
     row = {
         "kind": kind,
@@ -69,6 +77,7 @@ def one_row(kind: str, topology: str, n: int, target_seed: int) -> dict:
         "wall_s": wall,
         "stop": result.stop,
         "flagged": result.warning is not None or any("ceiling" in str(c.message) for c in caught),
+        **extra,
     }
     row["probe"] = result.settings.get("probe")
     if kind == "single":  # the simulator's noise-free matrix at the final voltages (no lab can see it)
@@ -119,7 +128,7 @@ def table(rows: list[dict]) -> str:
     keys = sorted({(r["kind"], r["topology"], r["n"]) for r in rows})
     for kind, topo, n in keys:
         group = [r for r in rows if (r["kind"], r["topology"], r["n"]) == (kind, topo, n)]
-        frac = ", ".join(f"{r['fraction']:.4f}" for r in group)
+        frac = ", ".join("refused" if "refused" in r else f"{r['fraction']:.4f}" for r in group)
         meas = np.mean([r["measurements"] for r in group])
         wall = np.mean([r["wall_s"] for r in group])
         layout = f"one {n}x{n} chip" if kind == "single" else f"{(n // TILE) ** 2} tiles of 16x16"
@@ -134,7 +143,9 @@ def table(rows: list[dict]) -> str:
 
 
 def _mean(rows: list[dict], layout: tuple, key: str) -> float:
-    return float(np.mean([r[key] for r in rows if (r["kind"], r["topology"], r["n"]) == layout]))
+    return float(
+        np.mean([r[key] for r in rows if (r["kind"], r["topology"], r["n"]) == layout and "refused" not in r])
+    )
 
 
 def exponents(rows: list[dict]) -> str:
@@ -142,7 +153,8 @@ def exponents(rows: list[dict]) -> str:
     least-squares line through (log N, log mean) over the sizes measured."""
     lines = []
     for topo in sorted({r["topology"] for r in rows if r["kind"] == "single"}):
-        sizes = sorted({r["n"] for r in rows if r["kind"] == "single" and r["topology"] == topo})
+        kept = [r for r in rows if r["kind"] == "single" and r["topology"] == topo and "refused" not in r]
+        sizes = sorted({r["n"] for r in kept})
         if len(sizes) < 2:
             continue
         for key in ("measurements", "wall_s"):
@@ -160,6 +172,9 @@ def main() -> None:
     p.add_argument("--targets", type=int, default=3)
     p.add_argument("--tag", default="")
     p.add_argument(
+        "--characterize-reads", type=int, default=None, help="readouts per characterization reading"
+    )
+    p.add_argument(
         "--oracle", type=int, nargs="*", default=[], help="sizes whose one-chip rows get the oracle"
     )
     args = p.parse_args()
@@ -173,7 +188,8 @@ def main() -> None:
         for seed in range(7, 7 + args.targets):
             if (kind, topo, n, seed) in done:
                 continue
-            row = one_row(kind, topo, n, seed)
+            extra = {} if args.characterize_reads is None else {"characterize_reads": args.characterize_reads}
+            row = one_row(kind, topo, n, seed, **extra)
             rows.append(row)
             write_json(name, {"settings": SETTINGS, "rows": rows})
             print(json.dumps(row), flush=True)

@@ -293,7 +293,8 @@ def test_cli_characterizes_and_saves_the_table_for_the_next_run(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "characterizing" in done.stderr  # its own progress bar, before the calibration's
     payload = json.loads((out / "result.json").read_text())
-    assert payload["settings"]["characterization_measurements"] == (4 * 3 + 1 + 10) * 4
+    # attenuators in 2 groups of non-neighbours (3 settings each), the base (twice), one setting per column
+    assert payload["settings"]["characterization_measurements"] == (2 * 3 + 2 + 5) * 4
     table = np.load(out / "offsets.npy")
     assert table.shape == (SimulatedChip("paper", 4).n_controls,) and np.all(np.isfinite(table))
     first = payload["cosine"]
@@ -349,8 +350,8 @@ def test_characterized_model_start_reaches_099_on_a_typical_svd_chip():
     w = np.random.default_rng(3).normal(size=(6, 6))
     result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", seed=0)
     spent = result.settings["characterization_measurements"]
-    # 3 settings per attenuator, the base and the split base, one sweep per MZI
-    assert spent == (6 * 3 + 2 + 2 * 15) * 6
+    # 3 settings per attenuator, the base (twice) and the split base, one turn per MZI (svd's default)
+    assert spent == (6 * 3 + 3 + 2 * 15) * 6
     assert result.n_measurements > spent and result.settings["newton"] == 8
     assert result.cosine > 0.99
     with pytest.raises(ValueError, match="init='model'"):
@@ -364,7 +365,8 @@ def test_characterized_model_start_reaches_098_of_the_ceiling_on_a_typical_paper
     w = np.random.default_rng(1 if n == 5 else 3).normal(size=(n, n))
     result = spgd_calibrate(chip, w, iterations=1, init="model", offsets="characterize", seed=1)
     spent = result.settings["characterization_measurements"]
-    assert spent == (n * 3 + 1 + n * (n + 1) // 2) * n  # 3 settings per attenuator, the base, each MZI
+    # 3 settings per group of non-neighbouring attenuators (2), the base (twice), one per column (n + 1)
+    assert spent == (2 * 3 + 2 + n + 1) * n
     assert result.n_measurements > spent and result.settings["newton"] == 8
     assert result.cosine > 0.98 * expressivity_ceiling(w, "paper")
     blind = spgd_calibrate(chip, w, iterations=1, init="model", sweeps=0, seed=0)
@@ -391,8 +393,10 @@ def test_characterization_uses_only_the_protocol(topology):
 
     # only the protocol, plus the two datasheet extras
     found = characterize_offsets(ProtocolOnlyDriver(chip))
-    settings = 2 + 2 * 6 if topology == "svd" else 1 + 10  # svd: the split base too
-    assert found.n_measurements == (4 * 3 + settings) * 4 and found.residual < 0.01
+    # svd: each attenuator alone (3 settings each), two bases (the first read twice), one turn per MZI (6
+    # per mesh); paper: the attenuators in 2 groups of non-neighbours, the base twice, 5 columns
+    settings = 4 * 3 + 3 + 2 * 6 if topology == "svd" else 2 * 3 + 2 + 5
+    assert found.n_measurements == settings * 4 and found.residual < 0.01
     w = np.random.default_rng(0).normal(size=(4, 4))
     known = spgd_calibrate(
         ProtocolOnlyDriver(chip), w, iterations=1, init="model", offsets=found.offsets, newton=0
@@ -555,3 +559,28 @@ def test_newton_steps_average_more_readings_on_larger_targets():
     assert four.n_measurements - one.n_measurements == (4 * 6) + 2 * (4 - 1) * 6
     with pytest.raises(ValueError, match="newton_reads"):
         spgd_calibrate(chip, w, iterations=1, init="model", offsets=table, newton_reads=0)
+
+
+def test_a_gauss_newton_step_is_the_damped_least_squares_step_of_its_first_jacobian():
+    """``min |J x + r|^2 + lam |x|^2`` (lam: the damping times the mean of J^T J's diagonal), solved here by
+    lstsq on the stacked system; later steps reuse the first Jacobian (the chord method)."""
+    from sb3_photonic_snn.calibration.phases import GaussNewton
+    from sb3_photonic_snn.photonics.jacobian import ideal_jacobian
+    from sb3_photonic_snn.photonics.programming import fit_gain
+
+    topo = Topology.build("paper", 4)
+    rng = np.random.default_rng(0)
+    phases = rng.uniform(0, 4 * math.pi, topo.n_controls)
+    target = rng.normal(size=(4, 4))
+    model = GaussNewton(topo, phases, target, damping=1e-3)
+    ideal, jac = ideal_jacobian(topo, phases)
+    jac = jac * fit_gain(ideal, target)
+    lam = 1e-3 * np.sum(jac**2) / topo.n_controls
+    for _ in range(2):  # two steps from two readings, one Jacobian
+        measured = ideal + rng.normal(0, 0.05, ideal.shape)
+        residual = (fit_gain(measured, target) * measured - target).ravel()
+        stacked = np.vstack([jac, math.sqrt(lam) * np.eye(topo.n_controls)])
+        expected = np.linalg.lstsq(
+            stacked, -np.concatenate([residual, np.zeros(topo.n_controls)]), rcond=None
+        )
+        np.testing.assert_allclose(model.step(measured), expected[0], rtol=1e-8, atol=1e-10)

@@ -18,7 +18,7 @@ from sb3_photonic_snn.calibration.chain_fit import (
     chain_value,
     term_table,
 )
-from sb3_photonic_snn.calibration.characterization import _Peeling
+from sb3_photonic_snn.calibration.peeling import Peeling
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.photonics.chip import ChipConfig
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -104,17 +104,20 @@ def test_chain_refine_goes_from_the_grid_minimum_to_a_stationary_point_of_the_de
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("turn_inputs", [None, 32])
-def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip(turn_inputs):
+@pytest.mark.parametrize("scheme", ["column", "each"])
+def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip(scheme):
     # Offsets only (no other error): the table must be the chip's hidden one, column by column.  The
-    # random restarts this fit replaced got 30 of 33 columns wrong here (errors up to 2.7 rad).  Each
-    # MZI's quarter turn is read with 16 of the 32 Hadamard inputs by default, or with all of them.
+    # random restarts this fit replaced got 30 of 33 columns wrong here (errors up to 2.7 rad).  By
+    # default every MZI of a column turns in one setting read with all 32 Hadamard inputs (33 columns);
+    # turns='each' reads each MZI's turn alone, here with all 32 inputs.  Either way the attenuators step
+    # in two groups of non-neighbours (3 settings each), and the base is read twice (the noise check).
     chip = SimulatedChip("paper", 32, ChipConfig(phase_offsets=True), seed=3)
-    found = characterize_offsets(chip, seed=0, attempts=1, turn_inputs=turn_inputs)
+    kwargs = dict(turns="each", turn_inputs=32) if scheme == "each" else {}
+    found = characterize_offsets(chip, seed=0, attempts=1, **kwargs)
     assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
     assert found.residual < 1e-8
-    per_turn = 16 if turn_inputs is None else 32
-    assert found.n_measurements == (32 * 3 + 1) * 32 + (32 * 33 // 2) * per_turn
+    turns = 33 * 32 if scheme == "column" else (32 * 33 // 2) * 32
+    assert found.n_measurements == (2 * 3 + 2) * 32 + turns
 
 
 @pytest.mark.heavy
@@ -122,10 +125,12 @@ def test_svd_turns_read_through_a_subset_of_hadamard_inputs_give_every_mesh_offs
     # U mesh: M_k X^T = (P B_k P^T) M1 X^T, seen through M1 X^T; V mesh: M1^-1 M_k X^T, through X
     n, per_turn = 10, 8
     chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True), seed=2)
-    found = characterize_offsets(chip, seed=0, attempts=1, probe="hadamard", turn_inputs=per_turn)
+    found = characterize_offsets(
+        chip, seed=0, attempts=1, probe="hadamard", turns="each", turn_inputs=per_turn
+    )
     assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
-    hadamard = 16  # 2^ceil(log2 10) inputs per whole reading: attenuators, the base and the second base
-    assert found.n_measurements == (n * 3 + 2) * hadamard + 2 * (n * (n - 1) // 2) * per_turn
+    hadamard = 16  # 2^ceil(log2 10) inputs per whole reading: attenuators, the base (twice), the second base
+    assert found.n_measurements == (n * 3 + 3) * hadamard + 2 * (n * (n - 1) // 2) * per_turn
 
 
 @pytest.mark.heavy
@@ -139,7 +144,9 @@ def test_averaged_readings_sharpen_the_table_of_a_noisy_svd_chip():
         found = characterize_offsets(chip, seed=0, attempts=1, probe="hadamard", reads=reads)
         errors[reads] = np.sqrt(np.mean(_mesh_errors(found, chip) ** 2))
         counts[reads] = found.n_measurements
-    assert counts[16] == 16 * counts[1] == 16 * ((n * 3 + 2) * n + 2 * (n * (n - 1) // 2) * n)
+    # one turn per MZI of the 2 meshes (svd's default); the base is read twice with a single readout (the
+    # noise check), 16 times with 16
+    assert counts[16] == 16 * (counts[1] - n) == 16 * ((n * 3 + 2) * n + 2 * (n * (n - 1) // 2) * n)
     assert errors[16] < errors[1] / 2.5
     for bad in (0, True):  # a bool is no count of readouts
         with pytest.raises(ValueError, match="reads must be"):
@@ -167,7 +174,9 @@ def test_characterization_recovers_every_mesh_offset_of_an_svd_chip(n):
     chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True), seed=2)
     found = characterize_offsets(chip, seed=0, attempts=1)
     assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
-    assert found.n_measurements == (n * 3 + 2 + 2 * n * (n - 1) // 2) * n  # the second base: one setting
+    # the svd's attenuators step one at a time (3 each), the base (twice) and the second base, and by
+    # default one turn per MZI of each mesh
+    assert found.n_measurements == (n * 3 + 3 + 2 * n * (n - 1) // 2) * n
 
 
 @pytest.mark.parametrize("n", [4, 5])
@@ -175,7 +184,7 @@ def test_the_last_columns_start_is_the_grid_point_that_fits_its_rows(n):
     """The paper chip's last column and attenuators are fitted from a grid start: rows made from
     angles on the grid (and attenuators in (0, pi)) are reproduced exactly by the start: it is the
     least-squares choice over the grid, per MZI."""
-    peel = _Peeling(Topology.build("paper", n), np.random.default_rng(0))
+    peel = Peeling(Topology.build("paper", n), np.random.default_rng(0))
     last = len(peel.cols) - 1
     rng = np.random.default_rng(n)
     before = np.linalg.qr(rng.normal(size=(peel.modes, peel.modes)))[0]  # the columns before: orthogonal
@@ -193,16 +202,17 @@ def test_the_last_columns_start_is_the_grid_point_that_fits_its_rows(n):
 
 
 def test_characterization_reports_each_stage_with_the_measurements_spent_so_far():
-    """Paper chip, N = 3, unit inputs (3 measurements a reading): 3 readings per attenuator, then the
-    base and one quarter turn per MZI (6 MZIs); the fits measure nothing."""
+    """Paper chip, N = 3, unit inputs (3 measurements a reading): the attenuators step in two groups of
+    non-neighbours (3 readings each), then the base (twice) and one setting per mesh column (4 columns); the
+    fits measure nothing."""
     n = 3
     seen = []
     found = characterize_offsets(
         SimulatedChip("paper", n, "typical", seed=0), attempts=2, progress=lambda *a: seen.append(a)
     )
-    after_sweeps = (3 * n + 1 + n * (n + 1) // 2) * n
+    after_sweeps = (2 * 3 + 2 + (n + 1)) * n
     assert seen == [
-        ("attenuators", 3 * n * n),
+        ("attenuators", 2 * 3 * n),
         ("sweeps", after_sweeps),
         ("fit 1", after_sweeps),
         ("fit 2", after_sweeps),

@@ -116,7 +116,8 @@ def test_train_writes_the_zoo_layout(trained):
     assert PhotonicSNNTD3.load(trained / "Pendulum-v1.zip").live_reads == hardware["live_reads"] == 2
     assert hardware["calibration"] == {"offsets": "characterize", "iterations": 20}  # -params over the preset
     result = json.loads((trained / "calibration" / "result.json").read_text())
-    assert result["settings"]["characterization_measurements"] == (8 * 3 + 1 + 36) * 8
+    # paper N=8: the attenuators in 2 groups (3 settings each), the base twice, one setting per column (9)
+    assert result["settings"]["characterization_measurements"] == (2 * 3 + 2 + 9) * 8
     command = (trained / "Pendulum-v1" / "command.txt").read_text()
     assert shlex.split(command)[:3] == ["python", "-m", "sb3_photonic_snn.train"]
     assert "hardware.calibration:dict(iterations=20)" in shlex.split(command)  # quoted, pastes back

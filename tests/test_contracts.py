@@ -676,8 +676,9 @@ def test_characterization_keeps_the_table_that_best_explains_the_base_matrix():
     config = ChipConfig(phase_offsets=True, split_error_std=0.05)  # noiseless reads, an imperfect model
     chip = RecordingChip("paper", 3, config, seed=2)
     found = characterize_offsets(chip, seed=5)
-    # the base setting is the one after the 3 readings per attenuator: read it again (no noise)
-    volts = chip.settings[3 * 3]
+    # the base setting is the one after the attenuators' readings (3 steps of each of the 2 groups of
+    # non-neighbours): read it again (no noise)
+    volts = chip.settings[2 * 3]
     chip.set_voltages(volts)
     base = chip.measure(np.eye(3)).T
     drive = chip.phase_law.phase(volts)

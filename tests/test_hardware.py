@@ -243,7 +243,8 @@ def test_hardware_aware_mapping_programs_the_trained_phases_with_a_characterized
     )
     m.learn(0, callback=known, reset_num_timesteps=False)
     spent = known.result.settings["characterization_measurements"]
-    assert spent == (8 * 3 + 1 + 36) * 8 and known.result.n_measurements > spent
+    # the attenuators in 2 groups (3 settings each), the base twice, one setting per mesh column (9)
+    assert spent == (2 * 3 + 2 + 9) * 8 and known.result.n_measurements > spent
     assert known.result.cosine > 0.99 and known.result.cosine > blind.result.cosine + 0.3
     history, steps = known.result.cosine_history, known.result.settings["newton"]
     assert steps == 8 and history[steps] > history[0] + 0.02  # the Newton steps use the measured table

@@ -6,7 +6,8 @@
   :class:`~sb3_photonic_snn.photonics.tiles.TiledChip`, each tile mapped to its block in turn.
 * :func:`calibrate_identified` (``identify.py``): a device with no known model (``init='identify'``): a
   separable model identified from measurements, its best setting, Newton steps and SPGD.
-* :func:`characterize_offsets` (``characterization.py``): the chip's phase-offset table from measurements.
+* :func:`characterize_offsets` (``characterization.py``): the chip's phase-offset table from measurements,
+  fed by the attenuator steps and quarter turns of ``offset_readings.py``.
 * :class:`CalibrationSettings` (``settings.py``): the settings and the defaults that depend on the start.
 * :class:`Meter` and :class:`Coordinates` (``meter.py``): the measurement counter and the search space.
 
@@ -16,6 +17,7 @@ Nothing in this package imports RL code.
 from sb3_photonic_snn.calibration.characterization import ATTEMPTS, Characterization, characterize_offsets
 from sb3_photonic_snn.calibration.identify import SeparableModel, calibrate_identified, identify_separable
 from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, ReadingError
+from sb3_photonic_snn.calibration.offset_readings import NoisyChipError
 from sb3_photonic_snn.calibration.result import CalibrationFailed, CalibrationResult
 from sb3_photonic_snn.calibration.settings import (
     INITS,
@@ -39,6 +41,7 @@ __all__ = [
     "Characterization",
     "Coordinates",
     "Meter",
+    "NoisyChipError",
     "ReadingError",
     "SeparableModel",
     "calibrate",

@@ -1,6 +1,6 @@
 """The global fit of one mesh column's angles to the quarter-turn sweeps of the next column.
 
-Peeling a rectangular mesh column by column (``characterization.py``) fits each column's angles to the
+Peeling a rectangular mesh column by column (``peeling.py``) fits each column's angles to the
 sweeps of the neighbouring column.  The sweep of an MZI on modes ``(s, s + 1)`` changes the mesh only
 through those two modes, and in the column being fitted each of them passes one MZI: so each sweep's
 term of the loss depends on two neighbouring angles of the column, and the column's loss is a chain
@@ -89,9 +89,34 @@ def _value(ee, forms, change, constant, xp=np):
 def term_table(term: Term, grid: np.ndarray) -> np.ndarray:
     """The term's value for every pair of grid settings of its two angles, shape ``(g0, g1)`` (1 along
     the axis of a mode no MZI crosses)."""
-    e0, e1 = (_factors(m, grid) for m in term.mzis)
-    ee = np.stack(np.broadcast_arrays(e0[:, None, :], e1[None, :, :]), 2)  # (g0, g1, mode, 2)
-    return _value(ee, term.forms, term.change, term.constant)
+    table = term_tables([term], grid)[0]
+    a, b = term.mzis
+    return table[: 1 if a is None else None, : 1 if b is None else None]
+
+
+def term_tables(terms: list[Term], grid: np.ndarray) -> np.ndarray:
+    """Every term's table on the full ``(g, g)`` grid at once, shape ``(terms, g, g)`` (constant along
+    the axis of a mode no MZI crosses).  Each 2x2 form ``e_i^T F e_k`` is one angle's (a vector) or a
+    product of the two factor tables (a matrix), so the tables are a few batched matrix products."""
+    g = len(grid)
+    f = [np.stack([np.broadcast_to(_factors(t.mzis[i], grid), (g, 2)) for t in terms]) for i in (0, 1)]
+    gram_u, gram_v, cross = (np.stack(forms) for forms in zip(*(t.forms for t in terms), strict=True))
+
+    def form(forms: np.ndarray, i: int, k: int) -> np.ndarray:  # e_i^T F_ik e_k: (terms, g, g) or a line
+        if i == k:
+            one = np.einsum("tgp,tpq,tgq->tg", f[i], forms[:, i, k], f[i])
+            return one[:, :, None] if i == 0 else one[:, None, :]
+        middle = forms[:, i, k] if i == 0 else np.swapaxes(forms[:, i, k], 1, 2)
+        return f[0] @ middle @ np.swapaxes(f[1], 1, 2)
+
+    pairs = [(0, 0), (0, 1), (1, 0), (1, 1)]
+    s_u = {p: form(gram_u, *p) for p in pairs}
+    s_v = {p: form(gram_v, *p) for p in pairs}
+    c = np.stack([t.change for t in terms])[:, :, :, None, None]  # (terms, 2, 2, 1, 1)
+    square = sum(c[:, i, j] * c[:, k, m] * s_u[i, k] * s_v[j, m] for i, j in pairs for k, m in pairs)
+    linear = sum(c[:, i, j] * form(cross, i, j) for i, j in pairs)
+    constant = np.array([t.constant for t in terms])[:, None, None]
+    return np.broadcast_to(square - 2 * linear + constant, (len(terms), g, g))
 
 
 def chain_value(terms: list[Term], angles: np.ndarray) -> float:
@@ -136,13 +161,13 @@ def chain_minimum(terms: list[Term], n_angles: int, grid: np.ndarray) -> np.ndar
     g = len(grid)
     unary = np.zeros((n_angles, g))
     pair = np.zeros((max(n_angles - 1, 0), g, g))
-    for term in terms:
+    terms = [t for t in terms if t.mzis != (None, None)]  # the others depend on no angle of this column
+    for term, table in zip(terms, term_tables(terms, grid) if terms else [], strict=True):
         a, b = term.mzis
-        if a is None and b is None:
-            continue  # depends on no angle of this column
-        table = term_table(term, grid)
-        if a is None or b is None:
-            unary[a if b is None else b] += table.ravel()
+        if a is None:
+            unary[b] += table[0]
+        elif b is None:
+            unary[a] += table[:, 0]
         elif b == a + 1:
             pair[a] += table
         elif a == b + 1:

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from scipy import linalg
 
 from sb3_photonic_snn.calibration.characterization import Characterization
 from sb3_photonic_snn.calibration.meter import (
@@ -96,6 +97,9 @@ def sweeps_phase(run: Run) -> None:
         run.record(run.cos_now)
 
 
+CHORD_ABOVE = 4096  # controls past which the Newton steps reuse their first Jacobian (N = 128 paper: 8,384)
+
+
 def newton_phase(run: Run, topology: Topology, table: np.ndarray) -> None:
     """Model-based Gauss-Newton steps, each tried at full and half length; the better is kept when it
     improves on the present reading, and the steps end at the first that does not (the next would be
@@ -105,9 +109,11 @@ def newton_phase(run: Run, topology: Topology, table: np.ndarray) -> None:
     delta, reads = run.settings.delta, run.settings.newton_reads
     if reads > 1:
         run.cos_now, run.y_now = run.look(run.u, reads)
+    model, chord = None, len(run.u) > CHORD_ABOVE
     for _ in range(run.settings.newton):
-        measured = run.meter.as_matrix(run.y_now)
-        step = newton_step(topology, run.u + table, measured, run.target, damping=1e-3)
+        if model is None or not chord:
+            model = GaussNewton(topology, run.u + table, run.target, damping=1e-3)
+        step = model.step(run.meter.as_matrix(run.y_now))
         tried = []
         for scale in (1.0, 0.5):
             point = run.coords.keep_inside(run.u + scale * step, delta)
@@ -264,19 +270,33 @@ def pick_table(
     return tables[int(np.argmax(scores))]
 
 
-def newton_step(
-    topology: Topology, phases: np.ndarray, measured: np.ndarray, target: np.ndarray, damping: float
-) -> np.ndarray:
-    """One damped Gauss-Newton step on ``|g M - W|^2``: the residual is measured, the Jacobian is the
-    ideal model's at the estimated phases (free: no measurements).  Near the answer the model's Jacobian
-    is close to the chip's (split errors, crosstalk and loss perturb it by a few percent), so each step
-    removes most of the remaining error for one matrix measurement."""
-    ideal, jac = ideal_jacobian(topology, phases)
-    jac = jac * fit_gain(ideal, target)
-    residual = (fit_gain(measured, target) * measured - target).ravel()
-    normal = jac.T @ jac
-    normal[np.diag_indices_from(normal)] += damping * np.trace(normal) / len(phases)
-    return -np.linalg.solve(normal, jac.T @ residual)
+class GaussNewton:
+    """Damped Gauss-Newton steps on ``|g M - W|^2``: the residual is measured, the Jacobian is the ideal
+    model's (free: no measurements).  Near the answer the model's Jacobian is close to the chip's (split
+    errors, crosstalk and loss perturb it by a few percent), so each step removes most of the remaining
+    error for one matrix measurement.  Past ``CHORD_ABOVE`` controls the Jacobian and the Cholesky factor
+    of ``J^T J + damping`` are built once, at the first step's phases, and reused by the later steps (a
+    chord method: forming ``J^T J`` is the cost, 30 s of one core at N = 128 for 16,384 x 8,384); below,
+    each step builds its own (on a lossy 32-mode svd chip, read noise 0.0005, the reused Jacobian ended
+    at 0.962 of the ceiling where fresh ones reach 0.983: benchmarks/read_noise.py).
+
+    :param topology: the chip's design.
+    :param phases: the estimated phases of the first step.
+    :param target: the matrix the steps move towards.
+    :param damping: added to the normal matrix's diagonal, relative to its mean.
+    """
+
+    def __init__(self, topology: Topology, phases: np.ndarray, target: np.ndarray, damping: float) -> None:
+        ideal, jac = ideal_jacobian(topology, phases)
+        self.jac, self.target = jac * fit_gain(ideal, target), target
+        normal = self.jac.T @ self.jac
+        normal[np.diag_indices_from(normal)] += damping * np.trace(normal) / len(phases)
+        self.factor = linalg.cho_factor(normal, lower=True, overwrite_a=True)
+
+    def step(self, measured: np.ndarray) -> np.ndarray:
+        """The phase step from the matrix ``measured`` at the present setting."""
+        residual = (fit_gain(measured, self.target) * measured - self.target).ravel()
+        return -linalg.cho_solve(self.factor, self.jac.T @ residual)
 
 
 def initial(

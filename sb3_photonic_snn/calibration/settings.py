@@ -11,6 +11,7 @@ import numpy as np
 
 from sb3_photonic_snn.calibration.characterization import Characterization
 from sb3_photonic_snn.calibration.meter import auto_probe
+from sb3_photonic_snn.calibration.offset_readings import MIN_READ_SNR, resolve_turns
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.counts import is_count
 
@@ -48,6 +49,10 @@ class CalibrationSettings:
     :param turn_inputs: inputs that read each MZI's quarter turn in the characterization (default by
         topology and probe: :func:`~sb3_photonic_snn.calibration.characterize_offsets`).
     :param characterize_reads: readouts averaged into each of the characterization's readings.
+    :param min_read_snr: the characterization's refusal: one reading's signal-to-noise ratio (times
+        ``sqrt(characterize_reads)``) under which it refuses the chip (0: never).
+    :param turns: how the characterization turns the mesh: ``"column"``, ``"each"`` or ``"auto"``
+        (:func:`~sb3_photonic_snn.calibration.characterize_offsets`).
     :param equivalent_probe: the inputs of the final readings the equivalent matrix comes from:
         ``"hadamard"`` (every input lit: N times less noise variance than the unit inputs; the inputs
         must be signed) or ``"probe"`` (the calibration's own probe).
@@ -76,6 +81,8 @@ class CalibrationSettings:
     newton_reads: int | None = None
     turn_inputs: int | None = None
     characterize_reads: int = 1
+    turns: str = "auto"
+    min_read_snr: float = MIN_READ_SNR
     equivalent_probe: str = "hadamard"
 
     def resolve(self, has_table: bool, size: int = 16) -> CalibrationSettings:
@@ -132,6 +139,9 @@ class CalibrationSettings:
             raise ValueError(f"characterize_reads must be an int >= 1, got {self.characterize_reads!r}")
         if self.turn_inputs is not None and not (_is_int(self.turn_inputs) and self.turn_inputs >= 2):
             raise ValueError(f"turn_inputs must be None or an int >= 2, got {self.turn_inputs!r}")
+        resolve_turns(self.turns, self.turn_inputs)
+        if not (_is_number(self.min_read_snr) and 0 <= self.min_read_snr < math.inf):
+            raise ValueError(f"min_read_snr must be a finite number >= 0, got {self.min_read_snr!r}")
         if self.plateau is not None and not is_count(self.plateau):
             raise ValueError(f"plateau must be None or an int >= 1 (iterations), got {self.plateau!r}")
         if not (_is_number(self.plateau_tol) and 0 <= self.plateau_tol < math.inf):

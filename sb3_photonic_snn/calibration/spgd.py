@@ -27,6 +27,7 @@ from sb3_photonic_snn.calibration.meter import (
     equivalent_inputs,
     probe_set,
 )
+from sb3_photonic_snn.calibration.offset_readings import MIN_READ_SNR
 from sb3_photonic_snn.calibration.phases import (
     ProgressFn,
     Run,
@@ -81,6 +82,8 @@ def spgd_calibrate(
     turn_inputs: int | None = None,
     characterize_reads: int = 1,
     equivalent_probe: str = "hadamard",
+    turns: str = "auto",
+    min_read_snr: float = MIN_READ_SNR,
 ) -> CalibrationResult:
     """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
 
@@ -142,6 +145,12 @@ def spgd_calibrate(
     :param characterize_reads: with ``offsets='characterize'``: readouts averaged into each of its
         readings.  Where one reading's signal-to-noise ratio (``result.read_snr``) is low, raise it
         together with ``newton_reads``.
+    :param turns: with ``offsets='characterize'``: ``"column"`` (a mesh column's MZIs turned in one
+        setting), ``"each"`` (one setting per MZI) or ``"auto"``
+        (:func:`~sb3_photonic_snn.calibration.characterize_offsets`).
+    :param min_read_snr: with ``offsets='characterize'``: refuse the chip (``NoisyChipError``, before
+        its turns are measured) where one reading's signal-to-noise ratio times
+        ``sqrt(characterize_reads)`` is under this (0: never).
     :param equivalent_probe: ``"hadamard"``: the equivalent matrix is read with Hadamard inputs (N
         times less noise variance than unit inputs at the same count; the chip must take signed
         inputs); ``"probe"``: with the search's own probe.
@@ -158,7 +167,7 @@ def spgd_calibrate(
         objective=objective, sweeps=sweeps, sweep_points=sweep_points, newton=newton, optimizer=optimizer,
         tol=tol, seed=seed, reads=reads, plateau=plateau, plateau_tol=plateau_tol, flag_below=flag_below,
         newton_reads=newton_reads, turn_inputs=turn_inputs, characterize_reads=characterize_reads,
-        equivalent_probe=equivalent_probe,
+        equivalent_probe=equivalent_probe, turns=turns, min_read_snr=min_read_snr,
     ).resolve(has_table=offsets is not None, size=np.shape(target)[-1] if np.ndim(target) else 1)  # fmt: skip
     check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
     check_offsets(offsets, settings.init)
@@ -178,6 +187,8 @@ def spgd_calibrate(
             probe=settings.probe,
             turn_inputs=settings.turn_inputs,
             reads=settings.characterize_reads,
+            turns=settings.turns,
+            min_read_snr=settings.min_read_snr,
         )
     coords = Coordinates(backend, phase_law, settings.delta)
     meter = Meter(backend, target, probe_set(settings.probe, backend.n_inputs, probe_inputs))
@@ -196,6 +207,8 @@ def spgd_calibrate(
     run.described = describe_backend(backend)  # kept in case the backend is gone at the end
     final = _run_phases(run, topology, offsets)
     record = settings.record(coords.units, 0 if found is None else found.n_measurements)
+    if found is not None and found.read_snr is not None:  # the characterization's base, as its refusal saw it
+        record["characterization_read_snr"] = found.read_snr
     result = result_of(run, *final, record, run.error, time.perf_counter() - t_start)
     result.ceiling = _ceiling(topology, ideal, target)
     if run.interrupt is not None:  # Ctrl-C: the caller decides what to keep; the best setting rides along

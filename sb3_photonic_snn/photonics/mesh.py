@@ -244,8 +244,15 @@ class Topology:
         return np.asarray(pos, dtype=np.float64)
 
     def neighbour_matrix(self) -> np.ndarray:
-        """0/1 matrix marking heaters side by side in the same column (one MZI pitch apart)."""
+        """0/1 matrix marking heaters side by side in the same column (one MZI pitch apart); read-only,
+        built once per topology (O(controls^2): 2 s at N = 128)."""
+        return self._neighbours
+
+    @cached_property
+    def _neighbours(self) -> np.ndarray:
         p = self.control_positions
         same_col = np.isclose(p[:, None, 0], p[None, :, 0])
         adjacent = np.isclose(np.abs(p[:, None, 1] - p[None, :, 1]), 2.0)
-        return (same_col & adjacent).astype(np.float64)
+        matrix = (same_col & adjacent).astype(np.float64)
+        matrix.setflags(write=False)
+        return matrix
