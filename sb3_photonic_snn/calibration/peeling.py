@@ -99,16 +99,14 @@ class Peeling:
         settings = [ks for ks in self.groups if a <= ks[0] < b]
         if all(len(ks) == 1 for ks in settings):
             return angles  # single turns: the chain's terms are the loss already
-        unturned = rows[:, :n]
+        unturned, d = rows[:, :n], self.quarter - th.eye(2, dtype=th.float64)
         changes = []
-        for ks in settings:
-            reading = turned[ks[0]]
+        for ks in settings:  # per setting: G - I (the quarter blocks' change) and what it measured
             top = th.as_tensor(self.layout.top[ks], dtype=th.long)
             change = th.zeros(self.modes, self.modes, dtype=th.float64)
-            d = th.as_tensor(self.quarter.numpy() - np.eye(2))
             for i, j in itertools.product(range(2), range(2)):
                 change[top + i, top + j] = d[i, j]
-            changes.append((change, reading - unturned))
+            changes.append((change, turned[ks[0]] - unturned))
         y = th.tensor(angles, dtype=th.float64, requires_grad=True)
         opt = th.optim.LBFGS([y], max_iter=100, line_search_fn="strong_wolfe")
 
