@@ -38,8 +38,9 @@ STEPS = np.array([0.0, 4 * math.pi / 3, 8 * math.pi / 3])  # the attenuators' th
 
 def resolve_turns(turns: str, turn_inputs: int | None = None, topology: str | None = None) -> str:
     """The scheme ``turns`` names, checked: ``"auto"`` is ``"each"`` where ``turn_inputs`` is given (it
-    reads single turns) or on ``svd`` (its earlier default, kept: column turns on svd were measured only
-    beside another change, docs/benchmarks/calibration_scale.md#read-noise), else ``"column"``."""
+    reads single turns) or on ``svd`` (its earlier default, kept: on a lossy svd chip column turns
+    measured better with read noise and worse without, docs/benchmarks/calibration_scale.md#read-noise),
+    else ``"column"``."""
     if turns not in TURNS:
         raise ValueError(f"turns must be one of {TURNS}, got {turns!r}")
     if turns == "column" and turn_inputs is not None:
