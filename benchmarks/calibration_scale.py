@@ -53,6 +53,7 @@ def one_row(kind: str, topology: str, n: int, target_seed: int, **extra) -> dict
         )
         blocks = [backend.block(w, k) for k in range(backend.n_tiles)]
         ceiling = tiled_ceiling(blocks, [expressivity_ceiling(b, topology) for b in blocks])
+    head = dict(kind=kind, topology=topology, n=n, target_seed=target_seed, controls=backend.n_controls)
     t0 = time.perf_counter()
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -60,16 +61,11 @@ def one_row(kind: str, topology: str, n: int, target_seed: int, **extra) -> dict
             result = calibrate(backend, w, **SETTINGS, **extra)
         except NoisyChipError as refusal:  # the characterization's up-front refusal: a row of its own
             spent = getattr(backend, "n_measurements", 0)
-            return {"kind": kind, "topology": topology, "n": n, "target_seed": target_seed, **extra,
-                    "controls": backend.n_controls, "refused": str(refusal), "flagged": False,
-                    "measurements": spent, "wall_s": time.perf_counter() - t0}  # fmt: skip
+            return {**head, **extra, "refused": str(refusal), "flagged": False, "measurements": spent,
+                    "wall_s": time.perf_counter() - t0}  # fmt: skip
     wall = time.perf_counter() - t0
     row = {
-        "kind": kind,
-        "topology": topology,
-        "n": n,
-        "target_seed": target_seed,
-        "controls": backend.n_controls,
+        **head,
         "cosine": result.cosine,
         "ceiling": ceiling,
         "fraction": result.cosine / ceiling,

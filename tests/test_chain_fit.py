@@ -44,7 +44,7 @@ def _direct(term, angles):
     return float(np.sum((change - term.measured) ** 2))
 
 
-def _mesh_errors(found, chip):
+def mesh_errors(found, chip):
     """The table's error on each mesh MZI against the chip's hidden offsets, wrapped to (-pi, pi]."""
     error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
     return error[: chip.topology.n_mesh_controls]
@@ -114,7 +114,7 @@ def test_characterization_recovers_every_offset_of_a_32_mode_paper_chip(scheme):
     chip = SimulatedChip("paper", 32, ChipConfig(phase_offsets=True), seed=3)
     kwargs = dict(turns="each", turn_inputs=32) if scheme == "each" else {}
     found = characterize_offsets(chip, seed=0, attempts=1, **kwargs)
-    assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
+    assert np.abs(mesh_errors(found, chip)).max() < 1e-4
     assert found.residual < 1e-8
     turns = 33 * 32 if scheme == "column" else (32 * 33 // 2) * 32
     assert found.n_measurements == (2 * 3 + 2) * 32 + turns
@@ -128,7 +128,7 @@ def test_svd_turns_read_through_a_subset_of_hadamard_inputs_give_every_mesh_offs
     found = characterize_offsets(
         chip, seed=0, attempts=1, probe="hadamard", turns="each", turn_inputs=per_turn
     )
-    assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
+    assert np.abs(mesh_errors(found, chip)).max() < 1e-4
     hadamard = 16  # 2^ceil(log2 10) inputs per whole reading: attenuators, the base (twice), the second base
     assert found.n_measurements == (n * 3 + 3) * hadamard + 2 * (n * (n - 1) // 2) * per_turn
 
@@ -142,7 +142,7 @@ def test_averaged_readings_sharpen_the_table_of_a_noisy_svd_chip():
     for reads in (1, 16):
         chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True, detector_noise=0.01), seed=2)
         found = characterize_offsets(chip, seed=0, attempts=1, probe="hadamard", reads=reads)
-        errors[reads] = np.sqrt(np.mean(_mesh_errors(found, chip) ** 2))
+        errors[reads] = np.sqrt(np.mean(mesh_errors(found, chip) ** 2))
         counts[reads] = found.n_measurements
     # one turn per MZI of the 2 meshes (svd's default); the base is read twice with a single readout (the
     # noise check), 16 times with 16
@@ -173,7 +173,7 @@ def test_characterization_recovers_every_mesh_offset_of_an_svd_chip(n):
     # attenuator at half transmission: with all equal, odd N shows only the sum of those two angles).
     chip = SimulatedChip("svd", n, ChipConfig(phase_offsets=True), seed=2)
     found = characterize_offsets(chip, seed=0, attempts=1)
-    assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
+    assert np.abs(mesh_errors(found, chip)).max() < 1e-4
     # the svd's attenuators step one at a time (3 each), the base (twice) and the second base, and by
     # default one turn per MZI of each mesh
     assert found.n_measurements == (n * 3 + 3 + 2 * n * (n - 1) // 2) * n

@@ -6,6 +6,7 @@ import re
 
 import numpy as np
 import pytest
+from test_chain_fit import mesh_errors
 
 from sb3_photonic_snn.calibration import NoisyChipError, characterize_offsets, spgd_calibrate
 from sb3_photonic_snn.calibration.offset_readings import (
@@ -18,11 +19,6 @@ from sb3_photonic_snn.calibration.offset_readings import (
 from sb3_photonic_snn.photonics import SimulatedChip
 from sb3_photonic_snn.photonics.chip import ChipConfig
 from sb3_photonic_snn.photonics.mesh import Topology
-
-
-def _mesh_errors(found, chip):
-    error = np.mod(found.offsets - chip.offsets + math.pi, 2 * math.pi) - math.pi
-    return error[: chip.topology.n_mesh_controls]
 
 
 @pytest.mark.parametrize("topology", ["paper", "svd"])
@@ -66,7 +62,7 @@ def test_column_turns_recover_every_mesh_offset(topology, n):
     # first twice) and n columns per mesh
     chip = SimulatedChip(topology, n, ChipConfig(phase_offsets=True), seed=3)
     found = characterize_offsets(chip, seed=0, attempts=1, turns="column")
-    assert np.abs(_mesh_errors(found, chip)).max() < 1e-4
+    assert np.abs(mesh_errors(found, chip)).max() < 1e-4
     settings = 2 * 3 + 2 + n + 1 if topology == "paper" else n * 3 + 3 + 2 * n
     assert found.n_measurements == settings * n
 

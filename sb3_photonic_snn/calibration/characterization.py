@@ -124,7 +124,7 @@ def characterize_offsets(
     if not coords.periodic:
         raise ValueError("characterization needs every shifter to span 4 pi of phase")
     scheme = resolve_turns(turns, turn_inputs, topology.name)
-    turns = _turn_count(meter, topology, turn_inputs) if scheme == "each" else None
+    per_turn = _turn_count(meter, topology, turn_inputs) if scheme == "each" else None
 
     def read(drive: np.ndarray) -> np.ndarray:
         return meter.as_matrix(meter.repeated(coords.wrapped_voltages(drive), reads)[0])
@@ -138,8 +138,8 @@ def characterize_offsets(
     base, snr = meter.as_matrix(readings), read_snr(readings, spread)
     check_read_snr(snr, reads, min_read_snr)
     turn_probe, read_turn = None, read
-    if turns is not None:  # a random subset: rows of a Sylvester matrix taken in order repeat columns
-        turn_probe = meter.inputs[np.sort(rng.choice(meter.inputs.shape[0], turns, replace=False))]
+    if per_turn is not None:  # a random subset: rows of a Sylvester matrix taken in order repeat columns
+        turn_probe = meter.inputs[np.sort(rng.choice(meter.inputs.shape[0], per_turn, replace=False))]
 
         def read_turn(drive: np.ndarray) -> np.ndarray:  # M X^T: the subset's readings (outputs, inputs)
             return meter.repeated(coords.wrapped_voltages(drive), reads, turn_probe)[0].T
