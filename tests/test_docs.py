@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import re
+from pathlib import Path
 from typing import Protocol
 
 import pytest
@@ -81,3 +83,20 @@ def test_the_api_pages_render_sphinx_roles_as_code_names():
     assert hooks.on_page_content(html, None, None, None) == (
         "see <code>PhotonicBackend</code> and <code>f</code>"
     )
+
+
+WORK_LOG = re.compile(
+    r"/work/|/home/|/tmp/|\b(?:this|last|next|previous|earlier) session\b|\bsession \d+", re.I
+)
+
+
+def test_the_user_pages_hold_no_local_path_and_no_work_log():
+    """README, docs and the zoo's pages are for users: no path of the machine that wrote them and no
+    account of the work sessions that built them."""
+    root = Path(__file__).resolve().parents[1]
+    pages = [root / "README.md", *(p for d in ("docs", "zoo") for p in sorted((root / d).rglob("*.md")))]
+    assert len(pages) > 20
+    hits = {str(p.relative_to(root)): WORK_LOG.search(p.read_text()) for p in pages}
+    found = {page: hit.group(0) for page, hit in hits.items() if hit}
+    assert not found
+    assert WORK_LOG.search("resumed in session 12") and WORK_LOG.search("see /work/runs/x")
