@@ -1,22 +1,28 @@
-"""What the commands print: gymnasium's v4 deprecation once per env, not at every env they make."""
+"""What the commands print: gymnasium's v4 deprecation once per env and MuJoCo's compiler warnings once,
+not at every env they make."""
 
-import warnings
-
-import gymnasium as gym
 import pytest
 
+SAY_ONCE = """
+import subprocess, sys
+import gymnasium as gym
 from sb3_photonic_snn.cli.common import quiet_repeats
+quiet_repeats()  # what every command does first (run_cli)
+for _ in range(3):
+    for env in ("Walker2d-v4", "Hopper-v4", "HalfCheetah-v4"):
+        gym.make(env).close()
+    subprocess.run([sys.executable, "-c", "pass"])  # changes the warning filters (os.get_exec_path)
+"""
 
 
-def test_the_v4_deprecation_is_said_once_per_env():
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("default")
-        quiet_repeats()  # what every command does first (run_cli)
-        for _ in range(3):
-            gym.make("Walker2d-v4").close()
-            gym.make("Hopper-v4").close()
-    said = [str(w.message) for w in caught if "is out of date" in str(w.message)]
-    assert len(said) == 2 and any("Walker2d-v4" in m for m in said) and any("Hopper-v4" in m for m in said)
+def test_the_v4_deprecation_and_mujocos_compiler_warning_are_said_once_per_command():
+    import subprocess
+    import sys
+
+    err = subprocess.run([sys.executable, "-c", SAY_ONCE], capture_output=True, text=True, check=True).stderr
+    for env in ("Walker2d-v4", "Hopper-v4", "HalfCheetah-v4"):
+        assert err.count(f"The environment {env} is out of date") == 1
+    assert err.count("settotalmass") == 1 and "MuJoCoWarning: MuJoCo: compiler attribute" in err
 
 
 def test_a_tiled_calibrations_curve_keeps_its_tiles_apart_and_a_single_one_stars_its_result(

@@ -124,9 +124,47 @@ def rerun_command(module: str, command_line: list[str], drop: set[str], tail: li
     return shlex.join(["python", "-m", f"sb3_photonic_snn.{module}", *kept, *tail])
 
 
+class MuJoCoWarning(UserWarning):
+    """A warning of MuJoCo's model compiler (which prints it itself at every env made, without this)."""
+
+
+def _mujoco_warning(message: str) -> None:
+    warnings.warn(f"MuJoCo: {message}", MuJoCoWarning, stacklevel=2)
+
+
+_SHOWN: set[tuple[type, str]] = set()  # the env warnings shown in this process
+
+
+def _repeated(category: type[Warning], text: str) -> bool:
+    """Whether this env warning was shown before in this process (and note it if not)."""
+    if not (issubclass(category, MuJoCoWarning) or "is out of date" in text):
+        return False
+    seen = (category, text) in _SHOWN
+    _SHOWN.add((category, text))
+    return seen
+
+
 def quiet_repeats() -> None:
-    """Gymnasium's deprecation of the v4 MuJoCo envs, said once per command, not at every env made."""
+    """Gymnasium's deprecation of the v4 MuJoCo envs and MuJoCo's own compiler warnings (HalfCheetah's
+    ``settotalmass``), each said once per command, not at every env made. Python's ``"once"`` filter alone
+    forgets what it showed whenever any filter changes (``subprocess.run`` changes them), so repeats are
+    dropped where warnings are shown, by ``warnings.showwarning``, Python's hook for that."""
     warnings.filterwarnings("once", message=r".*is out of date", category=DeprecationWarning)
+    warnings.filterwarnings("once", category=MuJoCoWarning)
+    show = warnings.showwarning
+    if not getattr(show, "drops_repeats", False):
+
+        def show_once(message, category, filename, lineno, file=None, line=None):
+            if not _repeated(category, str(message)):
+                show(message, category, filename, lineno, file, line)
+
+        show_once.drops_repeats = True
+        warnings.showwarning = show_once
+    try:
+        import mujoco
+    except ImportError:  # no MuJoCo envs, nothing to quiet
+        return
+    mujoco.set_mju_user_warning(_mujoco_warning)
 
 
 def run_cli(run: Callable[[argparse.Namespace], Any], args: argparse.Namespace) -> tuple[int, Any]:
