@@ -11,10 +11,25 @@ import warnings
 
 import numpy as np
 import pytest
-from fakes import DescribedBackend, LoggingRangeBackend, ProtocolOnlyDriver, RangeBackend, TinyBackend
+import torch as th
+from fakes import (
+    BrokenReadingsChip,
+    DescribedBackend,
+    LoggingRangeBackend,
+    LostAtChip,
+    NoisyBackend,
+    OneKnobBackend,
+    ProtocolOnlyDriver,
+    RaisedFloorChip,
+    RangeBackend,
+    RecordingBackend,
+    RecordingChip,
+    TinyBackend,
+)
 
 from sb3_photonic_snn.calibration import CalibrationResult, Characterization, spgd_calibrate
-from sb3_photonic_snn.calibration.meter import hadamard_inputs
+from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, hadamard_inputs
+from sb3_photonic_snn.calibration.settings import CalibrationSettings
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity, expressivity_ceiling
 from sb3_photonic_snn.photonics.mesh import Topology
 
@@ -584,3 +599,162 @@ def test_a_gauss_newton_step_is_the_damped_least_squares_step_of_its_first_jacob
             stacked, -np.concatenate([residual, np.zeros(topo.n_controls)]), rcond=None
         )
         np.testing.assert_allclose(model.step(measured), expected[0], rtol=1e-8, atol=1e-10)
+
+
+def test_read_noise_is_measured_per_output():
+    y, spread = Meter(NoisyBackend()).repeated(np.ones(3), reads=400)
+    np.testing.assert_allclose(y, np.eye(3), atol=0.1)
+    assert spread == pytest.approx([0.01, 0.1, 0.5], rel=0.1)  # std / sqrt(2 * 1200) ~ 2 %
+
+
+def test_range_scaled_coordinates_start_at_the_lower_bound():
+    coords = Coordinates(NoisyBackend(), None, 0.05)  # no phase law: [1, 6] V scaled to [0, 4 pi)
+    np.testing.assert_allclose(coords.voltages(np.array([0.0, PERIOD / 2, PERIOD])), [1.0, 3.5, 6.0])
+    np.testing.assert_allclose(coords.from_voltages(np.array([1.0, 3.5, 6.0])), [0.0, PERIOD / 2, PERIOD])
+    # no period to fold by: points past an end are clipped to within the margin of it
+    inside = coords.keep_inside(np.array([-1.0, 3.0, PERIOD + 1.0]), 0.1)
+    np.testing.assert_allclose(inside, [0.1, 3.0, PERIOD - 0.1])
+
+
+def test_a_perturbation_must_fit_inside_each_phase_range_from_its_lower_end():
+    chip = RaisedFloorChip("paper", 3, "ideal")
+    lo, hi = (chip.phase_law.phase(b) for b in chip.voltage_bounds)
+    span = float(np.min(hi - lo))  # phase(V_max) - pi: the range's width, not where it lies
+    assert Coordinates(chip, chip.phase_law, 0.49 * span).lo == pytest.approx(np.full(chip.n_controls, np.pi))
+    with pytest.raises(ValueError, match=r"perturbation delta=.* does not fit inside the control range"):
+        Coordinates(chip, chip.phase_law, 0.5 * span)
+
+
+def test_a_plateau_compares_the_last_window_with_the_one_before_once_both_are_full():
+    from sb3_photonic_snn.calibration.settings import plateaued
+
+    assert plateaued([0.5, 0.5], 1, 1e-4)  # two full windows of 1, no rise: a plateau
+    assert not plateaued([0.5], 1, 1e-4)  # one window: too early to tell
+    assert not plateaued([0.5, 0.5], None, 1e-4)  # no window: never
+    # means over windows of 2: (0.1 + 0.3) / 2 = 0.2 before, (0.3 + 0.5) / 2 = 0.4 last: a rise of 0.2
+    assert not plateaued([0.9, 0.1, 0.3, 0.3, 0.5], 2, 0.19)
+    assert plateaued([0.9, 0.1, 0.3, 0.3, 0.5], 2, 0.21)
+
+
+def test_nmse_objective_keeps_the_sign_of_the_cosine():
+    nmse = CalibrationSettings(objective="nmse")
+    assert nmse.loss(0.5) == pytest.approx(0.75) and nmse.loss(-0.5) == pytest.approx(1.25)
+    assert CalibrationSettings().loss(-0.5) == pytest.approx(1.5)
+
+
+def test_characterize_needs_a_model_start():
+    backend = SimulatedChip("paper", 3, "ideal")
+    with pytest.raises(ValueError, match="init='model'"):
+        spgd_calibrate(backend, np.eye(3), init=np.full(backend.n_controls, 1.0), offsets="characterize")
+
+
+def _result(cosine: float, equivalent: np.ndarray) -> CalibrationResult:
+    return CalibrationResult(
+        np.zeros(3), equivalent, 1.0, cosine, [cosine], [0.0], [3], 3, 0.0, 0, {"backend": "x"}
+    )
+
+
+def test_a_result_must_beat_min_cosine_and_may_have_zeros():
+    assert "not above" in _result(0.9, np.eye(3)).problem(0.9)  # equal is not above
+    assert _result(0.9001, np.eye(3)).problem(0.9) is None
+    assert _result(0.9, np.diag([1.0, 2.0, 0.0])).problem() is None  # some zeros: a matrix all the same
+    assert _result(0.9, np.zeros((3, 3))).problem() == (
+        "the calibration measured an all-zero matrix (is the chip's light on?)"
+    )
+    non_finite = "the calibration produced a non-finite matrix"
+    assert _result(0.9, np.diag([1.0, np.nan, 1.0])).problem() == non_finite
+    assert _result(np.nan, np.eye(3)).problem() == non_finite
+    failed = _result(0.99, np.eye(3))
+    failed.error = "driver lost the chip"
+    assert failed.problem(0.5) == "the calibration failed: driver lost the chip"  # first: why it failed
+
+
+def test_the_first_adam_step_of_spgd_moves_every_control_by_the_gain():
+    # Adam's bias-corrected first step is lr * g / |g|: exactly `gain` per control (the anneal starts at
+    # 100 %), in range-scaled units: gain * 5 V / (4 pi) in volts
+    backend, start = RecordingBackend(), np.array([2.0, 3.0, 4.0])
+    target = np.diag([0.2, -0.5, 0.9])
+    spgd_calibrate(backend, target, iterations=3, init=start, delta=0.05, gain=0.1, reads=1)
+    # after the protocol check: the start, then two settings per iteration, u +- delta * sign; those of
+    # iteration 2 are centred on u1 = u0 - step
+    i = next(k for k, v in enumerate(backend.settings) if np.array_equal(v, start))
+    u1 = 0.5 * (backend.settings[i + 3] + backend.settings[i + 4])
+    np.testing.assert_allclose(np.abs(u1 - start), 0.1 * 5.0 / PERIOD, rtol=1e-5)
+
+
+def test_a_coordinate_sweep_lands_on_the_analytic_best_of_its_control():
+    from sb3_photonic_snn.calibration.phases import sweep_control
+
+    backend, target = OneKnobBackend(), np.array([[0.3], [-0.8]])
+    t = np.linspace(0, 2 * np.pi, 200_001)  # the cosine of y(t) with the target, on a fine grid
+    y = np.stack([np.cos(t) + 0.4 * np.sin(t), 0.5 + 0.3 * np.sin(t)])
+    best = t[np.argmax((target[:, 0] @ y) / np.linalg.norm(y, axis=0))]
+    new, seen = sweep_control(Meter(backend, target), Coordinates(backend, None, 0.05), np.zeros(1), 0, 5)
+    assert len(seen) == 5  # five settings spread over one period
+    assert np.mod(new[0] / 2, 2 * np.pi) == pytest.approx(best, abs=0.01)  # grid step 2 pi / 720
+
+
+def test_characterization_keeps_the_table_that_best_explains_the_base_matrix():
+    from sb3_photonic_snn.calibration import characterize_offsets
+
+    config = ChipConfig(phase_offsets=True, split_error_std=0.05)  # noiseless reads, an imperfect model
+    chip = RecordingChip("paper", 3, config, seed=2)
+    found = characterize_offsets(chip, seed=5)
+    # the base setting is the one after the attenuators' readings (3 steps of each of the 2 groups of
+    # non-neighbours): read it again (no noise)
+    volts = chip.settings[2 * 3]
+    chip.set_voltages(volts)
+    base = chip.measure(np.eye(3)).T
+    drive = chip.phase_law.phase(volts)
+    residuals = []
+    for table in found.candidates:
+        model = chip.topology.ideal_matrix(th.as_tensor(table + drive)).numpy()
+        residuals.append(1 - abs(cosine_similarity(model, base)))
+    assert found.residual == pytest.approx(residuals[0], rel=1e-6)
+    assert residuals == sorted(residuals) and residuals[-1] > residuals[0]  # best first, and they differ
+
+
+@pytest.mark.parametrize(
+    "fault, message",
+    [
+        ("nan", "non-finite readings"),
+        ("inf", "non-finite readings"),
+        ("shape", r"shape \(8, 7\), expected \(8, 8\)"),
+    ],
+)
+def test_bad_readings_are_recorded_as_errors(fault, message):
+    chip = BrokenReadingsChip(fault, "paper", 8, "ideal")
+    result = spgd_calibrate(chip, np.eye(8), iterations=3)
+    assert result.error is not None and "ReadingError: the backend returned" in result.error
+    assert re.search(message, result.error)
+    assert "voltages must be finite" not in result.error
+    assert np.isnan(result.cosine) and result.n_measurements == 8  # the first reading already failed
+    assert result.problem() is not None
+
+
+@pytest.mark.parametrize(
+    ("preset", "seed", "lost"),
+    [
+        ("ideal", 0, "after the sweep"),
+        ("ideal", 0, "at the final reading"),
+        ("typical", 2, "after the sweep"),
+    ],
+)
+def test_a_chip_lost_mid_calibration_keeps_the_best_setting_and_its_reading(preset, seed, lost):
+    # the result is the best setting the search saw and that setting's own reading (on the noisy chip of
+    # seed 2 the best is one of the sweep's trial points, read once); on an ideal chip that reading is
+    # exact, so the kept matrix is what a fresh chip measures at those voltages
+    w = np.random.default_rng(seed).normal(size=(4, 4))
+    whole, after_sweep = LostAtChip(None, "paper", 4, preset, seed=seed), []
+    kwargs = dict(iterations=5, sweeps=1, init="random", seed=seed)
+    spgd_calibrate(whole, w, progress=lambda *_: after_sweep.append(whole.calls), **kwargs)
+    lost_at = after_sweep[0] + 1 if lost == "after the sweep" else whole.calls
+    cut = spgd_calibrate(LostAtChip(lost_at, "paper", 4, preset, seed=seed), w, **kwargs)
+    assert cut.stop == "error" and "RuntimeError: the driver lost the chip" in cut.error
+    assert cut.cosine >= max(cut.cosine_history)  # the best setting seen, the sweep's trial points included
+    assert cut.cosine == pytest.approx(cosine_similarity(cut.equivalent, w), abs=1e-12)
+    if preset == "ideal":
+        fresh = SimulatedChip("paper", 4, "ideal", seed=seed)
+        fresh.set_voltages(cut.voltages)
+        exact = cut.gain * np.asarray(fresh.measure(np.eye(4))).T
+        np.testing.assert_allclose(cut.equivalent, exact, atol=1e-12)

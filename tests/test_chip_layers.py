@@ -9,8 +9,8 @@ from torch import nn
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.evaluation import hardware_vs_twin
-from sb3_photonic_snn.mzi_layers import LiveMZILayer, StaticMZILayer
-from sb3_photonic_snn.photonics import SimulatedChip, TiledChip
+from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
+from sb3_photonic_snn.photonics import SimulatedChip, TiledChip, Topology
 from sb3_photonic_snn.pipeline import HardwareConfig
 from sb3_photonic_snn.pipeline.chips import LAYER_SEED_STEP, make_layer_chip
 from sb3_photonic_snn.pipeline.hybrid import mapping_order, other_layers
@@ -236,3 +236,32 @@ def test_the_mzi_slots_state_has_one_home_the_model_names_it():
     assert not {"calibration", "backend", "hardware_mode"} & set(vars(m))  # nothing kept twice
     m.hardware_mode = None  # a write through the model's name lands in the slot
     assert slot.mode is None
+
+
+def test_live_layer_gradient_is_that_of_the_equivalent():
+    eq = np.array([[1.0, 2.0], [-1.0, 0.5]])
+    layer = LiveMZILayer(SimulatedChip("paper", 2, "ideal"), 1.0, eq, np.zeros(2))
+    x = th.tensor([[1.0, 0.0], [0.0, 1.0]], requires_grad=True)
+    layer(x).sum().backward()  # d(sum)/dx = 1^T W_eq for every row (straight-through)
+    np.testing.assert_allclose(x.grad.numpy(), np.tile(eq.sum(0), (2, 1)), rtol=1e-6)
+
+
+def test_phase_layer_from_a_weight_is_that_weight():
+    w = np.random.default_rng(1).normal(size=(4, 4))
+    layer = PhaseMZILayer.from_weight(Topology.build("svd", 4), w, np.zeros(4))
+    np.testing.assert_allclose(layer.weight().detach().numpy(), w, atol=1e-5)  # svd is exact
+
+
+def test_the_live_layer_applies_the_calibration_gain():
+    chip = SimulatedChip("paper", 4, "ideal", seed=0)
+    chip.set_voltages(np.full(chip.n_controls, 2.5))
+    measured = chip.measure(np.eye(4)).T
+    gain = 3.7  # the electronic gain that scales the passive chip up to the target
+    equivalent, bias = gain * measured, np.array([0.1, -0.2, 0.3, 0.0])
+    x = th.rand(5, 4)
+    live = LiveMZILayer(chip, gain, equivalent, bias)(x)
+    static = StaticMZILayer(equivalent, bias)(x)
+    th.testing.assert_close(live, static, rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(
+        static, x @ th.as_tensor(equivalent, dtype=th.float32).T + th.as_tensor(bias).float()
+    )

@@ -1,4 +1,5 @@
-"""The whole actor's energy per inference (photonics.energy.actor_inference) against sums by hand."""
+"""photonics.energy against sums by hand: one chip's energy per operation (estimate) and the whole
+actor's energy per inference (actor_inference)."""
 
 import pytest
 
@@ -41,3 +42,11 @@ def test_a_chip_layer_uses_the_chips_own_estimate():
     got = actor_inference([LayerLoad("L2", macs=256 * 4, outputs=16, vectors=4, chip=e)], neuron_steps=0)
     per_vector_s = 4 / EnergySpec().modulation_rate_hz
     assert got["energy_nj"]["chips"] == pytest.approx(e["power_w"]["total_w"] * per_vector_s * 4 * 1e9)
+
+
+def test_energy_per_op_is_total_power_over_ops_per_second():
+    e = estimate(EnergySpec.preset("paper"))
+    ops_per_s = 2 * 16**2 * EnergySpec.preset("paper").modulation_rate_hz
+    assert e["throughput_tops"] == pytest.approx(ops_per_s / 1e12)
+    assert e["energy_per_op_pj"] == pytest.approx(e["power_w"]["total_w"] / ops_per_s * 1e12)
+    assert e["tops_per_w"] == pytest.approx(1.39, abs=0.01)  # the paper's chip

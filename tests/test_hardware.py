@@ -1,4 +1,5 @@
-"""Hardware in the loop: callbacks, frozen chip layer, live mode, persistence, evaluation."""
+"""Hardware in the loop: callbacks, frozen chip layer, live mode, persistence, evaluation; a failed
+calibration is never installed and a backend is checked before any work."""
 
 import dataclasses
 import json
@@ -9,11 +10,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from fakes import CountingChip, PhaseLawOnly
+from fakes import BrokenReadingsChip, ClampingBackend, CountingChip, PhaseLawOnly
 from stable_baselines3.common.logger import KVWriter, Logger
+from test_evaluation import SMALL
+from torch import nn
 from zips import rewrite
 
 from sb3_photonic_snn import PhotonicSNNTD3, persistence
+from sb3_photonic_snn.calibration import CalibrationFailed, spgd_calibrate
 from sb3_photonic_snn.callbacks import (
     HardwareEvalCallback,
     HardwareSwapCallback,
@@ -31,7 +35,7 @@ from sb3_photonic_snn.evaluation import (
     layer_output_error,
 )
 from sb3_photonic_snn.mzi_layers import LiveMZILayer, PhaseMZILayer, StaticMZILayer
-from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip
+from sb3_photonic_snn.photonics import BackendError, ChipConfig, SimulatedChip, cosine_similarity
 
 KW = dict(time_steps=2, v_threshold=0.5, net_arch=dict(pi=[8, 8], qf=[16, 16]))
 FAST = dict(iterations=30)
@@ -787,3 +791,62 @@ def test_the_hardware_eval_metric_is_written_with_sb3s_evaluations_on_a_chip_lay
     assert run(m, 0) == ([], []) and chip.measure_calls == 0
     sb3 = TD3("MlpPolicy", "Pendulum-v1", learning_starts=100, policy_kwargs=dict(net_arch=[8, 8]))
     assert run(sb3, 1) == ([1, 2], [])  # SB3's own model: SB3's evaluation alone
+
+
+def test_at_step_counts_from_the_start_of_each_learn():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0, learning_starts=50)
+    model.learn(120)
+    mapping = MZIMappingCallback(SimulatedChip("paper", 8, "ideal"), at_step=40, iterations=2)
+    model.learn(60, callback=mapping, reset_num_timesteps=False)
+    assert mapping.fired_at == 160
+
+
+def test_recalibration_reads_the_matrix_out_by_in():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, seed=0, learning_starts=50)
+    chip = SimulatedChip("paper", 8, "ideal")
+    model.map_to_chip(chip, install="static", iterations=30, init="model")
+    check = RecalibrationCallback(every=10, threshold=-1.0)  # never recalibrates: only measures
+    model.learn(20, callback=check, reset_num_timesteps=False)
+    chip.set_voltages(model.calibration.voltages)
+    expected = cosine_similarity(chip.measure(np.eye(8)).T, model.mzi_target_weight())
+    assert check.last_cosine == pytest.approx(expected, abs=1e-9) and check.recalibrations == 0
+    assert not np.allclose(model.mzi_target_weight(), model.mzi_target_weight().T)  # the check can tell
+
+
+def test_a_failed_calibration_is_never_installed():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    with pytest.raises(CalibrationFailed, match="non-finite readings") as info:
+        model.map_to_chip(BrokenReadingsChip("nan", "paper", 8, "ideal"), install="static", iterations=3)
+    assert np.isnan(info.value.result.cosine)
+    assert model.calibration is None and model.backend is None and model.hardware_mode is None
+    with pytest.raises(CalibrationFailed, match="non-finite readings"):
+        model.learn(
+            60, callback=HybridFineTuneCallback(BrokenReadingsChip("nan", "paper", 8, "ideal"), iterations=3)
+        )
+    assert isinstance(model.policy.actor.mzi_layer, nn.Linear) and model.hardware_mode is None
+
+
+def test_an_all_zero_chip_is_never_installed():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    with pytest.raises(CalibrationFailed, match="all-zero matrix"):
+        model.map_to_chip(BrokenReadingsChip("zero", "paper", 8, "ideal"), install="static", iterations=3)
+    assert model.hardware_mode is None and model.calibration is None
+
+
+def test_a_calibration_below_the_threshold_is_refused():
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    chip = SimulatedChip("paper", 8, "typical", seed=0)
+    with pytest.raises(CalibrationFailed, match=r"reached cosine 0\.\d+, not above the required 0\.999"):
+        model.map_to_chip(chip, install="static", iterations=2, min_cosine=0.999)
+    assert model.calibration is None and model.hardware_mode is None
+    result = model.map_to_chip(chip, install="static", iterations=2)  # no threshold by default
+    assert model.calibration is result and model.hardware_mode == "static"
+
+
+def test_calibration_and_callbacks_check_the_backend_first():
+    with pytest.raises(BackendError, match="set_voltages accepted"):
+        spgd_calibrate(ClampingBackend(), np.eye(4), iterations=2)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, policy_kwargs=KW, seed=0)
+    with pytest.raises(BackendError, match="set_voltages accepted"):
+        model.learn(10, callback=HybridFineTuneCallback(ClampingBackend(8), at_step=5, iterations=2))
+    assert model.num_timesteps == 0  # refused before the first step

@@ -10,24 +10,32 @@ import numpy as np
 import pytest
 import torch as th
 from fakes import (
+    BadBoundsBackend,
     ClampAndShortBackend,
+    ClampingBackend,
     FixedRowsBackend,
     Float32ReadbackBackend,
+    ForgetfulBackend,
     LowClampBackend,
+    MatrixBackend,
+    NaNBackend,
     OffReadbackBackend,
     PlainBackend,
     ShortReadbackBackend,
     UnsetBackend,
+    WrongShapeBackend,
 )
 from scipy.stats import ortho_group
 
 from sb3_photonic_snn.photonics import (
+    BackendError,
     ChipConfig,
     EnergySpec,
     MeshLayout,
     PhotonicBackend,
     SimulatedChip,
     Topology,
+    check_backend,
     clements_decompose,
     cosine_similarity,
     estimate,
@@ -613,6 +621,38 @@ def test_a_description_rebuilds_the_drifted_chip_and_refuses_bad_offsets():
             SimulatedChip.from_description({**desc, "offsets": offsets})
 
 
+def test_insertion_loss_is_an_amplitude_factor_per_component():
+    """svd topology at N=2: every path crosses one MZI of each mesh and one attenuator, so the loss
+    scales the whole matrix by 10^(-3 L / 20)."""
+    ideal = SimulatedChip("svd", 2, ChipConfig(), seed=0)
+    lossy = SimulatedChip("svd", 2, ChipConfig(loss_db_per_mzi=0.1), seed=0)
+    v = np.full(ideal.n_controls, 3.0)
+    for chip in (ideal, lossy):
+        chip.set_voltages(v)
+    ratio = lossy.measure(np.eye(2)) / ideal.measure(np.eye(2))
+    np.testing.assert_allclose(ratio, 10 ** (-3 * 0.1 / 20), rtol=1e-10)
+
+
+def test_drift_is_a_random_walk_whose_step_grows_with_the_root_of_the_inputs():
+    chip = SimulatedChip("paper", 16, ChipConfig(drift_std=0.01), seed=0)
+    before = chip.offsets.copy()
+    chip.measure(np.eye(16).repeat(25, 0))  # 400 input vectors in one call: std 0.01 * sqrt(400) = 0.2
+    change = chip.offsets - before
+    assert 0.2 * 0.85 < change.std() < 0.2 * 1.15  # 152 controls: about 6 % sampling error
+
+
+def test_adc_readings_sit_on_the_quantization_grid():
+    """Step = 2 * full scale / (2^bits - 1), full scale = sqrt(N) * max|x| (the auto-ranging amplifier)."""
+    chip = SimulatedChip("paper", 4, ChipConfig(adc_bits=4), seed=0)
+    chip.set_voltages(np.full(chip.n_controls, 2.0))
+    x = np.random.default_rng(0).uniform(-0.5, 0.5, (64, 4))
+    y = chip.measure(x)
+    step = 2 * math.sqrt(4) * np.abs(x).max() / (2**4 - 1)
+    levels = y / step
+    np.testing.assert_allclose(levels, np.round(levels), atol=1e-9)
+    assert len(np.unique(np.round(levels))) > 4 and (np.abs(np.round(levels)) % 2 == 1).any()
+
+
 # --- counts.py, energy.py, heater_power.py --------------------------------------------------------------
 
 
@@ -860,6 +900,30 @@ def test_short_span_warnings_count_the_short_controls_from_their_own_lower_bound
     backend.phase_law = PhaseLaw("power", v_pi)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
+        check_backend(backend)
+
+
+def test_check_backend_accepts_a_protocol_backend_and_leaves_its_voltages():
+    backend = MatrixBackend()
+    backend.set_voltages(np.full(4, 1.25))
+    check_backend(backend)
+    np.testing.assert_array_equal(backend.get_voltages(), np.full(4, 1.25))
+    check_backend(SimulatedChip("paper", 4, "typical"))
+
+
+@pytest.mark.parametrize(
+    "backend, message",
+    [
+        (ClampingBackend(), "set_voltages accepted voltages above the upper bound"),
+        (ForgetfulBackend(), "get_voltages does not return the voltages just set"),
+        (WrongShapeBackend(), r"measure of 4 inputs returned shape \(4, 2\), not \(4, 4\)"),
+        (NaNBackend(), "measure returned non-finite readings"),
+        (BadBoundsBackend(), "low < high for every control"),
+        (object(), "lacks protocol member"),
+    ],
+)
+def test_check_backend_names_what_is_wrong(backend, message):
+    with pytest.raises(BackendError, match=message):
         check_backend(backend)
 
 

@@ -1,5 +1,6 @@
 """The hybrid pipeline as a library (sb3_photonic_snn.pipeline), as docs/pipeline.md uses it: the split,
-the chip factory and the mapping callback inside one learn(), with the record of the stages."""
+the chip factory and the mapping callback inside one learn(), with the record of the stages; the probe
+states of the hardware metrics, the same in every process."""
 
 from __future__ import annotations
 
@@ -44,3 +45,23 @@ def test_the_pipeline_from_python_pretrains_maps_at_the_split_and_fine_tunes_on_
         pre.predict(states, deterministic=True)[0], stages.pre_mapping_actions, atol=1e-6
     )
     assert callback.result.cosine > 0.5 and callback.result.n_measurements > 0
+
+
+@pytest.mark.heavy
+def test_the_hardware_metrics_states_are_the_same_in_every_process(tmp_path):
+    import subprocess
+    import sys
+
+    import gymnasium as gym
+
+    from sb3_photonic_snn.pipeline.hybrid import probe_states
+
+    here = probe_states("Pendulum-v1", 3, 30)
+    code = "import numpy as np, sys; from sb3_photonic_snn.pipeline.hybrid import probe_states; "
+    code += "np.save(sys.argv[1], probe_states('Pendulum-v1', 3, 30))"
+    subprocess.run([sys.executable, "-c", code, str(tmp_path / "s.npy")], check=True, timeout=120)
+    np.testing.assert_array_equal(np.load(tmp_path / "s.npy"), here)  # a summary's probe_seed re-makes them
+    first, _ = gym.make("Pendulum-v1").reset(seed=2003)
+    np.testing.assert_array_equal(here[0], first)  # the walk starts where the env's seed puts it
+    assert len({tuple(s) for s in here}) == 30  # and moves: a random action each step
+    assert not np.array_equal(probe_states("Pendulum-v1", 4, 30), here)

@@ -281,3 +281,12 @@ def test_one_side_of_the_hook_swaps_and_restores_only_that_actor(which):
     assert chosen.software_layer(2) is software and chosen.layer_shape(2) == (3, 16)
     policy.restore_layer(2, which=which)
     assert chosen.layer(2) is software and other.layer(2) is untouched
+
+
+def test_population_encoder_takes_its_range_and_the_layer_shape_is_out_by_in():
+    kw = dict(net_arch=dict(pi=[16, 8], qf=[16]), encoding="population", pop_size=5, pop_range=2.0)
+    model = PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=kw, seed=0)
+    actor = model.policy.actor
+    np.testing.assert_allclose(actor.encoder.centres[0].numpy(), [-2, -1, 0, 1, 2])
+    assert actor.encoder.sigma == pytest.approx(2 * 2.0 / 4)
+    assert actor.mzi_shape == (8, 16)  # (out, in) of the 16 -> 8 hidden-to-hidden layer

@@ -1,11 +1,13 @@
-"""The LIF neuron: dynamics, resets and the exact surrogate gradients."""
+"""The LIF neuron: dynamics, resets, the threshold and the exact surrogate gradients; the population
+encoder's fields."""
 
 import math
 
+import numpy as np
 import pytest
 import torch as th
 
-from sb3_photonic_snn.snn import LIF, LIFConfig, lif_unroll, spike
+from sb3_photonic_snn.snn import LIF, LIFConfig, PopulationEncoder, lif_unroll, spike, surrogate_derivative
 
 
 def test_hard_and_soft_reset_dynamics():
@@ -90,3 +92,44 @@ def test_a_lif_populations_gradient_uses_its_configured_sharpness(surrogate, alp
 
     th.testing.assert_close(current.grad.flatten(), spike_grad(alpha))
     assert not th.allclose(current.grad.flatten(), spike_grad(None))  # not the default sharpness
+
+
+@pytest.mark.parametrize("v_reset", [0.0, None], ids=["hard-reset", "soft-reset"])
+def test_an_input_exactly_at_threshold_spikes(v_reset):
+    config = LIFConfig(v_threshold=1.0, v_reset=v_reset)
+    assert LIF(config)(th.full((1, 1), 1.0), time_steps=1).item() == 1.0
+    assert LIF(config)(th.full((1, 1), 0.999), time_steps=1).item() == 0.0
+
+
+def test_soft_reset_subtracts_the_threshold_and_hard_reset_sets_v_reset():
+    # beta = 1 - 1/2; soft reset, threshold 0.5, current 0.45 every step:
+    # v1 = 0.45; v2 = 0.675 -> spike, 0.175; v3 = 0.5375 -> spike, 0.0375; v4 = 0.46875
+    soft = LIFConfig(tau_mem=2.0, v_threshold=0.5, v_reset=None)
+    assert LIF(soft)(th.full((1, 1), 0.45), time_steps=4).flatten().tolist() == [0, 1, 1, 0]
+    # hard reset to 0.3 (also the resting potential), tau 4 (beta 0.75), threshold 1, current 0.5:
+    # v1 = 0.725; v2 = 1.04375 -> spike, 0.3; v3 = 0.725; v4 = 1.04375 -> spike; v5 = 0.725
+    hard = LIFConfig(tau_mem=4.0, v_threshold=1.0, v_reset=0.3)
+    assert LIF(hard)(th.full((1, 1), 0.5), time_steps=5).flatten().tolist() == [0, 1, 0, 1, 0]
+
+
+def test_the_default_surrogate_is_atan_with_alpha_2():
+    config = LIFConfig()
+    assert config.surrogate == "atan" and config.surrogate_alpha == 2.0
+    got = surrogate_derivative(np.array([0.0, 0.5]), config)
+    np.testing.assert_allclose(got, [1.0, 1.0 / (1.0 + (math.pi / 2) ** 2)], rtol=1e-12)
+    x = th.tensor([0.0, 0.5], dtype=th.float64, requires_grad=True)  # spike's own default: the same
+    spike(x).sum().backward()
+    np.testing.assert_allclose(x.grad.numpy(), [1.0, 1.0 / (1.0 + (math.pi / 2) ** 2)], rtol=1e-12)
+
+
+def test_population_encoder_fields_are_one_centre_spacing_wide():
+    encoder = PopulationEncoder(obs_dim=1, pop_size=3, value_range=3.0)  # centres -3, 0, 3; sigma 3
+    got = encoder(th.zeros(1, 1)).flatten().tolist()
+    assert got == pytest.approx([math.exp(-0.5), 1.0, math.exp(-0.5)], rel=1e-6)
+    # a range of 0 puts every centre at 0 with sigma 0: refused, as a population of one is
+    with pytest.raises(ValueError, match=r"pop_range must be > 0, got 0.0"):
+        PopulationEncoder(obs_dim=1, pop_size=3, value_range=0.0)
+    with pytest.raises(ValueError, match=r"pop_size must be >= 2, got 1"):
+        PopulationEncoder(obs_dim=1, pop_size=1)
+    # the edges: two fields, the smallest range
+    assert PopulationEncoder(obs_dim=1, pop_size=2, value_range=1e-6).sigma == pytest.approx(2e-6)
