@@ -42,6 +42,7 @@ from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.chip import PhaseLaw
 from sb3_photonic_snn.photonics.counts import is_count
 from sb3_photonic_snn.photonics.mesh import Topology
+from sb3_photonic_snn.photonics.programming import cosine_similarity
 
 TURN_INPUTS = 16  # the fewest Hadamard inputs that read a quarter turn by default; N/4 past N = 64
 
@@ -112,12 +113,7 @@ def characterize_offsets(
     """
     if not is_count(reads):
         raise ValueError(f"reads must be an int >= 1, got {reads!r}")
-    topology = topology if topology is not None else getattr(backend, "topology", None)
-    phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
-    if not isinstance(topology, Topology) or phase_law is None:
-        raise ValueError("characterization needs the chip's topology and phase law")
-    if topology.n_controls != backend.n_controls:
-        raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
+    topology, phase_law = _models(backend, topology, phase_law)
     probe = auto_probe("basis" if probe == "data" else probe, backend.n_inputs)
     meter = Meter(backend, inputs=probe_set(probe, backend.n_inputs))
     coords = Coordinates(backend, phase_law, 0.0)
@@ -144,14 +140,7 @@ def characterize_offsets(
         def read_turn(drive: np.ndarray) -> np.ndarray:  # M X^T: the subset's readings (outputs, inputs)
             return meter.repeated(coords.wrapped_voltages(drive), reads, turn_probe)[0].T
 
-    # svd: a second base with every other attenuator at half transmission.  With all of them equal, the
-    # 2x2 blocks of the two columns beside them (same parity for odd N) show only the sum of the two
-    # angles; unequal transmissions pin each (one more setting)
-    split = None
-    if topology.name == "svd":
-        split = drive.copy()
-        split[topology.n_mesh_controls :] += split_shift(topology.n)
-        split = read(split)
+    split = _split_base(read, topology, drive)
     groups = turn_groups(topology, scheme)
     sweeps = quarter_turns(read_turn, topology, drive, base, groups, whole=turn_probe is None)
     if progress is not None:
@@ -160,14 +149,11 @@ def characterize_offsets(
     found = []
     for attempt in range(attempts):  # the fits differ per attempt: rank tables by how well they explain M1
         fitter.attempt = attempt
-        if topology.name == "svd":
+        if split is not None:  # svd
             phases = fitter.peel_svd(*sweeps, base, float(np.mean(gains)), split)
         else:
             phases = fitter.peel_paper(sweeps[0], base)
-        with th.no_grad():
-            model = topology.ideal_matrix(th.as_tensor(phases)).numpy()
-        residual = 1.0 - abs(float(np.sum(model * base) / (np.linalg.norm(model) * np.linalg.norm(base))))
-        found.append((residual, phases - drive))
+        found.append((_residual(topology, phases, base), phases - drive))
         if progress is not None:
             progress(f"fit {attempt + 1}", meter.count)
     found.sort(key=lambda f: f[0])
@@ -193,3 +179,37 @@ def _turn_count(meter: Meter, topology: Topology, turn_inputs: int | None) -> in
         return None
     k = max(TURN_INPUTS, meter.backend.n_inputs // 4) if turn_inputs is None else turn_inputs
     return None if k >= n else k
+
+
+def _models(
+    backend: PhotonicBackend, topology: Topology | None, phase_law: PhaseLaw | None
+) -> tuple[Topology, PhaseLaw]:
+    """The topology and phase law the characterization works with: those given, else the backend's;
+    refused where either is missing or the topology's controls are not the backend's."""
+    topology = topology if topology is not None else getattr(backend, "topology", None)
+    phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
+    if not isinstance(topology, Topology) or phase_law is None:
+        raise ValueError("characterization needs the chip's topology and phase law")
+    if topology.n_controls != backend.n_controls:
+        raise ValueError(f"topology has {topology.n_controls} controls, backend has {backend.n_controls}")
+    return topology, phase_law
+
+
+def _split_base(
+    read: Callable[[np.ndarray], np.ndarray], topology: Topology, drive: np.ndarray
+) -> np.ndarray | None:
+    """svd: a second base reading with every other attenuator at half transmission (None on paper).
+    With all of them equal, the 2x2 blocks of the two columns beside them (same parity for odd N) show
+    only the sum of the two angles; unequal transmissions pin each, for one more setting."""
+    if topology.name != "svd":
+        return None
+    split = drive.copy()
+    split[topology.n_mesh_controls :] += split_shift(topology.n)
+    return read(split)
+
+
+def _residual(topology: Topology, phases: np.ndarray, base: np.ndarray) -> float:
+    """How badly the ideal model at ``phases`` explains the base reading: one minus the absolute cosine."""
+    with th.no_grad():
+        model = topology.ideal_matrix(th.as_tensor(phases)).numpy()
+    return 1.0 - abs(cosine_similarity(model, base))

@@ -9,6 +9,40 @@ vector sent through the chip and read out.  A run goes through its phases in ord
 Newton, SPGD, a final fresh reading), each a function of :mod:`~sb3_photonic_snn.calibration.phases` over one
 :class:`~sb3_photonic_snn.calibration.phases.Run`.
 
+What :func:`spgd_calibrate`'s settings choose:
+
+* Start: ``init='random'`` (the paper's procedure, with ``sweeps=0``), ``'model'`` (the ideal-model
+  solution for the backend's ``topology``, programmed with an offset table: an array, a measured
+  :class:`Characterization`, or ``offsets='characterize'`` to measure one first; its measurements
+  count), or explicit voltages.
+* ``sweeps``: coordinate-wise exact minimization, ``sweep_points`` probes per control (default 2
+  sweeps for a model start without a table, else 0).
+* ``offsets='characterize'``: :func:`~sb3_photonic_snn.calibration.characterize_offsets` with
+  ``turn_inputs`` (the inputs that read each quarter turn), ``turns`` (``"column"``: a mesh column's
+  MZIs turned in one setting, ``"each"``: one setting per MZI, ``"auto"``), ``characterize_reads``
+  (readouts averaged into each reading: raise it, with ``newton_reads``, where one reading's
+  signal-to-noise ratio, ``result.read_snr``, is low) and ``min_read_snr`` (the chip is refused with
+  ``NoisyChipError``, before its turns are measured, where one reading's ratio times
+  ``sqrt(characterize_reads)`` is under it; 0: never).
+* ``newton``: model-based Gauss-Newton steps after a start programmed with an offset table (a model
+  start, or explicit voltages with a :class:`Characterization`; default 8 then, else 0).
+* ``iterations`` of SPGD: two-sided perturbation of every control by +-``delta``, steps of ``gain``
+  through ``optimizer`` ('adam' or 'decay'); both in radians of drive phase when a ``phase_law`` is
+  known, else in units of each control's voltage range scaled to 4 pi (the same defaults then fit
+  any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
+* ``reads``: readings of the final setting averaged into the equivalent matrix (the software twin's
+  weights), read with Hadamard inputs (``equivalent_probe='hadamard'``: N times less noise variance
+  than unit inputs at the same count; the chip must take signed inputs) whatever the search's probe;
+  ``newton_reads`` into each Newton step's reading (default ``(N / 16)^2`` with unit inputs,
+  ``N / 16`` with Hadamard ones, N the target's inputs).
+* ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
+  input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``, or on a plateau:
+  when the mean cosine of the last ``plateau`` iterations is not above that of the ``plateau``
+  before by ``plateau_tol`` (default 20 iterations after a start programmed with a table, else off).
+  ``result.stop`` says which ended the run.
+* A result under ``flag_below`` of its reference (the topology's ceiling for this target when the
+  topology is known, else the start's cosine) gets ``result.warning`` and a ``UserWarning``.
+
 No RL imports here.
 """
 
@@ -85,36 +119,9 @@ def spgd_calibrate(
     turns: str = "auto",
     min_read_snr: float = MIN_READ_SNR,
 ) -> CalibrationResult:
-    """Map ``target`` (n_outputs x n_inputs) onto ``backend``; the phases are in ``docs/calibration.md``.
-
-    * Start: ``init='random'`` (the paper's procedure, with ``sweeps=0``), ``'model'`` (the ideal-model
-      solution for the backend's ``topology``, programmed with an offset table: an array, a measured
-      :class:`Characterization`, or ``offsets='characterize'`` to measure one first; its measurements
-      count), or explicit voltages.
-    * ``sweeps``: coordinate-wise exact minimization, ``sweep_points`` probes per control (default 2
-      sweeps for a model start without a table, else 0).
-    * ``newton``: model-based Gauss-Newton steps after a start programmed with an offset table (a model
-      start, or explicit voltages with a :class:`Characterization`; default 8 then, else 0).
-    * ``iterations`` of SPGD: two-sided perturbation of every control by +-``delta``, steps of ``gain``
-      through ``optimizer`` ('adam' or 'decay'); both in radians of drive phase when a ``phase_law`` is
-      known, else in units of each control's voltage range scaled to 4 pi (the same defaults then fit
-      any backend).  Defaults: :meth:`CalibrationSettings.resolve`.
-    * ``reads``: readings of the final setting averaged into the equivalent matrix (the software twin's
-      weights), read with Hadamard inputs (``equivalent_probe``) whatever the search's probe;
-      ``newton_reads``:
-      into each Newton step's reading (default ``(N / 16)^2`` with unit inputs, ``N / 16`` with Hadamard
-      ones, N the target's inputs).
-    * ``probe='basis'`` measures the N unit inputs; ``'data'`` sends ``probe_inputs`` (the layer's real
-      input spikes).  ``objective``: 'cosine' or 'nmse'; stops early below ``tol``, or on a plateau:
-      when the mean cosine of the last ``plateau`` iterations is not above that of the ``plateau``
-      before by ``plateau_tol`` (default 20 iterations after a start programmed with a table, else off).
-      ``result.stop`` says which ended the run.
-    * A result under ``flag_below`` of its reference (the topology's ceiling for this target when the
-      topology is known, else the start's cosine) gets ``result.warning`` and a ``UserWarning``.
-
-    ``progress(step, cosine, measurements)`` is called after each sweep, Newton step and iteration.  If
-    the backend raises, the best result measured so far is returned with the error recorded; on a
-    KeyboardInterrupt (Ctrl-C) it is attached to the interrupt as ``calibration``, which is raised on.
+    """Map ``target`` (n_outputs x n_inputs) onto ``backend`` by the phases of this module's docstring;
+    defaults: :meth:`CalibrationSettings.resolve`.  A backend error returns the best result so far with
+    the error recorded; a Ctrl-C raises on, with that result attached as the interrupt's ``calibration``.
 
     :param backend: the chip.
     :param target: the matrix to realize, ``(n_outputs, n_inputs)``.
@@ -140,26 +147,13 @@ def spgd_calibrate(
     :param plateau_tol: the smallest window gain that is not a plateau.
     :param flag_below: the fraction of the ceiling (or the start) under which the result is flagged.
     :param newton_reads: readings averaged into each Newton step's reading (default by size and probe).
-    :param turn_inputs: with ``offsets='characterize'``: the inputs that read each MZI's quarter turn
-        (:func:`~sb3_photonic_snn.calibration.characterize_offsets`; default by topology and probe).
-    :param characterize_reads: with ``offsets='characterize'``: readouts averaged into each of its
-        readings.  Where one reading's signal-to-noise ratio (``result.read_snr``) is low, raise it
-        together with ``newton_reads``.
-    :param turns: with ``offsets='characterize'``: ``"column"`` (a mesh column's MZIs turned in one
-        setting), ``"each"`` (one setting per MZI) or ``"auto"``
-        (:func:`~sb3_photonic_snn.calibration.characterize_offsets`).
-    :param min_read_snr: with ``offsets='characterize'``: refuse the chip (``NoisyChipError``, before
-        its turns are measured) where one reading's signal-to-noise ratio times
-        ``sqrt(characterize_reads)`` is under this (0: never).
-    :param equivalent_probe: ``"hadamard"``: the equivalent matrix is read with Hadamard inputs (N
-        times less noise variance than unit inputs at the same count; the chip must take signed
-        inputs); ``"probe"``: with the search's own probe.
+    :param turn_inputs: the characterization's inputs per quarter turn (default by topology and probe).
+    :param characterize_reads: readouts averaged into each of the characterization's readings.
+    :param turns: the characterization's scheme, ``"column"``, ``"each"`` or ``"auto"``.
+    :param min_read_snr: the read signal-to-noise ratio under which the characterization refuses.
+    :param equivalent_probe: ``"hadamard"`` or ``"probe"`` (the search's own): the final reading's inputs.
     """
     t_start = time.perf_counter()
-    if isinstance(init, str) and init == "identify":
-        raise ValueError(
-            "init='identify' identifies a model first: use sb3_photonic_snn.calibration.calibrate"
-        )
     target = np.asarray(target, dtype=np.float64)
     explicit = not isinstance(init, str)
     settings = CalibrationSettings(
@@ -169,27 +163,10 @@ def spgd_calibrate(
         newton_reads=newton_reads, turn_inputs=turn_inputs, characterize_reads=characterize_reads,
         equivalent_probe=equivalent_probe, turns=turns, min_read_snr=min_read_snr,
     ).resolve(has_table=offsets is not None, size=np.shape(target)[-1] if np.ndim(target) else 1)  # fmt: skip
-    check_backend(backend, measure=False)  # the protocol, bounds and voltage refusal: no measurement
-    check_offsets(offsets, settings.init)
-    settings.check()
-    check_inputs(backend, target, probe_inputs if settings.probe == "data" else None, settings, init)
-    phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
-    topology = topology if topology is not None else getattr(backend, "topology", None)
-    if settings.newton and not isinstance(topology, Topology):
-        raise ValueError("newton steps need the chip's topology (pass topology=, or a backend that has one)")
-    found = offsets if isinstance(offsets, Characterization) else None
-    if isinstance(offsets, str):
-        found = characterize_offsets(
-            backend,
-            topology,
-            phase_law,
-            seed=seed,
-            probe=settings.probe,
-            turn_inputs=settings.turn_inputs,
-            reads=settings.characterize_reads,
-            turns=settings.turns,
-            min_read_snr=settings.min_read_snr,
-        )
+    phase_law, topology = _checked(
+        backend, target, init, offsets, probe_inputs, settings, phase_law, topology
+    )
+    found = _characterized(backend, topology, phase_law, offsets, settings)
     coords = Coordinates(backend, phase_law, settings.delta)
     meter = Meter(backend, target, probe_set(settings.probe, backend.n_inputs, probe_inputs))
     rng = np.random.default_rng(seed)
@@ -200,24 +177,84 @@ def spgd_calibrate(
             offsets = pick_table(
                 found.candidates, backend, meter, coords, rng, target, topology, settings, ideal
             )
-    start = initial(init, backend, target, coords, rng, topology, offsets, ideal)
-    run = Run(
-        meter, coords, settings, rng, target, coords.keep_inside(start, settings.delta, exact=True), progress
+    start = coords.keep_inside(
+        initial(init, backend, target, coords, rng, topology, offsets, ideal), settings.delta, exact=True
     )
+    run = Run(meter, coords, settings, rng, target, start, progress)
     run.described = describe_backend(backend)  # kept in case the backend is gone at the end
     final = _run_phases(run, topology, offsets)
-    record = settings.record(coords.units, 0 if found is None else found.n_measurements)
-    if found is not None and found.read_snr is not None:  # the characterization's base, as its refusal saw it
-        record["characterization_read_snr"] = found.read_snr
+    snr = {} if found is None or found.read_snr is None else {"characterization_read_snr": found.read_snr}
+    record = {**settings.record(coords.units, 0 if found is None else found.n_measurements), **snr}
     result = result_of(run, *final, record, run.error, time.perf_counter() - t_start)
     result.ceiling = _ceiling(topology, ideal, target)
-    if run.interrupt is not None:  # Ctrl-C: the caller decides what to keep; the best setting rides along
+    return _handed_back(result, run, flag_below)
+
+
+def _handed_back(result: CalibrationResult, run: Run, flag_below: float) -> CalibrationResult:
+    """``result``, flagged (``result.warning`` and a ``UserWarning``) when far below its reference; on
+    a Ctrl-C the interrupt is raised on with the result attached (the caller decides what to keep)."""
+    if run.interrupt is not None:
         run.interrupt.calibration = result
         raise run.interrupt
     result.warning = far_below(result, flag_below)
     if result.warning is not None:
-        warnings.warn(result.warning, UserWarning, stacklevel=2)
+        warnings.warn(result.warning, UserWarning, stacklevel=3)
     return result
+
+
+def _checked(
+    backend: PhotonicBackend,
+    target: np.ndarray,
+    init: Any,
+    offsets: Any,
+    probe_inputs: np.ndarray | None,
+    settings: CalibrationSettings,
+    phase_law: PhaseLaw | None,
+    topology: Topology | None,
+) -> tuple[PhaseLaw | None, Topology | None]:
+    """Every refusal that needs no measurement (the backend's protocol, bounds and voltage refusal; the
+    settings; the target and inputs against the chip), then the phase law and topology the run uses:
+    those given, else the backend's."""
+    if settings.init == "identify":
+        raise ValueError(
+            "init='identify' identifies a model first: use sb3_photonic_snn.calibration.calibrate"
+        )
+    check_backend(backend, measure=False)
+    check_offsets(offsets, settings.init)
+    settings.check()
+    check_inputs(backend, target, probe_inputs if settings.probe == "data" else None, settings, init)
+    phase_law = phase_law if phase_law is not None else getattr(backend, "phase_law", None)
+    topology = topology if topology is not None else getattr(backend, "topology", None)
+    if settings.newton and not isinstance(topology, Topology):
+        raise ValueError("newton steps need the chip's topology (pass topology=, or a backend that has one)")
+    return phase_law, topology
+
+
+def _characterized(
+    backend: PhotonicBackend,
+    topology: Topology | None,
+    phase_law: PhaseLaw | None,
+    offsets: Any,
+    settings: CalibrationSettings,
+) -> Characterization | None:
+    """The characterization the run starts from: the one given, one measured now for
+    ``offsets='characterize'`` (with the settings' probe, turns, readouts and refusal threshold), or None
+    for a plain table or none."""
+    if isinstance(offsets, Characterization):
+        return offsets
+    if not isinstance(offsets, str):
+        return None
+    return characterize_offsets(
+        backend,
+        topology,
+        phase_law,
+        seed=settings.seed,
+        probe=settings.probe,
+        turn_inputs=settings.turn_inputs,
+        reads=settings.characterize_reads,
+        turns=settings.turns,
+        min_read_snr=settings.min_read_snr,
+    )
 
 
 def _run_phases(run: Run, topology: Topology | None, offsets: Any) -> tuple:
