@@ -29,6 +29,7 @@ from fakes import (
 
 from sb3_photonic_snn.calibration import CalibrationResult, Characterization, spgd_calibrate
 from sb3_photonic_snn.calibration.meter import PERIOD, Coordinates, Meter, hadamard_inputs
+from sb3_photonic_snn.calibration.phases import DAMPINGS
 from sb3_photonic_snn.calibration.settings import CalibrationSettings
 from sb3_photonic_snn.photonics import ChipConfig, SimulatedChip, cosine_similarity, expressivity_ceiling
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -334,10 +335,12 @@ def test_newton_steps_from_an_offset_table_beat_spgd_alone():
     newton = spgd_calibrate(chip, w, iterations=20, init="model", offsets=table, newton=6, seed=0)
     assert newton.settings["newton"] == 6
     assert newton.cosine > max(plain.cosine, 0.99)
-    # each step costs its two tried settings, and every one is counted; the steps end at the first that
-    # does not improve (the next would repeat it from the same reading)
+    # each step costs its tried settings (full and half length at every damping), and every one is
+    # counted; the steps end at the first that does not improve (the next would repeat it from the same
+    # reading)
     steps = newton.cosine_history[1 : 1 + len(newton.cosine_history) - len(plain.cosine_history)]
-    assert 1 <= len(steps) <= 6 and newton.n_measurements == plain.n_measurements + len(steps) * 2 * 6
+    tries = 2 * len(DAMPINGS)
+    assert 1 <= len(steps) <= 6 and newton.n_measurements == plain.n_measurements + len(steps) * tries * 6
     assert all(b > a for a, b in itertools.pairwise(steps[:-1]))
     if len(steps) < 6:
         assert steps[-1] == steps[-2]  # the step that did not improve, and then no more
@@ -570,15 +573,17 @@ def test_newton_steps_average_more_readings_on_larger_targets():
         chip, w, iterations=1, init="model", offsets=table, newton=1, newton_reads=4, seed=0
     )
     assert one.settings["newton_reads"] == 1 and four.settings["newton_reads"] == 4
-    # a fresh averaged reading of the start, then the step's two tried settings, each of 4 readings
-    assert four.n_measurements - one.n_measurements == (4 * 6) + 2 * (4 - 1) * 6
+    # a fresh averaged reading of the start, then the step's tried settings (two lengths at each damping),
+    # each of 4 readings
+    assert four.n_measurements - one.n_measurements == (4 * 6) + 2 * len(DAMPINGS) * (4 - 1) * 6
     with pytest.raises(ValueError, match="newton_reads"):
         spgd_calibrate(chip, w, iterations=1, init="model", offsets=table, newton_reads=0)
 
 
 def test_a_gauss_newton_step_is_the_damped_least_squares_step_of_its_first_jacobian():
-    """``min |J x + r|^2 + lam |x|^2`` (lam: the damping times the mean of J^T J's diagonal), solved here by
-    lstsq on the stacked system; later steps reuse the first Jacobian (the chord method)."""
+    """``min |J x + r|^2 + lam |x|^2`` (lam: each damping times the mean of J^T J's diagonal), solved here
+    by lstsq on the stacked system, one step per damping in their order; later steps reuse the first
+    Jacobian (the chord method)."""
     from sb3_photonic_snn.calibration.phases import GaussNewton
     from sb3_photonic_snn.photonics.jacobian import ideal_jacobian
     from sb3_photonic_snn.photonics.programming import fit_gain
@@ -587,18 +592,23 @@ def test_a_gauss_newton_step_is_the_damped_least_squares_step_of_its_first_jacob
     rng = np.random.default_rng(0)
     phases = rng.uniform(0, 4 * math.pi, topo.n_controls)
     target = rng.normal(size=(4, 4))
-    model = GaussNewton(topo, phases, target, damping=1e-3)
+    assert DAMPINGS == (1e-3, 1e-2, 1e-1)  # the documented ladder (docs/calibration.md, step 3)
+    dampings = (1e-3, 1e-1)
+    model = GaussNewton(topo, phases, target, dampings)
     ideal, jac = ideal_jacobian(topo, phases)
     jac = jac * fit_gain(ideal, target)
-    lam = 1e-3 * np.sum(jac**2) / topo.n_controls
     for _ in range(2):  # two steps from two readings, one Jacobian
         measured = ideal + rng.normal(0, 0.05, ideal.shape)
         residual = (fit_gain(measured, target) * measured - target).ravel()
-        stacked = np.vstack([jac, math.sqrt(lam) * np.eye(topo.n_controls)])
-        expected = np.linalg.lstsq(
-            stacked, -np.concatenate([residual, np.zeros(topo.n_controls)]), rcond=None
-        )
-        np.testing.assert_allclose(model.step(measured), expected[0], rtol=1e-8, atol=1e-10)
+        steps = model.steps(measured)
+        assert len(steps) == 2 and np.linalg.norm(steps[1]) < np.linalg.norm(steps[0])  # more damped: shorter
+        for damping, step in zip(dampings, steps, strict=True):
+            lam = damping * np.sum(jac**2) / topo.n_controls
+            stacked = np.vstack([jac, math.sqrt(lam) * np.eye(topo.n_controls)])
+            expected = np.linalg.lstsq(
+                stacked, -np.concatenate([residual, np.zeros(topo.n_controls)]), rcond=None
+            )
+            np.testing.assert_allclose(step, expected[0], rtol=1e-8, atol=1e-10)
 
 
 def test_read_noise_is_measured_per_output():

@@ -98,27 +98,32 @@ def sweeps_phase(run: Run) -> None:
 
 
 CHORD_ABOVE = 4096  # controls past which the Newton steps reuse their first Jacobian (N = 128 paper: 8,384)
+# the Newton steps' dampings, relative to the mean of J^T J's diagonal: the model's Jacobian is a few
+# percent off the chip's, and how far its step can be trusted differs by chip and step (N = 128 paper,
+# target 8: 1e-2 best at the first step, 1e-1 at the second; 1e-3 alone stopped at 0.970 of the ceiling)
+DAMPINGS = (1e-3, 1e-2, 1e-1)
 
 
 def newton_phase(run: Run, topology: Topology, table: np.ndarray) -> None:
-    """Model-based Gauss-Newton steps, each tried at full and half length; the better is kept when it
-    improves on the present reading, and the steps end at the first that does not (the next would be
-    the same step, from the same reading).  Each reading averages ``newton_reads`` readings: a single
-    one's noise grows with N (about 5 % of the cosine at N = 64 with the unit inputs), which a step
-    would copy into every phase."""
+    """Model-based Gauss-Newton steps, each tried at every damping of ``DAMPINGS`` and at full and half
+    length (a Levenberg-Marquardt choice made by measurement); the best is kept when it improves on the
+    present reading, and the steps end at the first that does not (the next would be the same step,
+    from the same reading).  Each reading averages ``newton_reads`` readings: a single one's noise grows
+    with N (about 5 % of the cosine at N = 64 with the unit inputs), which a step would copy into every
+    phase."""
     delta, reads = run.settings.delta, run.settings.newton_reads
     if reads > 1:
         run.cos_now, run.y_now = run.look(run.u, reads)
     model, chord = None, len(run.u) > CHORD_ABOVE
     for _ in range(run.settings.newton):
         if model is None or not chord:
-            model = GaussNewton(topology, run.u + table, run.target, damping=1e-3)
-        step = model.step(run.meter.as_matrix(run.y_now))
+            model = GaussNewton(topology, run.u + table, run.target, DAMPINGS)
         tried = []
-        for scale in (1.0, 0.5):
-            point = run.coords.keep_inside(run.u + scale * step, delta)
-            cos_try, y_try = run.look(point, reads)
-            tried.append((cos_try, point, y_try))
+        for step in model.steps(run.meter.as_matrix(run.y_now)):
+            for scale in (1.0, 0.5):
+                point = run.coords.keep_inside(run.u + scale * step, delta)
+                cos_try, y_try = run.look(point, reads)
+                tried.append((cos_try, point, y_try))
         cos_try, point, y_try = max(tried, key=lambda t: t[0])
         improved = cos_try > run.cos_now
         if improved:
@@ -274,29 +279,37 @@ class GaussNewton:
     """Damped Gauss-Newton steps on ``|g M - W|^2``: the residual is measured, the Jacobian is the ideal
     model's (free: no measurements).  Near the answer the model's Jacobian is close to the chip's (split
     errors, crosstalk and loss perturb it by a few percent), so each step removes most of the remaining
-    error for one matrix measurement.  Past ``CHORD_ABOVE`` controls the Jacobian and the Cholesky factor
-    of ``J^T J + damping`` are built once, at the first step's phases, and reused by the later steps (a
-    chord method: forming ``J^T J`` is the cost, 30 s of one core at N = 128 for 16,384 x 8,384); below,
-    each step builds its own (on a lossy 32-mode svd chip, read noise 0.0005, the reused Jacobian ended
-    at 0.962 of the ceiling where fresh ones reach 0.983: benchmarks/read_noise.py).
+    error for one matrix measurement.  Past ``CHORD_ABOVE`` controls the Jacobian and the Cholesky
+    factors of ``J^T J + damping`` are built once, at the first step's phases, and reused by the later
+    steps (a chord method: forming ``J^T J`` is the cost, 30 s of one core at N = 128 for 16,384 x
+    8,384; a fresh one at each step gave the same result there); below, each step builds its own (on a
+    lossy 32-mode svd chip, read noise 0.0005, the reused Jacobian ended at 0.962 of the ceiling where
+    fresh ones reach 0.983: benchmarks/read_noise.py).
 
     :param topology: the chip's design.
     :param phases: the estimated phases of the first step.
     :param target: the matrix the steps move towards.
-    :param damping: added to the normal matrix's diagonal, relative to its mean.
+    :param dampings: each added to the normal matrix's diagonal, relative to its mean: one step each.
     """
 
-    def __init__(self, topology: Topology, phases: np.ndarray, target: np.ndarray, damping: float) -> None:
+    def __init__(
+        self, topology: Topology, phases: np.ndarray, target: np.ndarray, dampings: tuple[float, ...]
+    ) -> None:
         ideal, jac = ideal_jacobian(topology, phases)
         self.jac, self.target = jac * fit_gain(ideal, target), target
         normal = self.jac.T @ self.jac
-        normal[np.diag_indices_from(normal)] += damping * np.trace(normal) / len(phases)
-        self.factor = linalg.cho_factor(normal, lower=True, overwrite_a=True)
+        diagonal, mean = np.diag_indices_from(normal), np.trace(normal) / len(phases)
+        self.factors = []
+        for k, damping in enumerate(dampings):
+            damped = normal if k == len(dampings) - 1 else normal.copy()  # the last one may overwrite it
+            damped[diagonal] += damping * mean
+            self.factors.append(linalg.cho_factor(damped, lower=True, overwrite_a=True))
 
-    def step(self, measured: np.ndarray) -> np.ndarray:
-        """The phase step from the matrix ``measured`` at the present setting."""
+    def steps(self, measured: np.ndarray) -> list[np.ndarray]:
+        """The phase step of each damping from the matrix ``measured`` at the present setting."""
         residual = (fit_gain(measured, self.target) * measured - self.target).ravel()
-        return -linalg.cho_solve(self.factor, self.jac.T @ residual)
+        gradient = self.jac.T @ residual
+        return [-linalg.cho_solve(factor, gradient) for factor in self.factors]
 
 
 def initial(
