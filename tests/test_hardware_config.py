@@ -223,3 +223,15 @@ def test_the_whole_actor_presets_map_their_layers_in_order_and_their_share_of_th
     assert macs == [64 * 170, 64 * 64 * 4, 6 * 64]
     on_chip = sum(macs[int(name[1:]) - 1] for name in layers)
     assert on_chip / sum(macs) == pytest.approx(share)
+
+
+def test_the_model_flags_the_hardware_block_sets_are_its_keys_and_not_td3s():
+    from sb3_photonic_snn.cli.config import TD3_KEYS
+    from sb3_photonic_snn.pipeline.hardware_config import MODEL_FLAGS_OF
+    from sb3_photonic_snn.safe_zip import MODEL_FLAGS
+
+    assert MODEL_FLAGS_OF == {"margin": "threshold_margin", "live_reads": "live_reads"}
+    assert set(MODEL_FLAGS_OF) <= {f.name for f in dataclasses.fields(HardwareConfig)}
+    assert set(MODEL_FLAGS_OF.values()) <= set(MODEL_FLAGS)
+    assert not set(MODEL_FLAGS_OF.values()) & TD3_KEYS  # an entry sets them in its hardware block
+    assert {"fast", "chip_digital"} <= TD3_KEYS  # the other flags stay entry keys

@@ -18,7 +18,13 @@ import yaml
 from stable_baselines3 import TD3
 from torch import nn
 
-from sb3_photonic_snn.pipeline.hardware_config import IMPORT_PATH, MAPPINGS, ConfigError, HardwareConfig
+from sb3_photonic_snn.pipeline.hardware_config import (
+    IMPORT_PATH,
+    MAPPINGS,
+    MODEL_FLAGS_OF,
+    ConfigError,
+    HardwareConfig,
+)
 from sb3_photonic_snn.safe_zip import MODEL_FLAGS
 
 __all__ = ["IMPORT_PATH", "MAPPINGS", "ConfigError", "apply_overrides", "load_hyperparams", "parse_value"]
@@ -43,8 +49,8 @@ TD3_KEYS = {
     name for name in inspect.signature(TD3.__init__).parameters
     if name not in {"self", "env", "verbose", "seed", "device", "_init_setup_model", "tensorboard_log"}
 } | {"n_timesteps", "noise_type", "noise_std", "hardware"}  # fmt: skip
-# the model's own flags (the margin and the live readouts: hardware.margin, hardware.live_reads)
-TD3_KEYS |= set(MODEL_FLAGS) - {"threshold_margin", "live_reads"}
+# the model's own flags, less those the hardware block sets (hardware.margin, hardware.live_reads)
+TD3_KEYS |= set(MODEL_FLAGS) - set(MODEL_FLAGS_OF.values())
 ZOO_KEYS = {
     "n_envs", "normalize", "env_wrapper", "vec_env_wrapper", "frame_stack", "callback", "monitor_kwargs",
     "env_kwargs",
