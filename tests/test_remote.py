@@ -147,7 +147,7 @@ def test_a_client_outlives_a_server_restart_on_the_same_port():
     later.start()
     np.testing.assert_array_equal(remote.get_voltages(), chip.get_voltages())  # retried until it is back
     later.join()
-    holder[0].stop(0)
+    holder[0].stop(0).wait()  # down for good (a server still stopping cancels the call instead)
     with pytest.raises(BackendError, match="UNAVAILABLE"):
         RemoteChip(f"127.0.0.1:{port}", token=TOKEN, retries=0, timeout_s=1.0)
 
