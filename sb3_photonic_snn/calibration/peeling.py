@@ -107,23 +107,23 @@ class Peeling:
             for i, j in itertools.product(range(2), range(2)):
                 change[top + i, top + j] = d[i, j]
             changes.append((change, turned[ks[0]] - unturned))
-        y = th.tensor(angles, dtype=th.float64, requires_grad=True)
-        opt = th.optim.LBFGS([y], max_iter=100, line_search_fn="strong_wolfe")
 
-        def closure() -> th.Tensor:
-            opt.zero_grad()
+        def loss(y: th.Tensor) -> th.Tensor:
             q = self._column(c, y) @ before
-            loss = sum(((rows @ q.T @ g @ q[:, :n] - m) ** 2).sum() for g, m in changes)
-            loss.backward()
-            return loss
+            return sum(((rows @ q.T @ g @ q[:, :n] - m) ** 2).sum() for g, m in changes)
 
-        opt.step(closure)
-        return y.detach().numpy()
+        return self._fit([len(angles)], loss, 1, [angles], max_iter=100)[0].numpy()
 
     def _fit(
-        self, sizes: list[int], loss_fn: Callable[..., th.Tensor], restarts: int, start: list | None = None
+        self,
+        sizes: list[int],
+        loss_fn: Callable[..., th.Tensor],
+        restarts: int,
+        start: list | None = None,
+        max_iter: int = 150,
     ) -> list[th.Tensor]:
-        """A local L-BFGS fit from ``start`` (given), or the best of ``restarts`` random starts."""
+        """A local L-BFGS fit from ``start`` (given), or the best of ``restarts`` random starts, each of
+        at most ``max_iter`` iterations."""
         if start is not None:
             starts = [start]
         else:
@@ -131,7 +131,7 @@ class Peeling:
         best: tuple[float, list[th.Tensor]] | None = None
         for point in starts:
             ys = [th.tensor(np.asarray(y, dtype=np.float64), requires_grad=True) for y in point]
-            opt = th.optim.LBFGS(ys, max_iter=150, line_search_fn="strong_wolfe")
+            opt = th.optim.LBFGS(ys, max_iter=max_iter, line_search_fn="strong_wolfe")
 
             def closure(ys: list[th.Tensor] = ys, opt: th.optim.LBFGS = opt) -> th.Tensor:
                 opt.zero_grad()

@@ -132,12 +132,13 @@ def _mujoco_warning(message: str) -> None:
     warnings.warn(f"MuJoCo: {message}", MuJoCoWarning, stacklevel=2)
 
 
+V4_DEPRECATION = "is out of date"  # gymnasium's words for a v4 MuJoCo env
 _SHOWN: set[tuple[type, str]] = set()  # the env warnings shown in this process
 
 
 def _repeated(category: type[Warning], text: str) -> bool:
     """Whether this env warning was shown before in this process (and note it if not)."""
-    if not (issubclass(category, MuJoCoWarning) or "is out of date" in text):
+    if not (issubclass(category, MuJoCoWarning) or V4_DEPRECATION in text):
         return False
     seen = (category, text) in _SHOWN
     _SHOWN.add((category, text))
@@ -149,7 +150,7 @@ def quiet_repeats() -> None:
     ``settotalmass``), each said once per command, not at every env made. Python's ``"once"`` filter alone
     forgets what it showed whenever any filter changes (``subprocess.run`` changes them), so repeats are
     dropped where warnings are shown, by ``warnings.showwarning``, Python's hook for that."""
-    warnings.filterwarnings("once", message=r".*is out of date", category=DeprecationWarning)
+    warnings.filterwarnings("once", message=f".*{V4_DEPRECATION}", category=DeprecationWarning)
     warnings.filterwarnings("once", category=MuJoCoWarning)
     show = warnings.showwarning
     if not getattr(show, "drops_repeats", False):

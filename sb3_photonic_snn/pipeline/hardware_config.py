@@ -30,11 +30,11 @@ class ConfigError(ValueError):
 # a driver's module:factory, or a chip server's grpc[s]://host:port
 IMPORT_PATH = re.compile(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*|grpcs?://[\w.\-\[\]:]+")
 
-# How the hybrid pipeline maps L2 onto the chip; the block's own keys override a preset's.
 # the model's own flags (safe_zip.MODEL_FLAGS) that the hardware block sets, by the block's key: an
 # entry sets them there, not among TD3's keys (pipeline.hybrid)
 MODEL_FLAGS_OF = {"margin": "threshold_margin", "live_reads": "live_reads"}
 
+# How the hybrid pipeline maps L2 onto the chip; the block's own keys override a preset's.
 MAPPINGS: dict[str, dict[str, Any]] = {
     # the project's best: L2 trained in the chip's phases, programmed with an offset table measured in
     # situ, then Newton steps and a short SPGD refinement; fine-tuning against the chip's measured read
