@@ -8,8 +8,10 @@ T=1 and T=4; (d) the same spiking T=4 with hardware-aware training of L2 in the 
 (``model.enable_hardware_aware("paper")``; small sizes only), also as a ratio to (c) T=4.
 Sizes: ``small`` = actor 16x16, critics 32x32; ``h64`` = actor 64x64, critics 64x64x64 (Fig. 5(b)'s
 hidden 64); ``large`` = 256x256 both; ``suite`` = actor 64x64, critics 256x256, where (e) is the suite
-preset's actor (T=4, ``obs_norm``, population coding, the proxy target; only (a), (c) T=4 and (e) run
-there).  Also reports the
+preset's actor (T=4, ``obs_norm``, population coding, the proxy target), (f) the same without the proxy
+(as ``--preset suite`` is now) and (g) that actor with every layer trained hardware-aware in the phases of
+16x16 paper tiles (``--preset suite_all_phases`` before its mappings), also as a ratio to (f); only (a),
+(c) T=4, (e), (f) and (g) run there.  Also reports the
 floor: one env step plus one forward/backward of the nets.  Writes ``benchmarks/out/throughput{TAG}.json``.
 """
 
@@ -39,6 +41,8 @@ SIZES = {
 }
 # the suite preset's actor beyond its sizes (variant e: T=4, normalization, population coding, the proxy)
 SUITE = dict(time_steps=4, obs_norm=True, encoding="population", proxy_target=[256, 256])
+PRESET = {k: v for k, v in SUITE.items() if k != "proxy_target"}  # --preset suite's actor
+TILE = 16  # (g): every layer in the phases of tiles of this size
 WARMUP = 1000
 
 
@@ -59,13 +63,17 @@ class Clock(BaseCallback):
 
 
 def steps_per_s(
-    algo, policy: str, env_id: str, arch: dict, steps: int, aware: bool = False, **policy_kwargs
+    algo, policy: str, env_id: str, arch: dict, steps: int, aware: bool | int = False, **policy_kwargs
 ) -> float:
+    """``aware``: True, L2 in one chip's phases; a tile size, every layer in the phases of its tiles."""
     model = algo(
         policy, env_id, learning_starts=WARMUP, policy_kwargs=dict(net_arch=arch, **policy_kwargs), seed=0
     )
-    if aware:
+    if aware is True:
         model.enable_hardware_aware("paper")
+    elif aware:
+        for layer in range(model.policy.actor.n_layers):
+            model.enable_hardware_aware("paper", layer=layer, tile_size=aware)
     clock = Clock(WARMUP)
     model.learn(WARMUP + steps, callback=clock)
     return (steps) / (clock.t1 - clock.t0)
@@ -122,7 +130,16 @@ def main() -> None:
                 row["e_ours_suite_preset"] = steps_per_s(
                     PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, **SUITE
                 )
-                row["ratios_to_a"] = {k: v / base for k, v in row.items() if k[:2] in ("c_", "e_")}
+                row["f_ours_suite_no_proxy"] = steps_per_s(
+                    PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, **PRESET
+                )
+                row["g_ours_suite_tiled_phases"] = steps_per_s(
+                    PhotonicSNNTD3, "SpikingMlpPolicy", env_id, arch, args.steps, aware=TILE, **PRESET
+                )
+                row["tiled_phases_vs_suite"] = row["g_ours_suite_tiled_phases"] / row["f_ours_suite_no_proxy"]
+                row["ratios_to_a"] = {
+                    k: v / base for k, v in row.items() if k[:2] in ("c_", "e_", "f_", "g_")
+                }
                 rows.append(row)
                 print(row, flush=True)
                 continue
@@ -163,12 +180,17 @@ def main() -> None:
     for r in aware:
         c, d = r["c_ours_spiking_T4"], r["d_ours_aware_T4"]
         print(f"| {r['env']} | {c:.0f}/s | {d:.0f}/s | {r['aware_vs_spiking_T4']:.2f} |")
-    print("\n| env | (a) SB3 TD3, actor 64x64, critics 256x256 | (c) spiking T=4 | (e) the suite preset |")
-    print("|---|---|---|---|")
+    print(
+        "\n| env | (a) SB3 TD3, actor 64x64, critics 256x256 | (c) spiking T=4 | (e) suite, proxy "
+        "| (f) suite | (g) suite, every layer in tile phases | (g) / (f) |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    keys = ("c_ours_spiking_T4", "e_ours_suite_preset", "f_ours_suite_no_proxy", "g_ours_suite_tiled_phases")
     for r in suite:
         q = r["ratios_to_a"]
-        cells = [f"{r[k]:.0f}/s ({q[k]:.2f}x)" for k in ("c_ours_spiking_T4", "e_ours_suite_preset")]
-        print(f"| {r['env']} | {r['a_sb3_td3']:.0f}/s | " + " | ".join(cells) + " |")
+        cells = [f"{r[k]:.0f}/s ({q[k]:.2f}x)" for k in keys]
+        ratio = r["tiled_phases_vs_suite"]
+        print(f"| {r['env']} | {r['a_sb3_td3']:.0f}/s | " + " | ".join(cells) + f" | {ratio:.2f} |")
 
 
 if __name__ == "__main__":

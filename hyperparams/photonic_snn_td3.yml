@@ -167,6 +167,24 @@ Ant-v4: *best
 "Walker2d-v4:suite_all": *suite_all
 "Ant-v4:suite_all": *suite_all
 
+# suite_all_phases (issue 46): suite_all with hardware-aware training of every layer on its tiles: from the
+# run's start (with -i, from the software checkpoint it continues: -n 200000 from a suite agent's) L1, L2
+# and the output layer each train in the phases and gains of their typical 16x16 paper tiles, so that each
+# stays a matrix its tiles can realize; then L1 is mapped 100k steps before the end, L2 25k later, the
+# output layer 25k after that, each from the characterized model's fit, with trained digital sides.
+"HalfCheetah-v4:suite_all_phases": &suite_all_phases
+  <<: *suite
+  hardware:
+    <<: *tiles64_hardware
+    hardware_aware: true
+    finetune_steps: 100000
+    layers: all
+    layer_stagger: 25000
+    digital: true
+"Hopper-v4:suite_all_phases": *suite_all_phases
+"Walker2d-v4:suite_all_phases": *suite_all_phases
+"Ant-v4:suite_all_phases": *suite_all_phases
+
 # suite_l12 (issue 46): L1 and L2 on tiles, 98.6 % of the suite actor's multiply-accumulates, the output
 # layer (384 MACs) in software so that fine-tuning still has a layer that learns after the last mapping:
 # L1 at the start of the last 200k steps, L2 75k later. Its measured state is the suite_all run's 400k

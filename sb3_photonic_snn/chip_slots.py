@@ -8,8 +8,8 @@ and the docs use), properties over the slot: every slot's state lives in its slo
 paper, any other affine layer of the actor can go on a chip of its own
 (``model.map_to_chip(backend, layer=0)`` for L1, ``layer=-1`` or the last index for the output layer): a
 rectangular layer on a :class:`~sb3_photonic_snn.photonics.TiledChip` (tiles of any square chip; one chip
-larger than the layer is a 1 x 1 grid).  Those slots run static or live; hardware-aware training (the
-phase layer) is the MZI slot's alone.
+larger than the layer is a 1 x 1 grid).  Every slot runs static or live, and trains hardware-aware (a
+phase layer: one chip's phases, or every tile's for a layer on tiles) before its mapping.
 
 Every slot maps through :func:`~sb3_photonic_snn.calibration.calibrate`, so a lab driver fits any of them.
 """
@@ -28,10 +28,12 @@ from sb3_photonic_snn.calibration import CalibrationFailed, CalibrationResult, c
 from sb3_photonic_snn.fast import kernels
 from sb3_photonic_snn.mzi_layers import (
     HARDWARE_MODES,
+    PHASE_LAYERS,
     DigitalSide,
     LiveMZILayer,
     PhaseMZILayer,
     StaticMZILayer,
+    TiledPhaseLayer,
     phase_start,
 )
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
@@ -61,6 +63,7 @@ class ChipSlot:
         self.mode: str | None = None  # 'static', 'live', 'phase', 'custom', or None (software)
         self.digital: tuple[DigitalSide, DigitalSide] | None = None  # the actor's and the target's
         self._digital_optimizer: th.optim.Optimizer | None = None
+        self.optimizers: list[th.optim.Optimizer] = []  # a phase layer's own Adam, one per dtype
 
     @property
     def is_mzi(self) -> bool:
@@ -90,14 +93,14 @@ class ChipSlot:
     def target_weight(self) -> np.ndarray:
         """The matrix the chip should realize: a phase layer's weight, else the software weight."""
         layer = self.module()
-        if isinstance(layer, PhaseMZILayer):
+        if isinstance(layer, PHASE_LAYERS):
             return layer.weight().detach().double().cpu().numpy()
         return self.actor.software_layer(self.index).weight.detach().double().cpu().numpy()
 
     def target_bias(self) -> np.ndarray:
         """The bias that goes with :meth:`target_weight` (a trained phase layer's while installed)."""
         layer = self.module()
-        source = layer if isinstance(layer, PhaseMZILayer) else self.actor.software_layer(self.index)
+        source = layer if isinstance(layer, PHASE_LAYERS) else self.actor.software_layer(self.index)
         return source.bias.detach().cpu().numpy().copy()
 
     def inputs(self, observations: np.ndarray) -> np.ndarray:
@@ -210,14 +213,12 @@ class ChipSlot:
                 p.grad.zero_()
 
     def install(self, module: nn.Module) -> None:
-        """Put a hardware module in the slot of actor and target actor (the MZI slot also takes a
-        phase layer, whose trained weight goes back to the software layer when it leaves)."""
+        """Put a hardware module in the slot of actor and target actor (or a phase layer, whose trained
+        weight goes back to the software layer when it leaves)."""
         policy, index = self.model.spiking_policy, self.index
         current = self.module()
-        if isinstance(module, PhaseMZILayer) and not self.is_mzi:
-            raise ValueError("hardware-aware training (a phase layer) is for the MZI layer only")
         policy.restore_layer(index)
-        if isinstance(current, PhaseMZILayer) and not isinstance(module, PhaseMZILayer):
+        if isinstance(current, PHASE_LAYERS) and not isinstance(module, PHASE_LAYERS):
             software = self.actor.software_layer(index)  # the phase layer was the trained network
             with th.no_grad():
                 software.weight.copy_(current.weight().to(software.weight.dtype))
@@ -227,24 +228,38 @@ class ChipSlot:
         if digital is not None and getattr(module, "output_gain", None) is digital[0].gain:
             policy.set_layer(index, module.retarget(digital[1]), which="target")  # Polyak-averaged copy
         self._changed(getattr(module, "mode", "custom"))
-        if isinstance(module, PhaseMZILayer):
+        if isinstance(module, PHASE_LAYERS):
             lr = self.model.lr_schedule(self.model._current_progress_remaining)
             by_dtype: dict[th.dtype, list] = {}
             for p in module.parameters():
                 by_dtype.setdefault(p.dtype, []).append(p)
             fused = self.model.fast
-            self.model.mzi_optimizers = [th.optim.Adam(ps, lr=lr, fused=fused) for ps in by_dtype.values()]
+            self.optimizers = [th.optim.Adam(ps, lr=lr, fused=fused) for ps in by_dtype.values()]
 
-    def enable_phases(self, topology: Topology | str) -> PhaseMZILayer:
-        """Hardware-aware training: a :class:`PhaseMZILayer` of the topology in this (MZI) slot, from the
-        software weight."""
-        weight = self.actor.software_layer(self.index).weight.detach().double().cpu().numpy()
+    def enable_phases(
+        self, topology: Topology | str, tile_size: int | None = None
+    ) -> PhaseMZILayer | TiledPhaseLayer:
+        """Hardware-aware training from the software weight: a :class:`PhaseMZILayer` of one N x N chip
+        of the topology (a square layer, no ``tile_size``), or a :class:`TiledPhaseLayer` of
+        ``tile_size`` tiles (a topology object gives its own size).  Its projection onto the topology
+        is what the layer computes from then on."""
+        software = self.actor.software_layer(self.index)
+        weight = software.weight.detach().double().cpu().numpy()
+        bias = software.bias.detach().cpu().numpy()
         out_dim, in_dim = weight.shape
-        if out_dim != in_dim:
-            raise ValueError(f"the MZI layer must be square for an N x N chip, got {out_dim}x{in_dim}")
-        topo = Topology.build(topology, out_dim) if isinstance(topology, str) else topology
-        bias = self.actor.software_layer(self.index).bias.detach().cpu().numpy()
-        layer = PhaseMZILayer.from_weight(topo, weight, bias)
+        if isinstance(topology, Topology):
+            tile_size = None if topology.n == out_dim == in_dim and tile_size is None else topology.n
+        elif tile_size is None and out_dim != in_dim:
+            raise ValueError(
+                f"{self.name} is {out_dim}x{in_dim}: one N x N chip needs a square layer; give a tile_size"
+            )
+        size = tile_size or out_dim
+        topo = Topology.build(topology, size) if isinstance(topology, str) else topology
+        layer: PhaseMZILayer | TiledPhaseLayer = (
+            PhaseMZILayer.from_weight(topo, weight, bias)
+            if tile_size is None
+            else TiledPhaseLayer.from_weight(topo, weight, bias)
+        )
         self.install(layer)
         return layer
 
@@ -258,8 +273,7 @@ class ChipSlot:
         if fast is not None:
             fast.parameters_changed()
         self.mode = mode
-        if self.is_mzi:
-            self.model.mzi_optimizers = []
+        self.optimizers = []
 
 
 class _Unlisted(nn.Module):
@@ -320,10 +334,18 @@ class ChipSlots:
             if slot.mode in HARDWARE_MODES:
                 slot.install(slot.build(slot.mode))
 
+    def phase_slots(self) -> list[ChipSlot]:
+        """The slots that train hardware-aware now (a phase layer installed)."""
+        return [s for s in self.installed() if isinstance(s.module(), PHASE_LAYERS)]
+
+    def phase_optimizers(self) -> list[th.optim.Optimizer]:
+        """Every phase layer's own optimizers (SB3's actor optimizer does not hold their parameters)."""
+        return [o for s in (self.mzi, *self.others.values()) for o in s.optimizers]
+
     def step_phase_layer(self) -> None:
-        """The MZI slot's phase layer's own Adam step, on the gradients of the actor updates since the
-        last one (none without a phase layer, or without gradients)."""
-        for optimizer in self.model.mzi_optimizers:
+        """Each phase layer's own Adam step, on the gradients of the actor updates since the last one
+        (none without a phase layer, or without gradients)."""
+        for optimizer in self.phase_optimizers():
             params = optimizer.param_groups[0]["params"]
             if any(p.grad is not None for p in params):
                 kernels.adam_step(optimizer)
@@ -334,6 +356,7 @@ class ChipSlots:
         """No chip state on any slot (what a fresh load starts from)."""
         self.others = {}
         self.mzi.set_digital(None)
+        self.mzi.optimizers = []
 
     def step_digital(self) -> None:
         """Every installed slot's digital side, one Adam step (after each actor update)."""
@@ -357,7 +380,7 @@ class ChipSlots:
         with a chip module installed; :meth:`SpikingActor.layer_macs` counts them)."""
         actor = self.model.spiking_policy.actor
         macs = actor.layer_macs()
-        on_chip = {s.index for s in self.installed() if not isinstance(s.module(), PhaseMZILayer)}
+        on_chip = {s.index for s in self.installed() if not isinstance(s.module(), PHASE_LAYERS)}
         return float(sum(macs[i] for i in on_chip) / sum(macs))
 
     @contextlib.contextmanager
@@ -367,7 +390,7 @@ class ChipSlots:
         A phase layer (hardware-aware training) is itself software and stays, unless
         ``keep_phase_layer=False`` (as ``save`` needs, to write the plain network)."""
         policy = self.model.spiking_policy
-        kept = (nn.Linear, PhaseMZILayer) if keep_phase_layer else (nn.Linear,)
+        kept = (nn.Linear, *PHASE_LAYERS) if keep_phase_layer else (nn.Linear,)
         swapped = {  # the actor's module and the target's (a digital side's target copy is its own)
             i: (m, policy.actor_target.layer(i))
             for i in range(policy.actor.n_layers)
@@ -384,19 +407,19 @@ class ChipSlots:
 
     @contextlib.contextmanager
     def phase_layer_unlisted(self) -> Iterator[None]:
-        """Within the block the MZI slot's phase layer (shared by actor and target) is listed by neither
+        """Within the block every phase layer (each shared by actor and target) is listed by neither
         network's ``parameters()``: SB3's Polyak update then leaves it alone (on a shared parameter,
         ``t <- (1 - tau) t + tau t`` in two in-place steps shrinks it by ``tau^2``), and its own
-        optimizer (``model.mzi_optimizers``) moves it after."""
-        policy, layer = self.model.spiking_policy, self.mzi.module()
-        if not isinstance(layer, PhaseMZILayer):
-            yield
-            return
-        policy.set_layer(self.mzi.index, _Unlisted(layer), which="both")
+        optimizer (:meth:`phase_optimizers`) moves it after."""
+        policy = self.model.spiking_policy
+        layers = {s.index: s.module() for s in self.phase_slots()}
+        for index, layer in layers.items():
+            policy.set_layer(index, _Unlisted(layer), which="both")
         try:
             yield
         finally:
-            policy.set_layer(self.mzi.index, layer, which="both")
+            for index, layer in layers.items():
+                policy.set_layer(index, layer, which="both")
 
     @contextlib.contextmanager
     def every_chip(self, mode: str) -> Iterator[None]:

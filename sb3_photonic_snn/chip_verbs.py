@@ -15,7 +15,7 @@ from torch import nn
 
 from sb3_photonic_snn.calibration import CalibrationResult
 from sb3_photonic_snn.chip_slots import ChipSlots
-from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+from sb3_photonic_snn.mzi_layers import PhaseMZILayer, TiledPhaseLayer
 from sb3_photonic_snn.photonics.backend import PhotonicBackend
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.policies import SpikingTD3Policy, uncompiled
@@ -98,12 +98,19 @@ class ChipVerbs:
         """
         return self.hardware.slot(layer).build(mode)
 
-    def enable_hardware_aware(self, topology: Topology | str) -> PhaseMZILayer:
-        """Train the MZI layer in the topology's phase parametrization from now on (beyond the paper).
+    def enable_hardware_aware(
+        self, topology: Topology | str, layer: int | None = None, tile_size: int | None = None
+    ) -> PhaseMZILayer | TiledPhaseLayer:
+        """Train a layer in the topology's phase parametrization from now on (beyond the paper): its
+        weight is then always one the chip (or each tile) can realize, so mapping it loses only what the
+        real chip adds.
 
-        :param topology: ``'paper'`` or ``'svd'`` (or a :class:`Topology`).
+        :param topology: ``'paper'`` or ``'svd'`` (or a :class:`Topology`: one chip, or one tile).
+        :param layer: None (the MZI layer) or a layer index (-1: the output layer).
+        :param tile_size: train the layer as tiles of this N x N size (a layer of any shape); None: one
+            chip of the layer's size (a square layer).
         """
-        return self.hardware.mzi.enable_phases(topology)
+        return self.hardware.slot(layer).enable_phases(topology, tile_size)
 
     def mzi_target_weight(self) -> np.ndarray:
         """The matrix the MZI layer's chip should realize (:meth:`ChipSlot.target_weight`)."""

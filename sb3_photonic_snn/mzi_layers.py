@@ -19,6 +19,7 @@ from sb3_photonic_snn.photonics.counts import is_count
 from sb3_photonic_snn.photonics.heater_power import cheapest_phases
 from sb3_photonic_snn.photonics.mesh import Topology
 from sb3_photonic_snn.photonics.programming import program
+from sb3_photonic_snn.photonics.tiles import TileGrid
 
 # the modes a chip module puts the MZI slot in (the modes of the chip itself); a phase layer
 # (hardware-aware training) is "phase", and any other module "custom"
@@ -181,6 +182,76 @@ class PhaseMZILayer(nn.Module):
 
     def forward(self, x: th.Tensor) -> th.Tensor:
         return th.addmm(self.bias, x, self.weight().T)
+
+
+class TiledPhaseLayer(nn.Module):
+    """Hardware-aware training of a layer of any shape on N x N tiles: tile ``k``'s block is
+    ``g_k * ideal_matrix(phases_k)`` (its own gain, as each tile of a
+    :class:`~sb3_photonic_snn.photonics.TiledChip` has its digital scale), and the layer's weight is the
+    blocks assembled (:class:`~sb3_photonic_snn.photonics.tiles.TileGrid`).  An edge tile's padding is
+    cut off, so training leaves it free, as the tiled calibration does.
+
+    :param topology: one tile's topology (N x N).
+    :param shape: the layer's ``(out, in)``.
+    :param phases: ``(n_tiles, n_controls)``, row-major over the grid.
+    :param log_gains: ``(n_tiles,)``, each tile's log gain.
+    :param bias: the layer's bias ``(out,)``.
+    """
+
+    mode = "phase"
+
+    def __init__(
+        self,
+        topology: Topology,
+        shape: tuple[int, int],
+        phases: np.ndarray,
+        log_gains: np.ndarray,
+        bias: np.ndarray,
+    ) -> None:
+        super().__init__()
+        self.topology, self.layout = topology, TileGrid(shape, topology.n)
+        tiles = self.layout.n_tiles
+        phases, log_gains = np.asarray(phases, dtype=np.float64), np.asarray(log_gains, dtype=np.float64)
+        if phases.shape != (tiles, topology.n_controls) or log_gains.shape != (tiles,):
+            raise ValueError(
+                f"a {shape[0]}x{shape[1]} layer on {topology.n}x{topology.n} tiles needs phases of shape "
+                f"{(tiles, topology.n_controls)} and {tiles} log gains, "
+                f"got {phases.shape} and {log_gains.shape}"
+            )
+        self.phases = nn.Parameter(th.as_tensor(phases).clone())
+        self.log_gain = nn.Parameter(th.as_tensor(log_gains).clone())
+        self.bias = nn.Parameter(th.as_tensor(np.asarray(bias), dtype=th.float32).clone())
+
+    @staticmethod
+    def from_weight(topology: Topology, weight: np.ndarray, bias: np.ndarray) -> TiledPhaseLayer:
+        """Each tile's ideal phases and gain for its block of ``weight`` (an edge tile fitted on its used
+        part alone; an all-zero block keeps zero phases and a gain near 0)."""
+        weight = np.asarray(weight, dtype=np.float64)
+        layout = TileGrid(weight.shape, topology.n)
+        phases, log_gains = np.zeros((layout.n_tiles, topology.n_controls)), np.full(layout.n_tiles, -30.0)
+        for k in range(layout.n_tiles):
+            block, used = layout.block(weight, k), layout.used_mask(k)
+            if not np.any(block):
+                continue
+            masked = {"mask": used} if topology.name == "paper" and not used.all() else {}
+            fit = program(block, topology, **masked)
+            phases[k], log_gains[k] = fit.phases, math.log(max(fit.gain, 1e-12))
+        return TiledPhaseLayer(topology, weight.shape, phases, log_gains, bias)
+
+    def blocks(self) -> th.Tensor:
+        """Every tile's matrix, ``(n_tiles, N, N)``, float64."""
+        ideal = th.stack([self.topology.ideal_matrix(p) for p in self.phases])
+        return self.log_gain.exp()[:, None, None] * ideal
+
+    def weight(self) -> th.Tensor:
+        return self.layout.assemble(self.blocks()).to(th.float32)
+
+    def forward(self, x: th.Tensor) -> th.Tensor:
+        return th.addmm(self.bias, x, self.weight().T)
+
+
+# the modules of hardware-aware training: a layer trained in its chip's phases
+PHASE_LAYERS = (PhaseMZILayer, TiledPhaseLayer)
 
 
 def starts_from_phases(layer: nn.Module | None, backend: PhotonicBackend) -> bool:

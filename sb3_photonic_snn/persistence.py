@@ -22,7 +22,13 @@ from torch import nn
 
 from sb3_photonic_snn import safe_zip
 from sb3_photonic_snn.calibration import CalibrationResult
-from sb3_photonic_snn.mzi_layers import HARDWARE_MODES, DigitalSide, PhaseMZILayer
+from sb3_photonic_snn.mzi_layers import (
+    HARDWARE_MODES,
+    PHASE_LAYERS,
+    DigitalSide,
+    PhaseMZILayer,
+    TiledPhaseLayer,
+)
 from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend, same_chip
 from sb3_photonic_snn.photonics.chip import SimulatedChip
 from sb3_photonic_snn.photonics.mesh import Topology
@@ -187,17 +193,13 @@ def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np
         state["backend"] = describe_backend(model.backend)
     if layer is not None:
         state["mode"] = model.hardware_mode
-        if isinstance(layer, PhaseMZILayer):
-            state["phase_layer"] = {
-                "topology": layer.topology.name,
-                "n": layer.topology.n,
-                "log_gain": layer.log_gain.item(),
-            }
-            arrays["phases"] = layer.phases.detach().cpu().numpy()
-            arrays["phase_bias"] = layer.bias.detach().cpu().numpy()
+        if isinstance(layer, PHASE_LAYERS):
+            state["phase_layer"] = _phase_arrays(layer, "", arrays)
     if _digital_arrays(model.hardware.mzi, "", arrays):
         state["digital"] = True
-    others = [_slot_state(slot, arrays) for slot in model.hardware.mapped() if not slot.is_mzi]
+    hardware = model.hardware
+    kept = {s.index: s for s in [*hardware.mapped(), *hardware.phase_slots()] if not s.is_mzi}
+    others = [_slot_state(kept[i], arrays) for i in sorted(kept)]
     if others:
         state["layers"] = others
     if state:
@@ -205,21 +207,50 @@ def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np
     return state, arrays
 
 
+def _phase_arrays(layer: nn.Module, prefix: str, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
+    """A phase layer's parameters into ``arrays`` (under ``prefix``); its description back."""
+    meta: dict[str, Any] = {"topology": layer.topology.name, "n": layer.topology.n}
+    arrays[f"{prefix}phases"] = layer.phases.detach().cpu().numpy()
+    arrays[f"{prefix}phase_bias"] = layer.bias.detach().cpu().numpy()
+    if isinstance(layer, TiledPhaseLayer):
+        meta["tiled_shape"] = list(layer.layout.shape)
+        arrays[f"{prefix}phase_log_gains"] = layer.log_gain.detach().cpu().numpy()
+    else:
+        meta["log_gain"] = layer.log_gain.item()
+    return meta
+
+
+def _phase_layer(meta: dict[str, Any], prefix: str, arrays: dict[str, np.ndarray]) -> nn.Module:
+    """The phase layer :func:`_phase_arrays` saved (its arrays checked by the layer's constructor)."""
+    topology = Topology.build(meta["topology"], int(meta["n"]))
+    phases, bias = arrays[f"{prefix}phases"], arrays[f"{prefix}phase_bias"]
+    if "tiled_shape" in meta:
+        shape = tuple(int(d) for d in meta["tiled_shape"])
+        return TiledPhaseLayer(topology, shape, phases, arrays[f"{prefix}phase_log_gains"], bias)
+    layer = PhaseMZILayer(topology, phases, 1.0, bias)
+    with th.no_grad():
+        layer.log_gain.fill_(float(meta["log_gain"]))
+    return layer
+
+
 def _slot_state(slot: Any, arrays: dict[str, np.ndarray]) -> dict[str, Any]:
-    """A layer other than the MZI layer on a chip: its calibration, backend and mode (static or live;
-    its arrays go into ``arrays`` under the layer's name)."""
-    name = slot.name
-    arrays[f"{name}_voltages"], arrays[f"{name}_equivalent"] = (
-        slot.calibration.voltages,
-        slot.calibration.equivalent,
-    )
-    return {
-        "layer": slot.index,
-        "calibration": slot.calibration.to_json(),
-        "backend": describe_backend(slot.backend) if slot.backend is not None else None,
-        "mode": slot.mode if slot.mode in HARDWARE_MODES else None,
-        "digital": _digital_arrays(slot, f"{name}_", arrays),
-    }
+    """A layer other than the MZI layer on a chip: its calibration and backend (once mapped), its mode
+    (static, live, or phase: a phase layer training hardware-aware, saved with its parameters); its
+    arrays go into ``arrays`` under the layer's name."""
+    name, layer = slot.name, slot.module()
+    entry: dict[str, Any] = {"layer": slot.index, "calibration": None, "backend": None}
+    if slot.calibration is not None:
+        arrays[f"{name}_voltages"], arrays[f"{name}_equivalent"] = (
+            slot.calibration.voltages,
+            slot.calibration.equivalent,
+        )
+        entry["calibration"] = slot.calibration.to_json()
+        entry["backend"] = describe_backend(slot.backend) if slot.backend is not None else None
+    entry["mode"] = slot.mode if slot.mode in HARDWARE_MODES else None
+    if isinstance(layer, PHASE_LAYERS):
+        entry["mode"], entry["phase_layer"] = "phase", _phase_arrays(layer, f"{name}_", arrays)
+    entry["digital"] = _digital_arrays(slot, f"{name}_", arrays)
+    return entry
 
 
 _DIGITAL = ("digital_gain", "digital_bias", "digital_target_gain", "digital_target_bias")
@@ -285,7 +316,7 @@ def attach_hardware(model: Any, path: pathlib.Path, backend: PhotonicBackend | N
     # the mode the file was saved in: an older zip's pickled data has it, every zip's description too
     mode = model.__dict__.pop("hardware_mode", None) or model.hardware_mode or safe_zip.described_mode(path)
     model.hardware_mode = None
-    model.calibration, model.backend, model.mzi_optimizers = None, None, []
+    model.calibration, model.backend = None, None
     model.hardware.forget()
     if found is None:
         if mode is not None:
@@ -348,16 +379,19 @@ def _restore_slot(model: Any, entry: dict[str, Any], arrays: dict[str, np.ndarra
     """One layer other than the MZI layer back on its chip (see :func:`_slot_state`)."""
     slot = model.hardware.slot(int(entry["layer"]))
     name = slot.name
-    _check_arrays(arrays, slot.actor.layer_shape(slot.index), f"{name}_")
-    slot.calibration = CalibrationResult.from_json(
-        entry["calibration"], arrays[f"{name}_voltages"], arrays[f"{name}_equivalent"]
-    )
+    if entry.get("calibration") is not None:
+        _check_arrays(arrays, slot.actor.layer_shape(slot.index), f"{name}_")
+        slot.calibration = CalibrationResult.from_json(
+            entry["calibration"], arrays[f"{name}_voltages"], arrays[f"{name}_equivalent"]
+        )
     slot.backend, mode = _rebuilt(dict(entry.get("backend") or {}), entry.get("mode"))
     _restore_digital(slot, f"{name}_", arrays, bool(entry.get("digital")))
-    if slot.backend is not None:
+    if slot.backend is not None and slot.calibration is not None:
         slot.backend.set_voltages(slot.calibration.voltages)
     if mode in HARDWARE_MODES:
         slot.install(slot.build(mode))
+    elif mode == "phase":
+        slot.install(_phase_layer(entry["phase_layer"], f"{name}_", arrays))
     elif mode is not None:
         raise ValueError(f"hardware entry '{STATE}' has unknown mode {mode!r} for {name}")
 
@@ -390,12 +424,7 @@ def restore_hardware(
     if mode is None:
         return
     if mode == "phase":
-        meta = state["phase_layer"]
-        topo = Topology.build(meta["topology"], int(meta["n"]))
-        layer = PhaseMZILayer(topo, arrays["phases"], 1.0, arrays["phase_bias"])
-        with th.no_grad():
-            layer.log_gain.fill_(float(meta["log_gain"]))
-        model.install_hardware(layer)
+        model.install_hardware(_phase_layer(state["phase_layer"], "", arrays))
     elif mode in HARDWARE_MODES:
         model.install_hardware(model.hardware_layer(mode))
     else:

@@ -99,10 +99,8 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
     ) -> None:
         self.fast = fast
         self._fast: FastPath | None = None
-        self.hardware = ChipSlots(
-            self
-        )  # every slot's chip state; the MZI slot's also as the properties below
-        self.mzi_optimizers: list[th.optim.Optimizer] = []  # a phase layer's own, one per dtype
+        # every slot's chip state; the MZI slot's also as the properties below
+        self.hardware = ChipSlots(self)
         self.train_with_read_noise = train_with_read_noise
         self.threshold_margin = float(threshold_margin)
         if not (isinstance(live_reads, int) and not isinstance(live_reads, bool) and live_reads >= 1):
@@ -155,7 +153,9 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
             self._fast.train(gradient_steps, batch_size)
         else:  # SB3's update; a phase layer (shared by actor and target) kept out of its Polyak update
             unlisted = (
-                self.hardware.phase_layer_unlisted() if self.mzi_optimizers else contextlib.nullcontext()
+                self.hardware.phase_layer_unlisted()
+                if self.hardware.phase_optimizers()
+                else contextlib.nullcontext()
             )
             with unlisted, self.hardware.digital_steps_after(self.actor.optimizer):
                 super().train(gradient_steps, batch_size)

@@ -217,6 +217,7 @@ def test_hardware_settings_that_do_not_go_together_are_refused_and_the_rest_acce
         {"reprogram": True, "mode": "static"},
         {"reprogram": False, "mode": "live"},
         {"tile_size": 4, "mapping": "paper"},  # tiles without hardware-aware training
+        {"tile_size": 4},  # best: hardware-aware training of every tile, each mapped from the model's fit
         {"tile_size": 4, "hardware_aware": False, "calibration": {"init": "model"}},
         {"layers": "mzi", "backend": "a:b"},
         # a phase start needs no init='model' for the characterized offset table
@@ -226,7 +227,6 @@ def test_hardware_settings_that_do_not_go_together_are_refused_and_the_rest_acce
         assert _refusal({**top, "hardware": fine}) is None, fine
     for bad, words in (
         ({"reprogram": True, "mode": "live"}, "static mode only"),
-        ({"tile_size": 4}, "hardware_aware: false"),  # best trains hardware-aware
         ({"layers": [1], "backend": "a:b"}, "does not go with hardware.backend"),
         ({"hardware_aware": False}, "needs init='model'"),  # best's characterized table, no phase start
     ):

@@ -23,6 +23,11 @@ def model(**kw) -> PhotonicSNNTD3:
     return PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs={**KW, **kw}, seed=0)
 
 
+def algo(**kw) -> PhotonicSNNTD3:
+    """The model of :func:`model` with TD3 keyword arguments ``kw``."""
+    return PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=KW, seed=0, **kw)
+
+
 def states(n: int = 64) -> np.ndarray:
     return np.random.default_rng(0).uniform(-1, 1, (n, 3)).astype(np.float32)
 
@@ -116,14 +121,89 @@ def test_the_papers_metric_runs_every_mapped_layer_live():
     assert all(isinstance(s.module(), StaticMZILayer) for s in m.hardware.mapped())
 
 
-def test_a_phase_layer_is_for_the_mzi_slot_only():
-    m = model()
-    m.enable_hardware_aware("paper")
-    phase = m.policy.actor.mzi_layer
-    with pytest.raises(ValueError, match="MZI layer only"):
-        m.install_hardware(phase, layer=0)
+def test_any_slot_trains_hardware_aware_on_tiles_as_each_tile_realizes_its_block():
+    """L1 (8 x 3) as phase tiles of 4 (a 2 x 1 grid, one padded input column): each tile's block is its
+    own ``g_k * ideal_matrix(phases_k)`` on the columns the layer uses (worked out here tile by tile),
+    and the actor acts as the software network with that matrix."""
+    m, reference = model(), model()
+    with pytest.raises(ValueError, match="tile_size"):
+        m.enable_hardware_aware("paper", layer=0)  # 8 x 3: no single square chip
+    layer = m.enable_hardware_aware("paper", layer=0, tile_size=4)
+    assert m.policy.actor.layer(0) is layer and m.policy.actor_target.layer(0) is layer
+    assert m.hardware.slot(0).mode == "phase" and m.hardware.chip_fraction() == 0.0
+    topology, weight = Topology.build("paper", 4), layer.weight().detach().double().numpy()
+    for k in range(2):  # tile k holds rows 4k..4k+3 and the three input columns
+        block = np.exp(layer.log_gain[k].item()) * topology.ideal_matrix(layer.phases[k].detach()).numpy()
+        np.testing.assert_allclose(weight[4 * k : 4 * k + 4], block[:, :3], rtol=1e-6, atol=1e-7)
+    software = reference.policy.actor.software_layer(0)
+    with th.no_grad():
+        for name in ("actor", "actor_target"):
+            getattr(reference.policy, name).layer(0).weight.copy_(th.as_tensor(weight))
+    obs = states()
+    np.testing.assert_allclose(m.predict(obs)[0], reference.predict(obs)[0], atol=1e-5)
+    assert software.weight.shape == (8, 3)
     with pytest.raises(ValueError, match="not a layer of this actor"):
         m.map_to_chip(tiles((8, 3)), layer=3)
+
+
+def test_the_fast_path_trains_tiled_phase_layers_as_sb3s_train_does(monkeypatch, tmp_path):
+    """Every layer in phase tiles of 4: six gradient steps on one batch move each tile's phases and
+    gains, and the fast path's hand-written passes (the mesh model on arrays, all tiles at once) end
+    where SB3's own ``train`` with autograd does (the phase layers kept out of its Polyak update)."""
+    from batches import fixed_batch
+    from stable_baselines3.common.logger import configure
+
+    from sb3_photonic_snn.fast import kernels
+
+    fast, slow = algo(learning_starts=0), algo(learning_starts=0, fast=False)
+    for m in (fast, slow):
+        for layer in (0, 1, 2):
+            m.enable_hardware_aware("paper", layer=None if layer == 1 else layer, tile_size=4)
+    slow.policy.load_state_dict(fast.policy.state_dict())
+    layers = [[m.policy.actor.layer(i) for i in range(3)] for m in (fast, slow)]
+    for a, b in zip(*layers, strict=True):
+        b.load_state_dict(a.state_dict())
+    assert fast._fast.actor_passes()[0] is not None and not slow._fast.ok
+    start = [[p.detach().clone() for p in layer.parameters()] for layer in layers[0]]
+    batch = fixed_batch(fast)
+    monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
+    for m in (fast, slow):
+        m.replay_buffer.sample = lambda *a, **k: batch
+        m.set_logger(configure(str(tmp_path), []))
+        th.manual_seed(3)
+        m.train(gradient_steps=6, batch_size=64)  # three actor updates (policy delay 2)
+    for a, b, first in zip(*layers, start, strict=True):
+        for p, q, p0 in zip(a.parameters(), b.parameters(), first, strict=True):
+            assert (p - p0).abs().max() > 1e-6  # they did train
+            th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
+    for (name, p), (_, q) in zip(
+        fast.policy.state_dict().items(), slow.policy.state_dict().items(), strict=True
+    ):
+        th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+
+
+def test_a_tiled_phase_layer_comes_back_from_the_zip_and_maps_onto_its_tiles(tmp_path):
+    """A checkpoint of the hardware-aware stage holds every tile's phases: the loaded model acts the
+    same; mapped onto ideal tiles, the trained layer is realized (cosine > 0.99, where the software
+    weight it came from reaches only its tiled ceiling), and its weight goes back to the software
+    layer when the chip takes its place."""
+    m = algo(learning_starts=50)
+    m.enable_hardware_aware("paper", layer=0, tile_size=4)
+    m.enable_hardware_aware("paper", layer=-1, tile_size=4)
+    m.learn(120)
+    m.save(tmp_path / "phases.zip")
+    loaded = PhotonicSNNTD3.load(tmp_path / "phases.zip")
+    for i in (0, 2):
+        a, b = m.policy.actor.layer(i), loaded.policy.actor.layer(i)
+        assert type(b) is type(a) and loaded.hardware.slot(i).mode == "phase"
+        th.testing.assert_close(b.weight(), a.weight(), rtol=0, atol=0)
+    obs = states()
+    np.testing.assert_array_equal(m.predict(obs)[0], loaded.predict(obs)[0])
+    trained = loaded.policy.actor.layer(0).weight().detach()
+    result = loaded.map_to_chip(tiles((8, 3)), install="static", layer=0, **FAST)
+    assert result.cosine > 0.99
+    th.testing.assert_close(loaded.policy.actor.software_layer(0).weight, trained)
+    assert loaded.hardware.slot(0).mode == "static" and loaded.hardware.phase_slots()[0].index == 2
 
 
 def test_the_hybrid_pipeline_picks_its_layers_and_their_chips():

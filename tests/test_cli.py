@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from sb3_photonic_snn import PhotonicSNNTD3
-from sb3_photonic_snn.cli.common import run_file
+from sb3_photonic_snn.cli.common import PRETRAINED_SUFFIX, run_file
 from sb3_photonic_snn.cli.config import ConfigError
 from sb3_photonic_snn.cli.figures import episodes
 from sb3_photonic_snn.pipeline.hybrid import stages_of_mapped_checkpoint
@@ -289,6 +289,28 @@ def test_the_whole_actor_on_chips_from_the_command_line(tmp_path):
     assert [layer["layer"] for layer in report["chip_layers"]] == ["L1", "L3"]
     assert [layer["shape"] for layer in report["chip_layers"]] == [[8, 3], [1, 8]]
     assert "## Layers on chips" in (out / "report.md").read_text()
+
+
+def test_the_whole_actor_trains_in_its_tiles_phases_then_maps_from_the_command_line(tmp_path):
+    """hardware.hardware_aware with tile_size: every layer of ``layers: all`` trains in the phases of its
+    4 x 4 tiles until the split (the pretrained zip holds them), then each is mapped onto typical tiles
+    from the characterized model and comes out close to what it trained, unlike a software layer cut
+    to the tiles (ceilings about 0.9 at this size)."""
+    done = run("train", "--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path), "--seed", "3",
+               *TINY[:5], "hardware.layers:all", "hardware.tile_size:4", "hardware.hardware_aware:true",
+               "hardware.calibration:dict(init='model', offsets='characterize', iterations=20)",
+               *TINY[6:])  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert done.stdout.count("hardware-aware training of") == 2  # L1 and L3; L2 with its chip
+    run_dir = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
+    pretrained = PhotonicSNNTD3.load(run_dir / f"Pendulum-v1{PRETRAINED_SUFFIX}")
+    assert [pretrained.hardware.slot(i).mode for i in range(3)] == ["phase"] * 3
+    assert pretrained.hardware.chip_fraction() == 0.0  # trained in phases, not yet on a chip
+    model = PhotonicSNNTD3.load(run_dir / "Pendulum-v1.zip")
+    assert [model.hardware.slot(i).mode for i in range(3)] == ["static"] * 3
+    assert all(s.calibration.cosine > 0.97 for s in model.hardware.mapped()), [
+        s.calibration.cosine for s in model.hardware.mapped()
+    ]
 
 
 def test_evaluate_plain_saved_model(tmp_path):

@@ -55,7 +55,6 @@ def _error(capsys, main, argv: list[str]) -> str:
         ("hardware.margin:-1", "hardware.margin must be a finite number >= 0, got -1"),
         ("hardware:dict(mode='live', margin=2)", "hardware.margin works in static fine-tuning"),
         ("hardware.tile_size:0", "hardware.tile_size must be a whole number >= 1"),
-        ("hardware.tile_size:4", "which hardware-aware training (one chip's phases) cannot train"),
         ("hardware:dict(tile_size=4, reprogram=True, mode='live')", "runs in static mode only"),
         ("hardware:dict(tile_size=4, backend='a:b')", "does not go with hardware.backend"),
         ("hardware.backend:nocolon", "hardware.backend must be a driver's import path 'module:factory'"),

@@ -217,7 +217,7 @@ def test_phase_mode_trains_phases_and_round_trips(tmp_path):
     m.learn(400)
     assert not th.allclose(layer.phases, phases)
     m.save(tmp_path / "phase.zip")
-    assert m.mzi_optimizers and sb3_data_with_chip_state(m, tmp_path / "phase.zip") == []
+    assert m.hardware.phase_optimizers() and sb3_data_with_chip_state(m, tmp_path / "phase.zip") == []
     loaded = PhotonicSNNTD3.load(tmp_path / "phase.zip", env=m.get_env())
     assert loaded.hardware_mode == "phase"
     obs = np.stack([m.observation_space.sample() for _ in range(32)])

@@ -132,11 +132,8 @@ def test_the_config_is_frozen():
         ({"layers": "all", "backend": "lab:chip"},
          "hardware.layers puts more layers on simulated chips: it does not go with hardware.backend "
          "(a lab's driver computes the MZI layer; in test)"),
-        ({"tile_size": 16},
-         "hardware.tile_size puts L2 on tiles, which hardware-aware training (one chip's phases) cannot "
-         "train: set hardware.hardware_aware: false (in test)"),
     ],
-    ids=["reprogram-live", "tiles-backend", "layers-backend", "tiles-hardware-aware"],
+    ids=["reprogram-live", "tiles-backend", "layers-backend"],
 )  # fmt: skip
 def test_keys_that_rule_each_other_out_are_refused_whole(block, message):
     with pytest.raises(ConfigError) as caught:

@@ -289,17 +289,24 @@ def test_rollout_forward_on_arrays_matches_the_torch_pass(policy_class):
     np.testing.assert_allclose(got, expected.numpy(), rtol=1e-5, atol=1e-6)
 
 
-def test_spiking_actor_pass_trains_a_phase_layer_as_autograd_does():
+@pytest.mark.parametrize("index, tile", [(1, None), (0, 4), (2, 4)])
+def test_spiking_actor_pass_trains_a_phase_layer_as_autograd_does(index, tile):
     """Hardware-aware training on the fast path: dL/dW from the hand-written pass, pushed once through
-    the mesh model, gives autograd's phase, gain and bias gradients; the weight follows every change."""
-    from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+    the mesh model (all tiles at once for a tiled layer: L1, 16 x 7 on 4 x 2 tiles of 4, and the output
+    layer, 3 x 16 on 1 x 4, both with padded edge tiles), gives autograd's phase, gain and bias
+    gradients; the weight follows every change."""
+    from sb3_photonic_snn.mzi_layers import PhaseMZILayer, TiledPhaseLayer
     from sb3_photonic_snn.photonics import Topology
 
     th.manual_seed(5)
     policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=4)
-    weight, bias = policy.actor.mzi_layer_weight()
-    layer = PhaseMZILayer.from_weight(Topology.build("paper", 16), weight.double().numpy(), bias.numpy())
-    policy.actor.set_mzi_layer(layer)
+    software = policy.actor.software_layer(index)
+    weight, bias = software.weight.detach().double().numpy(), software.bias.detach().numpy()
+    if tile is None:
+        layer = PhaseMZILayer.from_weight(Topology.build("paper", 16), weight, bias)
+    else:
+        layer = TiledPhaseLayer.from_weight(Topology.build("paper", tile), weight, bias)
+    policy.actor.set_layer(index, layer)
     _compare_actor(policy.actor)
     ours = passes.actor_pass(policy.actor)
     with th.no_grad():

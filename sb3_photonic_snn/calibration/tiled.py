@@ -134,8 +134,7 @@ def calibrate_tiles(
 
 def used_part(tiled: TiledChip, k: int) -> tuple[int, int]:
     """How many of tile ``k``'s outputs and inputs carry the layer (the rest pad the edge tiles)."""
-    (i, j), n = tiled.tile_index(k), tiled.tile_n
-    return min(n, tiled.shape[0] - i * n), min(n, tiled.shape[1] - j * n)
+    return tiled.layout.used(k)
 
 
 def _completed(tiled: TiledChip, block: np.ndarray, k: int) -> tuple[np.ndarray, float | None]:
@@ -148,12 +147,10 @@ def _completed(tiled: TiledChip, block: np.ndarray, k: int) -> tuple[np.ndarray,
     (:func:`~sb3_photonic_snn.photonics.programming.program` with a ``mask``) and its padding copied into
     the target.  The ceiling returned is that fit's cosine on the used part (None for an unpadded tile, an
     svd tile, which realizes zero padding exactly, or a tile of unknown topology)."""
-    rows, cols = used_part(tiled, k)
+    used = tiled.layout.used_mask(k)
     topology = getattr(tiled.chips[0], "topology", None)
-    if (rows, cols) == block.shape or not isinstance(topology, Topology) or topology.name != "paper":
+    if used.all() or not isinstance(topology, Topology) or topology.name != "paper":
         return block, None
-    used = np.zeros(block.shape, dtype=bool)
-    used[:rows, :cols] = True
     fit = program(block, topology, mask=used)
     ideal = fit.gain * topology.ideal_matrix(th.as_tensor(fit.phases)).numpy()
     target = np.where(used, block, ideal)

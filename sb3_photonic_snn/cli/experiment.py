@@ -53,6 +53,7 @@ from sb3_photonic_snn.pipeline.hybrid import (
     probe_states,
     split_steps,
     stages_of_mapped_checkpoint,
+    start_hardware_aware,
 )
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -235,8 +236,10 @@ class PhotonicExperimentManager(ExperimentManager):
             self.resumed_stages.save(Path(self.save_path))  # a later -i on this run finds it
             return
         print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")
+        chip = make_chip(model, self.hardware, **remote_kwargs(self.args))
+        start_hardware_aware(model, self.hardware)
         self.hybrid_callback = HybridPipelineCallback(
-            make_chip(model, self.hardware, **remote_kwargs(self.args)),
+            chip,
             self.hardware,
             at_step=pretrain,
             env_id=self.env_name.gym_id,

@@ -11,7 +11,7 @@ import torch as th
 from torch import nn
 
 from sb3_photonic_snn.fast.mesh_model import PaperMeshModel
-from sb3_photonic_snn.mzi_layers import PhaseMZILayer, StaticMZILayer
+from sb3_photonic_snn.mzi_layers import PHASE_LAYERS, PhaseMZILayer, StaticMZILayer, TiledPhaseLayer
 
 Tensor = th.Tensor
 
@@ -105,14 +105,16 @@ class LinearStep:
 
 
 class PhaseWeight:
-    """The weight ``g * ideal_matrix(phases)`` of a phase layer, built once per change of its phases
-    (they move once per ``train`` call) and shared by the actor's and the target's passes.  The backward
-    pushes dL/dW through the mesh model in one reverse pass: written out on arrays for the paper
-    topology (:mod:`~sb3_photonic_snn.fast.mesh_model`), through autograd on the torch model otherwise."""
+    """The weight ``g * ideal_matrix(phases)`` of a phase layer (of every tile, assembled, for a tiled
+    one), built once per change of its phases (they move once per ``train`` call) and shared by the
+    actor's and the target's passes.  The backward pushes dL/dW through the mesh model in one reverse
+    pass (all tiles at once): written out on arrays for the paper topology
+    (:mod:`~sb3_photonic_snn.fast.mesh_model`), through autograd on the torch model otherwise."""
 
-    def __init__(self, layer: PhaseMZILayer) -> None:
+    def __init__(self, layer: PhaseMZILayer | TiledPhaseLayer) -> None:
         self.layer = layer
         self.model = PaperMeshModel(layer.topology) if layer.topology.name == "paper" else None
+        self.layout = getattr(layer, "layout", None)  # a tiled layer's grid
         self.key: tuple | None = None
         self.built: Any = None
         with th.no_grad():
@@ -124,8 +126,12 @@ class PhaseWeight:
         if key != self.key:
             with th.inference_mode(False), th.no_grad():
                 if self.model is not None:
-                    self.built = self.model.forward(layer.phases.detach().numpy(), layer.log_gain.item())
-                    self.value.copy_(th.from_numpy(self.built.weight))
+                    phases, log_gain = layer.phases.detach().numpy(), layer.log_gain.detach().numpy()
+                    self.built = self.model.forward(phases, log_gain)
+                    weight = (
+                        self.built.weight if self.layout is None else self.layout.assemble(self.built.weight)
+                    )
+                    self.value.copy_(th.from_numpy(np.ascontiguousarray(weight)))
                 else:
                     with th.enable_grad():
                         self.built = layer.weight()
@@ -142,11 +148,13 @@ class PhaseWeight:
                 with th.enable_grad():
                     self.built.backward(grad_weight, retain_graph=True)
                 return
-            phases = layer.phases.detach().numpy()
-            grad, grad_log_gain = self.model.backward(self.built, grad_weight.double().numpy(), phases)
+            phases, grad_weight = layer.phases.detach().numpy(), grad_weight.double().numpy()
+            if self.layout is not None:
+                grad_weight = self.layout.blocks(grad_weight)
+            grad, grad_log_gain = self.model.backward(self.built, grad_weight, phases)
             for param, value in (
                 (layer.phases, th.from_numpy(grad)),
-                (layer.log_gain, th.tensor(grad_log_gain)),
+                (layer.log_gain, th.as_tensor(grad_log_gain)),
             ):
                 value = value.to(param.dtype)
                 param.grad = value if param.grad is None else param.grad.add_(value)
@@ -159,7 +167,7 @@ class PhaseStep(LinearStep):
     """A phase-parametrized chip layer (hardware-aware training): an affine step on the present weight;
     its weight gradient goes through the mesh model into the phases when the backward finishes."""
 
-    def __init__(self, module: PhaseMZILayer) -> None:
+    def __init__(self, module: PhaseMZILayer | TiledPhaseLayer) -> None:
         shared = _PHASE_WEIGHTS.get(module)
         if shared is None:
             shared = _PHASE_WEIGHTS[module] = PhaseWeight(module)
@@ -195,7 +203,7 @@ class PhaseStep(LinearStep):
 def make_step(module: nn.Module, read_noise: bool = False) -> LinearStep:
     """The step of one layer; ``read_noise``: a static chip layer adds its read noise (the actor's
     update pass, as SB3's train does with the actor in training mode and its target in eval mode)."""
-    return PhaseStep(module) if isinstance(module, PhaseMZILayer) else LinearStep(module, read_noise)
+    return PhaseStep(module) if isinstance(module, PHASE_LAYERS) else LinearStep(module, read_noise)
 
 
 def as_input(obs: np.ndarray, first: LinearStep) -> np.ndarray:
@@ -209,7 +217,7 @@ def written(steps: list[LinearStep]) -> list[nn.Parameter]:
 
 
 def supported_linear(module: nn.Module) -> bool:
-    if isinstance(module, StaticMZILayer | PhaseMZILayer):
+    if isinstance(module, (StaticMZILayer, *PHASE_LAYERS)):
         return True
     return (
         isinstance(module, nn.Linear)

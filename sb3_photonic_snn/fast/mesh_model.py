@@ -20,20 +20,22 @@ from sb3_photonic_snn.photonics.mesh import Topology
 
 @dataclass
 class Built:
-    """A forward pass: the weight and what the reverse pass needs."""
+    """A forward pass: the weight and what the reverse pass needs (``...``: the batch of layers, e.g. the
+    tiles of a tiled layer; nothing for one layer)."""
 
-    weight: np.ndarray  # (N, N)
-    fields: np.ndarray  # (columns + 1, modes, N): the field entering each column, then the output
-    columns: np.ndarray  # (columns, modes, modes): each column's matrix
-    cos: np.ndarray  # (n_mzis,) cos(theta / 2); an MZI's block R(theta / 2) = [[c, -s], [s, c]]
-    sin: np.ndarray  # (n_mzis,)
-    mesh: np.ndarray  # O(theta)[:N, :N]
-    atten: np.ndarray  # cos(a / 2)
-    gain: float
+    weight: np.ndarray  # (..., N, N)
+    fields: np.ndarray  # (columns + 1, ..., modes, N): the field entering each column, then the output
+    columns: np.ndarray  # (columns, ..., modes, modes): each column's matrix
+    cos: np.ndarray  # (..., n_mzis) cos(theta / 2); an MZI's block R(theta / 2) = [[c, -s], [s, c]]
+    sin: np.ndarray  # (..., n_mzis)
+    mesh: np.ndarray  # (..., N, N) O(theta)[:N, :N]
+    atten: np.ndarray  # (..., N) cos(a / 2)
+    gain: np.ndarray  # (...)
 
 
 class PaperMeshModel:
-    """Forward and reverse pass of one paper-topology layout."""
+    """Forward and reverse pass of one paper-topology layout, for one layer (phases ``(controls,)``) or a
+    batch of them (phases ``(..., controls)``, one gain each: the tiles of a tiled layer)."""
 
     def __init__(self, topology: Topology) -> None:
         if topology.name != "paper":
@@ -41,40 +43,45 @@ class PaperMeshModel:
         layout = topology.meshes[0]
         self.n, self.n_mzi, modes = topology.n, layout.n_mzis, layout.modes
         self.blocks = (layout.column_of, layout.top, layout.top + 1)  # each MZI's column, top and bottom mode
-        self.identity = np.tile(np.eye(modes), (len(layout.column_slices), 1, 1))
+        self.identity = np.eye(modes)
+        self.n_columns = len(layout.column_slices)
         self.input = np.eye(modes, self.n)
 
-    def forward(self, phases: np.ndarray, log_gain: float) -> Built:
-        n = self.n
-        half = phases[: self.n_mzi] / 2
+    def forward(self, phases: np.ndarray, log_gain: float | np.ndarray) -> Built:
+        n, batch = self.n, phases.shape[:-1]
+        half = phases[..., : self.n_mzi] / 2
         cos, sin = np.cos(half), np.sin(half)
-        columns, (k, top, bottom) = self.identity.copy(), self.blocks
-        columns[k, top, top], columns[k, top, bottom] = cos, -sin
-        columns[k, bottom, top], columns[k, bottom, bottom] = sin, cos
-        fields = np.empty((len(columns) + 1, *self.input.shape))
+        columns = np.broadcast_to(self.identity, (self.n_columns, *batch, *self.identity.shape)).copy()
+        (k, top, bottom), first = self.blocks, (lambda a: np.moveaxis(a, -1, 0))
+        columns[k, ..., top, top], columns[k, ..., top, bottom] = first(cos), first(-sin)
+        columns[k, ..., bottom, top], columns[k, ..., bottom, bottom] = first(sin), first(cos)
+        fields = np.empty((self.n_columns + 1, *batch, *self.input.shape))
         fields[0] = self.input
         for c, matrix in enumerate(columns):
             np.matmul(matrix, fields[c], out=fields[c + 1])
-        mesh = fields[-1, :n]
-        atten = np.cos(phases[self.n_mzi :] / 2)
-        gain = float(np.exp(log_gain))
-        return Built(gain * atten[:, None] * mesh, fields, columns, cos, sin, mesh, atten, gain)
+        mesh = fields[-1, ..., :n, :]
+        atten = np.cos(phases[..., self.n_mzi :] / 2)
+        gain = np.exp(np.asarray(log_gain, dtype=np.float64))
+        weight = gain[..., None, None] * atten[..., :, None] * mesh
+        return Built(weight, fields, columns, cos, sin, mesh, atten, gain)
 
-    def backward(self, built: Built, grad_weight: np.ndarray, phases: np.ndarray) -> tuple[np.ndarray, float]:
-        """dL/dphases and dL/dlog_gain for ``grad_weight`` = dL/dW."""
+    def backward(
+        self, built: Built, grad_weight: np.ndarray, phases: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """dL/dphases and dL/dlog_gain (one per layer of the batch) for ``grad_weight`` = dL/dW."""
         n, n_mzi = self.n, self.n_mzi
-        grad = np.empty(len(phases))
-        grad_log_gain = float(np.sum(grad_weight * built.weight))
-        g_x = built.gain * grad_weight
-        grad[n_mzi:] = np.sum(g_x * built.mesh, 1) * (-0.5 * np.sin(phases[n_mzi:] / 2))
+        grad = np.empty(phases.shape)
+        grad_log_gain = np.sum(grad_weight * built.weight, axis=(-2, -1))
+        g_x = built.gain[..., None, None] * grad_weight
+        grad[..., n_mzi:] = np.sum(g_x * built.mesh, -1) * (-0.5 * np.sin(phases[..., n_mzi:] / 2))
         g_fields = np.zeros_like(built.fields)  # dL/d the field entering each column (then the output)
-        g_fields[-1, :n] = g_x * built.atten[:, None]
+        g_fields[-1, ..., :n, :] = g_x * built.atten[..., :, None]
         for c in range(len(built.columns) - 1, 0, -1):
-            np.matmul(built.columns[c].T, g_fields[c + 1], out=g_fields[c])
+            np.matmul(np.swapaxes(built.columns[c], -1, -2), g_fields[c + 1], out=g_fields[c])
         # dL/d each column's matrix = (dL/d its output) (its input)^T; an MZI's entries sit in its block
-        d_columns = np.matmul(g_fields[1:], built.fields[:-1].transpose(0, 2, 1))
+        d_columns = np.matmul(g_fields[1:], np.swapaxes(built.fields[:-1], -1, -2))
         k, top, bottom = self.blocks
-        d_cos = d_columns[k, top, top] + d_columns[k, bottom, bottom]
-        d_sin = d_columns[k, bottom, top] - d_columns[k, top, bottom]
-        grad[:n_mzi] = 0.5 * (built.cos * d_sin - built.sin * d_cos)
+        d_cos = np.moveaxis(d_columns[k, ..., top, top] + d_columns[k, ..., bottom, bottom], 0, -1)
+        d_sin = np.moveaxis(d_columns[k, ..., bottom, top] - d_columns[k, ..., top, bottom], 0, -1)
+        grad[..., :n_mzi] = 0.5 * (built.cos * d_sin - built.sin * d_cos)
         return grad, grad_log_gain

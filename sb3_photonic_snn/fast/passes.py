@@ -249,6 +249,7 @@ class SpikingActorPass:
         x = keep[0]
         if not self.steps:
             self.head.backward(g, x, need_input_grad=False)
+            self.head.finish()
             return
         recorded, count = keep[1:-1], keep[-1]
         T, batch = self.actor.time_steps, x.shape[0]
@@ -265,7 +266,7 @@ class SpikingActorPass:
             scale = 1.0
         g_current = _lif_backward(grad_spikes, recorded[0], self.configs[0], scale, self._margin(0)).sum(0)
         self.steps[0].backward(g_current, x, need_input_grad=False)
-        for step in self.steps:
+        for step in [*self.steps, self.head]:
             step.finish()
 
     def _margin(self, layer: int) -> Margin | None:

@@ -16,7 +16,7 @@ from sb3_photonic_snn.photonics.programming import (
     fit_gain,
     program,
 )
-from sb3_photonic_snn.photonics.tiles import TiledChip
+from sb3_photonic_snn.photonics.tiles import TiledChip, TileGrid
 
 __all__ = [
     "PRESETS",
@@ -28,6 +28,7 @@ __all__ = [
     "PhaseLaw",
     "PhotonicBackend",
     "SimulatedChip",
+    "TileGrid",
     "TiledChip",
     "Topology",
     "check_backend",

@@ -30,6 +30,70 @@ from sb3_photonic_snn.photonics.backend import PhotonicBackend, describe_backend
 REPROGRAM_S = 100e-6  # one reprogramming of a thermo-optic chip, settling included (tens of us: docs)
 
 
+class TileGrid:
+    """The geometry of a (out x in) layer cut into N x N blocks (the last row and column of blocks
+    zero-padded), row-major: what a :class:`TiledChip` and a tiled phase layer share.  Its methods take
+    numpy arrays and torch tensors alike.
+
+    :param shape: the layer's ``(out, in)``.
+    :param n: the tile size N.
+    """
+
+    def __init__(self, shape: tuple[int, int], n: int) -> None:
+        out_dim, in_dim = (int(s) for s in shape)
+        if out_dim < 1 or in_dim < 1:
+            raise ValueError(f"a tiled layer needs a shape (out, in) of positive sizes, got {shape}")
+        self.shape, self.tile_n = (out_dim, in_dim), int(n)
+        self.grid = (math.ceil(out_dim / n), math.ceil(in_dim / n))
+
+    @property
+    def n_tiles(self) -> int:
+        return self.grid[0] * self.grid[1]
+
+    def tile_index(self, k: int) -> tuple[int, int]:
+        return divmod(k, self.grid[1])
+
+    def used(self, k: int) -> tuple[int, int]:
+        """How many of tile ``k``'s outputs and inputs carry the layer (the rest pad the edge tiles)."""
+        (i, j), n = self.tile_index(k), self.tile_n
+        return min(n, self.shape[0] - i * n), min(n, self.shape[1] - j * n)
+
+    def used_mask(self, k: int) -> np.ndarray:
+        """Tile ``k``'s N x N block: True where it carries the layer, False on its padding."""
+        rows, cols = self.used(k)
+        mask = np.zeros((self.tile_n, self.tile_n), dtype=bool)
+        mask[:rows, :cols] = True
+        return mask
+
+    def block(self, w: np.ndarray, k: int) -> np.ndarray:
+        """Tile ``k``'s N x N block of a matrix of the layer's shape, zero-padded at the edges."""
+        i, j = self.tile_index(k)
+        n = self.tile_n
+        return self.padded(w)[i * n : (i + 1) * n, j * n : (j + 1) * n]
+
+    def blocks(self, w: Any) -> Any:
+        """Every tile's block of ``w`` at once, ``(n_tiles, N, N)`` (a torch tensor for a tensor)."""
+        (rows, cols), n = self.grid, self.tile_n
+        return self.padded(w).reshape(rows, n, cols, n).swapaxes(1, 2).reshape(rows * cols, n, n)
+
+    def padded(self, w: Any) -> Any:
+        """``w`` (the layer's shape) zero-padded to the grid's."""
+        (rows, cols), n = self.grid, self.tile_n
+        if isinstance(w, th.Tensor):
+            return th.nn.functional.pad(w, (0, cols * n - w.shape[1], 0, rows * n - w.shape[0]))
+        full = np.zeros((rows * n, cols * n), dtype=np.result_type(w, np.float64))
+        full[: self.shape[0], : self.shape[1]] = w
+        return full
+
+    def assemble(self, blocks: Any) -> Any:
+        """The layer's matrix from one N x N block per tile (the inverse of :meth:`blocks`): an array
+        for a list of arrays, a tensor for a ``(n_tiles, N, N)`` tensor."""
+        (rows, cols), n = self.grid, self.tile_n
+        stacked = blocks if isinstance(blocks, th.Tensor) else np.asarray(blocks, dtype=np.float64)
+        full = stacked.reshape(rows, cols, n, n).swapaxes(1, 2).reshape(rows * n, cols * n)
+        return full[: self.shape[0], : self.shape[1]]
+
+
 class TiledChip:
     """A (out x in) layer on a grid of N x N tiles; see the module docstring.
 
@@ -47,16 +111,14 @@ class TiledChip:
         reprogram: bool = False,
         reprogram_s: float = REPROGRAM_S,
     ) -> None:
-        out_dim, in_dim = (int(s) for s in shape)
-        if out_dim < 1 or in_dim < 1:
-            raise ValueError(f"a tiled layer needs a shape (out, in) of positive sizes, got {shape}")
         first = tiles[0]
         n = first.n_inputs
         if any(t.n_inputs != n or t.n_outputs != n for t in tiles):
             raise ValueError("every tile must be a square chip of one size (n_inputs == n_outputs == N)")
-        self.tile_n, self.shape = n, (out_dim, in_dim)
-        self.grid = (math.ceil(out_dim / n), math.ceil(in_dim / n))
-        count = self.grid[0] * self.grid[1]
+        self.layout = TileGrid(shape, n)
+        self.tile_n, self.shape, self.grid = n, self.layout.shape, self.layout.grid
+        out_dim, in_dim = self.shape
+        count = self.layout.n_tiles
         if reprogram and len(tiles) != 1:
             raise ValueError("a reprogrammed layer runs on one chip: pass exactly one backend")
         if not reprogram and len(tiles) != count:
@@ -94,10 +156,10 @@ class TiledChip:
 
     @property
     def n_tiles(self) -> int:
-        return self.grid[0] * self.grid[1]
+        return self.layout.n_tiles
 
     def tile_index(self, k: int) -> tuple[int, int]:
-        return divmod(k, self.grid[1])
+        return self.layout.tile_index(k)
 
     def tile(self, k: int) -> PhotonicBackend:
         """The backend that computes tile ``k``, programmed with tile ``k``'s voltages."""
@@ -107,21 +169,12 @@ class TiledChip:
         return self.chips[k]
 
     def block(self, w: np.ndarray, k: int) -> np.ndarray:
-        """Tile ``k``'s N x N block of a matrix of the layer's shape, zero-padded at the edges."""
-        i, j = self.tile_index(k)
-        n = self.tile_n
-        padded = np.zeros((self.grid[0] * n, self.grid[1] * n))
-        padded[: self.shape[0], : self.shape[1]] = w
-        return padded[i * n : (i + 1) * n, j * n : (j + 1) * n]
+        """Tile ``k``'s N x N block of a matrix of the layer's shape (:meth:`TileGrid.block`)."""
+        return self.layout.block(w, k)
 
     def assemble(self, blocks: list[np.ndarray]) -> np.ndarray:
-        """The layer's matrix from one N x N block per tile (the inverse of :meth:`block`)."""
-        n = self.tile_n
-        full = np.zeros((self.grid[0] * n, self.grid[1] * n))
-        for k, b in enumerate(blocks):
-            i, j = self.tile_index(k)
-            full[i * n : (i + 1) * n, j * n : (j + 1) * n] = b
-        return full[: self.shape[0], : self.shape[1]]
+        """The layer's matrix from one N x N block per tile (:meth:`TileGrid.assemble`)."""
+        return self.layout.assemble(blocks)
 
     def split_voltages(self, v: np.ndarray) -> list[np.ndarray]:
         """A voltage vector of the whole layer as one array per tile."""

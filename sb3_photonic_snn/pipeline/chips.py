@@ -60,7 +60,7 @@ def make_chip(model: PhotonicSNNTD3, hw: HardwareConfig, **remote: Any) -> Photo
                 f"hardware.backend {hw.backend!r} has no topology, which hardware-aware training needs: "
                 "set hardware.hardware_aware: false (and a calibration it supports, e.g. mapping: paper)"
             )
-        model.enable_hardware_aware(topology)
+        model.enable_hardware_aware(topology, tile_size=hw.tile_size)
     out_dim, in_dim = model.policy.actor.mzi_shape
     if backend is None and hw.tile_size:
         return simulated_tiles(hw, (out_dim, in_dim))
@@ -83,9 +83,15 @@ def make_layer_chip(model: PhotonicSNNTD3, hw: HardwareConfig, layer: int) -> Ti
     ``chip_seed + LAYER_SEED_STEP * (layer + 1)``, of ``layers_topology`` (default: ``topology``)."""
     shape = model.spiking_policy.actor.layer_shape(layer)
     seed = hw.chip_seed + LAYER_SEED_STEP * (layer + 1)
-    topology = hw.layers_topology or hw.topology
-    size = hw.tile_size or max(shape)
+    topology, size = layer_tiles(model, hw, layer)
     return simulated_tiles(dataclasses.replace(hw, tile_size=size, chip_seed=seed, topology=topology), shape)
+
+
+def layer_tiles(model: PhotonicSNNTD3, hw: HardwareConfig, layer: int) -> tuple[str, int]:
+    """The topology and tile size of layer ``layer``'s chips (not the MZI layer's): ``layers_topology``
+    (default: ``topology``) and ``tile_size`` (default: one chip of the layer's larger side)."""
+    shape = model.spiking_policy.actor.layer_shape(layer)
+    return hw.layers_topology or hw.topology, hw.tile_size or max(shape)
 
 
 def simulated_tiles(hw: HardwareConfig, shape: tuple[int, int]) -> TiledChip:

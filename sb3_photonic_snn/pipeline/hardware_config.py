@@ -138,8 +138,9 @@ class HardwareConfig:
     )
     hardware_aware: bool = _setting(
         MAPPINGS["best"]["hardware_aware"],
-        "`true`: train the MZI layer in the topology's phase parametrization from the start "
-        "(`model.enable_hardware_aware`); default from `mapping` (`best`: true, `paper`: false)",
+        "`true`: train the MZI layer, and every layer `layers` adds, in the topology's phase "
+        "parametrization (each tile's with `tile_size`) from the start or from the checkpoint `-i` "
+        "continues (`model.enable_hardware_aware`); default from `mapping` (`best`: true, `paper`: false)",
         _flag,
         _BOOL,
     )
@@ -176,7 +177,7 @@ class HardwareConfig:
     tile_size: int | None = _setting(
         None,
         "L2 on tiles of `tile_size` x `tile_size` simulated chips (one chip per tile, seeds "
-        "`chip_seed + k` row-major); none: one chip of L2's size; needs `hardware_aware: false`",
+        "`chip_seed + k` row-major); none: one chip of L2's size",
         _count(1),
         "a whole number >= 1 (the N of the N x N tiles)",
     )
@@ -283,9 +284,6 @@ class HardwareConfig:
             (self.layers != "mzi" and self.backend,
              "hardware.layers puts more layers on simulated chips: it does not go with hardware.backend "
              f"(a lab's driver computes the MZI layer; in {where})"),
-            (self.tile_size and self.hardware_aware,
-             "hardware.tile_size puts L2 on tiles, which hardware-aware training (one chip's phases) cannot "
-             f"train: set hardware.hardware_aware: false (in {where})"),
         ]  # fmt: skip
         for broken, message in rules:
             if broken:

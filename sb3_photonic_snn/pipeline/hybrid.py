@@ -19,8 +19,9 @@ import numpy as np
 
 from sb3_photonic_snn import persistence
 from sb3_photonic_snn.callbacks import MZIMappingCallback
+from sb3_photonic_snn.mzi_layers import starts_from_phases
 from sb3_photonic_snn.photonics import PhotonicBackend
-from sb3_photonic_snn.pipeline.chips import make_layer_chip
+from sb3_photonic_snn.pipeline.chips import layer_tiles, make_layer_chip
 from sb3_photonic_snn.pipeline.hardware_config import ConfigError, HardwareConfig
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -154,6 +155,28 @@ def other_layers(model: PhotonicSNNTD3, hw: HardwareConfig) -> list[int]:
     return [i for i in mapping_order(model, hw) if i is not None]
 
 
+def start_hardware_aware(model: PhotonicSNNTD3, hw: HardwareConfig) -> None:
+    """With ``hardware.hardware_aware``, every layer ``hardware.layers`` adds trains in its chips' phases
+    from now on (a :class:`~sb3_photonic_snn.mzi_layers.TiledPhaseLayer` of :func:`layer_tiles`), unless
+    it already does (a checkpoint of that stage); the MZI layer's starts with its chip
+    (:func:`~sb3_photonic_snn.pipeline.chips.make_chip`).  Each projection is printed with its cosine:
+    the layer computes it from here on."""
+    if not hw.hardware_aware:
+        return
+    from sb3_photonic_snn.photonics.programming import cosine_similarity
+
+    for layer in other_layers(model, hw):
+        slot = model.hardware.slot(layer)
+        if slot.mode is not None:
+            continue
+        topology, size = layer_tiles(model, hw, layer)
+        before = slot.target_weight()
+        phases = model.enable_hardware_aware(topology, layer=layer, tile_size=size)
+        after = slot.target_weight()
+        print(f"hardware-aware training of {slot.name} on {phases.layout.n_tiles} tiles of {size}: its "
+              f"weight projected onto them (cosine {cosine_similarity(after, before):.4f})")  # fmt: skip
+
+
 class HybridPipelineCallback(MZIMappingCallback):
     """Maps and installs the chip at ``at_step`` and keeps what the summary reports of the stages in
     ``stages`` (:class:`HybridStages`).  Saves the pretrained model to ``pretrained_path`` first, so a
@@ -217,9 +240,10 @@ class HybridPipelineCallback(MZIMappingCallback):
         layer, self.n_mapped = self.pending.pop(0), self.n_mapped + 1
         settings, chip = dict(self.calibration_kwargs), self.backend
         if layer is not None:
-            if settings.get("offsets") == "characterize":  # no trained phases: the characterized model
-                settings.setdefault("init", "model")
             chip = make_layer_chip(model, self.hw, layer)
+        trained = starts_from_phases(model.hardware.slot(layer).module(), chip)
+        if settings.get("offsets") == "characterize" and not trained:  # the characterized model's fit
+            settings.setdefault("init", "model")
         r = model.map_to_chip(
             chip, install=self.mode, layer=layer, probe_states=self.probe_states, **settings
         )
