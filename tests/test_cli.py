@@ -192,7 +192,7 @@ def test_hybrid_resume_from_the_mapping_step_maps_at_the_start(trained, tmp_path
     assert fresh.returncode == 2 and "must be below the run's 200 steps" in fresh.stderr
     done = run("train", *args, "-i", str(pretrained))  # a resume may spend every step on the chip
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "hybrid pipeline: 0 steps in software, then the chip for the last 200" in done.stdout
+    assert "hybrid pipeline: 0 steps" in done.stdout and "the chip for the last 200" in done.stdout
     resumed = next(tmp_path.glob("photonic_snn_td3/Pendulum-v1_*"))
     summary = json.loads((resumed / "summary.json").read_text())
     assert summary["steps"] == 600 and summary["mapped_at_step"] == 400
@@ -301,7 +301,7 @@ def test_the_whole_actor_trains_in_its_tiles_phases_then_maps_from_the_command_l
                "hardware.calibration:dict(init='model', offsets='characterize', iterations=20)",
                *TINY[6:])  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
-    assert done.stdout.count("hardware-aware training of") == 2  # L1 and L3; L2 with its chip
+    assert done.stdout.count("hardware-aware training of") == 3  # L1, L2, L3, each with its projection
     run_dir = tmp_path / "photonic_snn_td3" / "Pendulum-v1_1"
     pretrained = PhotonicSNNTD3.load(run_dir / f"Pendulum-v1{PRETRAINED_SUFFIX}")
     assert [pretrained.hardware.slot(i).mode for i in range(3)] == ["phase"] * 3

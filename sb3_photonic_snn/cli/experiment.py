@@ -235,7 +235,8 @@ class PhotonicExperimentManager(ExperimentManager):
             chip_settings(model, self.hardware)
             self.resumed_stages.save(Path(self.save_path))  # a later -i on this run finds it
             return
-        print(f"hybrid pipeline: {pretrain} steps in software, then the chip for the last {finetune}")
+        before = "in the chips' phases (hardware-aware)" if self.hardware.hardware_aware else "in software"
+        print(f"hybrid pipeline: {pretrain} steps {before}, then the chip for the last {finetune}")
         chip = make_chip(model, self.hardware, **remote_kwargs(self.args))
         start_hardware_aware(model, self.hardware)
         self.hybrid_callback = HybridPipelineCallback(

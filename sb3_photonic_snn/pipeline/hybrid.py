@@ -19,7 +19,7 @@ import numpy as np
 
 from sb3_photonic_snn import persistence
 from sb3_photonic_snn.callbacks import MZIMappingCallback
-from sb3_photonic_snn.mzi_layers import starts_from_phases
+from sb3_photonic_snn.mzi_layers import PHASE_LAYERS, starts_from_phases
 from sb3_photonic_snn.photonics import PhotonicBackend
 from sb3_photonic_snn.pipeline.chips import layer_tiles, make_layer_chip
 from sb3_photonic_snn.pipeline.hardware_config import ConfigError, HardwareConfig
@@ -159,22 +159,26 @@ def start_hardware_aware(model: PhotonicSNNTD3, hw: HardwareConfig) -> None:
     """With ``hardware.hardware_aware``, every layer ``hardware.layers`` adds trains in its chips' phases
     from now on (a :class:`~sb3_photonic_snn.mzi_layers.TiledPhaseLayer` of :func:`layer_tiles`), unless
     it already does (a checkpoint of that stage); the MZI layer's starts with its chip
-    (:func:`~sb3_photonic_snn.pipeline.chips.make_chip`).  Each projection is printed with its cosine:
-    the layer computes it from here on."""
+    (:func:`~sb3_photonic_snn.pipeline.chips.make_chip`).  Each phase layer is printed with the cosine
+    of its weight to the software layer it started from: what its projection onto the chips cost."""
     if not hw.hardware_aware:
         return
     from sb3_photonic_snn.photonics.programming import cosine_similarity
 
-    for layer in other_layers(model, hw):
+    for layer in mapping_order(model, hw):
         slot = model.hardware.slot(layer)
-        if slot.mode is not None:
+        if layer is not None and slot.mode is None:
+            topology, size = layer_tiles(model, hw, layer)
+            model.enable_hardware_aware(topology, layer=layer, tile_size=size)
+        module = slot.module()
+        if not isinstance(module, PHASE_LAYERS):
             continue
-        topology, size = layer_tiles(model, hw, layer)
-        before = slot.target_weight()
-        phases = model.enable_hardware_aware(topology, layer=layer, tile_size=size)
-        after = slot.target_weight()
-        print(f"hardware-aware training of {slot.name} on {phases.layout.n_tiles} tiles of {size}: its "
-              f"weight projected onto them (cosine {cosine_similarity(after, before):.4f})")  # fmt: skip
+        software = slot.actor.software_layer(slot.index).weight.detach().double().cpu().numpy()
+        layout = getattr(module, "layout", None)
+        chips = f"{layout.n_tiles} tiles of {module.topology.n}" if layout else "one chip"
+        cosine = cosine_similarity(slot.target_weight(), software)
+        print(f"hardware-aware training of {slot.name} on {chips}: its weight projected onto them, "
+              f"cosine {cosine:.4f} to the software layer")  # fmt: skip
 
 
 class HybridPipelineCallback(MZIMappingCallback):
