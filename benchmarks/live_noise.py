@@ -2,17 +2,18 @@
 readouts averaged per forward.
 
     python benchmarks/live_noise.py [--model ZIP ...] [--runs DIR ...] [--states 200] [--seed 0] [--deployed]
+        [--tag _NAME]
 
 For every fine-tuned hybrid model (``--model`` zips, and the ``<env>.zip`` of every run folder under
 ``--runs``, e.g. a Fig. 5(b) sweep's ``-f`` folder), it takes the states the train command measures the
 metric on (``--states`` of the random-action walk of ``probe_states``, from the run's ``probe_seed``,
 else ``--seed``; ``--deployed``: states the chip policy visits) and measures the paper's metric, the
 live chip against its software twin (:func:`~sb3_photonic_snn.evaluation.hardware_vs_twin`, % of the
-action range), with the model's own chip as simulated; with read noise, ADC quantization and drift
-off (one at a time and all together: what is left is the twin's own error, the equivalent matrix's
-measurement); and with ``model.live_reads`` = 2, 4, 8 and 16 readouts averaged per live forward.
-Writes ``benchmarks/out/live_noise.json`` and ``live_noise.png`` (the metric against the readouts,
-one line per model).
+action range), with the model's own chips as simulated (every layer it has on chips); with read noise,
+ADC quantization and drift off on all of them (one at a time and all together: what is left is the
+twin's own error, the equivalent matrix's measurement); and with ``model.live_reads`` = 2, 4, 8 and 16
+readouts averaged per live forward.  Writes ``benchmarks/out/live_noise{TAG}.json`` and ``.png`` (the
+metric against the readouts, one line per model).
 """
 
 from __future__ import annotations
@@ -63,17 +64,23 @@ def one_model(path: Path, args: argparse.Namespace) -> dict[str, Any]:
         states = collect_states(model, model.env_id, args.states, seed=seed, deployed=True)
     else:
         states = probe_states(model.env_id, seed, args.states)
-    chip = model.backend
+    slots = model.hardware.mapped()  # every layer on chips (the MZI layer's alone for the paper's actor)
+    chips = [s.backend for s in slots]
     rows = {}
     for name, changes in CHANGES.items():
-        model.backend = changed(chip, changes)
+        for slot, chip in zip(slots, chips, strict=True):
+            slot.backend = changed(chip, changes)
         rows[name] = hardware_vs_twin(model, states)
-    model.backend = chip
+    for slot, chip in zip(slots, chips, strict=True):
+        slot.backend = chip
+    chip = model.backend
     for reads in READS:
         model.live_reads = reads
         rows[f"{reads} readouts averaged"] = hardware_vs_twin(model, states)
     shape = model.spiking_policy.actor.mzi_shape
-    return {"model": str(path), "layer": list(shape), "chip": repr(chip), "states_seed": seed, "rows": rows}
+    layers = [s.name for s in slots]
+    return {"model": str(path), "layer": list(shape), "chip": repr(chip), "chip_layers": layers,
+            "states_seed": seed, "rows": rows}  # fmt: skip
 
 
 def plot(results: list[dict[str, Any]], out: Path) -> None:
@@ -107,6 +114,7 @@ def main() -> None:
     p.add_argument("--states", type=int, default=200, help="the train command's 200 by default")
     p.add_argument("--seed", type=int, default=0, help="the states' seed when the run records none")
     p.add_argument("--deployed", action="store_true", help="states the chip policy visits instead")
+    p.add_argument("--tag", default="", help="suffix of the output file names")
     args = p.parse_args()
     th.set_num_threads(1)
     paths = [Path(m) for m in args.model]
@@ -123,7 +131,7 @@ def main() -> None:
             flips = row["spike_flip_fraction"]
             print(f"  {name:22s} mean {row['mean_pct']:.2f} %  flips {flips:.3f}", flush=True)
     payload = {"command": " ".join(sys.argv), "args": vars(args), "models": results}
-    out = write_json("live_noise.json", payload)
+    out = write_json(f"live_noise{args.tag}.json", payload)
     plot(results, out.with_suffix(".png"))
     print(f"wrote {out} and {out.with_suffix('.png')}")
 
