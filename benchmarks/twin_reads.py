@@ -40,7 +40,7 @@ def tile_matrices(tiled: TiledChip, voltages: np.ndarray, reads: int | None) -> 
     """Each tile's matrix at its voltages: from ``reads`` Hadamard readings, or (None) the simulator's."""
     out = []
     for k, v in enumerate(tiled.split_voltages(voltages)):
-        chip = tiled.chips[k]
+        chip = tiled.tile(k)  # one chip each, or the one reprogrammed with tile k's voltages
         if reads is None:
             chip.set_voltages(v)
             out.append(chip.field_matrix().real.double().numpy())

@@ -95,9 +95,15 @@ class MZIMappingCallback(_AtStep):
         self.result: CalibrationResult | None = None
 
     def _init_callback(self) -> None:  # at learn() start: a mistake fails before training, not at the map
-        aware = starts_from_phases(self.photonic.spiking_policy.actor.mzi_layer, self.backend)
-        check_calibration_kwargs({**self.calibration_kwargs, "probe_states": self.probe_states}, aware)
+        layer = self.photonic.spiking_policy.actor.mzi_layer
+        aware = starts_from_phases(layer, self.backend)
+        settings = self.settings_for(layer, self.backend)
+        check_calibration_kwargs({**settings, "probe_states": self.probe_states}, aware)
         check_backend(self.backend, measure=False)
+
+    def settings_for(self, layer: Any, chip: PhotonicBackend) -> dict[str, Any]:
+        """The calibration settings a mapping of ``layer`` onto ``chip`` uses: the callback's own."""
+        return dict(self.calibration_kwargs)
 
     def _act(self) -> None:
         model = self.photonic

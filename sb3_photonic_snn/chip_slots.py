@@ -219,10 +219,12 @@ class ChipSlot:
         current = self.module()
         policy.restore_layer(index)
         if isinstance(current, PHASE_LAYERS) and not isinstance(module, PHASE_LAYERS):
-            software = self.actor.software_layer(index)  # the phase layer was the trained network
-            with th.no_grad():
-                software.weight.copy_(current.weight().to(software.weight.dtype))
-                software.bias.copy_(current.bias.to(software.bias.dtype))
+            with th.no_grad():  # the phase layer was the trained network (the target's as well)
+                weight = current.weight()
+                for actor in (self.actor, policy.actor_target):
+                    software = actor.software_layer(index)
+                    software.weight.copy_(weight.to(software.weight.dtype))
+                    software.bias.copy_(current.bias.to(software.bias.dtype))
         policy.set_layer(index, module.to(self.model.device), which="both")
         digital = self.digital
         if digital is not None and getattr(module, "output_gain", None) is digital[0].gain:
@@ -248,6 +250,8 @@ class ChipSlot:
         bias = software.bias.detach().cpu().numpy()
         out_dim, in_dim = weight.shape
         if isinstance(topology, Topology):
+            if tile_size is not None and tile_size != topology.n:
+                raise ValueError(f"tile_size {tile_size} differs from the topology's size {topology.n}")
             tile_size = None if topology.n == out_dim == in_dim and tile_size is None else topology.n
         elif tile_size is None and out_dim != in_dim:
             raise ValueError(
@@ -345,9 +349,12 @@ class ChipSlots:
     def step_phase_layer(self) -> None:
         """Each phase layer's own Adam step, on the gradients of the actor updates since the last one
         (none without a phase layer, or without gradients)."""
+        lr = self.model.actor.optimizer.param_groups[0]["lr"]  # the actor's, as its schedule has it now
         for optimizer in self.phase_optimizers():
             params = optimizer.param_groups[0]["params"]
             if any(p.grad is not None for p in params):
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
                 kernels.adam_step(optimizer)
                 for p in params:
                     p.grad = None

@@ -174,10 +174,15 @@ def read(path: pathlib.Path) -> tuple[dict[str, Any], dict[str, np.ndarray]] | N
 
 
 def is_mapped(path: pathlib.Path) -> bool:
-    """Whether the model file at ``path`` was saved with its MZI layer mapped and installed on a chip
-    (a calibration and a static or live mode), as a checkpoint of the fine-tuning stage is."""
+    """Whether the model file at ``path`` was saved with a layer mapped and installed on a chip (a
+    calibration and a static or live mode: its MZI layer, or another that ``hardware.layers`` maps
+    first), as a checkpoint of the fine-tuning stage is."""
     found = read(path)
-    return found is not None and "calibration" in found[0] and found[0].get("mode") in HARDWARE_MODES
+    if found is None:
+        return False
+    state = found[0]
+    slots = [state, *state.get("layers", [])]
+    return any(s.get("calibration") is not None and s.get("mode") in HARDWARE_MODES for s in slots)
 
 
 def hardware_state(model: Any, layer: Any) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -220,13 +225,21 @@ def _phase_arrays(layer: nn.Module, prefix: str, arrays: dict[str, np.ndarray]) 
     return meta
 
 
-def _phase_layer(meta: dict[str, Any], prefix: str, arrays: dict[str, np.ndarray]) -> nn.Module:
-    """The phase layer :func:`_phase_arrays` saved (its arrays checked by the layer's constructor)."""
+def _phase_layer(
+    meta: dict[str, Any], prefix: str, arrays: dict[str, np.ndarray], shape: tuple[int, int]
+) -> nn.Module:
+    """The phase layer :func:`_phase_arrays` saved for a layer of ``shape`` (out, in), checked against
+    it (the arrays' own shapes by the layer's constructor)."""
     topology = Topology.build(meta["topology"], int(meta["n"]))
     phases, bias = arrays[f"{prefix}phases"], arrays[f"{prefix}phase_bias"]
+    saved = tuple(int(d) for d in meta.get("tiled_shape", (topology.n, topology.n)))
+    if saved != tuple(shape) or np.shape(bias) != (shape[0],):
+        raise ValueError(
+            f"hardware entry '{PREFIX}{prefix}phases.npy' is for a {saved[0]}x{saved[1]} layer with "
+            f"{np.size(bias)} biases, but the actor's layer is {shape[0]}x{shape[1]}"
+        )
     if "tiled_shape" in meta:
-        shape = tuple(int(d) for d in meta["tiled_shape"])
-        return TiledPhaseLayer(topology, shape, phases, arrays[f"{prefix}phase_log_gains"], bias)
+        return TiledPhaseLayer(topology, saved, phases, arrays[f"{prefix}phase_log_gains"], bias)
     layer = PhaseMZILayer(topology, phases, 1.0, bias)
     with th.no_grad():
         layer.log_gain.fill_(float(meta["log_gain"]))
@@ -391,7 +404,8 @@ def _restore_slot(model: Any, entry: dict[str, Any], arrays: dict[str, np.ndarra
     if mode in HARDWARE_MODES:
         slot.install(slot.build(mode))
     elif mode == "phase":
-        slot.install(_phase_layer(entry["phase_layer"], f"{name}_", arrays))
+        shape = slot.actor.layer_shape(slot.index)
+        slot.install(_phase_layer(entry["phase_layer"], f"{name}_", arrays, shape))
     elif mode is not None:
         raise ValueError(f"hardware entry '{STATE}' has unknown mode {mode!r} for {name}")
 
@@ -424,7 +438,8 @@ def restore_hardware(
     if mode is None:
         return
     if mode == "phase":
-        model.install_hardware(_phase_layer(state["phase_layer"], "", arrays))
+        shape = model.policy.actor.mzi_shape
+        model.install_hardware(_phase_layer(state["phase_layer"], "", arrays, shape))
     elif mode in HARDWARE_MODES:
         model.install_hardware(model.hardware_layer(mode))
     else:

@@ -206,7 +206,7 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
         self.hardware.rebuild()
 
     def _excluded_save_params(self) -> list[str]:
-        excluded = ["mzi_optimizers", "_fast", "hardware", "hardware_mode"]  # hardware_mode: an older zip's
+        excluded = ["_fast", "hardware", "hardware_mode"]  # hardware_mode: an older zip's
         return [*super()._excluded_save_params(), *excluded]
 
     def save(self, path: str | pathlib.Path, *args: Any, **kwargs: Any) -> None:  # type: ignore[override]

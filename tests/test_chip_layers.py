@@ -1,10 +1,14 @@
 """Any layer of the actor on chips: L1 (rectangular), the hidden layers and the output layer, each in
 its own slot of ``model.hardware``, through mapping, the fast path, save/load and the paper's metric."""
 
+import json
+import zipfile
+
 import numpy as np
 import pytest
 import torch as th
 from torch import nn
+from zips import rewrite
 
 from sb3_photonic_snn import PhotonicSNNTD3
 from sb3_photonic_snn.cli.config import ConfigError
@@ -182,6 +186,15 @@ def test_the_fast_path_trains_tiled_phase_layers_as_sb3s_train_does(monkeypatch,
         th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
 
 
+def test_a_phase_layers_step_size_follows_the_actors_schedule():
+    m = algo(learning_starts=50, learning_rate=lambda progress: 1e-3 * progress)
+    m.enable_hardware_aware("paper", layer=0, tile_size=4)
+    m.learn(150)
+    lr = m.actor.optimizer.param_groups[0]["lr"]
+    assert lr < 1e-4  # near the end of the schedule (1e-3 at the start)
+    assert [g["lr"] for o in m.hardware.phase_optimizers() for g in o.param_groups] == [lr, lr]
+
+
 def test_a_tiled_phase_layer_comes_back_from_the_zip_and_maps_onto_its_tiles(tmp_path):
     """A checkpoint of the hardware-aware stage holds every tile's phases: the loaded model acts the
     same; mapped onto ideal tiles, the trained layer is realized (cosine > 0.99, where the software
@@ -199,10 +212,18 @@ def test_a_tiled_phase_layer_comes_back_from_the_zip_and_maps_onto_its_tiles(tmp
         th.testing.assert_close(b.weight(), a.weight(), rtol=0, atol=0)
     obs = states()
     np.testing.assert_array_equal(m.predict(obs)[0], loaded.predict(obs)[0])
+    assert loaded.hardware.phase_optimizers()  # their own Adam again, as after enable_hardware_aware
+    state = json.loads(zipfile.ZipFile(tmp_path / "phases.zip").read("hardware/state.json"))
+    state["layers"][0]["phase_layer"]["tiled_shape"] = [8, 4]  # a file of another actor's L1
+    crafted = rewrite(tmp_path / "phases.zip", tmp_path / "other.zip",
+                      replace={"hardware/state.json": json.dumps(state).encode()})  # fmt: skip
+    with pytest.raises(ValueError, match=r"'hardware/L1_phases.npy' is for a 8x4 layer .* layer is 8x3"):
+        PhotonicSNNTD3.load(crafted)
     trained = loaded.policy.actor.layer(0).weight().detach()
     result = loaded.map_to_chip(tiles((8, 3)), install="static", layer=0, **FAST)
     assert result.cosine > 0.99
-    th.testing.assert_close(loaded.policy.actor.software_layer(0).weight, trained)
+    for actor in (loaded.policy.actor, loaded.policy.actor_target):  # both software layers take it
+        th.testing.assert_close(actor.software_layer(0).weight, trained)
     assert loaded.hardware.slot(0).mode == "static" and loaded.hardware.phase_slots()[0].index == 2
 
 

@@ -291,6 +291,33 @@ def test_the_whole_actor_on_chips_from_the_command_line(tmp_path):
     assert "## Layers on chips" in (out / "report.md").read_text()
 
 
+def test_a_run_resumed_between_two_mappings_maps_the_rest_on_schedule(tmp_path):
+    """A whole-actor checkpoint saved after L1's mapping (step 400) and before L2's (450): ``-i`` on it
+    keeps L1 on its chips as calibrated, and maps L2 at 450 and the output layer at 500, as the first
+    run would have."""
+    layers = ("hardware.layers:all", "hardware.layer_stagger:50")
+    first = run("train", "--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path / "a"), "--seed",
+                "3", "--save-freq", "25", "--save-replay-buffer", *TINY[:3], *layers, *TINY[3:])  # fmt: skip
+    assert first.returncode == 0, first.stderr[-3000:]
+    folder = tmp_path / "a" / "photonic_snn_td3" / "Pendulum-v1_1"
+    ckpt = folder / "rl_model_425_steps.zip"
+    saved = PhotonicSNNTD3.load(ckpt)
+    assert [saved.hardware.slot(i).mode for i in range(3)] == ["static", "phase", "phase"]  # best: aware
+    done = run("train", "--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path / "b"), "--seed",
+               "3", "-i", str(ckpt), "-n", "175", *TINY[2:3], *layers, *TINY[3:])  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "mapping L2, L3 as its schedule goes on" in done.stdout
+    resumed = next((tmp_path / "b" / "photonic_snn_td3").glob("Pendulum-v1_*"))
+    stages = json.loads((resumed / "hybrid_stages.json").read_text())
+    assert stages["mapped_at_step"] == 400 and stages["mzi_mapped_at_step"] == 450
+    assert stages["other_layers"]["L3"]["mapped_at_step"] == 500
+    model = PhotonicSNNTD3.load(resumed / "Pendulum-v1.zip")
+    assert model.hardware.chip_fraction() == 1.0
+    np.testing.assert_array_equal(
+        model.hardware.slot(0).calibration.voltages, saved.hardware.slot(0).calibration.voltages
+    )
+
+
 def test_the_whole_actor_trains_in_its_tiles_phases_then_maps_from_the_command_line(tmp_path):
     """hardware.hardware_aware with tile_size: every layer of ``layers: all`` trains in the phases of its
     4 x 4 tiles until the split (the pretrained zip holds them), then each is mapped onto typical tiles
@@ -298,7 +325,7 @@ def test_the_whole_actor_trains_in_its_tiles_phases_then_maps_from_the_command_l
     to the tiles (ceilings about 0.9 at this size)."""
     done = run("train", "--env", "Pendulum-v1", "--pipeline", "hybrid", "-f", str(tmp_path), "--seed", "3",
                *TINY[:5], "hardware.layers:all", "hardware.tile_size:4", "hardware.hardware_aware:true",
-               "hardware.calibration:dict(init='model', offsets='characterize', iterations=20)",
+               "hardware.calibration:dict(offsets='characterize', iterations=20)",  # init from the model
                *TINY[6:])  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]
     assert done.stdout.count("hardware-aware training of") == 3  # L1, L2, L3, each with its projection

@@ -50,10 +50,12 @@ from sb3_photonic_snn.pipeline.hybrid import (
     HybridPipelineCallback,
     HybridStages,
     chip_settings,
+    mapping_order,
     probe_states,
     split_steps,
     stages_of_mapped_checkpoint,
     start_hardware_aware,
+    unmapped_layers,
 )
 from sb3_photonic_snn.td3 import PhotonicSNNTD3
 
@@ -228,21 +230,35 @@ class PhotonicExperimentManager(ExperimentManager):
 
     def _add_hybrid(self, model: PhotonicSNNTD3) -> None:
         pretrain, finetune = self.split
-        if self.resumed_stages is not None:
-            at = self.resumed_stages.mapped_at_step
-            print(f"hybrid pipeline: {self.trained_agent} is already on the chip (mapped at step {at}): "
-                  f"{finetune} more steps of fine-tuning")  # fmt: skip
+        stages = self.resumed_stages
+        if stages is not None:
             chip_settings(model, self.hardware)
-            self.resumed_stages.save(Path(self.save_path))  # a later -i on this run finds it
+            stages.save(Path(self.save_path))  # a later -i on this run finds it
+            pending = unmapped_layers(model, self.hardware)
+            names = [model.hardware.slot(i).name for i in pending]
+            then = f", mapping {', '.join(names)} as its schedule goes on" if names else ""
+            print(f"hybrid pipeline: {self.trained_agent} is already on the chip (mapped at step "
+                  f"{stages.mapped_at_step}): {finetune} more steps of fine-tuning{then}")  # fmt: skip
+            if pending:
+                self.hybrid_callback = self._pipeline_callback(model, at_step=1)
+                done = len(mapping_order(model, self.hardware)) - len(pending)
+                self.hybrid_callback.resume(stages, pending, done)
+                self.callbacks.append(self.hybrid_callback)
             return
         before = "in the chips' phases (hardware-aware)" if self.hardware.hardware_aware else "in software"
         print(f"hybrid pipeline: {pretrain} steps {before}, then the chip for the last {finetune}")
+        self.hybrid_callback = self._pipeline_callback(model, at_step=pretrain)
+        self.hybrid_callback.stages.probe_seed = self.probe_seed  # the states of pre_mapping_actions
+        self.callbacks.append(self.hybrid_callback)
+
+    def _pipeline_callback(self, model: PhotonicSNNTD3, at_step: int) -> HybridPipelineCallback:
+        """The callback that maps at ``at_step`` (hardware-aware training, if asked, starts here)."""
         chip = make_chip(model, self.hardware, **remote_kwargs(self.args))
         start_hardware_aware(model, self.hardware)
-        self.hybrid_callback = HybridPipelineCallback(
+        return HybridPipelineCallback(
             chip,
             self.hardware,
-            at_step=pretrain,
+            at_step=at_step,
             env_id=self.env_name.gym_id,
             states=self.states,
             pretrained_path=Path(self.save_path) / f"{self.env_name}{PRETRAINED_SUFFIX}",
@@ -250,8 +266,6 @@ class PhotonicExperimentManager(ExperimentManager):
             seed=self.seed + EVAL_SEED_OFFSET,
             verbose=self.verbose,
         )
-        self.hybrid_callback.stages.probe_seed = self.probe_seed  # the states of pre_mapping_actions
-        self.callbacks.append(self.hybrid_callback)
 
     # --- training: one learn(), steps keep counting on a resume ---
     def learn(self, model: BaseAlgorithm) -> None:

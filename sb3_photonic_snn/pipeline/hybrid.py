@@ -19,7 +19,7 @@ import numpy as np
 
 from sb3_photonic_snn import persistence
 from sb3_photonic_snn.callbacks import MZIMappingCallback
-from sb3_photonic_snn.mzi_layers import PHASE_LAYERS, starts_from_phases
+from sb3_photonic_snn.mzi_layers import HARDWARE_MODES, PHASE_LAYERS, starts_from_phases
 from sb3_photonic_snn.photonics import PhotonicBackend
 from sb3_photonic_snn.pipeline.chips import layer_tiles, make_layer_chip
 from sb3_photonic_snn.pipeline.hardware_config import ConfigError, HardwareConfig
@@ -150,6 +150,13 @@ def mapping_order(model: PhotonicSNNTD3, hw: HardwareConfig) -> list[int | None]
     return order if None in order else [None, *order]
 
 
+def unmapped_layers(model: PhotonicSNNTD3, hw: HardwareConfig) -> list[int | None]:
+    """The layers of :func:`mapping_order` not on a chip yet (a checkpoint saved between two mappings
+    of a ``layer_stagger`` schedule has some), in order."""
+    order = mapping_order(model, hw)
+    return [i for i in order if model.hardware.slot(i).mode not in HARDWARE_MODES]
+
+
 def other_layers(model: PhotonicSNNTD3, hw: HardwareConfig) -> list[int]:
     """The layers besides the MZI layer that ``hardware.layers`` puts on chips, in mapping order."""
     return [i for i in mapping_order(model, hw) if i is not None]
@@ -208,6 +215,21 @@ class HybridPipelineCallback(MZIMappingCallback):
         self.pending: list[int | None] = []  # the layers still to map, in order (None: the MZI layer)
         self.n_mapped = 0
 
+    def settings_for(self, layer: Any, chip: PhotonicBackend) -> dict[str, Any]:
+        """The callback's settings, with ``init='model'`` where an offset table is characterized and no
+        trained phases give the start (a layer on tiles, one not trained hardware-aware)."""
+        settings = super().settings_for(layer, chip)
+        if settings.get("offsets") == "characterize" and not starts_from_phases(layer, chip):
+            settings.setdefault("init", "model")
+        return settings
+
+    def resume(self, stages: HybridStages, pending: list[int | None], done: int) -> None:
+        """Go on with a schedule that a checkpoint broke off: ``stages`` is its record, ``pending`` the
+        layers not mapped yet, ``done`` how many were; each maps ``layer_stagger`` steps after the one
+        before, counted from the first mapping's step, as in the run that began it."""
+        self.stages, self.pending, self.n_mapped = stages, list(pending), done
+        self.fired_at = stages.mapped_at_step  # the split is behind: _act does not run again
+
     def _on_step(self) -> bool:
         super()._on_step()
         if self.pending and self.num_timesteps - self.fired_at >= self.stagger * self.n_mapped:
@@ -242,12 +264,8 @@ class HybridPipelineCallback(MZIMappingCallback):
         from sb3_photonic_snn.evaluation import episode_rewards
 
         layer, self.n_mapped = self.pending.pop(0), self.n_mapped + 1
-        settings, chip = dict(self.calibration_kwargs), self.backend
-        if layer is not None:
-            chip = make_layer_chip(model, self.hw, layer)
-        trained = starts_from_phases(model.hardware.slot(layer).module(), chip)
-        if settings.get("offsets") == "characterize" and not trained:  # the characterized model's fit
-            settings.setdefault("init", "model")
+        chip = self.backend if layer is None else make_layer_chip(model, self.hw, layer)
+        settings = self.settings_for(model.hardware.slot(layer).module(), chip)
         r = model.map_to_chip(
             chip, install=self.mode, layer=layer, probe_states=self.probe_states, **settings
         )
