@@ -318,4 +318,4 @@ def keys_table() -> str:
         else:
             shown = f"`{str(default).lower() if isinstance(default, bool) else default}`"
         rows.append(f"| `{f.name}` | {shown} | {f.metadata['doc']} |")
-    return "\n".join(rows)
+    return "\n".join(rows)  # pragma: no mutate (mutmut 3.3 writes "\N" here, a syntax error that hangs it)
