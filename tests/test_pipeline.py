@@ -47,6 +47,21 @@ def test_the_pipeline_from_python_pretrains_maps_at_the_split_and_fine_tunes_on_
     assert callback.result.cosine > 0.5 and callback.result.n_measurements > 0
 
 
+def test_the_pipeline_callback_evaluates_as_many_episodes_as_the_zoo_by_default(tmp_path):
+    """From Python, the stages' rewards come from as many episodes as rl_zoo3's own default evaluation
+    (the train command passes its ``--eval-episodes``)."""
+    import inspect
+
+    from rl_zoo3.exp_manager import ExperimentManager
+
+    from sb3_photonic_snn.photonics import SimulatedChip
+
+    zoo = inspect.signature(ExperimentManager.__init__).parameters["n_eval_episodes"].default
+    chip, states = SimulatedChip("paper", 4, "ideal"), probe_states("Pendulum-v1", seed=0, n=4)
+    callback = HybridPipelineCallback(chip, HardwareConfig(), 10, "Pendulum-v1", states, tmp_path / "p.zip")
+    assert callback.episodes == zoo == 5
+
+
 @pytest.mark.heavy
 def test_the_hardware_metrics_states_are_the_same_in_every_process(tmp_path):
     import subprocess
