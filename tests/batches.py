@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import torch as th
+from stable_baselines3.common.logger import configure
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from sb3_photonic_snn import PhotonicSNNTD3
@@ -23,6 +24,26 @@ def fixed_batch(model, n: int = 64, seed: int = 5, scale: th.Tensor | None = Non
         (th.rand(n, 1, generator=g) < 0.1).float(),
         th.randn(n, 1, generator=g),
     )
+
+
+def train_on_one_batch(models: list, monkeypatch, folder: Path, gradient_steps: int = 6) -> None:
+    """Each model's ``train`` on the first one's :func:`fixed_batch` (batch 64), from one torch seed: the
+    fast path's own sampler switched off, so every update path reads the same samples."""
+    from sb3_photonic_snn.fast import kernels
+
+    batch = fixed_batch(models[0])
+    monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
+    for m in models:
+        m.replay_buffer.sample = lambda *a, **k: batch
+        m.set_logger(configure(str(folder), []))
+        th.manual_seed(3)
+        m.train(gradient_steps=gradient_steps, batch_size=64)
+
+
+def assert_same_policies(a, b) -> None:
+    """Every entry of the two models' policy state dicts equal to 1e-5 (the fast path against SB3's)."""
+    for (name, p), (_, q) in zip(a.policy.state_dict().items(), b.policy.state_dict().items(), strict=True):
+        th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
 
 
 def trained_and_reloaded(

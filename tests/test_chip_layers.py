@@ -154,10 +154,7 @@ def test_the_fast_path_trains_tiled_phase_layers_as_sb3s_train_does(monkeypatch,
     """Every layer in phase tiles of 4: six gradient steps on one batch move each tile's phases and
     gains, and the fast path's hand-written passes (the mesh model on arrays, all tiles at once) end
     where SB3's own ``train`` with autograd does (the phase layers kept out of its Polyak update)."""
-    from batches import fixed_batch
-    from stable_baselines3.common.logger import configure
-
-    from sb3_photonic_snn.fast import kernels
+    from batches import assert_same_policies, train_on_one_batch
 
     fast, slow = algo(learning_starts=0), algo(learning_starts=0, fast=False)
     for m in (fast, slow):
@@ -169,21 +166,12 @@ def test_the_fast_path_trains_tiled_phase_layers_as_sb3s_train_does(monkeypatch,
         b.load_state_dict(a.state_dict())
     assert fast._fast.actor_passes()[0] is not None and not slow._fast.ok
     start = [[p.detach().clone() for p in layer.parameters()] for layer in layers[0]]
-    batch = fixed_batch(fast)
-    monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
-    for m in (fast, slow):
-        m.replay_buffer.sample = lambda *a, **k: batch
-        m.set_logger(configure(str(tmp_path), []))
-        th.manual_seed(3)
-        m.train(gradient_steps=6, batch_size=64)  # three actor updates (policy delay 2)
+    train_on_one_batch([fast, slow], monkeypatch, tmp_path)  # three actor updates (policy delay 2)
     for a, b, first in zip(*layers, start, strict=True):
         for p, q, p0 in zip(a.parameters(), b.parameters(), first, strict=True):
             assert (p - p0).abs().max() > 1e-6  # they did train
             th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
-    for (name, p), (_, q) in zip(
-        fast.policy.state_dict().items(), slow.policy.state_dict().items(), strict=True
-    ):
-        th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+    assert_same_policies(fast, slow)
 
 
 def test_a_phase_layers_step_size_follows_the_actors_schedule():

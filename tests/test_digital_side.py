@@ -5,7 +5,7 @@ as in SB3's own ``train``, Polyak-averaged into the target actor's copy, saved w
 import numpy as np
 import pytest
 import torch as th
-from batches import fixed_batch
+from batches import assert_same_policies, fixed_batch, train_on_one_batch
 from stable_baselines3.common.logger import configure
 
 from sb3_photonic_snn import PhotonicSNNTD3
@@ -104,23 +104,14 @@ def test_the_fast_path_trains_the_digital_sides_as_sb3s_train_does(mode, monkeyp
         bt.load_state_dict(at.state_dict())
     assert (fast._fast.actor_passes()[0] is not None) == (mode == "static") and not slow._fast.ok
     start = [[p.detach().clone() for p in side.parameters()] for side, _ in sides(fast)]
-    batch = fixed_batch(fast)
-    monkeypatch.setattr(kernels, "sample", lambda *a, **k: None)
-    for m in (fast, slow):
-        m.replay_buffer.sample = lambda *a, **k: batch
-        m.set_logger(configure(str(tmp_path), []))
-        th.manual_seed(3)
-        m.train(gradient_steps=6, batch_size=64)  # three actor updates (policy delay 2)
+    train_on_one_batch([fast, slow], monkeypatch, tmp_path)  # three actor updates (policy delay 2)
     for (a, at), (b, bt), first in zip(sides(fast), sides(slow), start, strict=True):
         for p, q, p0 in zip(a.parameters(), b.parameters(), first, strict=True):
             assert (p - p0).abs().max() > 1e-5  # they did train
             th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
         for p, q in zip(at.parameters(), bt.parameters(), strict=True):
             th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6)
-    for (name, p), (_, q) in zip(
-        fast.policy.state_dict().items(), slow.policy.state_dict().items(), strict=True
-    ):
-        th.testing.assert_close(p, q, rtol=1e-5, atol=1e-6, msg=name)
+    assert_same_policies(fast, slow)
 
 
 @pytest.mark.heavy
