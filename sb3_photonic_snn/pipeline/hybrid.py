@@ -167,7 +167,8 @@ def start_hardware_aware(model: PhotonicSNNTD3, hw: HardwareConfig) -> None:
     from now on (a :class:`~sb3_photonic_snn.mzi_layers.TiledPhaseLayer` of :func:`layer_tiles`), unless
     it already does (a checkpoint of that stage); the MZI layer's starts with its chip
     (:func:`~sb3_photonic_snn.pipeline.chips.make_chip`).  Each phase layer is printed with the cosine
-    of its weight to the software layer it started from: what its projection onto the chips cost."""
+    of its weight to the software layer it started from: at the stage's start, what its projection onto the
+    chips cost."""
     if not hw.hardware_aware:
         return
     from sb3_photonic_snn.photonics.programming import cosine_similarity
@@ -184,8 +185,8 @@ def start_hardware_aware(model: PhotonicSNNTD3, hw: HardwareConfig) -> None:
         layout = getattr(module, "layout", None)
         chips = f"{layout.n_tiles} tiles of {module.topology.n}" if layout else "one chip"
         cosine = cosine_similarity(slot.target_weight(), software)
-        print(f"hardware-aware training of {slot.name} on {chips}: its weight projected onto them, "
-              f"cosine {cosine:.4f} to the software layer")  # fmt: skip
+        print(f"hardware-aware training of {slot.name} on {chips}: cosine {cosine:.4f} of its weight to "
+              "the software layer (the projection; after a resume, also what it has trained)")  # fmt: skip
 
 
 class HybridPipelineCallback(MZIMappingCallback):
