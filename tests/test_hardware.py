@@ -478,6 +478,21 @@ def test_fast_path_adds_read_noise_to_the_actor_update_not_the_target():
     assert LinearStep(m.hardware_layer("static"), read_noise=True).noise is None
 
 
+def test_a_run_that_continues_with_read_noise_trains_its_installed_static_layer_with_it():
+    from sb3_photonic_snn.pipeline import HardwareConfig
+    from sb3_photonic_snn.pipeline.hybrid import chip_settings
+
+    m = model()  # exact fine-tuning, as a checkpoint of such a run loads
+    m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), iterations=5)
+    m.install_hardware(m.hardware_layer("static"))
+    assert m.spiking_policy.actor.mzi_layer.read_noise is None
+    chip_settings(m, HardwareConfig.parse({"finetune_steps": 10, "read_noise": True}))  # -i with it on
+    noise = m.spiking_policy.actor.mzi_layer.read_noise
+    assert noise is not None and noise.numpy() == pytest.approx(m.calibration.read_noise_std, rel=1e-6)
+    chip_settings(m, HardwareConfig.parse({"finetune_steps": 10, "read_noise": False}))
+    assert m.spiking_policy.actor.mzi_layer.read_noise is None
+
+
 def test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise(tmp_path):
     m = model(threshold_margin=0.5)
     m.learn(300)  # software: no chip layer, no hinge

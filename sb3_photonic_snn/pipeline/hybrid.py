@@ -123,8 +123,13 @@ def stages_of_mapped_checkpoint(path: str) -> HybridStages | None:
 def chip_settings(model: PhotonicSNNTD3, hw: HardwareConfig) -> None:
     """The model's flags a hardware block sets for the chip stage: fine-tuning with the read noise
     (``read_noise``), the membrane margin (``margin``), the live chip's averaged readouts
-    (``live_reads``) and the trained digital side of each chip layer (``digital``)."""
+    (``live_reads``) and the trained digital side of each chip layer (``digital``).  A model that
+    continues (``-i``) with another ``read_noise`` than it was saved with has its static chip modules
+    built again, so that the new setting holds from its first update."""
+    changed = model.train_with_read_noise != hw.read_noise
     model.train_with_read_noise = hw.read_noise
+    if changed:
+        model.hardware.rebuild()
     model.chip_digital = hw.digital
     model.threshold_margin = hw.margin  # applies in static mode only (check_entry)
     model.live_reads = hw.live_reads
