@@ -147,7 +147,8 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         fast = self._fast is not None and self._fast.ok
-        if not fast and self.threshold_margin and self.hardware_mode == "static":
+        static = self.hardware_mode == "static" or any(s.mode == "static" for s in self.hardware.installed())
+        if not fast and self.threshold_margin and static:
             raise ValueError(MARGIN_NEEDS_FAST_PATH)  # the fast path checks its own when it builds the pass
         if fast:
             self._fast.train(gradient_steps, batch_size)

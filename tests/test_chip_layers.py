@@ -125,6 +125,26 @@ def test_the_papers_metric_runs_every_mapped_layer_live():
     assert all(isinstance(s.module(), StaticMZILayer) for s in m.hardware.mapped())
 
 
+def test_the_margin_hinges_every_population_a_static_chip_layer_feeds_with_that_chips_noise():
+    m = algo(threshold_margin=0.5)
+    m.learn(200)
+    m.map_to_chip(tiles((8, 3), preset="typical"), install="static", layer=0, **FAST)
+    m.map_to_chip(tiles((1, 8), preset="typical"), install="static", layer=2, **FAST)  # feeds no LIF
+    (margin,) = m._fast.actor_passes()[0].margins
+    assert margin.layer == 0  # L1 feeds LIF1; the output layer's hinge would have no membranes
+    m.map_to_chip(tiles((8, 8), preset="typical", seed=9), install="static", layer=1, **FAST)
+    margins = m._fast.actor_passes()[0].margins
+    assert sorted(g.layer for g in margins) == [0, 1]
+    actor = m.policy.actor
+    for g in margins:  # by hand: 3 stds of the slot's own chip, grown as sqrt(sum beta^2k) over the steps
+        beta, noise = actor.neurons[g.layer].config.beta, m.hardware.slot(g.layer).calibration.read_noise_std
+        growth = np.sqrt(np.cumsum(beta ** (2 * np.arange(actor.time_steps))))
+        np.testing.assert_allclose(g.width[:, 0, :], 3 * growth[:, None] * np.asarray(noise)[None], rtol=1e-6)
+        assert g.weight == 0.5
+    m.learn(100, reset_num_timesteps=False)
+    assert 0 < m.logger.name_to_value["train/margin_band_fraction"] <= 1
+
+
 def test_any_slot_trains_hardware_aware_on_tiles_as_each_tile_realizes_its_block():
     """L1 (8 x 3) as phase tiles of 4 (a 2 x 1 grid, one padded input column): each tile's block is its
     own ``g_k * ideal_matrix(phases_k)`` on the columns the layer uses (worked out here tile by tile),

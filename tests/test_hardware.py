@@ -496,10 +496,10 @@ def test_a_run_that_continues_with_read_noise_trains_its_installed_static_layer_
 def test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise(tmp_path):
     m = model(threshold_margin=0.5)
     m.learn(300)  # software: no chip layer, no hinge
-    assert m._fast.actor_passes()[0].margin is None
+    assert m._fast.actor_passes()[0].margins == ()
     m.map_to_chip(SimulatedChip("paper", 8, "typical", seed=0), iterations=5)
     m.install_hardware(m.hardware_layer("static"))
-    margin = m._fast.actor_passes()[0].margin
+    (margin,) = m._fast.actor_passes()[0].margins
     actor = m.spiking_policy.actor
     beta, T = actor.neurons[actor.mzi_index].config.beta, actor.time_steps
     growth = np.sqrt(np.cumsum([beta ** (2 * k) for k in range(T)]))  # noise summed in the membrane
@@ -511,7 +511,7 @@ def test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise(tm
     m.save(tmp_path / "m.zip")
     assert PhotonicSNNTD3.load(tmp_path / "m.zip").threshold_margin == 0.5
     m.threshold_margin = 0.0  # switched off: the pass is rebuilt without it
-    assert m._fast.actor_passes()[0].margin is None
+    assert m._fast.actor_passes()[0].margins == ()
     m.threshold_margin = 0.5
     m.calibration = dataclasses.replace(m.calibration, read_noise_std=None)  # one reading: no std
     with pytest.raises(ValueError, match="calibration reads > 1"):

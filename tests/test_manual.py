@@ -25,10 +25,10 @@ def _batch(n=64, seed=0):
     return th.randn(n, 7, generator=g) * 2, th.rand(n, 3, generator=g) * 2 - 1
 
 
-def _compare_actor(actor, margin=None, extra_loss=None):
+def _compare_actor(actor, margins=(), extra_loss=None):
     """The pass against autograd of ``<actions, grad_action>`` (plus ``extra_loss(obs)`` when given)."""
     obs, grad_action = _batch()
-    ours = passes.actor_pass(actor, margin=margin)
+    ours = passes.actor_pass(actor, margins=margins)
     assert ours is not None
     actions = actor(obs)
     loss = (actions * grad_action).sum()
@@ -109,9 +109,9 @@ def test_the_membrane_margin_adds_its_hinge_to_the_actor_gradient(T):
         current = actor.linears[1](spikes.reshape(T * len(obs), -1)).reshape(T, len(obs), -1)
         v = lif_unroll(current, None, config)[1]
         membranes.append(v.detach())
-        return 2.0 * th.relu(1 - (v - config.v_threshold).abs() / th.from_numpy(width)).mean()
+        return _hinge(v, width, config)
 
-    _compare_actor(actor, margin, hinge)
+    _compare_actor(actor, [margin], hinge)
     inside = ((membranes[0] - config.v_threshold).abs() < th.from_numpy(width)).float().mean().item()
     assert 0.05 < margin.band_fraction == pytest.approx(inside)  # the hinge was active on this batch
 
@@ -130,10 +130,39 @@ def test_a_margin_on_the_first_population_adds_its_hinge_there(T):
 
     def hinge(obs):  # LIF1's membranes rebuilt in the graph from L1's current, the hinge written out
         v = lif_unroll(actor.linears[0](obs), T, config)[1]
-        return 2.0 * th.relu(1 - (v - config.v_threshold).abs() / th.from_numpy(width)).mean()
+        return _hinge(v, width, config)
 
-    _compare_actor(actor, margin, hinge)
+    _compare_actor(actor, [margin], hinge)
     assert margin.band_fraction > 0.05  # the hinge was active on this batch
+
+
+def test_margins_on_both_chip_fed_populations_add_both_hinges():
+    """L1 and L2 on chips (the whole actor): a hinge on each LIF population, each with its own widths,
+    summed into the actor's loss; against autograd of both written out."""
+    T = 4
+    th.manual_seed(5)
+    policy = SpikingTD3Policy(OBS, ACT, ConstantSchedule(1e-3), net_arch=ARCH, time_steps=T)
+    actor = policy.actor
+    configs = [n.config for n in actor.neurons]
+    widths = [
+        passes.margin_widths(np.linspace(lo, lo + 0.3, 16), 3.0, c.beta, T)
+        for lo, c in zip((0.2, 0.1), configs, strict=True)
+    ]
+    margins = [passes.Margin(i, w, weight=2.0) for i, w in enumerate(widths)]
+
+    def hinges(obs):
+        spikes = actor.neurons[0](actor.linears[0](obs), time_steps=T)
+        v1 = lif_unroll(actor.linears[0](obs), T, configs[0])[1]
+        current = actor.linears[1](spikes.reshape(T * len(obs), -1)).reshape(T, len(obs), -1)
+        v2 = lif_unroll(current, None, configs[1])[1]
+        return _hinge(v1, widths[0], configs[0]) + _hinge(v2, widths[1], configs[1])
+
+    _compare_actor(actor, margins[::-1], hinges)  # the order given does not matter
+    assert min(m.band_fraction for m in margins) > 0.02  # both hinges were active on this batch
+
+
+def _hinge(v, width, config, weight=2.0):
+    return weight * th.relu(1 - (v - config.v_threshold).abs() / th.from_numpy(width)).mean()
 
 
 def test_mlp_actor_pass_matches_autograd():

@@ -19,6 +19,7 @@ not cover (other activations, live or phase-parametrized chip layers, frozen par
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -104,7 +105,7 @@ class MlpActor:
 
 @dataclass
 class Margin:
-    """A hinge on the membranes of one LIF population (the one the chip layer feeds), added to the actor's
+    """A hinge on the membranes of one LIF population (one that a chip layer feeds), added to the actor's
     loss: ``weight * mean(relu(1 - |v - v_th| / width))`` over steps, batch and neurons.  ``width``
     (``(T, 1, n)``) is a few read-noise stds of each chip output, grown over the steps as the noise
     integrates in the membrane; the term pushes membranes out of the band where one reading flips a spike.
@@ -160,8 +161,8 @@ def _lif_backward(
 class SpikingActorPass:
     """:class:`SpikingActor` forward and backward, layer-major as the module computes it."""
 
-    def __init__(self, actor: SpikingActor, read_noise: bool = False, margin: Margin | None = None) -> None:
-        self.actor, self.margin = actor, margin
+    def __init__(self, actor: SpikingActor, read_noise: bool = False, margins: Sequence[Margin] = ()) -> None:
+        self.actor, self.margins = actor, tuple(margins)
         self._container, self._modules = actor.linears._modules, [*actor.linears, actor.head]
         self.steps = [make_step(m, read_noise) for m in actor.linears]
         self.head = make_step(actor.head, read_noise)
@@ -270,17 +271,17 @@ class SpikingActorPass:
             step.finish()
 
     def _margin(self, layer: int) -> Margin | None:
-        return self.margin if self.margin is not None and self.margin.layer == layer else None
+        return next((m for m in self.margins if m.layer == layer), None)
 
 
 def actor_pass(
-    actor: nn.Module, read_noise: bool = False, margin: Margin | None = None
+    actor: nn.Module, read_noise: bool = False, margins: Sequence[Margin] = ()
 ) -> MlpActor | SpikingActorPass | None:
     """The hand-written pass for ``actor``, or None when autograd has to do it; ``read_noise``: a static
-    chip layer adds its read noise (the actor being updated, not its target); ``margin``: the membrane
-    hinge of a spiking actor's update."""
+    chip layer adds its read noise (the actor being updated, not its target); ``margins``: the membrane
+    hinges of a spiking actor's update, one per chip-fed LIF population."""
     if MlpActor.supports(actor):
         return MlpActor(actor)  # type: ignore[arg-type]
     if SpikingActorPass.supports(actor):
-        return SpikingActorPass(actor, read_noise, margin)  # type: ignore[arg-type]
+        return SpikingActorPass(actor, read_noise, margins)  # type: ignore[arg-type]
     return None

@@ -38,7 +38,7 @@ class FastPath:
         self.plain_observations = _box(model.observation_space)  # fixed once the model is set up
         self.critic: critic.TwinCritic | None = None
         self.actors: tuple[Any, Any] | None = None
-        self.margin_key: tuple | None = None  # what the actor pass's margin was built from
+        self.margin_key: tuple | None = None  # what the actor pass's margins were built from
         self.polyak_lists: tuple[list, list] | None = None
         self.action_scale: tuple[np.ndarray, np.ndarray] | None = None
         self.proxy_losses: list[th.Tensor] = []  # the imitation losses of the last train() call
@@ -81,9 +81,10 @@ class FastPath:
                 "train/proxy_loss", sum(x.item() for x in self.proxy_losses) / len(self.proxy_losses)
             )
         model.logger.record("train/critic_loss", sum(x.item() for x in critic_losses) / len(critic_losses))
-        margin = self.actors[0].margin if self.actors and hasattr(self.actors[0], "margin") else None
-        if margin is not None and actor_losses:  # the membranes in the hinge's band at the last update
-            model.logger.record("train/margin_band_fraction", margin.band_fraction)
+        margins = getattr(self.actors[0], "margins", ()) if self.actors else ()
+        if margins and actor_losses:  # the membranes in the hinges' bands at the last update
+            fraction = sum(m.band_fraction for m in margins) / len(margins)
+            model.logger.record("train/margin_band_fraction", fraction)
 
     def sample_batch(self, batch_size: int) -> kernels.Batch:
         model = self.model
@@ -111,16 +112,20 @@ class FastPath:
     def actor_passes(self) -> tuple[Any, Any]:
         """Hand-written passes for actor and target actor, or None each where autograd has to run."""
         found, model = self.actors, self.model
-        margin_key = (model.threshold_margin, model.calibration, model.hardware_mode)
+        margin_key = (
+            model.threshold_margin,
+            *(x for s in self.margin_slots() for x in (s.calibration, s.mode)),
+        )
         known = self.margin_key
-        stale = known is None or any(a is not b for a, b in zip(margin_key, known, strict=True))
+        stale = known is None or len(known) != len(margin_key)
+        stale = stale or any(a is not b for a, b in zip(margin_key, known, strict=False))
         if found is None or stale or not all(p is None or p.valid() for p in found):
-            margin = self.margin()
+            margins = self.margins()
             found = (
-                passes.actor_pass(model.actor, read_noise=True, margin=margin),
+                passes.actor_pass(model.actor, read_noise=True, margins=margins),
                 passes.actor_pass(model.actor_target),
             )
-            if margin is not None and found[0] is None:
+            if margins and found[0] is None:
                 raise ValueError(MARGIN_NEEDS_FAST_PATH)
             self.actors, self.margin_key = found, margin_key
             if found[0] is not None:  # a parameter the pass does not write must not keep a stale gradient
@@ -130,23 +135,35 @@ class FastPath:
                         p.grad = None
         return found
 
-    def margin(self) -> passes.Margin | None:
-        """The membrane hinge of the actor's updates when ``model.threshold_margin`` > 0 and a static chip
-        layer is installed (else none); ValueError when it cannot be built."""
+    def margin_slots(self) -> list[Any]:
+        """The static chip slots whose layer feeds a LIF population (not the output layer): where
+        ``model.threshold_margin`` puts a hinge."""
         model = self.model
-        calibration, actor = model.calibration, model.actor
-        if not model.threshold_margin or model.hardware_mode != "static":
-            return None
-        if getattr(actor, "mzi_index", None) is None:
+        neurons = getattr(model.actor, "neurons", None)
+        if not model.threshold_margin or neurons is None:
+            return []
+        slots = [s for s in model.hardware.installed() if s.mode == "static"]
+        return [s for s in slots if s.index < len(neurons)]
+
+    def margins(self) -> list[passes.Margin]:
+        """The membrane hinges of the actor's updates when ``model.threshold_margin`` > 0: one per LIF
+        population a static chip layer feeds (none without one); ValueError when one cannot be built."""
+        model, actor = self.model, self.model.actor
+        spiking = getattr(actor, "mzi_index", None) is not None
+        if model.threshold_margin and model.hardware_mode == "static" and not spiking:
             raise ValueError(MARGIN_NEEDS_FAST_PATH)
-        if calibration is None or calibration.read_noise_std is None:
-            raise ValueError(
-                "threshold_margin needs the chip's read-noise std, which the calibration measures only "
-                "when it reads the final setting more than once (calibration reads > 1)"
-            )
-        config = actor.neurons[actor.mzi_index].config
-        width = passes.margin_widths(calibration.read_noise_std, MARGIN_SIGMAS, config.beta, actor.time_steps)
-        return passes.Margin(actor.mzi_index, width, float(model.threshold_margin))
+        margins = []
+        for slot in self.margin_slots():
+            noise = slot.calibration.read_noise_std
+            if noise is None:
+                raise ValueError(
+                    f"threshold_margin needs the read-noise std of {slot.name}'s chip, which the calibration "
+                    "measures only when it reads the final setting more than once (calibration reads > 1)"
+                )
+            config = actor.neurons[slot.index].config
+            width = passes.margin_widths(noise, MARGIN_SIGMAS, config.beta, actor.time_steps)
+            margins.append(passes.Margin(slot.index, width, float(model.threshold_margin)))
+        return margins
 
     def gradient_step(self, batch: kernels.Batch, update_actor: bool) -> tuple[th.Tensor, th.Tensor | None]:
         """One TD3 update on ``batch``: clipped double-Q critic step; when ``update_actor``, an actor step
