@@ -510,6 +510,8 @@ def test_threshold_margin_hinges_the_chip_fed_membranes_on_the_measured_noise(tm
     assert 0 <= m.logger.name_to_value.get("train/margin_band_fraction", -1) <= 1
     m.save(tmp_path / "m.zip")
     assert PhotonicSNNTD3.load(tmp_path / "m.zip").threshold_margin == 0.5
+    m.threshold_margin = 2.0  # a new weight: the pass is rebuilt with it
+    assert [g.weight for g in m._fast.actor_passes()[0].margins] == [2.0]
     m.threshold_margin = 0.0  # switched off: the pass is rebuilt without it
     assert m._fast.actor_passes()[0].margins == ()
     m.threshold_margin = 0.5
