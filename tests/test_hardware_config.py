@@ -158,7 +158,8 @@ def test_the_table_of_keys_has_a_row_per_field_with_its_default():
     assert names == [f.name for f in dataclasses.fields(HardwareConfig)]
     cells = {row.split("`")[1]: row.split(" | ")[1] for row in rows}
     assert cells["live_reads"] == "`1`" and cells["mode"] == "`static`" and cells["tile_size"] == "none"
-    assert cells["reprogram"] == "`false`" and cells["read_noise"] == "from `mapping`"
+    assert cells["reprogram"] == "`false`"
+    assert cells["read_noise"] == cells["hardware_aware"] == cells["calibration"] == "from `mapping`"
 
 
 def test_the_docs_hook_writes_the_table_where_a_page_asks_for_it(tmp_path):

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 
 from sb3_photonic_snn import PhotonicSNNTD3
+from sb3_photonic_snn.cli.config import ConfigError
+from sb3_photonic_snn.photonics import SimulatedChip, TiledChip
 from sb3_photonic_snn.pipeline import (
     HardwareConfig,
     HybridPipelineCallback,
@@ -80,3 +82,25 @@ def test_the_hardware_metrics_states_are_the_same_in_every_process(tmp_path):
     np.testing.assert_array_equal(here[0], first)  # the walk starts where the env's seed puts it
     assert len({tuple(s) for s in here}) == 30  # and moves: a random action each step
     assert not np.array_equal(probe_states("Pendulum-v1", 4, 30), here)
+
+
+def test_the_split_keeps_at_least_one_pretraining_step_unless_the_run_continues_a_trained_model():
+    hw = HardwareConfig.parse({"finetune_steps": 200})
+    assert split_steps(500, hw) == (300, 200)
+    assert split_steps(200, hw, resumed=True) == (0, 200)  # -i: the loaded model is mapped at once
+    with pytest.raises(ConfigError, match=r"finetune_steps \(200\) must be below the run's 200 steps"):
+        split_steps(200, hw)
+    with pytest.raises(ConfigError, match=r"must be at most the run's 150 steps"):
+        split_steps(150, hw, resumed=True)
+    assert split_steps(500, HardwareConfig.parse({"map_step": 350})) == (350, 150)
+
+
+def test_the_chip_factory_puts_a_layer_on_tiles_when_a_tile_size_is_set():
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=dict(pi=[8, 8], qf=[16, 16]))
+    )
+    settings = {"finetune_steps": 10, "mapping": "paper"}
+    one = make_chip(model, HardwareConfig.parse(settings))
+    assert type(one) is SimulatedChip and (one.n_outputs, one.n_inputs) == (8, 8)
+    tiled = make_chip(model, HardwareConfig.parse({**settings, "tile_size": 4}))
+    assert isinstance(tiled, TiledChip) and tiled.tile_n == 4 and tiled.grid == (2, 2)
