@@ -270,10 +270,11 @@ def phase_start(layer: nn.Module | None, backend: PhotonicBackend, settings: dic
     law = backend.phase_law
     settings = dict(settings)
     phases = layer.phases.detach().cpu().numpy()
-    table = settings.pop("offsets", 0.0)
-    if isinstance(table, str) and table == "characterize":  # measured here, counted in the result
+    if isinstance(settings.get("offsets"), str) and settings["offsets"] == "characterize":
+        # measured here, counted in the result
         settings["offsets"] = characterize_offsets(backend, seed=int(settings.get("seed", 0)))
-        table = settings["offsets"].offsets
+    given = settings.get("offsets")  # kept: the calibration's model steps use the same table
+    table = 0.0 if given is None else getattr(given, "offsets", given)
     topology = getattr(backend, "topology", None)
     if isinstance(topology, Topology) and topology.n_controls == phases.size:  # the least heater power
         phases = cheapest_phases(topology, phases, table, law)

@@ -559,6 +559,11 @@ def test_a_phase_layer_starts_the_mapping_from_its_phases_unless_the_settings_na
     np.testing.assert_array_equal(
         phase_start(layer, PhaseLawOnly(chip.phase_law), {})["init"], chip.phase_law.voltage_for(phases, 0.0)
     )
+    # with the lab's own offset table: the start voltages through it, and the table kept for the calibration
+    table = np.random.default_rng(1).uniform(-0.5, 0.5, chip.n_controls)
+    with_table = phase_start(layer, PhaseLawOnly(chip.phase_law), {"offsets": table})
+    np.testing.assert_array_equal(with_table["init"], chip.phase_law.voltage_for(phases, table))
+    assert with_table["offsets"] is table
     # the layer keeps its gain in double precision, as its phases
     assert layer.log_gain.dtype == layer.phases.dtype == th.float64
     assert float(PhaseMZILayer(chip.topology, phases, 1.7, np.zeros(4)).log_gain.exp()) == pytest.approx(
