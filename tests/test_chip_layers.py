@@ -145,6 +145,20 @@ def test_the_margin_hinges_every_population_a_static_chip_layer_feeds_with_that_
     assert 0 < m.logger.name_to_value["train/margin_band_fraction"] <= 1
 
 
+def test_a_slot_without_its_calibration_or_its_chip_names_what_is_missing():
+    m = model()
+    with pytest.raises(ValueError, match=r"no calibration of L1 yet: map it onto a chip first"):
+        m.hardware.slot(0).build("static")
+    m.map_to_chip(tiles((8, 3)), layer=0, **FAST)
+    slot = m.hardware.slot(0)
+    slot.backend = None  # a model loaded without its chip
+    assert isinstance(slot.build("static"), StaticMZILayer)  # the twin needs no chip
+    with pytest.raises(ValueError, match=r"^live mode needs a backend: set model.backend to the chip$"):
+        slot.build("live")
+    with pytest.raises(ValueError, match=r"unknown hardware mode 'dynamic'"):
+        slot.build("dynamic")
+
+
 def test_any_slot_trains_hardware_aware_on_tiles_as_each_tile_realizes_its_block():
     """L1 (8 x 3) as phase tiles of 4 (a 2 x 1 grid, one padded input column): each tile's block is its
     own ``g_k * ideal_matrix(phases_k)`` on the columns the layer uses (worked out here tile by tile),
