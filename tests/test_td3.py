@@ -335,6 +335,22 @@ def test_sb3s_update_trains_a_margin_model_while_no_static_chip_layer_is_in():
     assert model._n_updates == 5
 
 
+@pytest.mark.parametrize("fast", [False, True])
+def test_each_update_samples_the_models_batch_size_as_sb3s_learn_asks(fast, monkeypatch):
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", policy_kwargs=SMALL, fast=fast, learning_starts=10, batch_size=24
+    )
+    model.learn(12)
+    drawn = []
+    sample = model.replay_buffer.sample
+    monkeypatch.setattr(model.replay_buffer, "sample", lambda n, env=None: drawn.append(n) or sample(n, env))
+    fast_sample = getattr(model._fast, "sample_batch", None)
+    if fast:  # the fast path draws its own batches, as SB3's sampler does
+        monkeypatch.setattr(model._fast, "sample_batch", lambda n: drawn.append(n) or fast_sample(n))
+    model.learn(3, reset_num_timesteps=False)
+    assert drawn and set(drawn) == {24}
+
+
 def test_sb3s_positional_arguments_reach_td3_as_they_do_for_sb3():
     """``PhotonicSNNTD3(policy, env, learning_rate, buffer_size, learning_starts, batch_size, tau,
     gamma)`` positionally, as SB3's own TD3 takes them (the reference)."""
