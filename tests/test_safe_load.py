@@ -108,6 +108,19 @@ def test_the_safe_path_brings_back_hyperparameters_named_classes_and_the_spaces_
     assert back.observation_space == wide and back.observation_space.dtype == np.float64
 
 
+def test_the_safe_path_rebuilds_float32_spaces_at_their_precision_without_a_warning(tmp_path):
+    import warnings
+
+    model = PhotonicSNNTD3("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]), seed=0)
+    model.save(tmp_path / "m.zip")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # gymnasium warns when a bound is cast down to the space's dtype
+        back = PhotonicSNNTD3.load(tmp_path / "m.zip", safe=True)
+    for name in ("observation_space", "action_space"):
+        ours, theirs = getattr(back, name), getattr(model, name)
+        assert ours == theirs and ours.low.dtype == ours.high.dtype == np.float32
+
+
 def test_a_cut_zip_says_it_was_cut(tmp_path):
     model = PhotonicSNNTD3("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[8]), seed=0)
     model.save(tmp_path / "m.zip")
