@@ -153,7 +153,8 @@ def test_unknown_keys_a_block_that_is_no_mapping_and_bad_calibration_settings_ar
 
 
 def test_the_table_of_keys_has_a_row_per_field_with_its_default():
-    rows = keys_table().splitlines()[2:]  # after the header and its rule
+    header, rule, *rows = keys_table().splitlines()
+    assert header.count("|") == rule.count("|") == 4 and set(rule) == {"|", "-"}  # a markdown table
     names = [row.split("`")[1] for row in rows]
     assert names == [f.name for f in dataclasses.fields(HardwareConfig)]
     cells = {row.split("`")[1]: row.split(" | ")[1] for row in rows}

@@ -104,3 +104,40 @@ def test_the_chip_factory_puts_a_layer_on_tiles_when_a_tile_size_is_set():
     assert type(one) is SimulatedChip and (one.n_outputs, one.n_inputs) == (8, 8)
     tiled = make_chip(model, HardwareConfig.parse({**settings, "tile_size": 4}))
     assert isinstance(tiled, TiledChip) and tiled.tile_n == 4 and tiled.grid == (2, 2)
+
+
+@pytest.mark.heavy
+def test_the_callback_maps_every_layer_on_its_own_chips_on_the_stagger_with_the_blocks_settings(
+    tmp_path, monkeypatch
+):
+    """``layers: all`` with a stagger: L1, L2 and the output layer mapped 20 steps apart, each other
+    layer on its own chips (:func:`make_layer_chip`'s), every tile's characterized table fitted from the
+    model (tiled phase layers give no phase start), and a data probe of the block's ``probe_states``
+    replay states."""
+    from sb3_photonic_snn.chip_slots import ChipSlot
+    from sb3_photonic_snn.pipeline.chips import LAYER_SEED_STEP
+
+    calibration = {"iterations": 5, "probe": "data", "probe_states": 12}
+    hw = HardwareConfig.parse(
+        {"finetune_steps": 100, "layers": "all", "layer_stagger": 20, "tile_size": 4,
+         "calibration": calibration}
+    )  # fmt: skip
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, seed=0,
+        policy_kwargs=dict(time_steps=2, net_arch=dict(pi=[8, 8], qf=[16, 16])),
+    )  # fmt: skip
+    drawn = []
+    replay_inputs = ChipSlot.replay_inputs
+    monkeypatch.setattr(ChipSlot, "replay_inputs", lambda slot, n: drawn.append(n) or replay_inputs(slot, n))
+    callback = HybridPipelineCallback(
+        make_chip(model, hw), hw, at_step=200, env_id="Pendulum-v1", states=probe_states("Pendulum-v1", 0, 4),
+        pretrained_path=tmp_path / "pre.zip", episodes=1,
+    )  # fmt: skip
+    model.learn(260, callback=callback)
+    steps = {name: r["mapped_at_step"] for name, r in callback.stages.other_layers.items()}
+    assert steps == {"L1": 200, "L3": 240} and callback.stages.mzi_mapped_at_step == 220
+    for layer, tiles in ((0, 2), (2, 2)):  # L1 8x3 and the output layer 1x8 on tiles of 4
+        chips = model.hardware.slot(layer).backend.describe()["chips"]
+        first = hw.chip_seed + LAYER_SEED_STEP * (layer + 1)  # the layer's own seeds, one per tile
+        assert [c["seed"] for c in chips] == list(range(first, first + tiles))
+    assert set(drawn) == {12} and len(drawn) >= 3  # each layer's data probe: the block's replay states
