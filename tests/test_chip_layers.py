@@ -326,7 +326,7 @@ def test_a_phase_start_programs_the_cheapest_heaters_and_measures_its_table_with
 def test_chip_layers_copy_their_matrices_and_keep_the_inputs_dtype():
     """A layer holds its own float32 copy of the calibration's matrix and bias (a later change of the
     caller's arrays does not reach it), and a live layer answers in the actor's float32."""
-    from sb3_photonic_snn.mzi_layers import PhaseMZILayer
+    from sb3_photonic_snn.mzi_layers import DigitalSide, PhaseMZILayer
 
     equivalent, bias = np.eye(4), np.arange(4.0)
     static = StaticMZILayer(equivalent, bias)
@@ -339,6 +339,9 @@ def test_chip_layers_copy_their_matrices_and_keep_the_inputs_dtype():
         np.testing.assert_array_equal(layer.equivalent.numpy(), np.eye(4))
         np.testing.assert_array_equal(layer.bias.numpy(), np.arange(4.0))
     assert live(th.ones(2, 4)).dtype == th.float32  # the chip reads in float64
+    side = DigitalSide.start(np.arange(4.0))  # a float64 bias: the electronics compute in float32 too
+    assert side.gain.dtype == side.bias.dtype == th.float32
+    assert StaticMZILayer(np.eye(4), side.bias, None, side.gain)(th.ones(2, 4)).dtype == th.float32
     # a phase layer's weight is float32 (the actor's dtype) from float64 phases, for any gain > 0
     phase = PhaseMZILayer(chip.topology, np.zeros(chip.n_controls), 0.5, np.zeros(4))
     assert phase.weight().dtype == th.float32 and phase.bias.dtype == th.float32

@@ -455,6 +455,13 @@ def test_static_layer_adds_the_measured_read_noise_only_in_training():
     spread = layer(x).std(0).numpy()
     assert spread == pytest.approx(noise, rel=0.05)  # std/sqrt(2 * 20000) ~ 0.5 %: 10 sigma
     assert StaticMZILayer(np.eye(n), np.zeros(n), np.zeros(n)).read_noise is None  # a noiseless chip
+    # with a digital side the noise is the reading's, before the electronics' gain: spread = gain * noise
+    from sb3_photonic_snn.mzi_layers import DigitalSide
+
+    side = DigitalSide(np.full(n, 3.0), np.zeros(n))
+    digital = StaticMZILayer(np.eye(n), side.bias, noise, side.gain).train()
+    with th.no_grad():
+        assert digital(x).std(0).numpy() == pytest.approx(3.0 * noise, rel=0.05)
 
 
 def test_fast_path_adds_read_noise_to_the_actor_update_not_the_target():
