@@ -136,8 +136,35 @@ def test_the_callback_maps_every_layer_on_its_own_chips_on_the_stagger_with_the_
     model.learn(260, callback=callback)
     steps = {name: r["mapped_at_step"] for name, r in callback.stages.other_layers.items()}
     assert steps == {"L1": 200, "L3": 240} and callback.stages.mzi_mapped_at_step == 220
+    later = [callback.stages.other_layers["L3"]["after_mapping"], callback.stages.mzi_after_mapping]
+    assert [len(r["lengths"]) for r in later] == [
+        1,
+        1,
+    ]  # each later mapping's reward, the callback's episodes
     for layer, tiles in ((0, 2), (2, 2)):  # L1 8x3 and the output layer 1x8 on tiles of 4
         chips = model.hardware.slot(layer).backend.describe()["chips"]
         first = hw.chip_seed + LAYER_SEED_STEP * (layer + 1)  # the layer's own seeds, one per tile
         assert [c["seed"] for c in chips] == list(range(first, first + tiles))
     assert set(drawn) == {12} and len(drawn) >= 3  # each layer's data probe: the block's replay states
+
+
+def test_hardware_aware_training_puts_every_layer_in_the_phases_of_its_tiles(capsys):
+    from sb3_photonic_snn.mzi_layers import TiledPhaseLayer
+    from sb3_photonic_snn.photonics.programming import cosine_similarity
+    from sb3_photonic_snn.pipeline.hybrid import start_hardware_aware
+
+    hw = HardwareConfig.parse({"finetune_steps": 10, "layers": "all", "tile_size": 4})  # best: aware
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=dict(pi=[8, 8], qf=[16, 16]))
+    )
+    actor = model.policy.actor
+    software = [actor.software_layer(i).weight.detach().double().numpy() for i in range(3)]
+    make_chip(model, hw)  # the MZI layer (L2) starts in its chip's phases here
+    start_hardware_aware(model, hw)
+    printed = capsys.readouterr().out
+    for layer, grid in ((0, (2, 1)), (1, (2, 2)), (2, (1, 2))):  # 8x3, 8x8 and 1x8 on tiles of 4
+        module = model.hardware.slot(layer).module()
+        assert isinstance(module, TiledPhaseLayer) and module.layout.grid == grid
+        weight = module.weight().detach().double().numpy()
+        assert cosine_similarity(weight, software[layer]) > 0.9  # each tile's block projected
+        assert f"L{layer + 1} on {grid[0] * grid[1]} tiles of 4" in printed
