@@ -168,3 +168,46 @@ def test_hardware_aware_training_puts_every_layer_in_the_phases_of_its_tiles(cap
         weight = module.weight().detach().double().numpy()
         assert cosine_similarity(weight, software[layer]) > 0.9  # each tile's block projected
         assert f"L{layer + 1} on {grid[0] * grid[1]} tiles of 4" in printed
+
+
+def test_the_chip_factory_takes_a_labs_driver_of_the_layers_size_and_refuses_what_cannot_work():
+    import lab_driver
+
+    def spiking(width):
+        kw = dict(net_arch=dict(pi=[width, width], qf=[16, 16]))
+        return PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=kw)
+
+    driver = {"finetune_steps": 10, "backend": "lab_driver:make_chip", "mapping": "paper"}
+    chip = make_chip(spiking(8), HardwareConfig.parse(driver))  # LabChip is 8 x 8
+    assert chip is lab_driver.BUILT[-1]  # the driver's own object, not a copy or a simulation
+    with pytest.raises(ConfigError, match=r"is 8x8 \(out x in\), but the actor's MZI layer is 4x4"):
+        make_chip(spiking(4), HardwareConfig.parse(driver))
+    with pytest.raises(ConfigError, match=r"has no topology, which hardware-aware training needs"):
+        make_chip(spiking(8), HardwareConfig.parse({**driver, "hardware_aware": True}))
+    ann = PhotonicSNNTD3("MlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=[8, 8]))
+    with pytest.raises(ConfigError, match=r"needs a spiking actor with a hidden-to-hidden layer"):
+        make_chip(ann, HardwareConfig.parse({"finetune_steps": 10}))
+
+
+def test_a_mapped_checkpoint_brings_back_its_runs_record_of_the_stages(tmp_path):
+    from sb3_photonic_snn.pipeline.hybrid import STAGES_FILE, HybridStages, stages_of_mapped_checkpoint
+
+    model = PhotonicSNNTD3(
+        "SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=dict(pi=[4, 4], qf=[8, 8]))
+    )
+    model.save(tmp_path / "software.zip")
+    assert stages_of_mapped_checkpoint(str(tmp_path / "software.zip")) is None  # not on a chip: None
+    assert stages_of_mapped_checkpoint("") is None
+    model.map_to_chip(SimulatedChip("paper", 4, "ideal"), install="static", init="model", iterations=5)
+    model.save(tmp_path / "mapped.zip")
+    with pytest.raises(ConfigError, match=rf"no {STAGES_FILE} .*continue it with --pipeline software"):
+        stages_of_mapped_checkpoint(str(tmp_path / "mapped.zip"))
+    record = HybridStages(before_mapping={"mean": 1.0}, mapped_at_step=300, probe_seed=7)
+    record.pre_mapping_actions = np.array([[0.25], [-0.5]])
+    record.save(tmp_path)
+    back = stages_of_mapped_checkpoint(str(tmp_path / "mapped.zip"))
+    assert (back.before_mapping, back.mapped_at_step, back.probe_seed) == ({"mean": 1.0}, 300, 7)
+    np.testing.assert_array_equal(back.pre_mapping_actions, record.pre_mapping_actions)
+    (tmp_path / STAGES_FILE).write_text("{not json")
+    with pytest.raises(ConfigError, match=rf"cannot read .*{STAGES_FILE}"):
+        stages_of_mapped_checkpoint(str(tmp_path / "mapped.zip"))
