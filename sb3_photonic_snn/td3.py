@@ -147,8 +147,7 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
 
     def train(self, gradient_steps: int, batch_size: int = 100) -> None:
         fast = self._fast is not None and self._fast.ok
-        static = self.hardware_mode == "static" or any(s.mode == "static" for s in self.hardware.installed())
-        if not fast and self.threshold_margin and static:
+        if not fast and self.threshold_margin and self._has_static_chip_layer():
             raise ValueError(MARGIN_NEEDS_FAST_PATH)  # the fast path checks its own when it builds the pass
         if fast:
             self._fast.train(gradient_steps, batch_size)
@@ -161,6 +160,10 @@ class PhotonicSNNTD3(ChipVerbs, TD3):
             with unlisted, self.hardware.digital_steps_after(self.actor.optimizer):
                 super().train(gradient_steps, batch_size)
         self.hardware.step_phase_layer()
+
+    def _has_static_chip_layer(self) -> bool:
+        """Whether a static chip module computes a layer of the actor (the margin's precondition)."""
+        return self.hardware_mode == "static" or any(s.mode == "static" for s in self.hardware.installed())
 
     def _store_transition(
         self, replay_buffer: Any, buffer_action: np.ndarray, new_obs: Any, *args: Any

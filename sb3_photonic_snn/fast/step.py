@@ -117,8 +117,11 @@ class FastPath:
             *(x for s in self.margin_slots() for x in (s.calibration, s.mode)),
         )
         known = self.margin_key
-        stale = known is None or len(known) != len(margin_key)
-        stale = stale or any(a is not b for a, b in zip(margin_key, known, strict=False))
+        stale = (
+            known is None
+            or len(known) != len(margin_key)
+            or any(a is not b for a, b in zip(margin_key, known, strict=True))
+        )
         if found is None or stale or not all(p is None or p.valid() for p in found):
             margins = self.margins()
             found = (
