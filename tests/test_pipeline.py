@@ -19,6 +19,15 @@ from sb3_photonic_snn.pipeline import (
 )
 
 
+def spiking(width: int = 8, critic: int = 16, **kw) -> PhotonicSNNTD3:
+    """A small spiking Pendulum-v1 model: a ``width`` x ``width`` actor, ``critic`` x ``critic`` critics;
+    ``time_steps`` goes to the policy, the rest to TD3."""
+    policy_kwargs = dict(net_arch=dict(pi=[width, width], qf=[critic, critic]))
+    if "time_steps" in kw:
+        policy_kwargs["time_steps"] = kw.pop("time_steps")
+    return PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=policy_kwargs, **kw)
+
+
 @pytest.mark.heavy
 def test_the_pipeline_from_python_pretrains_maps_at_the_split_and_fine_tunes_on_the_chip(tmp_path):
     env_id, total = "Pendulum-v1", 500
@@ -96,9 +105,7 @@ def test_the_split_keeps_at_least_one_pretraining_step_unless_the_run_continues_
 
 
 def test_the_chip_factory_puts_a_layer_on_tiles_when_a_tile_size_is_set():
-    model = PhotonicSNNTD3(
-        "SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=dict(pi=[8, 8], qf=[16, 16]))
-    )
+    model = spiking()
     settings = {"finetune_steps": 10, "mapping": "paper"}
     one = make_chip(model, HardwareConfig.parse(settings))
     assert type(one) is SimulatedChip and (one.n_outputs, one.n_inputs) == (8, 8)
@@ -122,10 +129,7 @@ def test_the_callback_maps_every_layer_on_its_own_chips_on_the_stagger_with_the_
         {"finetune_steps": 100, "layers": "all", "layer_stagger": 20, "tile_size": 4,
          "calibration": calibration}
     )  # fmt: skip
-    model = PhotonicSNNTD3(
-        "SpikingMlpPolicy", "Pendulum-v1", learning_starts=50, seed=0,
-        policy_kwargs=dict(time_steps=2, net_arch=dict(pi=[8, 8], qf=[16, 16])),
-    )  # fmt: skip
+    model = spiking(time_steps=2, learning_starts=50)
     drawn = []
     replay_inputs = ChipSlot.replay_inputs
     monkeypatch.setattr(ChipSlot, "replay_inputs", lambda slot, n: drawn.append(n) or replay_inputs(slot, n))
@@ -154,9 +158,7 @@ def test_hardware_aware_training_puts_every_layer_in_the_phases_of_its_tiles(cap
     from sb3_photonic_snn.pipeline.hybrid import start_hardware_aware
 
     hw = HardwareConfig.parse({"finetune_steps": 10, "layers": "all", "tile_size": 4})  # best: aware
-    model = PhotonicSNNTD3(
-        "SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=dict(pi=[8, 8], qf=[16, 16]))
-    )
+    model = spiking()
     actor = model.policy.actor
     software = [actor.software_layer(i).weight.detach().double().numpy() for i in range(3)]
     make_chip(model, hw)  # the MZI layer (L2) starts in its chip's phases here
@@ -173,10 +175,6 @@ def test_hardware_aware_training_puts_every_layer_in_the_phases_of_its_tiles(cap
 def test_the_chip_factory_takes_a_labs_driver_of_the_layers_size_and_refuses_what_cannot_work():
     import lab_driver
 
-    def spiking(width):
-        kw = dict(net_arch=dict(pi=[width, width], qf=[16, 16]))
-        return PhotonicSNNTD3("SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=kw)
-
     driver = {"finetune_steps": 10, "backend": "lab_driver:make_chip", "mapping": "paper"}
     chip = make_chip(spiking(8), HardwareConfig.parse(driver))  # LabChip is 8 x 8
     assert chip is lab_driver.BUILT[-1]  # the driver's own object, not a copy or a simulation
@@ -192,9 +190,7 @@ def test_the_chip_factory_takes_a_labs_driver_of_the_layers_size_and_refuses_wha
 def test_a_mapped_checkpoint_brings_back_its_runs_record_of_the_stages(tmp_path):
     from sb3_photonic_snn.pipeline.hybrid import STAGES_FILE, HybridStages, stages_of_mapped_checkpoint
 
-    model = PhotonicSNNTD3(
-        "SpikingMlpPolicy", "Pendulum-v1", seed=0, policy_kwargs=dict(net_arch=dict(pi=[4, 4], qf=[8, 8]))
-    )
+    model = spiking(width=4, critic=8)
     model.save(tmp_path / "software.zip")
     assert stages_of_mapped_checkpoint(str(tmp_path / "software.zip")) is None  # not on a chip: None
     assert stages_of_mapped_checkpoint("") is None
